@@ -1,0 +1,137 @@
+"""Command line (CONTRACTS.md §3): scenario, plan, compare, report.
+
+Progress goes to stderr; `plan`, `compare` and `report` print one JSON object as the last line
+of stdout. Errors print one line naming the field or vehicle at fault and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from planning_core.errors import PlanningError
+from planning_core.mission import load_mission
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _write_json(path: str | None, doc: dict) -> None:
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    if path is None or path == "-":
+        print(text)
+    else:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n", encoding="utf-8")
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    from planning_core.scenarios import load_scenario
+
+    kwargs = {"vehicles": args.vehicles} if args.vehicles is not None else {}
+    try:
+        doc = load_scenario(args.name, **kwargs)
+    except (KeyError, TypeError, ValueError) as exc:
+        _err(f"error: scenario: {exc}")
+        return 2
+    _write_json(args.output, doc)
+    if args.output:
+        _err(f"wrote {args.name} ({len(doc['vehicles'])} vehicles) to {args.output}")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from planning_core.document import plan_document, plan_summary
+    from planning_core.pipeline import plan_mission
+
+    mission = load_mission(args.mission)
+    planner = mission.planner
+    if args.penalty:
+        planner = replace(planner, corridor_penalty=args.penalty)
+    if args.method:
+        planner = replace(planner, method=args.method)
+    mission = replace(mission, planner=planner)
+    _err(f"planning {mission.name}: {len(mission.vehicles)} vehicle(s), "
+         f"method {planner.method}, penalty {planner.corridor_penalty}")
+    plan = plan_mission(mission)
+    for vp in plan.vehicles:
+        m = vp.metrics
+        _err(f"  {vp.vehicle.id}: {vp.trajectory.num_pieces} pieces in "
+             f"{vp.corridor.num_polytopes} boxes, T = {m.total_time_s:.2f} s, "
+             f"v_max {m.max_speed:.3f}, a_max {m.max_acceleration:.3f}, "
+             f"feasible {vp.certificate.feasible}, {m.runtime_s * 1e3:.0f} ms")
+    _write_json(args.output, plan_document(plan))
+    if args.output:
+        _err(f"wrote plan to {args.output}")
+    print(json.dumps(plan_summary(plan)))
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from planning_core.compare import compare_methods, format_table
+
+    mission = load_mission(args.mission)
+    rows = compare_methods(mission, progress=_err)
+    _err(format_table(rows))
+    print(json.dumps({"rows": rows}))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from planning_core.figures import write_report
+
+    mission = load_mission(args.mission)
+    try:
+        plan_doc = json.loads(Path(args.plan).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        _err(f"error: plan file {args.plan}: {exc}")
+        return 2
+    t0 = time.perf_counter()
+    files = write_report(mission, plan_doc, Path(args.out), progress=_err)
+    _err(f"wrote {len(files)} figures to {args.out} in {time.perf_counter() - t0:.1f} s")
+    print(json.dumps({"files": [str(f) for f in files]}))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m planning_core",
+                                     description="Corridor-based UAV trajectory planning.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("scenario", help="write a built-in mission")
+    p.add_argument("name")
+    p.add_argument("-o", "--output", help="mission file to write (default stdout)")
+    p.add_argument("--vehicles", type=int, help="vehicle count (wall_gap)")
+    p.set_defaults(func=cmd_scenario)
+    p = sub.add_parser("plan", help="plan every vehicle of a mission")
+    p.add_argument("mission")
+    p.add_argument("-o", "--output", help="plan file to write")
+    p.add_argument("--method", choices=["sto", "miqp"])
+    p.add_argument("--penalty", choices=["l2", "l1", "log"])
+    p.set_defaults(func=cmd_plan)
+    p = sub.add_parser("compare", help="the seed's Tables 5.1-5.3 on one vehicle")
+    p.add_argument("mission")
+    p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("report", help="figures like the seed's Figures 5.1-5.12")
+    p.add_argument("mission")
+    p.add_argument("plan")
+    p.add_argument("--out", required=True, help="folder for the PNG files")
+    p.set_defaults(func=cmd_report)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except PlanningError as exc:
+        _err(f"error: {exc}")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

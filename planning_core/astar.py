@@ -1,0 +1,296 @@
+"""3-D A* on a voxel grid (26-connected) and line-of-sight pruning.
+
+Moves cost their Euclidean length in voxels (1, √2, √3). A diagonal move is allowed only when
+every voxel of the 2×2(×2) block it crosses is free (no corner cutting), so the bounding box of
+any two consecutive path voxels is free. The heuristic is the 3-D octile distance, which is
+exact on an empty grid and therefore admissible and consistent.
+
+Line-of-sight pruning keeps a path vertex only where the straight segment from the previous kept
+vertex would leave free space; a segment counts as free when every voxel of its supercover (all
+cubes the closed segment touches, including those met only at an edge or corner) is free, so
+the pruned polyline stays inside free cubes exactly, not only at samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from planning_core.errors import NoPathError
+from planning_core.occupancy import VoxelGrid
+
+def _moves() -> np.ndarray:
+    out = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                if dx or dy or dz:
+                    out.append((dx, dy, dz))
+    return np.array(out, dtype=np.int64)
+
+
+_MOVES = _moves()
+
+
+@njit(cache=True)
+def _octile(dx: float, dy: float, dz: float) -> float:
+    a = abs(dx)
+    b = abs(dy)
+    c = abs(dz)
+    hi = max(a, b, c)
+    lo = min(a, b, c)
+    mid = a + b + c - hi - lo
+    return (1.7320508075688772 - 1.4142135623730951) * lo \
+        + (1.4142135623730951 - 1.0) * mid + hi
+
+
+@njit(cache=True)
+def _heap_push(hk, hv, size, key, val):
+    if size >= hk.shape[0]:
+        nk = np.empty(hk.shape[0] * 2)
+        nv = np.empty(hv.shape[0] * 2, dtype=np.int64)
+        nk[: hk.shape[0]] = hk
+        nv[: hv.shape[0]] = hv
+        hk = nk
+        hv = nv
+    i = size
+    hk[i] = key
+    hv[i] = val
+    while i > 0:
+        parent = (i - 1) // 2
+        if hk[parent] <= hk[i]:
+            break
+        hk[parent], hk[i] = hk[i], hk[parent]
+        hv[parent], hv[i] = hv[i], hv[parent]
+        i = parent
+    return hk, hv, size + 1
+
+
+@njit(cache=True)
+def _heap_pop(hk, hv, size):
+    key = hk[0]
+    val = hv[0]
+    size -= 1
+    hk[0] = hk[size]
+    hv[0] = hv[size]
+    i = 0
+    while True:
+        left = 2 * i + 1
+        right = left + 1
+        smallest = i
+        if left < size and hk[left] < hk[smallest]:
+            smallest = left
+        if right < size and hk[right] < hk[smallest]:
+            smallest = right
+        if smallest == i:
+            break
+        hk[smallest], hk[i] = hk[i], hk[smallest]
+        hv[smallest], hv[i] = hv[i], hv[smallest]
+        i = smallest
+    return key, val, size
+
+
+@njit(cache=True)
+def _astar(occ, start, goal, moves):
+    nx, ny, nz = occ.shape
+    n = nx * ny * nz
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    s = (start[0] * ny + start[1]) * nz + start[2]
+    t = (goal[0] * ny + goal[1]) * nz + goal[2]
+    hk = np.empty(1024)
+    hv = np.empty(1024, dtype=np.int64)
+    size = 0
+    g[s] = 0.0
+    hk, hv, size = _heap_push(hk, hv, size, _octile(start[0] - goal[0], start[1] - goal[1],
+                                                    start[2] - goal[2]), s)
+    expanded = 0
+    while size > 0:
+        _, u, size = _heap_pop(hk, hv, size)
+        if closed[u]:
+            continue
+        closed[u] = True
+        expanded += 1
+        if u == t:
+            break
+        ux = u // (ny * nz)
+        uy = (u // nz) % ny
+        uz = u % nz
+        for m in range(moves.shape[0]):
+            dx = moves[m, 0]
+            dy = moves[m, 1]
+            dz = moves[m, 2]
+            vx = ux + dx
+            vy = uy + dy
+            vz = uz + dz
+            if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
+                continue
+            v = (vx * ny + vy) * nz + vz
+            if closed[v] or occ[vx, vy, vz]:
+                continue
+            # no corner cutting: every voxel of the crossed block must be free
+            blocked = False
+            for ax in range(2 if dx != 0 else 1):
+                for ay in range(2 if dy != 0 else 1):
+                    for az in range(2 if dz != 0 else 1):
+                        if occ[ux + ax * dx, uy + ay * dy, uz + az * dz]:
+                            blocked = True
+            if blocked:
+                continue
+            nnz = (dx != 0) + (dy != 0) + (dz != 0)
+            step = 1.0 if nnz == 1 else (1.4142135623730951 if nnz == 2 else 1.7320508075688772)
+            ng = g[u] + step
+            if ng < g[v] - 1e-12:
+                g[v] = ng
+                parent[v] = u
+                f = ng + _octile(vx - goal[0], vy - goal[1], vz - goal[2])
+                # ties on f go to the deeper node (larger g) through a tiny key offset
+                hk, hv, size = _heap_push(hk, hv, size, f - 1e-9 * ng, v)
+    if not closed[t]:
+        return np.zeros((0, 3), dtype=np.int64), expanded
+    length = 0
+    u = t
+    while u != -1:
+        length += 1
+        u = parent[u]
+    out = np.empty((length, 3), dtype=np.int64)
+    u = t
+    for k in range(length - 1, -1, -1):
+        out[k, 0] = u // (ny * nz)
+        out[k, 1] = (u // nz) % ny
+        out[k, 2] = u % nz
+        u = parent[u]
+    return out, expanded
+
+
+@njit(cache=True)
+def supercover(occ, p, q, out):
+    """Walk the voxels the closed segment p→q touches (grid units); write them into `out`.
+
+    Returns (count, free): count voxels written (capped at out's length), free is False as soon
+    as one touched voxel is occupied or outside the grid.
+    """
+    nx, ny, nz = occ.shape
+    cur = np.empty(3, dtype=np.int64)
+    end = np.empty(3, dtype=np.int64)
+    step = np.zeros(3, dtype=np.int64)
+    t_max = np.full(3, np.inf)
+    t_delta = np.full(3, np.inf)
+    d = q - p
+    for ax in range(3):
+        cur[ax] = int(np.floor(p[ax]))
+        end[ax] = int(np.floor(q[ax]))
+        if d[ax] > 0:
+            step[ax] = 1
+            t_max[ax] = (cur[ax] + 1 - p[ax]) / d[ax]
+            t_delta[ax] = 1.0 / d[ax]
+        elif d[ax] < 0:
+            step[ax] = -1
+            t_max[ax] = (cur[ax] - p[ax]) / d[ax]
+            t_delta[ax] = -1.0 / d[ax]
+    count = 0
+    cap = out.shape[0]
+    while True:
+        if (cur[0] < 0 or cur[1] < 0 or cur[2] < 0 or cur[0] >= nx or cur[1] >= ny
+                or cur[2] >= nz or occ[cur[0], cur[1], cur[2]]):
+            return count, False
+        if count < cap:
+            out[count] = cur
+            count += 1
+        t_min = min(t_max[0], t_max[1], t_max[2])
+        if t_min > 1.0:
+            return count, True
+        tie = np.zeros(3, dtype=np.bool_)
+        for ax in range(3):
+            tie[ax] = t_max[ax] - t_min <= 1e-12
+        # a crossing at an edge or corner also touches the voxels of every sub-step
+        for mask in range(1, 7):
+            ok = True
+            nb = cur.copy()
+            for ax in range(3):
+                if (mask >> ax) & 1:
+                    if not tie[ax]:
+                        ok = False
+                    nb[ax] += step[ax]
+            if not ok:
+                continue
+            if (nb[0] < 0 or nb[1] < 0 or nb[2] < 0 or nb[0] >= nx or nb[1] >= ny
+                    or nb[2] >= nz or occ[nb[0], nb[1], nb[2]]):
+                return count, False
+        for ax in range(3):
+            if tie[ax]:
+                cur[ax] += step[ax]
+                t_max[ax] += t_delta[ax]
+
+
+def astar(grid: VoxelGrid, start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarray:
+    """Shortest 26-connected voxel path (M, 3) int from the start voxel to the goal voxel.
+
+    Raises NoPathError when start or goal voxel is occupied or no path exists.
+    """
+    s = grid.index_of(np.asarray(start_m, float).reshape(1, 3))[0]
+    t = grid.index_of(np.asarray(goal_m, float).reshape(1, 3))[0]
+    for name, idx in (("start", s), ("goal", t)):
+        if not grid.contains_index(idx.reshape(1, 3))[0] or grid.occupied[tuple(idx)]:
+            raise NoPathError(
+                f"{name} voxel {tuple(int(v) for v in idx)} is not free at this resolution: the "
+                f"{name} keeps radius_m of clearance but not a whole free voxel around it"
+            )
+    path, _ = _astar(grid.occupied, s.astype(np.int64), t.astype(np.int64), _MOVES)
+    if len(path) == 0:
+        raise NoPathError("no collision-free path between start and goal")
+    return path
+
+
+def _to_grid_units(grid: VoxelGrid, points_m: np.ndarray) -> np.ndarray:
+    return (np.asarray(points_m, float) - grid.origin_m) / grid.resolution_m
+
+
+def segment_is_free(grid: VoxelGrid, a_m: np.ndarray, b_m: np.ndarray) -> bool:
+    """True when the whole closed segment a→b lies in free voxel cubes."""
+    buf = np.empty((1, 3), dtype=np.int64)
+    _, free = supercover(grid.occupied, _to_grid_units(grid, a_m), _to_grid_units(grid, b_m), buf)
+    return bool(free)
+
+
+def prune_path(grid: VoxelGrid, path_idx: np.ndarray, start_m: np.ndarray,
+               goal_m: np.ndarray) -> np.ndarray:
+    """Line-of-sight pruning of a voxel path; returns the polyline (K, 3) metres, start → goal."""
+    pts = grid.centers(path_idx)
+    pts[0] = start_m
+    pts[-1] = goal_m
+    kept = [pts[0]]
+    anchor = 0
+    i = 1
+    while i < len(pts):
+        # extend as far as the line of sight holds from the anchor
+        j = i
+        while j + 1 < len(pts) and segment_is_free(grid, pts[anchor], pts[j + 1]):
+            j += 1
+        kept.append(pts[j])
+        anchor = j
+        i = j + 1
+    return np.array(kept)
+
+
+def voxel_walk(grid: VoxelGrid, polyline_m: np.ndarray) -> np.ndarray:
+    """Supercover voxels (M, 3) of a free polyline, in order, duplicates removed."""
+    units = _to_grid_units(grid, polyline_m)
+    chunks = []
+    for a, b in zip(units[:-1], units[1:], strict=True):
+        cap = int(np.sum(np.abs(np.floor(b) - np.floor(a)))) + 4
+        buf = np.empty((cap, 3), dtype=np.int64)
+        count, free = supercover(grid.occupied, a, b, buf)
+        if not free:
+            raise NoPathError("pruned path leaves free space (internal error)")
+        chunks.append(buf[:count])
+    walk = np.concatenate(chunks)
+    keep = np.ones(len(walk), bool)
+    keep[1:] = np.any(walk[1:] != walk[:-1], axis=1)
+    return walk[keep]
+
+
+def path_length_m(polyline_m: np.ndarray) -> float:
+    """Length of a polyline (K, 3), metres."""
+    return float(np.sum(np.linalg.norm(np.diff(polyline_m, axis=0), axis=1)))

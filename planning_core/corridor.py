@@ -1,0 +1,197 @@
+"""Safe flight corridor: overlapping axis-aligned boxes grown on the free voxels along a path.
+
+Method — box growing on the inflated grid (as in the cube-inflation corridors of Gao et al. and
+Liu et al.), chosen over ellipsoid decomposition (DecompUtil) or FIRI because it is *exactly*
+verifiable and cannot degenerate:
+- a box is a union of whole voxels, and it is free exactly when a summed-volume table says it
+  covers zero occupied voxels (an O(1) query), so "every polytope is free of occupied voxels"
+  holds by construction, not up to sampling;
+- because the grid is inflated by the vehicle radius over whole cubes (see occupancy.py), every
+  point of a free box keeps radius_m from every obstacle and from the map bounds;
+- a box always has a non-empty interior and six finite faces, so there is no vertex enumeration
+  to produce NaN or far-away vertices at the map's bounding planes.
+
+Along the supercover voxel walk of the pruned path, box k is seeded with the first walk voxel
+that box k−1 does not contain together with its predecessor (their bounding box is free, since
+the walk never cuts corners), then grown one voxel layer at a time in all six directions until
+blocked or at `max_box_size_m`. The predecessor voxel lies in both boxes, so consecutive boxes
+overlap in at least one whole voxel: a non-empty interior. A box swallowed by its successor is
+dropped, and so is any box whose neighbours overlap each other in a whole voxel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from planning_core.errors import CorridorError
+from planning_core.occupancy import VoxelGrid
+from planning_core.polytope import Polytope
+
+
+@dataclass(frozen=True, eq=False)
+class Corridor:
+    """P boxes: voxel index ranges lo_idx..hi_idx (P, 3) inclusive, and metric bounds (P, 3)."""
+
+    lo_idx: np.ndarray
+    hi_idx: np.ndarray
+    lo_m: np.ndarray
+    hi_m: np.ndarray
+
+    @property
+    def num_polytopes(self) -> int:
+        return int(self.lo_idx.shape[0])
+
+    @property
+    def polytopes(self) -> tuple[Polytope, ...]:
+        return tuple(Polytope.from_box(lo, hi) for lo, hi in zip(self.lo_m, self.hi_m,
+                                                                 strict=True))
+
+    def overlap_m(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Metric box (lo (3,), hi (3,)) shared by boxes k and k+1."""
+        return (np.maximum(self.lo_m[k], self.lo_m[k + 1]),
+                np.minimum(self.hi_m[k], self.hi_m[k + 1]))
+
+    def halfspaces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked unit-row half-spaces A (P, 6, 3) and b (P, 6) of every box."""
+        eye = np.eye(3)
+        A = np.broadcast_to(np.vstack((eye, -eye)), (self.num_polytopes, 6, 3)).copy()
+        b = np.hstack((self.hi_m, -self.lo_m))
+        return A, b
+
+
+def summed_volume(occupied: np.ndarray) -> np.ndarray:
+    """Summed-volume table S (nx+1, ny+1, nz+1) of occupied counts."""
+    S = np.zeros(tuple(n + 1 for n in occupied.shape), dtype=np.int32)
+    S[1:, 1:, 1:] = occupied.astype(np.int32).cumsum(0).cumsum(1).cumsum(2)
+    return S
+
+
+@njit(cache=True)
+def _box_count(S, lo0, lo1, lo2, hi0, hi1, hi2):
+    """Occupied voxels in the inclusive index box."""
+    a0, a1, a2 = lo0, lo1, lo2
+    b0, b1, b2 = hi0 + 1, hi1 + 1, hi2 + 1
+    return (S[b0, b1, b2] - S[a0, b1, b2] - S[b0, a1, b2] - S[b0, b1, a2]
+            + S[a0, a1, b2] + S[a0, b1, a2] + S[b0, a1, a2] - S[a0, a1, a2])
+
+
+@njit(cache=True)
+def grow_box(S, lo, hi, limit_lo, limit_hi):
+    """Grow the free index box [lo, hi] (in place) layer by layer within [limit_lo, limit_hi]."""
+    grown = True
+    while grown:
+        grown = False
+        for d in range(6):
+            ax = d // 2
+            nlo = lo.copy()
+            nhi = hi.copy()
+            if d % 2 == 0:
+                if lo[ax] <= limit_lo[ax]:
+                    continue
+                nlo[ax] = lo[ax] - 1
+                nhi[ax] = lo[ax] - 1
+            else:
+                if hi[ax] >= limit_hi[ax]:
+                    continue
+                nlo[ax] = hi[ax] + 1
+                nhi[ax] = hi[ax] + 1
+            if _box_count(S, nlo[0], nlo[1], nlo[2], nhi[0], nhi[1], nhi[2]) == 0:
+                if d % 2 == 0:
+                    lo[ax] -= 1
+                else:
+                    hi[ax] += 1
+                grown = True
+
+
+def build_corridor(grid: VoxelGrid, walk_idx: np.ndarray, max_box_size_m: float = 8.0,
+                   summed: np.ndarray | None = None) -> Corridor:
+    """Boxes along a voxel walk (M, 3) int of free voxels whose consecutive bounding boxes are free.
+
+    Raises CorridorError if a walk voxel is occupied.
+    """
+    walk = np.asarray(walk_idx, dtype=np.int64)
+    if len(walk) == 0:
+        raise CorridorError("empty path")
+    occ = grid.occupied
+    if np.any(occ[walk[:, 0], walk[:, 1], walk[:, 2]]):
+        raise CorridorError("path crosses an occupied voxel")
+    S = summed_volume(occ) if summed is None else summed
+    shape = np.array(occ.shape, dtype=np.int64)
+    reach = max(1, int(round(0.5 * max_box_size_m / grid.resolution_m)))
+    los: list[np.ndarray] = []
+    his: list[np.ndarray] = []
+    i = 0
+    seed_lo = walk[0].copy()
+    seed_hi = walk[0].copy()
+    while True:
+        centre = (seed_lo + seed_hi) // 2
+        limit_lo = np.maximum(np.minimum(centre - reach, seed_lo), 0)
+        limit_hi = np.minimum(np.maximum(centre + reach, seed_hi), shape - 1)
+        lo, hi = seed_lo.copy(), seed_hi.copy()
+        if _box_count(S, *lo, *hi) != 0:
+            raise CorridorError("corridor seed is not free (path cuts a corner)")
+        grow_box(S, lo, hi, limit_lo, limit_hi)
+        # drop predecessors that the new box swallows
+        while los and np.all(lo <= los[-1]) and np.all(hi >= his[-1]):
+            los.pop()
+            his.pop()
+        los.append(lo)
+        his.append(hi)
+        rest = walk[i:]
+        inside = np.all((rest >= lo) & (rest <= hi), axis=1)
+        outside = np.flatnonzero(~inside)
+        if outside.size == 0:
+            break
+        j = i + int(outside[0])
+        seed_lo = np.minimum(walk[j - 1], walk[j])
+        seed_hi = np.maximum(walk[j - 1], walk[j])
+        i = j
+    lo_idx, hi_idx = _shortcut(np.array(los), np.array(his))
+    lo_m = grid.origin_m + lo_idx * grid.resolution_m
+    hi_m = grid.origin_m + (hi_idx + 1) * grid.resolution_m
+    return Corridor(lo_idx, hi_idx, lo_m, hi_m)
+
+
+def _shortcut(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop boxes that are not needed: from box i jump to the farthest later box j that still
+    overlaps box i in at least one whole voxel. Start stays in the first box and goal in the
+    last, and consecutive boxes keep an overlap with a non-empty interior."""
+    keep = [0]
+    i = 0
+    n = len(lo)
+    while i < n - 1:
+        j = n - 1
+        while j > i + 1:
+            if np.all(np.minimum(hi[i], hi[j]) >= np.maximum(lo[i], lo[j])):
+                break
+            j -= 1
+        keep.append(j)
+        i = j
+    return lo[keep], hi[keep]
+
+
+def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,
+                   piece_length_m: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """Initial waypoints and piece→box assignment through the corridor.
+
+    The waypoint between box k and k+1 is the centre of their overlap, so every straight piece
+    lies in its box (both ends do, and a box is convex). Pieces longer than `piece_length_m`
+    are split evenly. Returns waypoints (N+1, 3) including start and goal, sigma (N,) int.
+    """
+    anchors = [np.asarray(start_m, float)]
+    for k in range(corridor.num_polytopes - 1):
+        lo, hi = corridor.overlap_m(k)
+        anchors.append(0.5 * (lo + hi))
+    anchors.append(np.asarray(goal_m, float))
+    points = [anchors[0]]
+    sigma: list[int] = []
+    for k in range(len(anchors) - 1):
+        a, b = anchors[k], anchors[k + 1]
+        n_split = max(1, int(np.ceil(np.linalg.norm(b - a) / piece_length_m)))
+        for s in range(1, n_split + 1):
+            points.append(a + (b - a) * s / n_split)
+            sigma.append(k)
+    return np.array(points), np.array(sigma, dtype=np.int64)

@@ -1,0 +1,75 @@
+"""The plan document `corridor-gcs/plan/v1` (CONTRACTS.md §2) and the command-line summary."""
+
+from __future__ import annotations
+
+import math
+
+from planning_core.pipeline import Plan, VehiclePlan
+
+PLAN_SCHEMA = "corridor-gcs/plan/v1"
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def vehicle_document(vp: VehiclePlan) -> dict:
+    """One entry of the plan's `vehicles` list."""
+    cert = vp.certificate
+    return {
+        "id": vp.vehicle.id,
+        "trajectory": vp.trajectory.to_json(),
+        "path": vp.pruned_path_m.tolist(),
+        "astar_path": vp.astar_path_m.tolist(),
+        "corridor": [p.to_json() for p in vp.corridor.polytopes],
+        "segment_corridor": [int(s) for s in vp.segment_corridor],
+        "metrics": vp.metrics.to_json(),
+        "certificate": {"method": cert.method, "feasible": bool(cert.feasible)},
+        "repairs": list(vp.repairs),
+        "stage_times_s": {
+            "occupancy": vp.stage_times.occupancy_s,
+            "astar": vp.stage_times.astar_s,
+            "corridor": vp.stage_times.corridor_s,
+            "sto": vp.stage_times.sto_s,
+            "certify": vp.stage_times.certify_s,
+            "repair": vp.stage_times.repair_s,
+        },
+    }
+
+
+def plan_document(plan: Plan) -> dict:
+    """The whole plan document; JSON-serialisable (no NaN or infinity)."""
+    rep = plan.deconfliction
+    return {
+        "schema": PLAN_SCHEMA,
+        "mission": plan.mission.name,
+        "vehicles": [vehicle_document(v) for v in plan.vehicles],
+        "deconfliction": {
+            "rounds": list(rep.rounds),
+            "min_separation_m": _finite_or_none(rep.min_separation_m),
+            "conflict_free": bool(rep.conflict_free),
+            "conflicts": [
+                {"pair": [c.vehicle_a, c.vehicle_b], "min_distance_m": c.min_distance_m,
+                 "required_m": c.required_m, "time_s": c.time_s}
+                for c in rep.conflicts
+            ],
+        },
+        "certificate": {
+            "method": "exact",
+            "feasible": bool(plan.feasible and rep.conflict_free),
+            "trajectories_feasible": bool(plan.feasible),
+            "separation_certified": bool(rep.conflict_free),
+        },
+        "runtime_s": plan.runtime_s,
+    }
+
+
+def plan_summary(plan: Plan) -> dict:
+    """The last stdout line of `plan`: vehicles, runtime, feasibility and per-vehicle metrics."""
+    return {
+        "vehicles": len(plan.vehicles),
+        "runtime_s": plan.runtime_s,
+        "feasible": bool(plan.feasible),
+        "conflict_free": bool(plan.deconfliction.conflict_free),
+        "metrics": {v.vehicle.id: v.metrics.to_json() for v in plan.vehicles},
+    }

@@ -1,0 +1,448 @@
+"""Mission document `corridor-gcs/mission/v1`: parse and validate into frozen dataclasses.
+
+`parse_mission(doc)` turns a JSON-like dict into a `Mission` or raises one `MissionError`
+whose `field` names the place at fault (`vehicles[2].goal`) and whose message says why.
+Frames: local ENU, metres, seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planning_core.errors import PlanningError
+
+MISSION_SCHEMA = "corridor-gcs/mission/v1"
+
+Vec3 = tuple[float, float, float]
+
+
+class MissionError(PlanningError):
+    """A mission document is malformed or cannot be planned; `field` names the culprit."""
+
+    def __init__(self, field_path: str, message: str) -> None:
+        self.field = field_path
+        self.reason = message
+        super().__init__(f"{field_path}: {message}" if field_path else message)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Axis-aligned workspace box, metres ENU."""
+
+    min_m: Vec3
+    max_m: Vec3
+
+
+@dataclass(frozen=True)
+class BoxObstacle:
+    """Axis-aligned box obstacle [min_m, max_m], metres ENU."""
+
+    min_m: Vec3
+    max_m: Vec3
+
+
+@dataclass(frozen=True)
+class CylinderObstacle:
+    """Vertical cylinder: disc of `radius_m` about `center_xy_m`, from `z_min_m` to `z_max_m`."""
+
+    center_xy_m: tuple[float, float]
+    radius_m: float
+    z_min_m: float
+    z_max_m: float
+
+
+@dataclass(frozen=True)
+class SphereObstacle:
+    """Ball of `radius_m` about `center_m`."""
+
+    center_m: Vec3
+    radius_m: float
+
+
+Obstacle = BoxObstacle | CylinderObstacle | SphereObstacle
+
+
+@dataclass(frozen=True, eq=False)
+class MapSpec:
+    """The obstacle map. `points_m`: (M, 3) float64 obstacle points (M may be 0)."""
+
+    bounds: Bounds
+    resolution_m: float
+    obstacles: tuple[Obstacle, ...] = ()
+    points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic point of the local ENU origin."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """How to reach a vehicle's autopilot: a MAVLink connection URL."""
+
+    url: str
+    system_id: int = 1
+    autopilot: str = "px4"
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One vehicle: rest-to-rest from `start_m` to `goal_m` within its limits."""
+
+    id: str
+    start_m: Vec3
+    goal_m: Vec3
+    radius_m: float
+    v_max: float
+    a_max: float
+    t0_s: float = 0.0
+    link: LinkSpec | None = None
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Planner settings; every field has a documented default.
+
+    method: "sto" (soft penalties, L-BFGS) or "miqp" (fixed times, hard constraints).
+    corridor_penalty: "l2", "l1" or "log" (seed eqs. 4.13-4.15).
+    safety_margin_m: d_safe added to r_i + r_j between vehicles.
+    max_rounds: R_max, deconfliction rounds.
+    conflict_dt_s: Δt_cd, sampling step of conflict detection.
+    delay_alpha: α of the delay rule Δt = max(α (t_e - t_s), Δt_min).
+    min_delay_s: Δt_min.
+    replan_time_weight: λ'_T of the frozen-segment re-optimisation (< the normal λ_T).
+    ordering: "path_length" (the seed's rule) or "earliest_arrival".
+    """
+
+    method: str = "sto"
+    corridor_penalty: str = "l2"
+    safety_margin_m: float = 0.2
+    max_rounds: int = 10
+    conflict_dt_s: float = 0.05
+    delay_alpha: float = 0.3
+    min_delay_s: float = 0.5
+    replan_time_weight: float = 0.5
+    ordering: str = "path_length"
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission."""
+
+    name: str
+    map: MapSpec
+    vehicles: tuple[VehicleSpec, ...]
+    planner: PlannerParams = PlannerParams()
+    origin: GeoOrigin | None = None
+
+
+# ---------------------------------------------------------------- parsing helpers
+
+
+def _type_name(value: Any) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict:
+    if not isinstance(value, dict):
+        raise MissionError(where, f"expected an object, got {_type_name(value)}")
+    for key in required:
+        if key not in value:
+            raise MissionError(f"{where}.{key}" if where else key, "missing required field")
+    for key in value:
+        if key not in required and key not in optional:
+            raise MissionError(f"{where}.{key}" if where else key, "unknown field")
+    return value
+
+
+def _num(value: Any, where: str, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise MissionError(where, f"expected a number, got {_type_name(value)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise MissionError(where, "must be finite (no NaN or infinity)")
+    if positive and x <= 0:
+        raise MissionError(where, f"must be positive, got {x:g}")
+    if nonneg and x < 0:
+        raise MissionError(where, f"must be non-negative, got {x:g}")
+    return x
+
+
+def _int(value: Any, where: str, minimum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise MissionError(where, f"expected an integer, got {_type_name(value)}")
+    if minimum is not None and value < minimum:
+        raise MissionError(where, f"must be at least {minimum}, got {value}")
+    return int(value)
+
+
+def _str(value: Any, where: str, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str):
+        raise MissionError(where, f"expected a string, got {_type_name(value)}")
+    if choices is not None and value not in choices:
+        raise MissionError(where, f"must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+def _vec(value: Any, where: str, n: int = 3) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise MissionError(where, f"expected a list of {n} numbers")
+    return tuple(_num(v, f"{where}[{k}]") for k, v in enumerate(value))
+
+
+# ---------------------------------------------------------------- sections
+
+
+def _parse_obstacle(raw: Any, where: str) -> Obstacle:
+    if not isinstance(raw, dict):
+        raise MissionError(where, f"expected an object, got {_type_name(raw)}")
+    kind = _str(raw.get("type"), f"{where}.type", ("box", "cylinder", "sphere"))
+    if kind == "box":
+        _obj(raw, where, {"type", "min", "max"}, set())
+        lo, hi = _vec(raw["min"], f"{where}.min"), _vec(raw["max"], f"{where}.max")
+        for k in range(3):
+            if hi[k] <= lo[k]:
+                raise MissionError(f"{where}.max[{k}]", "must exceed min")
+        return BoxObstacle(lo, hi)  # type: ignore[arg-type]
+    if kind == "cylinder":
+        _obj(raw, where, {"type", "center", "radius", "z_min", "z_max"}, set())
+        center = _vec(raw["center"], f"{where}.center", 2)
+        radius = _num(raw["radius"], f"{where}.radius", positive=True)
+        z0, z1 = _num(raw["z_min"], f"{where}.z_min"), _num(raw["z_max"], f"{where}.z_max")
+        if z1 <= z0:
+            raise MissionError(f"{where}.z_max", "must exceed z_min")
+        return CylinderObstacle(center, radius, z0, z1)  # type: ignore[arg-type]
+    _obj(raw, where, {"type", "center", "radius"}, set())
+    return SphereObstacle(
+        _vec(raw["center"], f"{where}.center"),  # type: ignore[arg-type]
+        _num(raw["radius"], f"{where}.radius", positive=True),
+    )
+
+
+def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None) -> np.ndarray:
+    from planning_core.pointcloud import PointCloudError, read_point_cloud
+
+    _obj(raw, where, set(), {"path", "points"})
+    if ("path" in raw) == ("points" in raw):
+        raise MissionError(where, "give exactly one of 'path' or 'points'")
+    if "points" in raw:
+        pts = raw["points"]
+        if not isinstance(pts, list):
+            raise MissionError(f"{where}.points", "expected a list of [x, y, z]")
+        arr = np.array([_vec(p, f"{where}.points[{k}]") for k, p in enumerate(pts)])
+        return arr.reshape(-1, 3).astype(np.float64)
+    path = Path(_str(raw["path"], f"{where}.path"))
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    try:
+        pts = read_point_cloud(path)
+    except (OSError, PointCloudError) as exc:
+        raise MissionError(f"{where}.path", f"cannot read point cloud {path}: {exc}") from None
+    if not np.all(np.isfinite(pts)):
+        raise MissionError(f"{where}.path", "point cloud holds NaN or infinite coordinates")
+    return pts
+
+
+def _parse_map(raw: Any, base_dir: Path | None) -> MapSpec:
+    _obj(raw, "map", {"bounds", "resolution_m"}, {"obstacles", "point_cloud"})
+    b = _obj(raw["bounds"], "map.bounds", {"min", "max"}, set())
+    lo, hi = _vec(b["min"], "map.bounds.min"), _vec(b["max"], "map.bounds.max")
+    for k in range(3):
+        if hi[k] <= lo[k]:
+            raise MissionError(f"map.bounds.max[{k}]", "must exceed map.bounds.min")
+    res = _num(raw["resolution_m"], "map.resolution_m", positive=True)
+    obstacles_raw = raw.get("obstacles", [])
+    if not isinstance(obstacles_raw, list):
+        raise MissionError("map.obstacles", "expected a list")
+    obstacles = tuple(
+        _parse_obstacle(o, f"map.obstacles[{k}]") for k, o in enumerate(obstacles_raw)
+    )
+    points = np.zeros((0, 3))
+    if "point_cloud" in raw and raw["point_cloud"] is not None:
+        points = _parse_point_cloud(raw["point_cloud"], "map.point_cloud", base_dir)
+    return MapSpec(Bounds(lo, hi), res, obstacles, points)  # type: ignore[arg-type]
+
+
+def _parse_link(raw: Any, where: str) -> LinkSpec:
+    _obj(raw, where, {"url"}, {"system_id", "autopilot"})
+    return LinkSpec(
+        url=_str(raw["url"], f"{where}.url"),
+        system_id=_int(raw.get("system_id", 1), f"{where}.system_id", 1),
+        autopilot=_str(raw.get("autopilot", "px4"), f"{where}.autopilot", ("px4", "ardupilot")),
+    )
+
+
+def _parse_vehicle(raw: Any, where: str) -> VehicleSpec:
+    _obj(
+        raw,
+        where,
+        {"id", "start", "goal", "radius_m", "v_max", "a_max"},
+        {"t0_s", "link"},
+    )
+    vid = _str(raw["id"], f"{where}.id")
+    if not vid:
+        raise MissionError(f"{where}.id", "must not be empty")
+    link = _parse_link(raw["link"], f"{where}.link") if raw.get("link") is not None else None
+    return VehicleSpec(
+        id=vid,
+        start_m=_vec(raw["start"], f"{where}.start"),  # type: ignore[arg-type]
+        goal_m=_vec(raw["goal"], f"{where}.goal"),  # type: ignore[arg-type]
+        radius_m=_num(raw["radius_m"], f"{where}.radius_m", positive=True),
+        v_max=_num(raw["v_max"], f"{where}.v_max", positive=True),
+        a_max=_num(raw["a_max"], f"{where}.a_max", positive=True),
+        t0_s=_num(raw.get("t0_s", 0.0), f"{where}.t0_s", nonneg=True),
+        link=link,
+    )
+
+
+def _parse_planner(raw: Any) -> PlannerParams:
+    d = PlannerParams()
+    fields = {
+        "method",
+        "corridor_penalty",
+        "safety_margin_m",
+        "max_rounds",
+        "conflict_dt_s",
+        "delay_alpha",
+        "min_delay_s",
+        "replan_time_weight",
+        "ordering",
+    }
+    _obj(raw, "planner", set(), fields)
+    alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
+    if alpha > 1:
+        raise MissionError("planner.delay_alpha", "must lie in (0, 1]")
+    return PlannerParams(
+        method=_str(raw.get("method", d.method), "planner.method", ("sto", "miqp")),
+        corridor_penalty=_str(
+            raw.get("corridor_penalty", d.corridor_penalty),
+            "planner.corridor_penalty",
+            ("l2", "l1", "log"),
+        ),
+        safety_margin_m=_num(
+            raw.get("safety_margin_m", d.safety_margin_m), "planner.safety_margin_m", nonneg=True
+        ),
+        max_rounds=_int(raw.get("max_rounds", d.max_rounds), "planner.max_rounds", 0),
+        conflict_dt_s=_num(
+            raw.get("conflict_dt_s", d.conflict_dt_s), "planner.conflict_dt_s", positive=True
+        ),
+        delay_alpha=alpha,
+        min_delay_s=_num(raw.get("min_delay_s", d.min_delay_s), "planner.min_delay_s",
+                         positive=True),
+        replan_time_weight=_num(
+            raw.get("replan_time_weight", d.replan_time_weight),
+            "planner.replan_time_weight",
+            positive=True,
+        ),
+        ordering=_str(
+            raw.get("ordering", d.ordering), "planner.ordering", ("path_length", "earliest_arrival")
+        ),
+    )
+
+
+def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str) -> None:
+    """Raise when `p` (with clearance `radius_m`) is outside the bounds or inside an obstacle."""
+    lo, hi = mission_map.bounds.min_m, mission_map.bounds.max_m
+    for k in range(3):
+        if not (lo[k] + radius_m <= p[k] <= hi[k] - radius_m):
+            raise MissionError(
+                where,
+                f"outside map.bounds (axis {'xyz'[k]} = {p[k]:g} must lie in "
+                f"[{lo[k] + radius_m:g}, {hi[k] - radius_m:g}] for radius {radius_m:g} m)",
+            )
+    x = np.asarray(p, dtype=float)
+    for k, ob in enumerate(mission_map.obstacles):
+        if _distance_to_obstacle(ob, x) < radius_m:
+            kind = {BoxObstacle: "box", CylinderObstacle: "cylinder", SphereObstacle: "sphere"}[
+                type(ob)
+            ]
+            raise MissionError(where, f"inside obstacle {k} ({kind}) or within radius_m of it")
+    pts = mission_map.points_m
+    if len(pts):
+        d = np.min(np.linalg.norm(pts - x, axis=1))
+        if d < radius_m:
+            raise MissionError(where, f"within radius_m of the point cloud ({d:.3f} m)")
+
+
+def _distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
+    """Euclidean distance from point `x` (3,) to the obstacle's solid (0 inside)."""
+    if isinstance(ob, BoxObstacle):
+        gap = np.maximum(np.maximum(np.asarray(ob.min_m) - x, x - np.asarray(ob.max_m)), 0.0)
+        return float(np.linalg.norm(gap))
+    if isinstance(ob, CylinderObstacle):
+        dxy = max(float(np.hypot(x[0] - ob.center_xy_m[0], x[1] - ob.center_xy_m[1]))
+                  - ob.radius_m, 0.0)
+        dz = max(ob.z_min_m - x[2], x[2] - ob.z_max_m, 0.0)
+        return float(np.hypot(dxy, dz))
+    return max(float(np.linalg.norm(x - np.asarray(ob.center_m))) - ob.radius_m, 0.0)
+
+
+def distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
+    """Public form of the point-to-obstacle distance, metres (0 inside the obstacle)."""
+    return _distance_to_obstacle(ob, np.asarray(x, dtype=float))
+
+
+def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
+    """Validate a mission document (a dict from JSON) and return a `Mission`.
+
+    Raises MissionError naming the field at fault. `base_dir` resolves relative point-cloud paths.
+    """
+    _obj(doc, "", {"schema", "map", "vehicles"}, {"name", "origin", "planner"})
+    if doc["schema"] != MISSION_SCHEMA:
+        raise MissionError("schema", f"must be {MISSION_SCHEMA!r}, got {doc['schema']!r}")
+    name = _str(doc.get("name", "mission"), "name")
+    origin = None
+    if doc.get("origin") is not None:
+        o = _obj(doc["origin"], "origin", {"lat_deg", "lon_deg"}, {"alt_m"})
+        lat = _num(o["lat_deg"], "origin.lat_deg")
+        lon = _num(o["lon_deg"], "origin.lon_deg")
+        if not -90 <= lat <= 90:
+            raise MissionError("origin.lat_deg", "must lie in [-90, 90]")
+        if not -180 <= lon <= 180:
+            raise MissionError("origin.lon_deg", "must lie in [-180, 180]")
+        origin = GeoOrigin(lat, lon, _num(o.get("alt_m", 0.0), "origin.alt_m"))
+    mission_map = _parse_map(doc["map"], base_dir)
+    planner = _parse_planner(doc.get("planner", {}) or {})
+    raw_vehicles = doc["vehicles"]
+    if not isinstance(raw_vehicles, list) or not raw_vehicles:
+        raise MissionError("vehicles", "expected a non-empty list")
+    vehicles = tuple(_parse_vehicle(v, f"vehicles[{k}]") for k, v in enumerate(raw_vehicles))
+    seen: dict[str, int] = {}
+    for k, v in enumerate(vehicles):
+        if v.id in seen:
+            raise MissionError(f"vehicles[{k}].id", f"duplicate id {v.id!r} (also vehicles[{seen[v.id]}])")
+        seen[v.id] = k
+        _check_point(mission_map, v.start_m, v.radius_m, f"vehicles[{k}].start")
+        _check_point(mission_map, v.goal_m, v.radius_m, f"vehicles[{k}].goal")
+    return Mission(name=name, map=mission_map, vehicles=vehicles, planner=planner, origin=origin)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission JSON file; raises MissionError on any fault."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError("", f"cannot read mission file {p}: {exc.strerror or exc}") from None
+    try:
+        doc = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise MissionError("", f"{p}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except ValueError as exc:
+        raise MissionError("", f"{p}: {exc}") from None
+    return parse_mission(doc, base_dir=p.parent)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"non-finite number {name} is not allowed")

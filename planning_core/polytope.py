@@ -1,0 +1,85 @@
+"""H-polytopes {x : A x ≤ b}: membership, Chebyshev centre, intersection, vertices.
+
+Vertices come from scipy's half-space intersection around the Chebyshev centre; a polytope
+that is empty, flat or unbounded raises instead of returning NaN or far-away points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+from planning_core.errors import CorridorError
+
+
+@dataclass(frozen=True, eq=False)
+class Polytope:
+    """{x : A x ≤ b}; A (m, 3) with unit-norm rows, b (m,) metres."""
+
+    A: np.ndarray
+    b: np.ndarray
+
+    def __post_init__(self) -> None:
+        A = np.asarray(self.A, dtype=float)
+        b = np.asarray(self.b, dtype=float)
+        if A.ndim != 2 or A.shape[1] != 3 or b.shape != (A.shape[0],):
+            raise ValueError("Polytope needs A (m, 3) and b (m,)")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise ValueError("Polytope A and b must be finite")
+        norms = np.linalg.norm(A, axis=1)
+        if np.any(norms <= 0):
+            raise ValueError("Polytope rows must be non-zero")
+        object.__setattr__(self, "A", A / norms[:, None])
+        object.__setattr__(self, "b", b / norms)
+
+    @staticmethod
+    def from_box(lo_m: np.ndarray, hi_m: np.ndarray) -> Polytope:
+        """The axis-aligned box [lo_m, hi_m] as six half-spaces."""
+        eye = np.eye(3)
+        return Polytope(np.vstack((eye, -eye)), np.concatenate((hi_m, -np.asarray(lo_m))))
+
+    def contains(self, points_m: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """Membership of points (M, 3) → (M,) bool, with slack `tol` metres."""
+        pts = np.atleast_2d(points_m)
+        return np.all(pts @ self.A.T <= self.b + tol, axis=1)
+
+    def signed_violation(self, points_m: np.ndarray) -> np.ndarray:
+        """max_h (a_h·x − b_h) per point (M,): ≤ 0 inside, metres outside."""
+        return np.max(np.atleast_2d(points_m) @ self.A.T - self.b, axis=1)
+
+    def chebyshev(self) -> tuple[np.ndarray, float]:
+        """Centre (3,) and radius of the largest inscribed ball; radius ≤ 0 when empty."""
+        m = self.A.shape[0]
+        c = np.zeros(4)
+        c[3] = -1.0
+        A_ub = np.hstack((self.A, np.ones((m, 1))))
+        res = linprog(c, A_ub=A_ub, b_ub=self.b, bounds=[(None, None)] * 3 + [(None, None)],
+                      method="highs")
+        if res.status == 3:
+            raise CorridorError("polytope is unbounded")
+        if not res.success:
+            return np.full(3, np.nan), -np.inf
+        return res.x[:3], float(res.x[3])
+
+    def intersect(self, other: Polytope) -> Polytope:
+        """The intersection (half-spaces of both)."""
+        return Polytope(np.vstack((self.A, other.A)), np.concatenate((self.b, other.b)))
+
+    def vertices(self) -> np.ndarray:
+        """Vertices (V, 3) of a bounded polytope with non-empty interior."""
+        centre, radius = self.chebyshev()
+        if not radius > 1e-9:
+            raise CorridorError("polytope has an empty interior")
+        hs = HalfspaceIntersection(np.hstack((self.A, -self.b[:, None])), centre)
+        pts = hs.intersections
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        pts = pts[self.contains(pts, tol=1e-6)]
+        hull = ConvexHull(pts)
+        return pts[hull.vertices]
+
+    def to_json(self) -> dict:
+        """{"A": m×3 list, "b": m list} as in the plan document."""
+        return {"A": self.A.tolist(), "b": self.b.tolist()}

@@ -1,0 +1,31 @@
+"""Built-in missions: deterministic generators, and the committed JSON files they wrote."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from importlib import resources
+
+from planning_core.scenarios.generators import forest, narrow_passage, wall_gap
+
+GENERATORS: dict[str, Callable[..., dict]] = {
+    "forest": forest,
+    "narrow_passage": narrow_passage,
+    "wall_gap": wall_gap,
+}
+
+
+def scenario_names() -> list[str]:
+    """Names accepted by `scenario`."""
+    return sorted(GENERATORS)
+
+
+def load_scenario(name: str, **kwargs: int) -> dict:
+    """The mission document of a built-in scenario (the committed file when one exists)."""
+    if name not in GENERATORS:
+        raise KeyError(f"unknown scenario {name!r}; choose from {', '.join(scenario_names())}")
+    if not kwargs:
+        ref = resources.files("planning_core.scenarios").joinpath(f"{name}.json")
+        if ref.is_file():
+            return json.loads(ref.read_text(encoding="utf-8"))
+    return GENERATORS[name](**kwargs)

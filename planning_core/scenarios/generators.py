@@ -1,0 +1,102 @@
+"""Deterministic generators of the built-in missions (seeded; same output on every machine)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+SCHEMA = "corridor-gcs/mission/v1"
+
+
+def _vehicle(vid: str, start: list[float], goal: list[float], radius_m: float = 0.3,
+             v_max: float = 2.0, a_max: float = 2.0, **extra: object) -> dict:
+    return {"id": vid, "start": start, "goal": goal, "radius_m": radius_m, "v_max": v_max,
+            "a_max": a_max, **extra}
+
+
+def forest(trees: int = 90, seed: int = 7) -> dict:
+    """The seed's §5.1.1 forest: 50 × 50 × 5 m, vertical trees of radius 0.3-0.6 m.
+
+    Start and goal in opposite corners; trees keep 2.5 m from both.
+    """
+    rng = np.random.default_rng(seed)
+    start = np.array([2.0, 2.0, 1.5])
+    goal = np.array([48.0, 48.0, 1.5])
+    obstacles: list[dict] = []
+    while len(obstacles) < trees:
+        c = rng.uniform(1.0, 49.0, size=2)
+        r = float(np.round(rng.uniform(0.3, 0.6), 3))
+        if min(np.linalg.norm(c - start[:2]), np.linalg.norm(c - goal[:2])) < 2.5 + r:
+            continue
+        if any(np.hypot(*(c - np.array(o["center"]))) < r + o["radius"] + 1.2 for o in obstacles):
+            continue
+        obstacles.append({"type": "cylinder", "center": [float(np.round(c[0], 3)),
+                                                         float(np.round(c[1], 3))],
+                          "radius": r, "z_min": 0.0, "z_max": 5.0})
+    return {
+        "schema": SCHEMA,
+        "name": "forest",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [50, 50, 5]}, "resolution_m": 0.2,
+                "obstacles": obstacles},
+        "vehicles": [_vehicle("uav_0", start.tolist(), goal.tolist())],
+        "planner": {"method": "sto", "corridor_penalty": "l2"},
+    }
+
+
+def narrow_passage() -> dict:
+    """The seed's §5.1.4: three vehicles whose paths meet in one passage between two blocks."""
+    return {
+        "schema": SCHEMA,
+        "name": "narrow-passage-3",
+        "origin": {"lat_deg": 48.1351, "lon_deg": 11.5820, "alt_m": 520.0},
+        "map": {
+            "bounds": {"min": [0, 0, 0], "max": [40, 20, 6]},
+            "resolution_m": 0.2,
+            "obstacles": [
+                {"type": "box", "min": [18, 0, 0], "max": [22, 8.5, 6]},
+                {"type": "box", "min": [18, 11.5, 0], "max": [22, 20, 6]},
+            ],
+        },
+        "vehicles": [
+            _vehicle("uav_0", [2, 4, 1.5], [38, 16, 1.5]),
+            _vehicle("uav_1", [2, 10, 2.5], [38, 10, 2.5]),
+            _vehicle("uav_2", [2, 16, 1.5], [38, 4, 1.5]),
+        ],
+        "planner": {"method": "sto", "corridor_penalty": "l2", "safety_margin_m": 0.2,
+                    "max_rounds": 10},
+    }
+
+
+def wall_gap(vehicles: int = 8) -> dict:
+    """N vehicles on mirrored grids either side of a wall with one gap (2 m wide, 2 m high)."""
+    if vehicles < 1:
+        raise ValueError("wall_gap needs at least one vehicle")
+    cols = int(np.ceil(np.sqrt(vehicles / 2)))
+    rows_per_side = int(np.ceil(vehicles / (2 * cols)))
+    depth = 30.0
+    width = max(20.0, 3.0 * cols + 6.0)
+    height = max(6.0, 1.5 * rows_per_side + 2.0)
+    cx, cz = width / 2, 2.5
+    obstacles = [
+        {"type": "box", "min": [0, 14.5, 0], "max": [cx - 1.0, 15.5, height]},
+        {"type": "box", "min": [cx + 1.0, 14.5, 0], "max": [width, 15.5, height]},
+        {"type": "box", "min": [cx - 1.0, 14.5, 0], "max": [cx + 1.0, 15.5, cz - 1.0]},
+        {"type": "box", "min": [cx - 1.0, 14.5, cz + 1.0], "max": [cx + 1.0, 15.5, height]},
+    ]
+    out = []
+    for k in range(vehicles):
+        side = k % 2
+        slot = k // 2
+        col, row = slot % cols, slot // cols
+        x = cx + (col - (cols - 1) / 2) * 3.0
+        z = 1.0 + row * 1.5
+        y_near, y_far = (3.0, depth - 3.0) if side == 0 else (depth - 3.0, 3.0)
+        # each vehicle crosses to the mirrored slot on the other side
+        out.append(_vehicle(f"uav_{k}", [x, y_near, z], [width - x, y_far, z]))
+    return {
+        "schema": SCHEMA,
+        "name": f"wall-gap-{vehicles}",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [width, depth, height]}, "resolution_m": 0.2,
+                "obstacles": obstacles},
+        "vehicles": out,
+        "planner": {"method": "sto", "corridor_penalty": "l2"},
+    }

@@ -1,0 +1,350 @@
+"""Spatio-temporal optimisation (seed §4.2): waypoints q and times T jointly, by L-BFGS.
+
+Objective (4.5):  L = λ_jerk J + λ_time ΣT + λ_c J_c + λ_v J_v + λ_a J_a.
+Penalties are sampled K+1 times per piece (s = j/K, trapezoidal weights, mean per piece, summed
+over pieces) with exact gradients through the MINCO adjoint. Corridor penalty d = A p − (b − m)
+with unit-norm rows, in one of the seed's three forms: L2 Σ[d]₊², L1 Σ[d]₊, log Σlog(1+[d]₊).
+Speed and acceleration penalties are [‖v‖ − v_lim]₊² and [‖a‖ − a_lim]₊² with limits tightened
+by a small margin, so that the soft optimum lands strictly inside the hard limits.
+
+Time map: instead of the seed's T = exp(τ) we use GCOPTER's rational map
+    T = τ²/2 + τ + 1 (τ > 0),   T = 2 / (τ² − 2τ + 2) (τ ≤ 0),
+which is C² at τ = 0, maps ℝ onto (0, ∞) and grows only quadratically: a long L-BFGS step
+cannot blow a duration up by e^Δτ, which keeps the line search well conditioned.
+
+Adaptive weights: λ_c, λ_v, λ_a start small and grow by `weight_growth` per phase until the
+sampled violations fall below tolerance or `max_phases` is reached. Frozen variables (for the
+deconfliction re-optimisation) are masks over waypoints and durations.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit
+from scipy.optimize import minimize
+
+from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
+
+PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
+
+
+@dataclass(frozen=True)
+class StoParams:
+    """Weights and settings of STO; weights are dimensionless multipliers of each term."""
+
+    samples_per_piece: int = 10
+    weight_jerk: float = 1.0
+    weight_time: float = 1.0
+    weight_corridor: float = 1e3
+    weight_velocity: float = 1e3
+    weight_acceleration: float = 1e3
+    weight_growth: float = 10.0
+    max_phases: int = 4
+    max_iterations_per_phase: int = 200
+    corridor_margin_m: float = 0.03
+    limit_margin: float = 0.03  # v_lim = (1 - margin) v_max, same for a
+    tolerance: float = 1e-4  # sampled violation below which phases stop (m, m/s, m/s²)
+    penalty: str = "l2"
+    ftol: float = 1e-6  # L-BFGS-B relative decrease that ends a phase
+    gtol: float = 1e-5  # L-BFGS-B projected-gradient norm that ends a phase
+
+
+@dataclass(frozen=True, eq=False)
+class StoProblem:
+    """A corridor-constrained rest-to-rest problem.
+
+    start_m, goal_m: (3,); polytope_A: (P, m_max, 3) unit rows (padding rows zero);
+    polytope_b: (P, m_max) (padding +inf-like large); segment_corridor: (N,) polytope per piece.
+    """
+
+    start_m: np.ndarray
+    goal_m: np.ndarray
+    polytope_A: np.ndarray
+    polytope_b: np.ndarray
+    segment_corridor: np.ndarray
+    v_max: float
+    a_max: float
+
+
+@dataclass(frozen=True, eq=False)
+class StoResult:
+    """Optimised waypoints (N-1, 3), durations (N,), coefficients (N, 3, 6) and diagnostics."""
+
+    waypoints_m: np.ndarray
+    durations_s: np.ndarray
+    coefficients: np.ndarray
+    jerk_cost: float
+    objective: float
+    phases: int
+    iterations: int
+    evaluations: int
+    sampled_violation: tuple[float, float, float]  # velocity, acceleration, corridor
+    success: bool
+    message: str
+    runtime_s: float
+    phase_log: tuple[tuple[int, int, str], ...] = ()
+
+
+@njit(cache=True)
+def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT, viol):
+    """Add sampled penalty gradients to gc (6N, 3), gT (N,); return the penalty sum.
+
+    viol (3,) receives the max sampled violation of velocity, acceleration, corridor.
+    """
+    total = 0.0
+    n_pieces = T.shape[0]
+    m_faces = A.shape[1]
+    b0 = np.empty(6)
+    b1 = np.empty(6)
+    b2 = np.empty(6)
+    b3 = np.empty(6)
+    p = np.empty(3)
+    v = np.empty(3)
+    a = np.empty(3)
+    jk = np.empty(3)
+    gp = np.empty(3)
+    gv = np.empty(3)
+    ga = np.empty(3)
+    for i in range(n_pieces):
+        Ti = T[i]
+        poly = sigma[i]
+        base = 6 * i
+        for j in range(K + 1):
+            s = j / K
+            t = s * Ti
+            w = (0.5 if (j == 0 or j == K) else 1.0) / K
+            b0[0] = 1.0
+            for m in range(1, 6):
+                b0[m] = b0[m - 1] * t
+            b1[0] = 0.0
+            b2[0] = 0.0
+            b2[1] = 0.0
+            b3[0] = 0.0
+            b3[1] = 0.0
+            b3[2] = 0.0
+            for m in range(1, 6):
+                b1[m] = m * b0[m - 1]
+            for m in range(2, 6):
+                b2[m] = m * (m - 1) * b0[m - 2]
+            for m in range(3, 6):
+                b3[m] = m * (m - 1) * (m - 2) * b0[m - 3]
+            for ax in range(3):
+                p[ax] = 0.0
+                v[ax] = 0.0
+                a[ax] = 0.0
+                jk[ax] = 0.0
+                gp[ax] = 0.0
+                gv[ax] = 0.0
+                ga[ax] = 0.0
+            for m in range(6):
+                for ax in range(3):
+                    cm = c[base + m, ax]
+                    p[ax] += b0[m] * cm
+                    v[ax] += b1[m] * cm
+                    a[ax] += b2[m] * cm
+                    jk[ax] += b3[m] * cm
+            # corridor
+            for h in range(m_faces):
+                nx = A[poly, h, 0]
+                ny = A[poly, h, 1]
+                nz = A[poly, h, 2]
+                if nx == 0.0 and ny == 0.0 and nz == 0.0:
+                    continue
+                d = nx * p[0] + ny * p[1] + nz * p[2] - (b[poly, h] - margin)
+                if d > 0.0:
+                    if d > viol[2]:
+                        viol[2] = d
+                    if kind == 0:
+                        total += w_c * w * d * d
+                        f = w_c * w * 2.0 * d
+                    elif kind == 1:
+                        total += w_c * w * d
+                        f = w_c * w
+                    else:
+                        total += w_c * w * np.log1p(d)
+                        f = w_c * w / (1.0 + d)
+                    gp[0] += f * nx
+                    gp[1] += f * ny
+                    gp[2] += f * nz
+            # velocity
+            vn = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            dv = vn - v_lim
+            if dv > 0.0:
+                if dv > viol[0]:
+                    viol[0] = dv
+                total += w_v * w * dv * dv
+                f = w_v * w * 2.0 * dv / vn
+                for ax in range(3):
+                    gv[ax] += f * v[ax]
+            an = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+            da = an - a_lim
+            if da > 0.0:
+                if da > viol[1]:
+                    viol[1] = da
+                total += w_a * w * da * da
+                f = w_a * w * 2.0 * da / an
+                for ax in range(3):
+                    ga[ax] += f * a[ax]
+            dT = 0.0
+            for ax in range(3):
+                dT += gp[ax] * v[ax] + gv[ax] * a[ax] + ga[ax] * jk[ax]
+            gT[i] += s * dT
+            for m in range(6):
+                for ax in range(3):
+                    gc[base + m, ax] += b0[m] * gp[ax] + b1[m] * gv[ax] + b2[m] * ga[ax]
+    return total
+
+
+@njit(cache=True)
+def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_lim, a_lim,
+                  kind, margin, gq, gT, viol):
+    """Objective L(q, T); fills gq (N-1, 3) and gT (N,) with its exact gradient.
+
+    Returns (L, J) with J the jerk cost.
+    """
+    c, lu = solve_coefficients(head, tail, q, T)
+    gc = np.zeros_like(c)
+    gT[:] = 0.0
+    gq[:] = 0.0
+    jerk = jerk_cost_grad(c, T, gc, gT, w_j)
+    pen = _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT,
+                     viol)
+    total = w_j * jerk + pen
+    for i in range(T.shape[0]):
+        total += w_t * T[i]
+        gT[i] += w_t
+    propagate_grad(lu, c, T, gc, gT, gq)
+    return total, jerk
+
+
+@njit(cache=True)
+def tau_to_T(tau: np.ndarray) -> np.ndarray:
+    """GCOPTER's C² rational map ℝ → (0, ∞)."""
+    out = np.empty_like(tau)
+    for i in range(tau.shape[0]):
+        t = tau[i]
+        out[i] = (0.5 * t + 1.0) * t + 1.0 if t > 0 else 1.0 / ((0.5 * t - 1.0) * t + 1.0)
+    return out
+
+
+@njit(cache=True)
+def _dT_dtau(tau: np.ndarray) -> np.ndarray:
+    out = np.empty_like(tau)
+    for i in range(tau.shape[0]):
+        t = tau[i]
+        if t > 0:
+            out[i] = t + 1.0
+        else:
+            den = (0.5 * t - 1.0) * t + 1.0
+            out[i] = (1.0 - t) / (den * den)
+    return out
+
+
+def T_to_tau(T: np.ndarray) -> np.ndarray:
+    """Inverse of `tau_to_T`."""
+    T = np.asarray(T, dtype=float)
+    out = np.empty_like(T)
+    big = T > 1.0
+    out[big] = np.sqrt(2.0 * T[big] - 1.0) - 1.0
+    Ts = T[~big]
+    out[~big] = 1.0 - np.sqrt(2.0 / Ts - 1.0)
+    return out
+
+
+def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
+                 params: StoParams = StoParams(), free_waypoints: np.ndarray | None = None,
+                 free_durations: np.ndarray | None = None) -> StoResult:
+    """Run STO from an initial guess (waypoints (N-1, 3), durations (N,)).
+
+    free_waypoints (N-1,) and free_durations (N,) are boolean masks; frozen entries keep their
+    initial values (frozen-segment re-optimisation, seed §3.6.4).
+    """
+    t_start = time.perf_counter()
+    q0 = np.ascontiguousarray(np.asarray(waypoints_m, float).reshape(-1, 3))
+    T0 = np.ascontiguousarray(np.asarray(durations_s, float))
+    n_pieces = T0.shape[0]
+    fq = np.ones(n_pieces - 1, bool) if free_waypoints is None else np.asarray(free_waypoints)
+    fT = np.ones(n_pieces, bool) if free_durations is None else np.asarray(free_durations)
+    head = np.zeros((3, 3))
+    head[0] = problem.start_m
+    tail = np.zeros((3, 3))
+    tail[0] = problem.goal_m
+    A = np.ascontiguousarray(problem.polytope_A, dtype=float)
+    b = np.ascontiguousarray(problem.polytope_b, dtype=float)
+    sigma = np.ascontiguousarray(problem.segment_corridor, dtype=np.int64)
+    kind = PENALTY_KINDS[params.penalty]
+    v_lim = problem.v_max * (1.0 - params.limit_margin)
+    a_lim = problem.a_max * (1.0 - params.limit_margin)
+    q_idx = np.flatnonzero(np.repeat(fq, 3))
+    T_idx = np.flatnonzero(fT)
+    n_q = q_idx.size
+    q = q0.copy()
+    tau = T_to_tau(T0)
+    gq = np.zeros_like(q)
+    gT = np.zeros(n_pieces)
+    viol = np.zeros(3)
+    weights = [params.weight_corridor, params.weight_velocity, params.weight_acceleration]
+    counters = {"nfev": 0}
+
+    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+        qf = q.reshape(-1)
+        qf[q_idx] = x[:n_q]
+        tau[T_idx] = x[n_q:]
+        T = tau_to_T(tau)
+        viol[:] = 0.0
+        f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
+                             params.weight_jerk, params.weight_time, weights[0], weights[1],
+                             weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq, gT,
+                             viol)
+        counters["nfev"] += 1
+        grad = np.concatenate((gq.reshape(-1)[q_idx], (gT * _dT_dtau(tau))[T_idx]))
+        return f, grad
+
+    x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx]))
+    iterations = 0
+    phases = 0
+    phase_log: list[tuple[int, int, str]] = []
+    message = ""
+    for phase in range(params.max_phases):
+        phases = phase + 1
+        res = minimize(fun, x, jac=True, method="L-BFGS-B",
+                       options={"maxiter": params.max_iterations_per_phase, "maxcor": 10,
+                                "ftol": params.ftol, "gtol": params.gtol})
+        x = res.x
+        iterations += int(res.nit)
+        message = str(res.message)
+        phase_log.append((int(res.nit), int(res.nfev), message))
+        fun(x)  # leaves q, tau and viol at the accepted point
+        if max(viol) <= params.tolerance:
+            break
+        weights = [w * params.weight_growth for w in weights]
+    f_final, _ = fun(x)
+    T = tau_to_T(tau)
+    c, _ = solve_coefficients(head, tail, q, T)
+    gc = np.zeros_like(c)
+    jerk = jerk_cost_grad(c, T, gc, np.zeros_like(T), 0.0)
+    return StoResult(
+        waypoints_m=q.copy(),
+        durations_s=T.copy(),
+        coefficients=to_public(c),
+        jerk_cost=float(jerk),
+        objective=float(f_final),
+        phases=phases,
+        iterations=iterations,
+        evaluations=counters["nfev"],
+        sampled_violation=(float(viol[0]), float(viol[1]), float(viol[2])),
+        success=bool(max(viol) <= params.tolerance),
+        phase_log=tuple(phase_log),
+        message=message,
+        runtime_s=time.perf_counter() - t_start,
+    )
+
+
+def with_penalty(params: StoParams, penalty: str) -> StoParams:
+    """Copy of `params` with another corridor penalty kind."""
+    if penalty not in PENALTY_KINDS:
+        raise ValueError(f"unknown corridor penalty {penalty!r}")
+    return replace(params, penalty=penalty)

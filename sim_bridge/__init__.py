@@ -1,0 +1,43 @@
+"""sim_bridge: simulated MAVLink 2 autopilots (PX4 and ArduPilot flavours) on loopback UDP.
+
+In-process use (tests, end-to-end runs)::
+
+    from sim_bridge import Fleet
+    with Fleet(3, base_port=0, autopilot=["px4", "px4", "ardupilot"], time_scale=2.0) as fleet:
+        port = fleet.ports[0]             # pymavlink: udpout:127.0.0.1:<port>
+        fleet.vehicles[0].state.mode      # thread-safe snapshot
+
+Command line: ``python -m sim_bridge fleet --vehicles N`` (see ``--help``). It speaks only
+MAVLink; it imports nothing from the ground-station packages.
+"""
+
+from .autopilot import AutopilotOptions, Geodetic, VehicleState
+from .dynamics import FleetDynamics, QuadParams
+from .flavours import (
+    COPTER_GUIDED,
+    COPTER_LAND,
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    PX4_TAKEOFF,
+    px4_custom_mode,
+)
+from .fleet import DEFAULT_REF, Fleet, Vehicle
+
+__all__ = [
+    "COPTER_GUIDED",
+    "COPTER_LAND",
+    "DEFAULT_REF",
+    "PX4_HOLD",
+    "PX4_LAND",
+    "PX4_OFFBOARD",
+    "PX4_TAKEOFF",
+    "AutopilotOptions",
+    "Fleet",
+    "FleetDynamics",
+    "Geodetic",
+    "QuadParams",
+    "Vehicle",
+    "VehicleState",
+    "px4_custom_mode",
+]

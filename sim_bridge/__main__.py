@@ -1,0 +1,150 @@
+"""Command line: ``python -m sim_bridge fleet ...`` runs simulated autopilots on loopback UDP;
+``python -m sim_bridge bench ...`` measures how fast a fleet steps (real-time factor).
+
+Ports: vehicle i binds 127.0.0.1:(base-port + i) and answers whoever sends it valid MAVLink
+(pymavlink ``udpout:127.0.0.1:14540``, MAVSDK ``udpout://127.0.0.1:14540``). With
+``--gcs-base-port G`` it also pushes its stream to 127.0.0.1:(G + i) from boot on, like PX4 SITL,
+for ground stations that listen (pymavlink ``udpin:127.0.0.1:G``, MAVSDK ``udpin://127.0.0.1:G``).
+Progress goes to stderr; Ctrl-C or SIGTERM stops cleanly (flight logs are flushed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from .autopilot import Geodetic
+from .fleet import DEFAULT_REF, Fleet
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim_bridge", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name, helptext in (("fleet", "run N simulated autopilots until Ctrl-C / SIGTERM"),
+                           ("bench", "step a fleet unpaced and report the real-time factor")):
+        s = sub.add_parser(name, help=helptext, description=helptext)
+        s.add_argument("--vehicles", type=int, default=1 if name == "fleet" else 20,
+                       help="number of vehicles N")
+        s.add_argument("--autopilot", default="px4",
+                       help="px4 | ardupilot, or a comma list with one flavour per vehicle")
+        s.add_argument("--home-spacing-m", type=float, default=5.0,
+                       help="vehicle i powers up i*S metres east of the reference point")
+        s.add_argument("--ref-lat", type=float, default=DEFAULT_REF.lat_deg, help="degrees")
+        s.add_argument("--ref-lon", type=float, default=DEFAULT_REF.lon_deg, help="degrees")
+        s.add_argument("--ref-alt", type=float, default=DEFAULT_REF.alt_m, help="m AMSL")
+        s.add_argument("--sysid-base", type=int, default=1, help="vehicle i has sysid base+i")
+        s.add_argument("--physics-rate-hz", type=float, default=200.0)
+        if name == "fleet":
+            s.add_argument("--base-port", type=int, default=14540,
+                           help="vehicle i binds 127.0.0.1:(P+i) and answers its peers")
+            s.add_argument("--gcs-base-port", type=int, default=None,
+                           help="also push vehicle i's stream to 127.0.0.1:(G+i) (PX4 SITL "
+                                "style; for MAVSDK udpin://)")
+            s.add_argument("--time-scale", type=float, default=1.0,
+                           help="simulated seconds per wall second (every clock honours it)")
+            s.add_argument("--log-dir", default=None, help="write per-vehicle CSV flight logs")
+            s.add_argument("--status-every-s", type=float, default=10.0,
+                           help="wall seconds between status lines on stderr (0: never)")
+        else:
+            s.add_argument("--sim-seconds", type=float, default=20.0)
+    return p
+
+
+def _flavours(spec: str, n: int) -> list[str]:
+    parts = [x.strip() for x in spec.split(",") if x.strip()]
+    if len(parts) == 1:
+        return parts * n
+    if len(parts) != n:
+        raise SystemExit(f"--autopilot lists {len(parts)} flavours for {n} vehicles")
+    return parts
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    gcs = ([args.gcs_base_port + i for i in range(args.vehicles)]
+           if args.gcs_base_port else None)
+    fleet = Fleet(args.vehicles, args.base_port, autopilot=_flavours(args.autopilot, args.vehicles),
+                  time_scale=args.time_scale, gcs_ports=gcs,
+                  ref=Geodetic(args.ref_lat, args.ref_lon, args.ref_alt),
+                  home_spacing_m=args.home_spacing_m, sysid_base=args.sysid_base,
+                  log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz)
+    done = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        done.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    for v in fleet.vehicles:
+        o = v.origin
+        push = f" push->127.0.0.1:{v.endpoint.push[1]}" if v.endpoint.push else ""
+        print(f"sim_bridge: sys {v.sysid} {v.flavour:9s} udp 127.0.0.1:{v.port}{push} "
+              f"home {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f}", file=sys.stderr)
+    print(f"sim_bridge: {fleet.n} vehicle(s) running, time scale {fleet.time_scale:g}; "
+          "Ctrl-C to stop", file=sys.stderr, flush=True)
+    fleet.start()
+    wall0 = time.monotonic()
+    period = args.status_every_s if args.status_every_s > 0 else None
+    while not done.wait(period):
+        wall = time.monotonic() - wall0
+        states = [v.state for v in fleet.vehicles]
+        armed = sum(s.armed for s in states)
+        air = sum(s.in_air for s in states)
+        print(f"sim_bridge: t_sim {fleet.sim_time_s:8.1f} s  rtf {fleet.sim_time_s / wall:5.2f}"
+              f"  armed {armed}/{fleet.n}  in air {air}  peers "
+              f"{sum(len(v.endpoint.peers) for v in fleet.vehicles)}", file=sys.stderr,
+              flush=True)
+    fleet.stop()
+    print("sim_bridge: stopped", file=sys.stderr)
+    return 0
+
+
+def bench(n_vehicles: int, sim_seconds: float, physics_rate_hz: float = 200.0,
+          autopilot: str | Sequence[str] = "px4") -> dict[str, float]:
+    """Step ``n_vehicles`` unpaced for ``sim_seconds``, all streaming telemetry to a sink socket
+    and flying (armed, hovering in HOLD). Returns sim time, CPU time and real-time factor."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    port = sink.getsockname()[1]
+    try:
+        fleet = Fleet(n_vehicles, 0, autopilot=autopilot, gcs_ports=[port] * n_vehicles,
+                      physics_rate_hz=physics_rate_hz)
+        with fleet.lock:
+            fleet.run(sim_seconds=1.5, paced=False)
+            for v in fleet.vehicles:
+                v.autopilot.arm()
+                v.autopilot.takeoff(v.origin.alt_m + 5.0 if v.flavour == "px4" else 5.0)
+        cpu0, wall0, t0 = time.process_time(), time.perf_counter(), fleet.sim_time_s
+        fleet.run(sim_seconds=sim_seconds, paced=False)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        sent = sum(v.endpoint.sent for v in fleet.vehicles)
+        fleet.stop()
+    finally:
+        sink.close()
+    sim = fleet.sim_time_s - t0
+    return {"vehicles": n_vehicles, "sim_s": sim, "cpu_s": cpu, "wall_s": wall,
+            "rtf_cpu": sim / cpu, "rtf_wall": sim / wall, "frames_sent": sent}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    level = logging.INFO if args.cmd == "fleet" else logging.WARNING
+    logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
+    if args.cmd == "fleet":
+        return _fleet(args)
+    r = bench(args.vehicles, args.sim_seconds, args.physics_rate_hz,
+              _flavours(args.autopilot, args.vehicles))
+    print(f"{r['vehicles']} vehicles, {r['sim_s']:.1f} s simulated in {r['cpu_s']:.2f} s CPU "
+          f"({r['wall_s']:.2f} s wall): real-time factor {r['rtf_cpu']:.1f} per core, "
+          f"{r['frames_sent']} frames sent")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,158 @@
+"""Telemetry encoders of the emulated autopilot (a mixin of ``autopilot.Autopilot``).
+
+Units on the wire follow MAVLink: lat/lon in 1e-7 degrees, altitudes in mm, velocities in cm/s
+for GLOBAL_POSITION_INT, SI for LOCAL_POSITION_NED / ATTITUDE. Position messages (local, global,
+home, origin) are withheld until the simulated EKF has initialised.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import TYPE_CHECKING, Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mav
+
+from .geo import ned_from_geodetic
+
+if TYPE_CHECKING:
+    from .autopilot import Geodetic
+    from .dynamics import FleetDynamics
+
+_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS
+            | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+class TelemetryMixin:
+    """Builds one MAVLink message per stream from the autopilot's state."""
+
+    _enc: mav.MAVLink
+    dyn: FleetDynamics
+    i: int
+    sysid: int
+    now_s: float
+    boot_s: float
+    custom_mode: int
+    autopilot_type: int
+    origin: Geodetic
+    home: Geodetic
+    armed: Any
+    ekf_ready: Any
+
+    def mode_flags(self) -> int:
+        raise NotImplementedError
+
+    def landed_state(self) -> int:
+        raise NotImplementedError
+
+    def position_geodetic(self) -> Geodetic:
+        raise NotImplementedError
+
+    def sw_version(self) -> int:
+        return 0
+
+    def _ms(self) -> int:
+        return int((self.now_s - self.boot_s) * 1000) & 0xFFFFFFFF
+
+    def _heartbeat(self) -> mav.MAVLink_message:
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self.mode_flags()
+        if self.armed:
+            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
+        return self._enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, self.autopilot_type, base,
+                                          self.custom_mode, status, 3)
+
+    def _sys_status(self) -> mav.MAVLink_message:
+        health = _SENSORS if self.ekf_ready else _SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
+        return self._enc.sys_status_encode(_SENSORS, _SENSORS, health, 150, 16200, 500, 90,
+                                           0, 0, 0, 0, 0, 0)
+
+    def _gps_raw(self) -> mav.MAVLink_message:
+        g = self.position_geodetic()
+        v = self.dyn.vel_ned_m_s[self.i]
+        return self._enc.gps_raw_int_encode(int(self._ms() * 1000), 3, int(g.lat_deg * 1e7),
+                                            int(g.lon_deg * 1e7), int(g.alt_m * 1000), 80, 120,
+                                            int(math.hypot(v[0], v[1]) * 100), 65535, 14)
+
+    def _attitude(self) -> mav.MAVLink_message:
+        d, i = self.dyn, self.i
+        return self._enc.attitude_encode(self._ms(), d.roll_rad[i], d.pitch_rad[i], d.yaw_rad[i],
+                                         d.roll_rate_rad_s[i], d.pitch_rate_rad_s[i],
+                                         d.yaw_rate_rad_s[i])
+
+    def _attitude_q(self) -> mav.MAVLink_message:
+        d, i = self.dyn, self.i
+        q = self.dyn.quaternion(i)
+        return self._enc.attitude_quaternion_encode(self._ms(), *q, d.roll_rate_rad_s[i],
+                                                    d.pitch_rate_rad_s[i], d.yaw_rate_rad_s[i],
+                                                    [0.0, 0.0, 0.0, 0.0])
+
+    def _local_position(self) -> mav.MAVLink_message | None:
+        if not self.ekf_ready:
+            return None
+        p, v = self.dyn.pos_ned_m[self.i], self.dyn.vel_ned_m_s[self.i]
+        return self._enc.local_position_ned_encode(self._ms(), p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def _global_position(self) -> mav.MAVLink_message | None:
+        if not self.ekf_ready:
+            return None
+        g, v = self.position_geodetic(), self.dyn.vel_ned_m_s[self.i]
+        hdg = int(math.degrees(self.dyn.yaw_rad[self.i]) % 360.0 * 100) % 36000
+        return self._enc.global_position_int_encode(
+            self._ms(), round(g.lat_deg * 1e7), round(g.lon_deg * 1e7),
+            round(g.alt_m * 1000), round((g.alt_m - self.home.alt_m) * 1000),
+            int(v[0] * 100), int(v[1] * 100), int(v[2] * 100), hdg)
+
+    def _home_position(self) -> mav.MAVLink_message | None:
+        if not self.ekf_ready:
+            return None
+        h, o = self.home, self.origin
+        n, e = ned_from_geodetic(h.lat_deg, h.lon_deg, o.lat_deg, o.lon_deg)
+        return self._enc.home_position_encode(
+            round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_m * 1000),
+            n, e, o.alt_m - h.alt_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            int(self.now_s * 1e6))
+
+    def _gps_origin(self) -> mav.MAVLink_message | None:
+        if not self.ekf_ready:
+            return None
+        o = self.origin
+        return self._enc.gps_global_origin_encode(round(o.lat_deg * 1e7),
+                                                  round(o.lon_deg * 1e7),
+                                                  round(o.alt_m * 1000), int(self.now_s * 1e6))
+
+    def _ext_sys_state(self) -> mav.MAVLink_message:
+        return self._enc.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED,
+                                                   self.landed_state())
+
+    def _position_target(self) -> mav.MAVLink_message:
+        d, i = self.dyn, self.i
+        p, v, a = d.target_pos_ned_m[i], d.target_vel_ned_m_s[i], d.target_acc_ned_m_s2[i]
+        yaw, rate = float(d.target_yaw_rad[i]), float(d.target_yaw_rate_rad_s[i])
+        mask = 0
+        for bit, val in enumerate([*p, *v, *a]):
+            mask |= 0 if math.isfinite(val) else 1 << bit
+        mask |= (0 if math.isfinite(yaw) else 1024) | (0 if math.isfinite(rate) else 2048)
+
+        def z(x: float) -> float:
+            return float(x) if math.isfinite(x) else 0.0
+
+        return self._enc.position_target_local_ned_encode(
+            self._ms(), mav.MAV_FRAME_LOCAL_NED, mask, *(z(x) for x in p), *(z(x) for x in v),
+            *(z(x) for x in a), z(yaw), z(rate))
+
+    def _autopilot_version(self) -> mav.MAVLink_message:
+        caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+        return self._enc.autopilot_version_encode(caps, self.sw_version(), 0, 0, 0,
+                                                  [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                                  0x5153_0000 + self.sysid)
