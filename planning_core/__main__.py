@@ -37,7 +37,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     try:
         doc = load_scenario(args.name, **kwargs)
     except (KeyError, TypeError, ValueError) as exc:
-        _err(f"error: scenario: {exc}")
+        _err(f"error: scenario: {exc.args[0] if exc.args else exc}")
         return 2
     _write_json(args.output, doc)
     if args.output:

@@ -16,7 +16,8 @@ that box k−1 does not contain together with its predecessor (their bounding bo
 the walk never cuts corners), then grown one voxel layer at a time in all six directions until
 blocked or at `max_box_size_m`. The predecessor voxel lies in both boxes, so consecutive boxes
 overlap in at least one whole voxel: a non-empty interior. A box swallowed by its successor is
-dropped, and so is any box whose neighbours overlap each other in a whole voxel.
+dropped, and so is any box whose neighbours overlap each other in a whole voxel and
+together hold its part of the walk.
 """
 
 from __future__ import annotations
@@ -123,6 +124,7 @@ def build_corridor(grid: VoxelGrid, walk_idx: np.ndarray, max_box_size_m: float 
     reach = max(1, int(round(0.5 * max_box_size_m / grid.resolution_m)))
     los: list[np.ndarray] = []
     his: list[np.ndarray] = []
+    starts: list[int] = []  # walk index from which each box is responsible
     i = 0
     seed_lo = walk[0].copy()
     seed_hi = walk[0].copy()
@@ -138,8 +140,10 @@ def build_corridor(grid: VoxelGrid, walk_idx: np.ndarray, max_box_size_m: float 
         while los and np.all(lo <= los[-1]) and np.all(hi >= his[-1]):
             los.pop()
             his.pop()
+            i = starts.pop()
         los.append(lo)
         his.append(hi)
+        starts.append(i)
         rest = walk[i:]
         inside = np.all((rest >= lo) & (rest <= hi), axis=1)
         outside = np.flatnonzero(~inside)
@@ -149,24 +153,31 @@ def build_corridor(grid: VoxelGrid, walk_idx: np.ndarray, max_box_size_m: float 
         seed_lo = np.minimum(walk[j - 1], walk[j])
         seed_hi = np.maximum(walk[j - 1], walk[j])
         i = j
-    lo_idx, hi_idx = _shortcut(np.array(los), np.array(his))
+    lo_idx, hi_idx = _shortcut(np.array(los), np.array(his), walk, starts)
     lo_m = grid.origin_m + lo_idx * grid.resolution_m
     hi_m = grid.origin_m + (hi_idx + 1) * grid.resolution_m
     return Corridor(lo_idx, hi_idx, lo_m, hi_m)
 
 
-def _shortcut(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drop boxes that are not needed: from box i jump to the farthest later box j that still
-    overlaps box i in at least one whole voxel. Start stays in the first box and goal in the
-    last, and consecutive boxes keep an overlap with a non-empty interior."""
+def _shortcut(lo: np.ndarray, hi: np.ndarray, walk: np.ndarray,
+              starts: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Drop boxes that are not needed: from box i jump to the farthest later box j that
+    overlaps box i in at least one whole voxel while boxes i and j together still hold every
+    walk voxel of the boxes between. Consecutive boxes keep an overlap with a non-empty
+    interior and the path stays inside the corridor."""
+    n = len(lo)
+    bounds = [*starts, len(walk)]
     keep = [0]
     i = 0
-    n = len(lo)
     while i < n - 1:
         j = n - 1
         while j > i + 1:
             if np.all(np.minimum(hi[i], hi[j]) >= np.maximum(lo[i], lo[j])):
-                break
+                between = walk[bounds[i]:bounds[j]]
+                in_i = np.all((between >= lo[i]) & (between <= hi[i]), axis=1)
+                in_j = np.all((between >= lo[j]) & (between <= hi[j]), axis=1)
+                if np.all(in_i | in_j):
+                    break
             j -= 1
         keep.append(j)
         i = j

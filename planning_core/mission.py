@@ -157,7 +157,7 @@ def _type_name(value: Any) -> str:
 def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict:
     if not isinstance(value, dict):
         raise MissionError(where, f"expected an object, got {_type_name(value)}")
-    for key in required:
+    for key in sorted(required):
         if key not in value:
             raise MissionError(f"{where}.{key}" if where else key, "missing required field")
     for key in value:
@@ -169,7 +169,10 @@ def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict
 def _num(value: Any, where: str, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise MissionError(where, f"expected a number, got {_type_name(value)}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise MissionError(where, "must be finite (number too large)") from None
     if not math.isfinite(x):
         raise MissionError(where, "must be finite (no NaN or infinity)")
     if positive and x <= 0:
@@ -207,6 +210,8 @@ def _vec(value: Any, where: str, n: int = 3) -> tuple[float, ...]:
 def _parse_obstacle(raw: Any, where: str) -> Obstacle:
     if not isinstance(raw, dict):
         raise MissionError(where, f"expected an object, got {_type_name(raw)}")
+    if "type" not in raw:
+        raise MissionError(f"{where}.type", "missing required field")
     kind = _str(raw.get("type"), f"{where}.type", ("box", "cylinder", "sphere"))
     if kind == "box":
         _obj(raw, where, {"type", "min", "max"}, set())
@@ -247,7 +252,7 @@ def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None) -> np.ndarra
         path = base_dir / path
     try:
         pts = read_point_cloud(path)
-    except (OSError, PointCloudError) as exc:
+    except (OSError, ValueError, PointCloudError) as exc:
         raise MissionError(f"{where}.path", f"cannot read point cloud {path}: {exc}") from None
     if not np.all(np.isfinite(pts)):
         raise MissionError(f"{where}.path", "point cloud holds NaN or infinite coordinates")
@@ -370,7 +375,8 @@ def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str) -> 
             raise MissionError(where, f"inside obstacle {k} ({kind}) or within radius_m of it")
     pts = mission_map.points_m
     if len(pts):
-        d = np.min(np.linalg.norm(pts - x, axis=1))
+        diff = pts - x
+        d = float(np.min(np.hypot(np.hypot(diff[:, 0], diff[:, 1]), diff[:, 2])))
         if d < radius_m:
             raise MissionError(where, f"within radius_m of the point cloud ({d:.3f} m)")
 
@@ -379,13 +385,13 @@ def _distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
     """Euclidean distance from point `x` (3,) to the obstacle's solid (0 inside)."""
     if isinstance(ob, BoxObstacle):
         gap = np.maximum(np.maximum(np.asarray(ob.min_m) - x, x - np.asarray(ob.max_m)), 0.0)
-        return float(np.linalg.norm(gap))
+        return math.hypot(*gap)
     if isinstance(ob, CylinderObstacle):
         dxy = max(float(np.hypot(x[0] - ob.center_xy_m[0], x[1] - ob.center_xy_m[1]))
                   - ob.radius_m, 0.0)
         dz = max(ob.z_min_m - x[2], x[2] - ob.z_max_m, 0.0)
         return float(np.hypot(dxy, dz))
-    return max(float(np.linalg.norm(x - np.asarray(ob.center_m))) - ob.radius_m, 0.0)
+    return max(math.dist(x, ob.center_m) - ob.radius_m, 0.0)
 
 
 def distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
@@ -413,7 +419,8 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
             raise MissionError("origin.lon_deg", "must lie in [-180, 180]")
         origin = GeoOrigin(lat, lon, _num(o.get("alt_m", 0.0), "origin.alt_m"))
     mission_map = _parse_map(doc["map"], base_dir)
-    planner = _parse_planner(doc.get("planner", {}) or {})
+    planner_raw = doc.get("planner")
+    planner = _parse_planner({} if planner_raw is None else planner_raw)
     raw_vehicles = doc["vehicles"]
     if not isinstance(raw_vehicles, list) or not raw_vehicles:
         raise MissionError("vehicles", "expected a non-empty list")
@@ -421,7 +428,9 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
     seen: dict[str, int] = {}
     for k, v in enumerate(vehicles):
         if v.id in seen:
-            raise MissionError(f"vehicles[{k}].id", f"duplicate id {v.id!r} (also vehicles[{seen[v.id]}])")
+            raise MissionError(
+                f"vehicles[{k}].id", f"duplicate id {v.id!r} (also vehicles[{seen[v.id]}])"
+            )
         seen[v.id] = k
         _check_point(mission_map, v.start_m, v.radius_m, f"vehicles[{k}].start")
         _check_point(mission_map, v.goal_m, v.radius_m, f"vehicles[{k}].goal")
@@ -435,14 +444,14 @@ def load_mission(path: str | Path) -> Mission:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionError("", f"cannot read mission file {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError("", f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
-        doc = json.loads(text, parse_constant=_reject_constant)
+        # NaN / Infinity / -Infinity tokens parse to floats, so that parse_mission rejects them
+        # with the field they sit in (`vehicles[0].start[1]: must be finite ...`).
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MissionError("", f"{p}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    except ValueError as exc:
-        raise MissionError("", f"{p}: {exc}") from None
+    except (ValueError, RecursionError) as exc:
+        raise MissionError("", f"{p}: not valid JSON ({exc})") from None
     return parse_mission(doc, base_dir=p.parent)
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"non-finite number {name} is not allowed")

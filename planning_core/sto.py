@@ -38,11 +38,11 @@ class StoParams:
     samples_per_piece: int = 10
     weight_jerk: float = 1.0
     weight_time: float = 1.0
-    weight_corridor: float = 1e3
-    weight_velocity: float = 1e3
-    weight_acceleration: float = 1e3
+    weight_corridor: float = 1e4
+    weight_velocity: float = 1e4
+    weight_acceleration: float = 1e4
     weight_growth: float = 10.0
-    max_phases: int = 4
+    max_phases: int = 3
     max_iterations_per_phase: int = 200
     corridor_margin_m: float = 0.03
     limit_margin: float = 0.03  # v_lim = (1 - margin) v_max, same for a
@@ -50,6 +50,9 @@ class StoParams:
     penalty: str = "l2"
     ftol: float = 1e-6  # L-BFGS-B relative decrease that ends a phase
     gtol: float = 1e-5  # L-BFGS-B projected-gradient norm that ends a phase
+    memory: int = 10  # L-BFGS correction pairs
+    tau_scale: float = 1.0  # optimiser variable = tau_scale · τ (preconditioning)
+    piece_length_m: float = 4.0  # pieces longer than this are split (initial guess)
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,7 +295,7 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
         qf = q.reshape(-1)
         qf[q_idx] = x[:n_q]
-        tau[T_idx] = x[n_q:]
+        tau[T_idx] = x[n_q:] / params.tau_scale
         T = tau_to_T(tau)
         viol[:] = 0.0
         f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
@@ -300,10 +303,11 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
                              weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq, gT,
                              viol)
         counters["nfev"] += 1
-        grad = np.concatenate((gq.reshape(-1)[q_idx], (gT * _dT_dtau(tau))[T_idx]))
+        grad = np.concatenate((gq.reshape(-1)[q_idx],
+                               (gT * _dT_dtau(tau))[T_idx] / params.tau_scale))
         return f, grad
 
-    x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx]))
+    x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx] * params.tau_scale))
     iterations = 0
     phases = 0
     phase_log: list[tuple[int, int, str]] = []
@@ -311,7 +315,7 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     for phase in range(params.max_phases):
         phases = phase + 1
         res = minimize(fun, x, jac=True, method="L-BFGS-B",
-                       options={"maxiter": params.max_iterations_per_phase, "maxcor": 10,
+                       options={"maxiter": params.max_iterations_per_phase, "maxcor": params.memory,
                                 "ftol": params.ftol, "gtol": params.gtol})
         x = res.x
         iterations += int(res.nit)

@@ -299,8 +299,7 @@ class Autopilot(TelemetryMixin):
                 self.handle_set_mode(m)
         elif mid == mav.MAVLINK_MSG_ID_TIMESYNC and m.tc1 == 0:
             now_ns = int((self.now_s - self.boot_s) * 1e9)
-            self._emit(self._enc.timesync_encode(now_ns, m.ts1, m.get_srcSystem(),
-                                                 m.get_srcComponent()))
+            self._emit(self._enc.timesync_encode(now_ns, m.ts1))
 
     def handle_set_mode(self, m: mav.MAVLink_message) -> None:
         """SET_MODE message: flavour decodes ``custom_mode``; the ack names DO_SET_MODE."""
@@ -401,9 +400,15 @@ class Autopilot(TelemetryMixin):
         else:
             self.stats["ignored_setpoints"] += 1
             return
+        lat_deg, lon_deg = m.lat_int * 1e-7, m.lon_int * 1e-7
         if np.isfinite(pos[:2]).all():
-            pos[0], pos[1] = ned_from_geodetic(m.lat_int * 1e-7, m.lon_int * 1e-7,
-                                               self.origin.lat_deg, self.origin.lon_deg)
+            if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
+                self.stats["ignored_setpoints"] += 1
+                return
+            pos[0], pos[1] = ned_from_geodetic(lat_deg, lon_deg, self.origin.lat_deg,
+                                               self.origin.lon_deg)
+        else:
+            pos[:2] = np.nan
         if np.isfinite(pos[2]):
             pos[2] = down
         self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
@@ -478,6 +483,7 @@ def _masked(m: mav.MAVLink_message) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     vals = [*raw_pos, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz]
     out = np.array([math.nan if (tm >> b) & 1 or not math.isfinite(v) or abs(v) > 1e6 else v
                     for b, v in enumerate(vals)], dtype=float)
-    yaw = m.yaw if not tm & 1024 and math.isfinite(m.yaw) else math.nan
-    rate = m.yaw_rate if not tm & 2048 and math.isfinite(m.yaw_rate) else math.nan
+    yaw = m.yaw if not tm & 1024 and math.isfinite(m.yaw) and abs(m.yaw) < 100 else math.nan
+    rate = (m.yaw_rate if not tm & 2048 and math.isfinite(m.yaw_rate) and abs(m.yaw_rate) < 100
+            else math.nan)
     return out[0:3].copy(), out[3:6].copy(), out[6:9].copy(), yaw, rate

@@ -24,10 +24,10 @@ overrides exist for autopilot modes such as takeoff or landing).
 
 Controller, per axis, from a target whose unused fields are NaN (as in PX4 trajectory setpoints):
 position P (``kp_pos``) + velocity feed-forward → velocity demand (saturated) → velocity PI
-(``kp_vel``, ``ki_vel``, clamped integrator) + acceleration feed-forward → specific-force vector
-``f = a - g`` → vertical-first thrust and tilt limiting → desired roll/pitch for the target yaw →
-first-order attitude response. An axis with only acceleration is open-loop in velocity; an axis
-with nothing is held at zero velocity.
+(``kp_vel``, ``ki_vel``; clamped integrator fed a clipped error against windup) + acceleration
+feed-forward → specific-force vector ``f = a - g`` → vertical-first thrust and tilt limiting →
+desired roll/pitch for the target yaw → first-order attitude response. An axis with only
+acceleration is open-loop in velocity; an axis with nothing is held at zero velocity.
 
 Why not rotorpy: it integrates a full rotor model through ``solve_ivp`` at ~1.7 ms a step for one
 vehicle; this model costs ~0.1 ms a step for the whole fleet (numpy over all rows), so 20+
@@ -159,7 +159,9 @@ class FleetDynamics:
         v_cmd[:, 2] = np.clip(v_cmd[:, 2], -self.vel_max_up_m_s, self.vel_max_down_m_s)
         vel_err = np.where(open_loop, 0.0, v_cmd - vel)
         airborne = ~self.landed & self.armed
-        self.vel_int_m_s2 += np.where(airborne[:, None], self._ki * vel_err * dt_s, 0.0)
+        # Anti-windup: a large velocity error (saturated acceleration) integrates as 1 m/s.
+        int_err = np.clip(vel_err, -1.0, 1.0)
+        self.vel_int_m_s2 += np.where(airborne[:, None], self._ki * int_err * dt_s, 0.0)
         np.clip(self.vel_int_m_s2, -p.vel_int_max_m_s2, p.vel_int_max_m_s2, out=self.vel_int_m_s2)
         self.vel_int_m_s2[~self.armed] = 0.0
         a_cmd = np.where(open_loop, a_ff, self._kv * vel_err + self.vel_int_m_s2 + a_ff)

@@ -1,0 +1,567 @@
+"""Report figures (PNG) like the seed thesis's Figures 5.1-5.12, drawn from a plan document.
+
+`write_report(mission, plan_doc, out_dir, progress)` writes
+
+- for every plan: ``fig5_1_map_path_corridor.png`` (top view: map, A* and pruned paths, corridors),
+  ``fig5_2_velocity_acceleration.png`` (‖v‖, ‖a‖ against time with the limits, plus any
+  top-level ``comparison`` trajectories), ``fig5_3_trajectory_3d.png`` (isometric 3-D view
+  coloured by speed) and ``fig5_4_orthogonal_views.png`` (XY, XZ, YZ projections);
+- for plans with two or more vehicles also Figures 5.5-5.12: environment, A* paths, corridors,
+  trajectories, pairwise separation before/after deconfliction and XY snapshots at the critical
+  instant. The "before" figures (5.9, 5.10) need a vehicle's optional ``initial_trajectory``
+  (its trajectory before deconfliction) and are skipped when no vehicle has one; Figure 5.11 is
+  then drawn at the instant of minimum separation of the final trajectories.
+
+Matplotlib is imported lazily (Agg backend, no pyplot state). Units: metres, seconds, ENU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planning_core.errors import PlanningError
+from planning_core.mission import BoxObstacle, CylinderObstacle, Mission, SphereObstacle
+from planning_core.polytope import Polytope
+from planning_core.trajectory import PiecewisePolynomial
+
+SAMPLES = 2000
+MAX_CLOUD_POINTS = 20000
+AXES = "xyz"
+PLANES = ((0, 1), (0, 2), (1, 2))
+
+
+@dataclass
+class _Vehicle:
+    """What the figures need of one vehicle: plan-document data plus its mission limits."""
+
+    id: str
+    traj: PiecewisePolynomial
+    initial: PiecewisePolynomial | None
+    path: np.ndarray
+    astar: np.ndarray
+    corridor: list[np.ndarray]  # vertices (V, 3) of each polytope
+    radius: float
+    v_max: float | None
+    a_max: float | None
+    start: np.ndarray
+    goal: np.ndarray
+
+
+def _polyline(raw: Any) -> np.ndarray:
+    arr = np.asarray(raw if raw else np.zeros((0, 3)), dtype=float)
+    return arr.reshape(-1, 3)
+
+
+def _vehicles(mission: Mission, plan_doc: dict, progress: Callable[[str], None]) -> list[_Vehicle]:
+    specs = {v.id: v for v in mission.vehicles}
+    out = []
+    for k, vd in enumerate(plan_doc.get("vehicles", [])):
+        vid = str(vd.get("id", f"vehicle_{k}"))
+        traj = PiecewisePolynomial.from_json(vd["trajectory"])
+        initial = vd.get("initial_trajectory")
+        verts = []
+        for j, poly in enumerate(vd.get("corridor", [])):
+            try:
+                verts.append(Polytope(np.asarray(poly["A"]), np.asarray(poly["b"])).vertices())
+            except (PlanningError, ValueError, KeyError) as exc:
+                progress(f"  {vid}: corridor[{j}] not drawn ({exc})")
+        spec = specs.get(vid)
+        out.append(_Vehicle(
+            id=vid, traj=traj,
+            initial=PiecewisePolynomial.from_json(initial) if initial else None,
+            path=_polyline(vd.get("path")), astar=_polyline(vd.get("astar_path")),
+            corridor=verts,
+            radius=spec.radius_m if spec else 0.0,
+            v_max=spec.v_max if spec else None, a_max=spec.a_max if spec else None,
+            start=np.asarray(spec.start_m) if spec else traj.start_m,
+            goal=np.asarray(spec.goal_m) if spec else traj.end_m,
+        ))
+    if not out:
+        raise PlanningError("plan: no vehicles to draw")
+    return out
+
+
+def _colour(k: int) -> Any:
+    from matplotlib import colormaps
+
+    return colormaps["tab10"](k % 10)
+
+
+def _new_figure(width: float, height: float) -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=110, layout="constrained")
+
+
+def _save(fig: Any, path: Path, written: list[Path], progress: Callable[[str], None]) -> None:
+    fig.savefig(path)
+    written.append(path)
+    progress(f"  wrote {path.name}")
+
+
+# ----------------------------------------------------------------------------- 2-D drawing
+
+
+def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1)) -> None:
+    """Obstacles, point cloud and map bounds projected on `plane`, equal aspect, axis labels."""
+    from matplotlib.patches import Circle, Rectangle
+
+    i, j = plane
+    style = {"facecolor": "0.55", "edgecolor": "0.25", "alpha": 0.8, "zorder": 3.5}
+    for ob in mission.map.obstacles:
+        if isinstance(ob, BoxObstacle):
+            lo, hi = ob.min_m, ob.max_m
+            ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], **style))
+        elif isinstance(ob, CylinderObstacle):
+            c, r = ob.center_xy_m, ob.radius_m
+            if plane == (0, 1):
+                ax.add_patch(Circle(c, r, **style))
+            else:
+                ax.add_patch(Rectangle((c[i] - r, ob.z_min_m), 2 * r, ob.z_max_m - ob.z_min_m,
+                                       **style))
+        elif isinstance(ob, SphereObstacle):
+            ax.add_patch(Circle((ob.center_m[i], ob.center_m[j]), ob.radius_m, **style))
+    pts = mission.map.points_m
+    if len(pts):
+        step = max(1, len(pts) // MAX_CLOUD_POINTS)
+        ax.scatter(pts[::step, i], pts[::step, j], s=4, c="0.2", marker=".", linewidths=0,
+                   zorder=2, label="point cloud")
+    lo, hi = mission.map.bounds.min_m, mission.map.bounds.max_m
+    ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=False,
+                           edgecolor="k", linestyle="--", linewidth=1.2, zorder=1,
+                           label="map bounds"))
+    pad = 0.03 * max(hi[i] - lo[i], hi[j] - lo[j])
+    ax.set_xlim(lo[i] - pad, hi[i] + pad)
+    ax.set_ylim(lo[j] - pad, hi[j] + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{AXES[i]} [m]")
+    ax.set_ylabel(f"{AXES[j]} [m]")
+    ax.grid(True, alpha=0.3)
+
+
+def _hull2d(verts: np.ndarray, plane: tuple[int, int]) -> np.ndarray | None:
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = verts[:, list(plane)]
+    try:
+        return pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        return None
+
+
+def _draw_corridors(ax: Any, veh: _Vehicle, colour: Any, plane: tuple[int, int],
+                    label: str | None = "corridor") -> None:
+    from matplotlib.patches import Polygon
+
+    for verts in veh.corridor:
+        outline = _hull2d(verts, plane)
+        if outline is not None:
+            ax.add_patch(Polygon(outline, closed=True, facecolor=colour, alpha=0.12,
+                                 edgecolor=colour, linewidth=0.9, zorder=3, label=label))
+            label = None
+
+
+def _draw_endpoints(ax: Any, veh: _Vehicle, colour: Any, plane: tuple[int, int] = (0, 1),
+                    labelled: bool = True, annotate: bool = False) -> None:
+    i, j = plane
+    ax.plot(*veh.start[[i, j]], "o", color=colour, markeredgecolor="k", markersize=8, zorder=6,
+            label="start" if labelled else None)
+    ax.plot(*veh.goal[[i, j]], "*", color=colour, markeredgecolor="k", markersize=13, zorder=6,
+            label="goal" if labelled else None)
+    if annotate:
+        for p, what in ((veh.start, "start"), (veh.goal, "goal")):
+            ax.annotate(f"{veh.id} {what}", p[[i, j]], xytext=(6, 6), textcoords="offset points",
+                        fontsize=8, color="k", zorder=7)
+
+
+def _legend(ax: Any, **kwargs: Any) -> None:
+    """A de-duplicated legend, only when something is labelled."""
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    if unique:
+        ax.legend(unique.values(), unique.keys(), fontsize=8, **kwargs)
+
+
+def _times(trajs: Sequence[PiecewisePolynomial]) -> np.ndarray:
+    """SAMPLES mission times from min(0, t0) to just past the last trajectory's end."""
+    lo = min(0.0, *(t.t0_s for t in trajs))
+    hi = max(t.end_time_s for t in trajs)
+    return np.linspace(lo, hi + 0.02 * (hi - lo), SAMPLES)
+
+
+def _all_trajs(vehicles: Sequence[_Vehicle]) -> list[PiecewisePolynomial]:
+    return [v.traj for v in vehicles] + [v.initial for v in vehicles if v.initial is not None]
+
+
+# ----------------------------------------------------------------------------- top views
+
+_XY_TITLES = {
+    "map": "map, A* path, pruned path and safe flight corridors (top view)",
+    "environment": "workspace, obstacles, start and goal of every vehicle",
+    "initial_paths": "initial A* paths per vehicle",
+    "corridors": "safe flight corridors per vehicle",
+    "trajectories": "independently optimised trajectories with corridors and paths",
+}
+_XY_LAYERS = {"map": "cap", "environment": "", "initial_paths": "a", "corridors": "c",
+              "trajectories": "cpt"}  # c corridors, a A* path, p pruned path, t trajectory
+
+
+def _fig_xy(mission: Mission, vehicles: list[_Vehicle], what: str) -> Any:
+    """Figures 5.1 and 5.5-5.8: top view of the map with the layers that `what` names."""
+    fig = _new_figure(10, 6.5)
+    ax = fig.add_subplot()
+    _draw_map(ax, mission)
+    layers, multi = _XY_LAYERS[what], len(vehicles) > 1
+    t = _times([v.traj for v in vehicles])
+    for k, v in enumerate(vehicles):
+        c = _colour(k)
+        c_cor, c_astar, c_path = (c, c, c) if multi else ("tab:blue", "tab:orange", "tab:red")
+        tag = f" {v.id}" if multi else ""
+        if "c" in layers:
+            _draw_corridors(ax, v, c_cor, (0, 1), f"corridor{tag}")
+        if "a" in layers and len(v.astar):
+            ax.plot(v.astar[:, 0], v.astar[:, 1], ":" if "p" in layers else "-", color=c_astar,
+                    linewidth=2, zorder=4, label=f"A* path{tag}")
+        if "p" in layers and len(v.path):
+            ax.plot(v.path[:, 0], v.path[:, 1], "-o" if "t" not in layers else ":", color=c_path,
+                    markersize=4, linewidth=1.5, zorder=5, label=f"pruned path{tag}")
+        if "t" in layers:
+            p = v.traj.evaluate(t)
+            ax.plot(p[:, 0], p[:, 1], "-", color=c, linewidth=2.2, zorder=5,
+                    label=f"trajectory{tag}")
+        _draw_endpoints(ax, v, c if multi else "tab:green", labelled=k == 0,
+                        annotate=what == "environment")
+    ax.set_title(f"{mission.name}: {_XY_TITLES[what]}")
+    _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+# ----------------------------------------------------------------------------- profiles, 3-D
+
+
+def _comparison(plan_doc: dict, vehicles: list[_Vehicle]) -> list[tuple[str, Any]]:
+    out = []
+    for entry in plan_doc.get("comparison", []) or []:
+        try:
+            out.append((str(entry.get("method", "comparison")),
+                        PiecewisePolynomial.from_json(entry["trajectory"])))
+        except (PlanningError, KeyError, TypeError, AttributeError):
+            continue
+    return out
+
+
+def _fig_profiles(plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
+    """Figure 5.2: ‖v‖ and ‖a‖ against time with v_max, a_max; comparison trajectories overlaid."""
+    method = str(plan_doc.get("method", "plan")).upper() if plan_doc.get("method") else None
+    extra = _comparison(plan_doc, vehicles)
+    trajs = [v.traj for v in vehicles] + [t for _, t in extra]
+    lo = min(0.0, *(t.t0_s for t in trajs))
+    hi = max(t.end_time_s for t in trajs)
+    t = np.linspace(lo, hi + 0.02 * (hi - lo), SAMPLES)
+    fig = _new_figure(10, 6.5)
+    ax_v, ax_a = fig.subplots(2, 1, sharex=True)
+    limit_style = {"linestyle": "--", "linewidth": 1.3}
+    for k, v in enumerate(vehicles):
+        c = _colour(k)
+        name = v.id + (f" ({method})" if method else "")
+        ax_v.plot(t, np.linalg.norm(v.traj.evaluate(t, 1), axis=1), color=c, label=name)
+        ax_a.plot(t, np.linalg.norm(v.traj.evaluate(t, 2), axis=1), color=c, label=name)
+    for k, (name, tr) in enumerate(extra):
+        c = _colour(len(vehicles) + k)
+        ax_v.plot(t, np.linalg.norm(tr.evaluate(t, 1), axis=1), color=c, linestyle="-.",
+                  label=name)
+        ax_a.plot(t, np.linalg.norm(tr.evaluate(t, 2), axis=1), color=c, linestyle="-.",
+                  label=name)
+    for ax, attr, sym in ((ax_v, "v_max", "v_{max}"), (ax_a, "a_max", "a_{max}")):
+        limits = sorted({getattr(v, attr) for v in vehicles if getattr(v, attr) is not None})
+        for val in limits:
+            ax.axhline(val, color="tab:red", label=f"${sym}$ = {val:g}", **limit_style)
+        ax.set_ylim(0, max([*limits, *(np.max(ln.get_ydata()) for ln in ax.get_lines())]) * 1.15)
+        ax.grid(True, alpha=0.3)
+        _legend(ax, loc="upper right")
+    ax_v.set_ylabel("speed ‖v‖ [m/s]")
+    ax_a.set_ylabel("acceleration ‖a‖ [m/s²]")
+    ax_a.set_xlabel("mission time t [s]")
+    ax_a.set_xlim(t[0], t[-1])
+    ax_v.set_title("Velocity and acceleration magnitude profiles")
+    return fig
+
+
+def _polytope_edges(verts: np.ndarray) -> list[np.ndarray]:
+    """Edges (2, 3) of the convex polytope with these vertices (coplanar hull facets merged)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(verts)
+    except (QhullError, ValueError):
+        return []
+    planes = np.round(hull.equations, 6)
+    edges: dict[tuple[int, int], set[tuple[float, ...]]] = {}
+    for simplex, plane in zip(hull.simplices, planes, strict=True):
+        for a in range(3):
+            e = tuple(sorted((int(simplex[a]), int(simplex[(a + 1) % 3]))))
+            edges.setdefault(e, set()).add(tuple(plane))  # type: ignore[arg-type]
+    return [verts[list(e)] for e, ps in edges.items() if len(ps) > 1]
+
+
+def _box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[np.ndarray]:
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    return [corners[[a, b]] for a in range(8) for b in range(a + 1, 8)
+            if np.count_nonzero(corners[a] != corners[b]) == 1]
+
+
+def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
+    """Figure 5.3: isometric 3-D view, trajectories coloured by speed."""
+    from matplotlib.colors import Normalize
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    fig = _new_figure(10, 7.5)
+    ax = fig.add_subplot(projection="3d")
+    obstacle_edges = []
+    for ob in mission.map.obstacles:
+        if isinstance(ob, BoxObstacle):
+            obstacle_edges += _box_edges(ob.min_m, ob.max_m)
+        elif isinstance(ob, CylinderObstacle):
+            th, z = np.meshgrid(np.linspace(0, 2 * np.pi, 25), [ob.z_min_m, ob.z_max_m])
+            ax.plot_surface(ob.center_xy_m[0] + ob.radius_m * np.cos(th),
+                            ob.center_xy_m[1] + ob.radius_m * np.sin(th), z,
+                            color="0.5", alpha=0.45, linewidth=0)
+        elif isinstance(ob, SphereObstacle):
+            u, w = np.meshgrid(np.linspace(0, 2 * np.pi, 20), np.linspace(0, np.pi, 12))
+            c, r = ob.center_m, ob.radius_m
+            ax.plot_wireframe(c[0] + r * np.cos(u) * np.sin(w), c[1] + r * np.sin(u) * np.sin(w),
+                              c[2] + r * np.cos(w), color="0.4", linewidth=0.5)
+    if obstacle_edges:
+        ax.add_collection3d(Line3DCollection(obstacle_edges, colors="0.25", linewidths=1.2,
+                                             label="obstacles"))
+    pts = mission.map.points_m
+    if len(pts):
+        step = max(1, len(pts) // MAX_CLOUD_POINTS)
+        ax.scatter(pts[::step, 0], pts[::step, 1], pts[::step, 2], s=1, c="0.3",
+                   label="point cloud")
+    multi = len(vehicles) > 1
+    t = _times(vehicles)
+    samples = [(v.traj.evaluate(t), np.linalg.norm(v.traj.evaluate(t, 1), axis=1))
+               for v in vehicles]
+    norm = Normalize(0.0, max(max(s.max() for _, s in samples), 1e-6))
+    for k, (v, (p, speed)) in enumerate(zip(vehicles, samples, strict=True)):
+        c = _colour(k) if multi else "tab:blue"
+        edges = [e for verts in v.corridor for e in _polytope_edges(verts)]
+        if edges:
+            ax.add_collection3d(Line3DCollection(edges, colors=[c], linewidths=0.6, alpha=0.45,
+                                                 label=f"corridor ({v.id})" if multi else
+                                                 "corridor"))
+        segs = np.stack((p[:-1], p[1:]), axis=1)
+        line = Line3DCollection(segs, cmap="viridis", norm=norm, linewidths=2.5)
+        line.set_array(0.5 * (speed[:-1] + speed[1:]))
+        ax.add_collection3d(line)
+        ax.scatter(*v.start, color="tab:green", s=40, edgecolors="k", depthshade=False,
+                   label="start" if k == 0 else None)
+        ax.scatter(*v.goal, color="tab:red", marker="*", s=120, edgecolors="k",
+                   depthshade=False, label="goal" if k == 0 else None)
+        if multi:
+            ax.text(*v.start, f" {v.id}", fontsize=8)
+    fig.colorbar(line, ax=ax, shrink=0.6, pad=0.08, label="speed ‖v‖ [m/s]")
+    lo, hi = np.asarray(mission.map.bounds.min_m), np.asarray(mission.map.bounds.max_m)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(hi - lo))
+    ax.view_init(elev=35.264, azim=-55)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title("Trajectory in 3-D (isometric view), coloured by speed")
+    _legend(ax, loc="upper left")
+    return fig
+
+
+def _fig_orthogonal(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
+    """Figure 5.4: XY, XZ and YZ projections of trajectories, corridors and obstacles."""
+    lo, hi = np.asarray(mission.map.bounds.min_m), np.asarray(mission.map.bounds.max_m)
+    ext = hi - lo
+    fig = _new_figure(10, 3 + 8 * (ext[1] + 2 * ext[2]) / max(ext[0], 1e-9) * 0.9)
+    axes = fig.subplots(3, 1, height_ratios=[ext[1], ext[2], ext[2]])
+    extra = _comparison(plan_doc, vehicles)
+    t = _times(vehicles)
+    multi = len(vehicles) > 1
+    for ax, plane in zip(axes, PLANES, strict=True):
+        _draw_map(ax, mission, plane)
+        i, j = plane
+        for k, v in enumerate(vehicles):
+            c = _colour(k)
+            _draw_corridors(ax, v, c, plane, "corridor" if k == 0 else None)
+            p = v.traj.evaluate(t)
+            ax.plot(p[:, i], p[:, j], color=c, linewidth=2, zorder=5,
+                    label=f"trajectory {v.id}" if multi or not extra else v.id)
+            _draw_endpoints(ax, v, c, plane, labelled=k == 0)
+        for k, (name, tr) in enumerate(extra):
+            p = tr.evaluate(t)
+            ax.plot(p[:, i], p[:, j], "-.", color=_colour(len(vehicles) + k), linewidth=1.8,
+                    zorder=5, label=name)
+        ax.set_title(f"{AXES[i].upper()}{AXES[j].upper()} projection", fontsize=10)
+    _legend(axes[0], loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle("Orthogonal views of the trajectory and the safe flight corridors")
+    return fig
+
+
+# ----------------------------------------------------------------------------- multi-vehicle
+
+
+def _pairs(vehicles: list[_Vehicle], margin: float) -> list[tuple[int, int, float]]:
+    return [(i, j, vehicles[i].radius + vehicles[j].radius + margin)
+            for i in range(len(vehicles)) for j in range(i + 1, len(vehicles))]
+
+
+def _trajs(vehicles: list[_Vehicle], before: bool) -> list[PiecewisePolynomial]:
+    return [(v.initial or v.traj) if before else v.traj for v in vehicles]
+
+
+def _critical_instant(vehicles: list[_Vehicle], margin: float, before: bool) -> float:
+    """Mission time of the worst pair separation relative to its threshold (exact if possible)."""
+    from planning_core.certify import min_separation
+
+    trajs = _trajs(vehicles, before)
+    best, best_t = np.inf, 0.0
+    for i, j, req in _pairs(vehicles, margin):
+        try:
+            d, t = min_separation(trajs[i], trajs[j])
+        except PlanningError:
+            ts = _times(vehicles, before)
+            dist = np.linalg.norm(trajs[i].evaluate(ts) - trajs[j].evaluate(ts), axis=1)
+            d, t = float(dist.min()), float(ts[int(np.argmin(dist))])
+        if d - req < best:
+            best, best_t = d - req, t
+    return best_t
+
+
+def _fig_separation(vehicles: list[_Vehicle], margin: float, before: bool) -> Any:
+    """Figures 5.9 / 5.12: pairwise distance against time with each pair's threshold."""
+    fig = _new_figure(10, 5.5)
+    ax = fig.add_subplot()
+    trajs = _trajs(vehicles, before)
+    t = _times(vehicles, before)
+    pos = [tr.evaluate(t) for tr in trajs]
+    top = 0.0
+    for k, (i, j, req) in enumerate(_pairs(vehicles, margin)):
+        c = _colour(k)
+        d = np.linalg.norm(pos[i] - pos[j], axis=1)
+        top = max(top, float(d.max()), req)
+        name = f"{vehicles[i].id} – {vehicles[j].id}"
+        ax.plot(t, d, color=c, linewidth=1.8, label=f"{name}: min {d.min():.2f} m")
+        ax.axhline(req, color=c, linestyle="--", linewidth=1.2,
+                   label=f"{name} threshold {req:.2f} m")
+        ax.fill_between(t, d, req, where=d < req, color="tab:red", alpha=0.35, interpolate=True,
+                        label="violation" if np.any(d < req) else None)
+    ax.set_ylim(0, top * 1.08)
+    ax.set_xlim(t[0], t[-1])
+    ax.set_xlabel("mission time t [s]")
+    ax.set_ylabel("separation ‖p_i − p_j‖ [m]")
+    ax.set_title("Pairwise separation " + ("before" if before else "after")
+                 + " conflict resolution (dashed: r_i + r_j + safety margin)")
+    ax.grid(True, alpha=0.3)
+    _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s: float,
+                  before: bool) -> Any:
+    """Figures 5.10 / 5.11: XY positions at `t_s` as circles of radius; violating pairs red."""
+    from matplotlib.patches import Circle
+
+    fig = _new_figure(10, 6.5)
+    ax = fig.add_subplot()
+    _draw_map(ax, mission)
+    trajs = _trajs(vehicles, before)
+    t = _times(vehicles, before)
+    now = np.array([tr.evaluate(t_s)[0] for tr in trajs])
+    red: set[int] = set()
+    notes = []
+    for i, j, req in _pairs(vehicles, margin):
+        d = float(np.linalg.norm(now[i] - now[j]))
+        if d < req:
+            red |= {i, j}
+            ax.plot(now[[i, j], 0], now[[i, j], 1], "-", color="tab:red", linewidth=1.2, zorder=7)
+            notes.append(f"{vehicles[i].id} – {vehicles[j].id}: {d:.2f} m < {req:.2f} m")
+    centre = now[:, :2].mean(axis=0)
+    for k, (v, tr) in enumerate(zip(vehicles, trajs, strict=True)):
+        c = "tab:red" if k in red else _colour(k)
+        p = tr.evaluate(t)
+        ax.plot(p[:, 0], p[:, 1], "-", color=_colour(k), alpha=0.3, linewidth=1.5, zorder=4,
+                label=f"trajectory {v.id}")
+        ax.add_patch(Circle(now[k][:2], max(v.radius, 1e-3), facecolor=c, edgecolor="k",
+                            alpha=0.85, zorder=6,
+                            label=f"{v.id}" + (" (in conflict)" if k in red else "")))
+        ax.plot(*now[k][:2], "+", color="k", markersize=8, zorder=7)
+        away = now[k][:2] - centre
+        away = away / n if (n := np.linalg.norm(away)) > 1e-9 else np.array([0.0, 1.0])
+        ax.annotate(v.id, now[k][:2], xytext=tuple(22 * away), textcoords="offset points",
+                    fontsize=9, zorder=8, ha="center", va="center",
+                    arrowprops={"arrowstyle": "-", "color": "0.4", "linewidth": 0.6})
+    if notes:
+        ax.text(0.01, 0.99, "separation violated:\n" + "\n".join(notes), transform=ax.transAxes,
+                va="top", fontsize=9, color="tab:red", zorder=9,
+                bbox={"facecolor": "white", "edgecolor": "tab:red", "alpha": 0.9})
+    state = "before" if before else "after"
+    ax.set_title(f"Snapshot at t = {t_s:.2f} s {state} conflict resolution "
+                 f"({'conflict' if red else 'no conflict'})")
+    _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+def write_report(mission: Mission, plan_doc: dict, out_dir: Path,
+                 progress: Callable[[str], None] = lambda _msg: None) -> list[Path]:
+    """Draw the report figures for `plan_doc` (a plan document dict) into `out_dir`.
+
+    Returns the written PNG paths in figure order. Raises PlanningError (TrajectoryError) when a
+    vehicle's trajectory in the plan document is malformed.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    vehicles = _vehicles(mission, plan_doc, progress)
+    margin = mission.planner.safety_margin_m
+    written: list[Path] = []
+    progress(f"drawing figures for {mission.name} ({len(vehicles)} vehicle(s)) into {out_dir}")
+    jobs: list[tuple[str, Callable[[], Any]]] = [
+        ("fig5_1_map_path_corridor.png", lambda: _fig_map(mission, vehicles)),
+        ("fig5_2_velocity_acceleration.png", lambda: _fig_profiles(plan_doc, vehicles)),
+        ("fig5_3_trajectory_3d.png", lambda: _fig_3d(mission, vehicles)),
+        ("fig5_4_orthogonal_views.png", lambda: _fig_orthogonal(mission, plan_doc, vehicles)),
+    ]
+    if len(vehicles) > 1:
+        has_before = any(v.initial is not None for v in vehicles)
+        t_crit = _critical_instant(vehicles, margin, before=has_before)
+        jobs += [(f"fig5_{n}_{what}.png", lambda what=what: _fig_multi_xy(mission, vehicles,
+                                                                           what))
+                 for n, what in ((5, "environment"), (6, "initial_paths"), (7, "corridors"),
+                                 (8, "trajectories"))]
+        if has_before:
+            jobs += [
+                ("fig5_9_separation_before.png",
+                 lambda: _fig_separation(vehicles, margin, before=True)),
+                ("fig5_10_snapshot_before.png",
+                 lambda: _fig_snapshot(mission, vehicles, margin, t_crit, before=True)),
+            ]
+        else:
+            progress("  no initial_trajectory in the plan: Figures 5.9 and 5.10 skipped")
+        jobs += [
+            ("fig5_11_snapshot_after.png",
+             lambda: _fig_snapshot(mission, vehicles, margin, t_crit, before=False)),
+            ("fig5_12_separation_after.png",
+             lambda: _fig_separation(vehicles, margin, before=False)),
+        ]
+    for name, draw in jobs:
+        _save(draw(), out_dir / name, written, progress)
+    return written
