@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from planning_core.pipeline import Plan, VehiclePlan
+from planning_core.pipeline import Conflict, Plan, VehiclePlan
 
 PLAN_SCHEMA = "corridor-gcs/plan/v1"
 
@@ -31,28 +31,35 @@ def vehicle_document(vp: VehiclePlan) -> dict:
             "astar": vp.stage_times.astar_s,
             "corridor": vp.stage_times.corridor_s,
             "sto": vp.stage_times.sto_s,
-            "certify": vp.stage_times.certify_s,
-            "repair": vp.stage_times.repair_s,
+            "certify_and_repair": vp.stage_times.certify_s,
         },
     }
+
+
+def _conflicts(conflicts: tuple[Conflict, ...]) -> list[dict]:
+    return [{"pair": [c.vehicle_a, c.vehicle_b], "min_distance_m": c.min_distance_m,
+             "required_m": c.required_m, "time_s": c.time_s} for c in conflicts]
 
 
 def plan_document(plan: Plan) -> dict:
     """The whole plan document; JSON-serialisable (no NaN or infinity)."""
     rep = plan.deconfliction
+    vehicles = [vehicle_document(v) for v in plan.vehicles]
+    for doc, before in zip(vehicles, plan.initial_vehicles, strict=False):
+        if before.trajectory is not None:
+            doc["initial_trajectory"] = before.trajectory.to_json()
     return {
         "schema": PLAN_SCHEMA,
         "mission": plan.mission.name,
-        "vehicles": [vehicle_document(v) for v in plan.vehicles],
+        "vehicles": vehicles,
         "deconfliction": {
             "rounds": list(rep.rounds),
             "min_separation_m": _finite_or_none(rep.min_separation_m),
             "conflict_free": bool(rep.conflict_free),
-            "conflicts": [
-                {"pair": [c.vehicle_a, c.vehicle_b], "min_distance_m": c.min_distance_m,
-                 "required_m": c.required_m, "time_s": c.time_s}
-                for c in rep.conflicts
-            ],
+            "conflicts": _conflicts(rep.conflicts),
+            "initial_min_separation_m": _finite_or_none(rep.initial_min_separation_m),
+            "initial_conflicts": _conflicts(rep.initial_conflicts),
+            "runtime_s": rep.runtime_s,
         },
         "certificate": {
             "method": "exact",

@@ -1,24 +1,18 @@
 """Report figures (PNG) like the seed thesis's Figures 5.1-5.12, drawn from a plan document.
 
-`write_report(mission, plan_doc, out_dir, progress)` writes
-
-- for every plan: ``fig5_1_map_path_corridor.png`` (top view: map, A* and pruned paths, corridors),
-  ``fig5_2_velocity_acceleration.png`` (‖v‖, ‖a‖ against time with the limits, plus any
-  top-level ``comparison`` trajectories), ``fig5_3_trajectory_3d.png`` (isometric 3-D view
-  coloured by speed) and ``fig5_4_orthogonal_views.png`` (XY, XZ, YZ projections);
-- for plans with two or more vehicles also Figures 5.5-5.12: environment, A* paths, corridors,
-  trajectories, pairwise separation before/after deconfliction and XY snapshots at the critical
-  instant. The "before" figures (5.9, 5.10) need a vehicle's optional ``initial_trajectory``
-  (its trajectory before deconfliction) and are skipped when no vehicle has one; Figure 5.11 is
-  then drawn at the instant of minimum separation of the final trajectories.
-
-Matplotlib is imported lazily (Agg backend, no pyplot state). Units: metres, seconds, ENU.
+Every plan gets Figures 5.1-5.4 (top view with paths and corridors; ‖v‖, ‖a‖ profiles with the
+limits and any top-level ``comparison`` trajectories; isometric 3-D view; XY/XZ/YZ views). Plans
+with two or more vehicles also get 5.5-5.12; the "before deconfliction" ones (5.9, 5.10) use each
+vehicle's optional ``initial_trajectory`` and are skipped when no vehicle has one, in which case
+5.11 shows the instant of minimum separation of the final trajectories. Matplotlib is imported
+lazily (Agg, no pyplot state). Units: metres, seconds, ENU.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import product
 from pathlib import Path
 from typing import Any
 
@@ -57,32 +51,36 @@ def _polyline(raw: Any) -> np.ndarray:
     return arr.reshape(-1, 3)
 
 
-def _vehicles(mission: Mission, plan_doc: dict, progress: Callable[[str], None]) -> list[_Vehicle]:
+def _vehicles(mission: Mission, plan_doc: Any, progress: Callable[[str], None]) -> list[_Vehicle]:
+    """Read the plan document's vehicles; raises PlanningError naming a malformed one."""
     specs = {v.id: v for v in mission.vehicles}
+    raw = plan_doc.get("vehicles") if isinstance(plan_doc, dict) else None
+    if not isinstance(raw, list) or not raw:
+        raise PlanningError("plan.vehicles: expected a non-empty list")
     out = []
-    for k, vd in enumerate(plan_doc.get("vehicles", [])):
-        vid = str(vd.get("id", f"vehicle_{k}"))
-        traj = PiecewisePolynomial.from_json(vd["trajectory"])
-        initial = vd.get("initial_trajectory")
+    for k, vd in enumerate(raw):
+        vid = str(vd.get("id", f"vehicle_{k}")) if isinstance(vd, dict) else f"vehicle_{k}"
+        try:
+            traj = PiecewisePolynomial.from_json(vd.get("trajectory"))
+            initial = vd.get("initial_trajectory")
+            initial = PiecewisePolynomial.from_json(initial) if initial else None
+            path, astar = _polyline(vd.get("path")), _polyline(vd.get("astar_path"))
+        except (PlanningError, AttributeError, TypeError, ValueError) as exc:
+            raise PlanningError(f"plan.vehicles[{k}] ({vid}): {exc}") from None
         verts = []
-        for j, poly in enumerate(vd.get("corridor", [])):
+        for j, poly in enumerate(vd.get("corridor") or []):
             try:
                 verts.append(Polytope(np.asarray(poly["A"]), np.asarray(poly["b"])).vertices())
-            except (PlanningError, ValueError, KeyError) as exc:
+            except (PlanningError, ValueError, KeyError, TypeError) as exc:
                 progress(f"  {vid}: corridor[{j}] not drawn ({exc})")
         spec = specs.get(vid)
         out.append(_Vehicle(
-            id=vid, traj=traj,
-            initial=PiecewisePolynomial.from_json(initial) if initial else None,
-            path=_polyline(vd.get("path")), astar=_polyline(vd.get("astar_path")),
-            corridor=verts,
+            vid, traj, initial, path, astar, verts,
             radius=spec.radius_m if spec else 0.0,
             v_max=spec.v_max if spec else None, a_max=spec.a_max if spec else None,
             start=np.asarray(spec.start_m) if spec else traj.start_m,
             goal=np.asarray(spec.goal_m) if spec else traj.end_m,
         ))
-    if not out:
-        raise PlanningError("plan: no vehicles to draw")
     return out
 
 
@@ -99,12 +97,6 @@ def _new_figure(width: float, height: float) -> Any:
     from matplotlib.figure import Figure
 
     return Figure(figsize=(width, height), dpi=110, layout="constrained")
-
-
-def _save(fig: Any, path: Path, written: list[Path], progress: Callable[[str], None]) -> None:
-    fig.savefig(path)
-    written.append(path)
-    progress(f"  wrote {path.name}")
 
 
 # ----------------------------------------------------------------------------- 2-D drawing
@@ -139,34 +131,26 @@ def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1)) -> Non
                            edgecolor="k", linestyle="--", linewidth=1.2, zorder=1,
                            label="map bounds"))
     pad = 0.03 * max(hi[i] - lo[i], hi[j] - lo[j])
-    ax.set_xlim(lo[i] - pad, hi[i] + pad)
-    ax.set_ylim(lo[j] - pad, hi[j] + pad)
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"{AXES[i]} [m]")
-    ax.set_ylabel(f"{AXES[j]} [m]")
+    ax.set(xlim=(lo[i] - pad, hi[i] + pad), ylim=(lo[j] - pad, hi[j] + pad), aspect="equal",
+           xlabel=f"{AXES[i]} [m]", ylabel=f"{AXES[j]} [m]")
     ax.grid(True, alpha=0.3)
-
-
-def _hull2d(verts: np.ndarray, plane: tuple[int, int]) -> np.ndarray | None:
-    from scipy.spatial import ConvexHull, QhullError
-
-    pts = verts[:, list(plane)]
-    try:
-        return pts[ConvexHull(pts).vertices]
-    except (QhullError, ValueError):
-        return None
 
 
 def _draw_corridors(ax: Any, veh: _Vehicle, colour: Any, plane: tuple[int, int],
                     label: str | None = "corridor") -> None:
+    """Each corridor polytope as the convex hull of its vertices projected on `plane`."""
     from matplotlib.patches import Polygon
+    from scipy.spatial import ConvexHull, QhullError
 
     for verts in veh.corridor:
-        outline = _hull2d(verts, plane)
-        if outline is not None:
-            ax.add_patch(Polygon(outline, closed=True, facecolor=colour, alpha=0.12,
-                                 edgecolor=colour, linewidth=0.9, zorder=3, label=label))
-            label = None
+        pts = verts[:, list(plane)]
+        try:
+            outline = pts[ConvexHull(pts).vertices]
+        except (QhullError, ValueError):
+            continue
+        ax.add_patch(Polygon(outline, closed=True, facecolor=colour, alpha=0.12,
+                             edgecolor=colour, linewidth=0.9, zorder=3, label=label))
+        label = None
 
 
 def _draw_endpoints(ax: Any, veh: _Vehicle, colour: Any, plane: tuple[int, int] = (0, 1),
@@ -190,15 +174,15 @@ def _legend(ax: Any, **kwargs: Any) -> None:
         ax.legend(unique.values(), unique.keys(), fontsize=8, **kwargs)
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
 def _times(trajs: Sequence[PiecewisePolynomial]) -> np.ndarray:
     """SAMPLES mission times from min(0, t0) to just past the last trajectory's end."""
     lo = min(0.0, *(t.t0_s for t in trajs))
     hi = max(t.end_time_s for t in trajs)
     return np.linspace(lo, hi + 0.02 * (hi - lo), SAMPLES)
-
-
-def _all_trajs(vehicles: Sequence[_Vehicle]) -> list[PiecewisePolynomial]:
-    return [v.traj for v in vehicles] + [v.initial for v in vehicles if v.initial is not None]
 
 
 # ----------------------------------------------------------------------------- top views
@@ -247,9 +231,10 @@ def _fig_xy(mission: Mission, vehicles: list[_Vehicle], what: str) -> Any:
 # ----------------------------------------------------------------------------- profiles, 3-D
 
 
-def _comparison(plan_doc: dict, vehicles: list[_Vehicle]) -> list[tuple[str, Any]]:
+def _comparison(plan_doc: dict) -> list[tuple[str, PiecewisePolynomial]]:
+    """The optional top-level `comparison` trajectories [(method, trajectory)]; bad ones skipped."""
     out = []
-    for entry in plan_doc.get("comparison", []) or []:
+    for entry in plan_doc.get("comparison") or []:
         try:
             out.append((str(entry.get("method", "comparison")),
                         PiecewisePolynomial.from_json(entry["trajectory"])))
@@ -258,40 +243,30 @@ def _comparison(plan_doc: dict, vehicles: list[_Vehicle]) -> list[tuple[str, Any
     return out
 
 
-def _fig_profiles(plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
+def _fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
     """Figure 5.2: ‖v‖ and ‖a‖ against time with v_max, a_max; comparison trajectories overlaid."""
-    method = str(plan_doc.get("method", "plan")).upper() if plan_doc.get("method") else None
-    extra = _comparison(plan_doc, vehicles)
-    trajs = [v.traj for v in vehicles] + [t for _, t in extra]
-    lo = min(0.0, *(t.t0_s for t in trajs))
-    hi = max(t.end_time_s for t in trajs)
-    t = np.linspace(lo, hi + 0.02 * (hi - lo), SAMPLES)
+    extra = _comparison(plan_doc)
+    tag = f" ({mission.planner.method.upper()})" if extra else ""
+    series = [(v.id + tag, v.traj, _colour(k), "-") for k, v in enumerate(vehicles)]
+    series += [(name, tr, _colour(len(vehicles) + k), "-.") for k, (name, tr) in enumerate(extra)]
+    t = _times([tr for _, tr, _, _ in series])
     fig = _new_figure(10, 6.5)
-    ax_v, ax_a = fig.subplots(2, 1, sharex=True)
-    limit_style = {"linestyle": "--", "linewidth": 1.3}
-    for k, v in enumerate(vehicles):
-        c = _colour(k)
-        name = v.id + (f" ({method})" if method else "")
-        ax_v.plot(t, np.linalg.norm(v.traj.evaluate(t, 1), axis=1), color=c, label=name)
-        ax_a.plot(t, np.linalg.norm(v.traj.evaluate(t, 2), axis=1), color=c, label=name)
-    for k, (name, tr) in enumerate(extra):
-        c = _colour(len(vehicles) + k)
-        ax_v.plot(t, np.linalg.norm(tr.evaluate(t, 1), axis=1), color=c, linestyle="-.",
-                  label=name)
-        ax_a.plot(t, np.linalg.norm(tr.evaluate(t, 2), axis=1), color=c, linestyle="-.",
-                  label=name)
-    for ax, attr, sym in ((ax_v, "v_max", "v_{max}"), (ax_a, "a_max", "a_{max}")):
-        limits = sorted({getattr(v, attr) for v in vehicles if getattr(v, attr) is not None})
-        for val in limits:
-            ax.axhline(val, color="tab:red", label=f"${sym}$ = {val:g}", **limit_style)
-        ax.set_ylim(0, max([*limits, *(np.max(ln.get_ydata()) for ln in ax.get_lines())]) * 1.15)
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, order, attr in ((axes[0], 1, "v_max"), (axes[1], 2, "a_max")):
+        top = 0.0
+        for name, tr, c, style in series:
+            mag = np.linalg.norm(tr.evaluate(t, order), axis=1)
+            ax.plot(t, mag, style, color=c, linewidth=1.6, label=name)
+            top = max(top, float(mag.max()))
+        for val in sorted({getattr(v, attr) for v in vehicles if getattr(v, attr) is not None}):
+            ax.axhline(val, color="tab:red", linestyle="--", linewidth=1.3,
+                       label=f"${attr[0]}_{{max}}$ = {val:g}")
+            top = max(top, val)
+        ax.set_ylim(0, 1.15 * max(top, 1e-6))
         ax.grid(True, alpha=0.3)
         _legend(ax, loc="upper right")
-    ax_v.set_ylabel("speed ‖v‖ [m/s]")
-    ax_a.set_ylabel("acceleration ‖a‖ [m/s²]")
-    ax_a.set_xlabel("mission time t [s]")
-    ax_a.set_xlim(t[0], t[-1])
-    ax_v.set_title("Velocity and acceleration magnitude profiles")
+    axes[0].set(ylabel="speed ‖v‖ [m/s]", title="Velocity and acceleration magnitude profiles")
+    axes[1].set(ylabel="acceleration ‖a‖ [m/s²]", xlabel="mission time t [s]", xlim=(t[0], t[-1]))
     return fig
 
 
@@ -312,13 +287,6 @@ def _polytope_edges(verts: np.ndarray) -> list[np.ndarray]:
     return [verts[list(e)] for e, ps in edges.items() if len(ps) > 1]
 
 
-def _box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[np.ndarray]:
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                        for z in (lo[2], hi[2])])
-    return [corners[[a, b]] for a in range(8) for b in range(a + 1, 8)
-            if np.count_nonzero(corners[a] != corners[b]) == 1]
-
-
 def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
     """Figure 5.3: isometric 3-D view, trajectories coloured by speed."""
     from matplotlib.colors import Normalize
@@ -329,7 +297,8 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
     obstacle_edges = []
     for ob in mission.map.obstacles:
         if isinstance(ob, BoxObstacle):
-            obstacle_edges += _box_edges(ob.min_m, ob.max_m)
+            obstacle_edges += _polytope_edges(np.array(list(product(*zip(ob.min_m, ob.max_m,
+                                                                         strict=True)))))
         elif isinstance(ob, CylinderObstacle):
             th, z = np.meshgrid(np.linspace(0, 2 * np.pi, 25), [ob.z_min_m, ob.z_max_m])
             ax.plot_surface(ob.center_xy_m[0] + ob.radius_m * np.cos(th),
@@ -349,7 +318,7 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
         ax.scatter(pts[::step, 0], pts[::step, 1], pts[::step, 2], s=1, c="0.3",
                    label="point cloud")
     multi = len(vehicles) > 1
-    t = _times(vehicles)
+    t = _times([v.traj for v in vehicles])
     samples = [(v.traj.evaluate(t), np.linalg.norm(v.traj.evaluate(t, 1), axis=1))
                for v in vehicles]
     norm = Normalize(0.0, max(max(s.max() for _, s in samples), 1e-6))
@@ -372,15 +341,11 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
             ax.text(*v.start, f" {v.id}", fontsize=8)
     fig.colorbar(line, ax=ax, shrink=0.6, pad=0.08, label="speed ‖v‖ [m/s]")
     lo, hi = np.asarray(mission.map.bounds.min_m), np.asarray(mission.map.bounds.max_m)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
+    ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel="x [m]",
+           ylabel="y [m]", zlabel="z [m]",
+           title="Trajectory in 3-D (isometric view), coloured by speed")
     ax.set_box_aspect(tuple(hi - lo))
     ax.view_init(elev=35.264, azim=-55)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
-    ax.set_title("Trajectory in 3-D (isometric view), coloured by speed")
     _legend(ax, loc="upper left")
     return fig
 
@@ -391,8 +356,8 @@ def _fig_orthogonal(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) 
     ext = hi - lo
     fig = _new_figure(10, 3 + 8 * (ext[1] + 2 * ext[2]) / max(ext[0], 1e-9) * 0.9)
     axes = fig.subplots(3, 1, height_ratios=[ext[1], ext[2], ext[2]])
-    extra = _comparison(plan_doc, vehicles)
-    t = _times(vehicles)
+    extra = _comparison(plan_doc)
+    t = _times([v.traj for v in vehicles])
     multi = len(vehicles) > 1
     for ax, plane in zip(axes, PLANES, strict=True):
         _draw_map(ax, mission, plane)
@@ -418,6 +383,7 @@ def _fig_orthogonal(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) 
 
 
 def _pairs(vehicles: list[_Vehicle], margin: float) -> list[tuple[int, int, float]]:
+    """Every pair (i, j, r_i + r_j + margin)."""
     return [(i, j, vehicles[i].radius + vehicles[j].radius + margin)
             for i in range(len(vehicles)) for j in range(i + 1, len(vehicles))]
 
@@ -427,47 +393,42 @@ def _trajs(vehicles: list[_Vehicle], before: bool) -> list[PiecewisePolynomial]:
 
 
 def _critical_instant(vehicles: list[_Vehicle], margin: float, before: bool) -> float:
-    """Mission time of the worst pair separation relative to its threshold (exact if possible)."""
+    """Exact mission time of the worst pair separation relative to its threshold."""
     from planning_core.certify import min_separation
 
     trajs = _trajs(vehicles, before)
-    best, best_t = np.inf, 0.0
-    for i, j, req in _pairs(vehicles, margin):
-        try:
-            d, t = min_separation(trajs[i], trajs[j])
-        except PlanningError:
-            ts = _times(vehicles, before)
-            dist = np.linalg.norm(trajs[i].evaluate(ts) - trajs[j].evaluate(ts), axis=1)
-            d, t = float(dist.min()), float(ts[int(np.argmin(dist))])
-        if d - req < best:
-            best, best_t = d - req, t
-    return best_t
+    worst = min(((*min_separation(trajs[i], trajs[j]), req)
+                 for i, j, req in _pairs(vehicles, margin)), key=lambda x: x[0] - x[2])
+    return float(worst[1])
 
 
 def _fig_separation(vehicles: list[_Vehicle], margin: float, before: bool) -> Any:
     """Figures 5.9 / 5.12: pairwise distance against time with each pair's threshold."""
     fig = _new_figure(10, 5.5)
     ax = fig.add_subplot()
-    trajs = _trajs(vehicles, before)
-    t = _times(vehicles, before)
-    pos = [tr.evaluate(t) for tr in trajs]
+    t = _times([v.traj for v in vehicles] + [v.initial for v in vehicles if v.initial])
+    pos = [tr.evaluate(t) for tr in _trajs(vehicles, before)]
+    pairs = _pairs(vehicles, margin)
+    thresholds: dict[float, list[int]] = {}
     top = 0.0
-    for k, (i, j, req) in enumerate(_pairs(vehicles, margin)):
-        c = _colour(k)
+    for k, (i, j, req) in enumerate(pairs):
         d = np.linalg.norm(pos[i] - pos[j], axis=1)
         top = max(top, float(d.max()), req)
-        name = f"{vehicles[i].id} – {vehicles[j].id}"
-        ax.plot(t, d, color=c, linewidth=1.8, label=f"{name}: min {d.min():.2f} m")
-        ax.axhline(req, color=c, linestyle="--", linewidth=1.2,
-                   label=f"{name} threshold {req:.2f} m")
+        ax.plot(t, d, color=_colour(k), linewidth=1.8,
+                label=f"{vehicles[i].id} – {vehicles[j].id} (min {d.min():.2f} m)")
         ax.fill_between(t, d, req, where=d < req, color="tab:red", alpha=0.35, interpolate=True,
                         label="violation" if np.any(d < req) else None)
-    ax.set_ylim(0, top * 1.08)
-    ax.set_xlim(t[0], t[-1])
-    ax.set_xlabel("mission time t [s]")
-    ax.set_ylabel("separation ‖p_i − p_j‖ [m]")
-    ax.set_title("Pairwise separation " + ("before" if before else "after")
-                 + " conflict resolution (dashed: r_i + r_j + safety margin)")
+        thresholds.setdefault(round(req, 6), []).append(k)
+    for req, ks in thresholds.items():
+        i, j, _ = pairs[ks[0]]
+        who = f"{vehicles[i].id} – {vehicles[j].id}" if len(ks) == 1 else "all pairs"
+        if len(ks) not in (1, len(pairs)):
+            who = f"{len(ks)} pairs"
+        ax.axhline(req, color=_colour(ks[0]) if len(ks) == 1 else "k", linestyle="--",
+                   linewidth=1.3, label=f"threshold {req:.2f} m ({who})")
+    ax.set(ylim=(0, top * 1.08), xlim=(t[0], t[-1]), xlabel="mission time t [s]",
+           ylabel="separation ‖p_i − p_j‖ [m]", title="Pairwise separation "
+           f"{'before' if before else 'after'} conflict resolution (dashed: r_i + r_j + margin)")
     ax.grid(True, alpha=0.3)
     _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
@@ -475,14 +436,17 @@ def _fig_separation(vehicles: list[_Vehicle], margin: float, before: bool) -> An
 
 def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s: float,
                   before: bool) -> Any:
-    """Figures 5.10 / 5.11: XY positions at `t_s` as circles of radius; violating pairs red."""
+    """Figures 5.10 / 5.11: XY positions at `t_s` as circles of radius; violating pairs red.
+
+    The view is zoomed on the vehicles (at least ±15 % of the map around them).
+    """
     from matplotlib.patches import Circle
 
     fig = _new_figure(10, 6.5)
     ax = fig.add_subplot()
     _draw_map(ax, mission)
     trajs = _trajs(vehicles, before)
-    t = _times(vehicles, before)
+    t = _times(trajs)
     now = np.array([tr.evaluate(t_s)[0] for tr in trajs])
     red: set[int] = set()
     notes = []
@@ -492,28 +456,32 @@ def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s
             red |= {i, j}
             ax.plot(now[[i, j], 0], now[[i, j], 1], "-", color="tab:red", linewidth=1.2, zorder=7)
             notes.append(f"{vehicles[i].id} – {vehicles[j].id}: {d:.2f} m < {req:.2f} m")
+    n = len(vehicles)
     centre = now[:, :2].mean(axis=0)
     for k, (v, tr) in enumerate(zip(vehicles, trajs, strict=True)):
-        c = "tab:red" if k in red else _colour(k)
         p = tr.evaluate(t)
-        ax.plot(p[:, 0], p[:, 1], "-", color=_colour(k), alpha=0.3, linewidth=1.5, zorder=4,
+        ax.plot(p[:, 0], p[:, 1], "-", color=_colour(k), alpha=0.35, linewidth=1.5, zorder=4,
                 label=f"trajectory {v.id}")
-        ax.add_patch(Circle(now[k][:2], max(v.radius, 1e-3), facecolor=c, edgecolor="k",
-                            alpha=0.85, zorder=6,
-                            label=f"{v.id}" + (" (in conflict)" if k in red else "")))
+        ax.add_patch(Circle(now[k][:2], max(v.radius, 1e-3), facecolor="tab:red" if k in red
+                            else _colour(k), edgecolor="k", alpha=0.85, zorder=6,
+                            label=f"{v.id} (r = {v.radius:g} m)" + (", in conflict" if k in red
+                                                                   else "")))
         ax.plot(*now[k][:2], "+", color="k", markersize=8, zorder=7)
-        away = now[k][:2] - centre
-        away = away / n if (n := np.linalg.norm(away)) > 1e-9 else np.array([0.0, 1.0])
-        ax.annotate(v.id, now[k][:2], xytext=tuple(22 * away), textcoords="offset points",
+        theta = np.pi / 2 + 2 * np.pi * k / n  # spreads labels of vehicles on top of each other
+        away = _unit(_unit(now[k][:2] - centre) + 0.8 * np.array([np.cos(theta), np.sin(theta)]))
+        ax.annotate(v.id, now[k][:2], xytext=tuple(28 * away), textcoords="offset points",
                     fontsize=9, zorder=8, ha="center", va="center",
                     arrowprops={"arrowstyle": "-", "color": "0.4", "linewidth": 0.6})
+    lo, hi = np.asarray(mission.map.bounds.min_m[:2]), np.asarray(mission.map.bounds.max_m[:2])
+    pad = max(0.15 * float(np.max(hi - lo)), 4 * max(v.radius for v in vehicles))
+    lo_v, hi_v = np.maximum(now[:, :2].min(0) - pad, lo), np.minimum(now[:, :2].max(0) + pad, hi)
+    ax.set(xlim=(lo_v[0], hi_v[0]), ylim=(lo_v[1], hi_v[1]))
     if notes:
         ax.text(0.01, 0.99, "separation violated:\n" + "\n".join(notes), transform=ax.transAxes,
                 va="top", fontsize=9, color="tab:red", zorder=9,
                 bbox={"facecolor": "white", "edgecolor": "tab:red", "alpha": 0.9})
-    state = "before" if before else "after"
-    ax.set_title(f"Snapshot at t = {t_s:.2f} s {state} conflict resolution "
-                 f"({'conflict' if red else 'no conflict'})")
+    ax.set_title(f"Snapshot at t = {t_s:.2f} s {'before' if before else 'after'} conflict "
+                 f"resolution ({'conflict' if red else 'no conflict'})")
     _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
 
@@ -521,7 +489,7 @@ def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s
 # ----------------------------------------------------------------------------- entry point
 
 
-def write_report(mission: Mission, plan_doc: dict, out_dir: Path,
+def write_report(mission: Mission, plan_doc: Any, out_dir: Path,
                  progress: Callable[[str], None] = lambda _msg: None) -> list[Path]:
     """Draw the report figures for `plan_doc` (a plan document dict) into `out_dir`.
 
@@ -532,36 +500,37 @@ def write_report(mission: Mission, plan_doc: dict, out_dir: Path,
     out_dir.mkdir(parents=True, exist_ok=True)
     vehicles = _vehicles(mission, plan_doc, progress)
     margin = mission.planner.safety_margin_m
-    written: list[Path] = []
     progress(f"drawing figures for {mission.name} ({len(vehicles)} vehicle(s)) into {out_dir}")
     jobs: list[tuple[str, Callable[[], Any]]] = [
-        ("fig5_1_map_path_corridor.png", lambda: _fig_map(mission, vehicles)),
-        ("fig5_2_velocity_acceleration.png", lambda: _fig_profiles(plan_doc, vehicles)),
-        ("fig5_3_trajectory_3d.png", lambda: _fig_3d(mission, vehicles)),
-        ("fig5_4_orthogonal_views.png", lambda: _fig_orthogonal(mission, plan_doc, vehicles)),
+        ("fig5_1_map_path_corridor", lambda: _fig_xy(mission, vehicles, "map")),
+        ("fig5_2_velocity_acceleration", lambda: _fig_profiles(mission, plan_doc, vehicles)),
+        ("fig5_3_trajectory_3d", lambda: _fig_3d(mission, vehicles)),
+        ("fig5_4_orthogonal_views", lambda: _fig_orthogonal(mission, plan_doc, vehicles)),
     ]
     if len(vehicles) > 1:
-        has_before = any(v.initial is not None for v in vehicles)
-        t_crit = _critical_instant(vehicles, margin, before=has_before)
-        jobs += [(f"fig5_{n}_{what}.png", lambda what=what: _fig_multi_xy(mission, vehicles,
-                                                                           what))
-                 for n, what in ((5, "environment"), (6, "initial_paths"), (7, "corridors"),
-                                 (8, "trajectories"))]
-        if has_before:
+        before = any(v.initial is not None for v in vehicles)
+        t_crit = _critical_instant(vehicles, margin, before=before)
+        for n, what in ((5, "environment"), (6, "initial_paths"), (7, "corridors"),
+                        (8, "trajectories")):
+            jobs.append((f"fig5_{n}_{what}",
+                         lambda what=what: _fig_xy(mission, vehicles, what)))  # type: ignore[misc]
+        if before:
             jobs += [
-                ("fig5_9_separation_before.png",
-                 lambda: _fig_separation(vehicles, margin, before=True)),
-                ("fig5_10_snapshot_before.png",
-                 lambda: _fig_snapshot(mission, vehicles, margin, t_crit, before=True)),
+                ("fig5_9_separation_before", lambda: _fig_separation(vehicles, margin, True)),
+                ("fig5_10_snapshot_before",
+                 lambda: _fig_snapshot(mission, vehicles, margin, t_crit, True)),
             ]
         else:
             progress("  no initial_trajectory in the plan: Figures 5.9 and 5.10 skipped")
         jobs += [
-            ("fig5_11_snapshot_after.png",
-             lambda: _fig_snapshot(mission, vehicles, margin, t_crit, before=False)),
-            ("fig5_12_separation_after.png",
-             lambda: _fig_separation(vehicles, margin, before=False)),
+            ("fig5_11_snapshot_after",
+             lambda: _fig_snapshot(mission, vehicles, margin, t_crit, False)),
+            ("fig5_12_separation_after", lambda: _fig_separation(vehicles, margin, False)),
         ]
+    written: list[Path] = []
     for name, draw in jobs:
-        _save(draw(), out_dir / name, written, progress)
+        path = out_dir / f"{name}.png"
+        draw().savefig(path)
+        written.append(path)
+        progress(f"  wrote {path.name}")
     return written

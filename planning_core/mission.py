@@ -123,6 +123,9 @@ class PlannerParams:
     min_delay_s: Δt_min.
     replan_time_weight: λ'_T of the frozen-segment re-optimisation (< the normal λ_T).
     ordering: "path_length" (the seed's rule) or "earliest_arrival".
+    delay_rule: "seed" (Δt = max(α (t_e − t_s), Δt_min) only) or "clearing" (at least the
+        smallest time shift of the loser that clears the pair, found on the samples; the
+        seed's rule stalls on head-on encounters, whose windows are short).
     """
 
     method: str = "sto"
@@ -134,6 +137,7 @@ class PlannerParams:
     min_delay_s: float = 0.5
     replan_time_weight: float = 0.5
     ordering: str = "path_length"
+    delay_rule: str = "clearing"
 
 
 @dataclass(frozen=True)
@@ -323,6 +327,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
         "min_delay_s",
         "replan_time_weight",
         "ordering",
+        "delay_rule",
     }
     _obj(raw, "planner", set(), fields)
     alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
@@ -353,6 +358,8 @@ def _parse_planner(raw: Any) -> PlannerParams:
         ordering=_str(
             raw.get("ordering", d.ordering), "planner.ordering", ("path_length", "earliest_arrival")
         ),
+        delay_rule=_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
+                        ("seed", "clearing")),
     )
 
 

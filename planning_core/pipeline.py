@@ -33,13 +33,11 @@ class StageTimes:
     astar_s: float = 0.0
     corridor_s: float = 0.0
     sto_s: float = 0.0
-    certify_s: float = 0.0
-    repair_s: float = 0.0
+    certify_s: float = 0.0  # the exact certificate and any repair it asked for
 
     @property
     def total_s(self) -> float:
-        return (self.occupancy_s + self.astar_s + self.corridor_s + self.sto_s + self.certify_s
-                + self.repair_s)
+        return self.occupancy_s + self.astar_s + self.corridor_s + self.sto_s + self.certify_s
 
 
 @dataclass(frozen=True)
@@ -75,6 +73,8 @@ class VehiclePlan:
     stage_times: StageTimes
     sto: StoResult
     repairs: tuple[str, ...] = ()
+    problem: StoProblem | None = None
+    sto_params: StoParams | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,9 @@ class DeconflictionReport:
     min_separation_m: float = float("inf")
     conflict_free: bool = True
     conflicts: tuple[Conflict, ...] = ()
+    runtime_s: float = 0.0
+    initial_min_separation_m: float = float("inf")
+    initial_conflicts: tuple[Conflict, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +109,7 @@ class Plan:
     vehicles: tuple[VehiclePlan, ...]
     deconfliction: DeconflictionReport = field(default_factory=DeconflictionReport)
     runtime_s: float = 0.0
+    initial_vehicles: tuple[VehiclePlan, ...] = ()  # before deconfliction (same order)
 
     @property
     def feasible(self) -> bool:
@@ -132,6 +136,70 @@ def _certify(traj: PiecewisePolynomial, corridor: Corridor, sigma: np.ndarray,
     return certify_trajectory(traj, polys, sigma, vehicle.v_max, vehicle.a_max)
 
 
+@dataclass(frozen=True, eq=False)
+class CertifiedTrajectory:
+    """An STO result after the exact certificate and any repair."""
+
+    sto: StoResult
+    trajectory: PiecewisePolynomial
+    certificate: TrajectoryCertificate
+    sto_certificate: TrajectoryCertificate
+    repairs: tuple[str, ...]
+
+
+def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
+                         vehicle: VehicleSpec, params: StoParams, waypoints_m: np.ndarray,
+                         durations_s: np.ndarray, free_waypoints: np.ndarray | None = None,
+                         free_durations: np.ndarray | None = None,
+                         t0_s: float | None = None) -> CertifiedTrajectory:
+    """STO from an initial guess, then the exact certificate, then repair until it holds.
+
+    Repair: corridor violations → re-optimise with 100× corridor weight and a wider margin
+    (up to 3 times); speed/acceleration violations → stretch time by k (v/k, a/k²), which
+    keeps the path and therefore the corridor. Frozen masks are honoured by the re-runs.
+    """
+    start_time = vehicle.t0_s if t0_s is None else t0_s
+    sto = optimize_sto(problem, waypoints_m, durations_s, params, free_waypoints, free_durations)
+    traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, start_time)
+    cert = _certify(traj, corridor, sigma, vehicle)
+    raw_cert = cert
+    repairs: list[str] = []
+    attempt = 0
+    while cert.max_corridor_violation_m > 0 and attempt < 3:
+        attempt += 1
+        params = replace(params,
+                         weight_corridor=params.weight_corridor * 100,
+                         corridor_margin_m=params.corridor_margin_m + 0.03,
+                         max_phases=2)
+        sto = optimize_sto(problem, sto.waypoints_m, sto.durations_s, params, free_waypoints,
+                           free_durations)
+        traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, start_time)
+        cert = _certify(traj, corridor, sigma, vehicle)
+        repairs.append(f"corridor weight x100, margin {params.corridor_margin_m:.2f} m")
+    if cert.max_velocity_violation > 0 or cert.max_acceleration_violation > 0:
+        k = max(cert.max_speed / vehicle.v_max, np.sqrt(cert.max_acceleration / vehicle.a_max))
+        k *= 1.0 + 1e-6
+        traj = _stretch(traj, k)
+        cert = _certify(traj, corridor, sigma, vehicle)
+        repairs.append(f"time stretched x{k:.4f}")
+    return CertifiedTrajectory(sto, traj, cert, raw_cert, tuple(repairs))
+
+
+def metrics_of(trajectory: PiecewisePolynomial, cert: TrajectoryCertificate,
+               runtime_s: float) -> VehicleMetrics:
+    """The seed's metrics of a certified trajectory."""
+    return VehicleMetrics(
+        runtime_s=runtime_s,
+        jerk_cost=trajectory.jerk_cost(),
+        total_time_s=trajectory.total_time_s,
+        max_speed=cert.max_speed,
+        max_acceleration=cert.max_acceleration,
+        max_velocity_violation=cert.max_velocity_violation,
+        max_acceleration_violation=cert.max_acceleration_violation,
+        max_corridor_violation_m=cert.max_corridor_violation_m,
+    )
+
+
 def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
                  planner: PlannerParams = PlannerParams(), sto_params: StoParams | None = None,
                  grid: VoxelGrid | None = None) -> VehiclePlan:
@@ -152,54 +220,25 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     t3 = time.perf_counter()
     A, b = corridor.halfspaces()
     problem = StoProblem(start, goal, A, b, sigma, vehicle.v_max, vehicle.a_max)
-    sto = optimize_sto(problem, points[1:-1], _initial_durations(points, vehicle.v_max), params)
+    result = optimise_and_certify(problem, corridor, sigma, vehicle, params, points[1:-1],
+                                  _initial_durations(points, vehicle.v_max))
     t4 = time.perf_counter()
-    traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, vehicle.t0_s)
-    cert = _certify(traj, corridor, sigma, vehicle)
-    sto_cert = cert
-    t5 = time.perf_counter()
-    repairs: list[str] = []
-    attempt = 0
-    while cert.max_corridor_violation_m > 0 and attempt < 3:
-        attempt += 1
-        params = replace(params,
-                         weight_corridor=params.weight_corridor * 100,
-                         corridor_margin_m=params.corridor_margin_m + 0.03,
-                         max_phases=2)
-        sto = optimize_sto(problem, sto.waypoints_m, sto.durations_s, params)
-        traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, vehicle.t0_s)
-        cert = _certify(traj, corridor, sigma, vehicle)
-        repairs.append(f"corridor weight x100, margin {params.corridor_margin_m:.2f} m")
-    if cert.max_velocity_violation > 0 or cert.max_acceleration_violation > 0:
-        k = max(cert.max_speed / vehicle.v_max, np.sqrt(cert.max_acceleration / vehicle.a_max))
-        k *= 1.0 + 1e-6
-        traj = _stretch(traj, k)
-        cert = _certify(traj, corridor, sigma, vehicle)
-        repairs.append(f"time stretched x{k:.4f}")
-    t6 = time.perf_counter()
-    metrics = VehicleMetrics(
-        runtime_s=t6 - t0,
-        jerk_cost=traj.jerk_cost(),
-        total_time_s=traj.total_time_s,
-        max_speed=cert.max_speed,
-        max_acceleration=cert.max_acceleration,
-        max_velocity_violation=cert.max_velocity_violation,
-        max_acceleration_violation=cert.max_acceleration_violation,
-        max_corridor_violation_m=cert.max_corridor_violation_m,
-    )
+    sto_s = result.sto.runtime_s
     return VehiclePlan(
         vehicle=vehicle,
-        trajectory=traj,
+        trajectory=result.trajectory,
         astar_path_m=grid.centers(path_idx),
         pruned_path_m=pruned,
         corridor=corridor,
         segment_corridor=sigma,
-        certificate=cert,
-        sto_certificate=sto_cert,
-        metrics=metrics,
-        stage_times=StageTimes(t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5),
-        sto=sto,
-        repairs=tuple(repairs),
+        certificate=result.certificate,
+        sto_certificate=result.sto_certificate,
+        metrics=metrics_of(result.trajectory, result.certificate, t4 - t0),
+        stage_times=StageTimes(t1 - t0, t2 - t1, t3 - t2, sto_s, t4 - t3 - sto_s),
+        sto=result.sto,
+        repairs=result.repairs,
+        problem=problem,
+        sto_params=params,
     )
 
 
@@ -208,8 +247,6 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None) -> Plan:
 
     Raises PlanningError naming the vehicle when one cannot be planned.
     """
-    from planning_core.certify import min_separation
-
     if mission.planner.method != "sto":
         raise PlanningError(f"planner.method: {mission.planner.method!r} is not available yet "
                             "(only 'sto')")
@@ -224,18 +261,15 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None) -> Plan:
                                       grids[vehicle.radius_m]))
         except PlanningError as exc:
             raise type(exc)(f"vehicles[{k}] ({vehicle.id}): {exc}") from None
-    conflicts = []
-    min_sep = float("inf")
-    for i in range(len(plans)):
-        for j in range(i + 1, len(plans)):
-            d, t = min_separation(plans[i].trajectory, plans[j].trajectory)
-            required = (plans[i].vehicle.radius_m + plans[j].vehicle.radius_m
-                        + mission.planner.safety_margin_m)
-            min_sep = min(min_sep, d)
-            if d < required:
-                conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, required, t))
-    report = DeconflictionReport((), min_sep, not conflicts, tuple(conflicts))
-    return Plan(mission, tuple(plans), report, time.perf_counter() - t0)
+    if len(plans) < 2:
+        return Plan(mission, tuple(plans), DeconflictionReport(), time.perf_counter() - t0)
+    from planning_core.deconflict import deconflict, exact_conflicts
+
+    initial_conflicts, initial_min, _ = exact_conflicts(plans, mission.planner.safety_margin_m)
+    final, report, initial = deconflict(plans, mission.planner)
+    report = replace(report, initial_min_separation_m=initial_min,
+                     initial_conflicts=tuple(initial_conflicts))
+    return Plan(mission, final, report, time.perf_counter() - t0, initial)
 
 
 def path_lengths(plan: VehiclePlan) -> tuple[float, float]:

@@ -29,6 +29,7 @@ from scipy.optimize import minimize
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
 
 PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
+MIN_DURATION_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -230,6 +231,8 @@ def tau_to_T(tau: np.ndarray) -> np.ndarray:
     for i in range(tau.shape[0]):
         t = tau[i]
         out[i] = (0.5 * t + 1.0) * t + 1.0 if t > 0 else 1.0 / ((0.5 * t - 1.0) * t + 1.0)
+        # a runaway line-search step must not reach T = 0, where M(T) is singular
+        out[i] = max(out[i], MIN_DURATION_S)
     return out
 
 
@@ -312,7 +315,7 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     phases = 0
     phase_log: list[tuple[int, int, str]] = []
     message = ""
-    for phase in range(params.max_phases):
+    for phase in range(params.max_phases if x.size else 0):
         phases = phase + 1
         res = minimize(fun, x, jac=True, method="L-BFGS-B",
                        options={"maxiter": params.max_iterations_per_phase, "maxcor": params.memory,

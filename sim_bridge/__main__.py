@@ -29,7 +29,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name, helptext in (("fleet", "run N simulated autopilots until Ctrl-C / SIGTERM"),
                            ("bench", "step a fleet unpaced and report the real-time factor")):
-        s = sub.add_parser(name, help=helptext, description=helptext)
+        s = sub.add_parser(name, help=helptext, description=f"{helptext}\n\n{__doc__}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         s.add_argument("--vehicles", type=int, default=1 if name == "fleet" else 20,
                        help="number of vehicles N")
         s.add_argument("--autopilot", default="px4",

@@ -463,9 +463,13 @@ class Autopilot(TelemetryMixin):
 
     def _emit_now(self, msg_id: int) -> None:
         emitter = self._emitters.get(msg_id)
-        msg = emitter() if emitter else None
-        if msg is not None:
-            self._emit(msg)
+        try:
+            msg = emitter() if emitter else None
+            if msg is not None:
+                self._emit(msg)
+        except Exception:  # e.g. a field out of its wire range: drop this one message
+            self.stats["handler_errors"] += 1
+            log.debug("sys %d: cannot encode message %d", self.sysid, msg_id, exc_info=True)
 
     def _emit(self, msg: mav.MAVLink_message) -> None:
         buf = msg.pack(self._enc)

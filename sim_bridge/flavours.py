@@ -194,6 +194,10 @@ class Px4Autopilot(_Flavour):
         if self.custom_mode == PX4_OFFBOARD:
             self.apply_setpoint(sp)
 
+    def on_armed(self) -> None:
+        if self.custom_mode == PX4_OFFBOARD and self.setpoint is not None:
+            self.apply_setpoint(self.setpoint)  # armed in OFFBOARD: fly the stream from here
+
     def update_mode(self) -> None:
         if self.custom_mode == PX4_TAKEOFF and self.climb_done():
             self.set_mode(PX4_HOLD)  # keeps the takeoff target

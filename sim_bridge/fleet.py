@@ -15,7 +15,8 @@ Connection design (per vehicle ``i``; one UDP socket bound to ``host:ports[i]``)
   datagrams' source address, i.e. the vehicle's bound port. (PX4 SITL's own layout is local
   14580+i → remote 14540+i: ``--base-port 14580 --gcs-base-port 14540``.)
 
-Clock: simulated time runs ``time_scale`` times wall time; physics steps at ``physics_rate_hz``
+Clock: simulated time runs ``time_scale`` times wall time (MAVLink ``time_boot_ms`` is simulated
+milliseconds since the fleet started); physics steps at ``physics_rate_hz``
 (simulated), the autopilots (modes, failsafes, telemetry, flight logs) every
 ``physics_rate_hz / autopilot_rate_hz`` steps. Everything an autopilot times — heartbeat rate,
 OFFBOARD stream and loss timeouts, auto-disarm — is in simulated seconds. If the host falls
@@ -286,7 +287,10 @@ class Fleet:
         self.sim_time_s = self.steps * self.dt_s
         if self.steps % self.ap_every == 0:
             for v in self.vehicles:
-                v.autopilot.tick(self.sim_time_s)
+                try:
+                    v.autopilot.tick(self.sim_time_s)
+                except Exception:  # one faulty vehicle must not stop the fleet
+                    log.exception("sys %d: autopilot tick failed", v.sysid)
             if self._logs:
                 self._write_logs()
 

@@ -89,8 +89,9 @@ def wall_gap(vehicles: int = 8) -> dict:
         col, row = slot % cols, slot // cols
         x = cx + (col - (cols - 1) / 2) * 3.0
         z = 1.0 + row * 1.5
-        y_near, y_far = (3.0, depth - 3.0) if side == 0 else (depth - 3.0, 3.0)
-        # each vehicle crosses to the mirrored slot on the other side
+        y_near, y_far = (3.0, depth - 6.0) if side == 0 else (depth - 3.0, 6.0)
+        # each vehicle crosses to the mirrored slot on the other side, 3 m short of the
+        # other side's starting line, so no goal sits on another vehicle's start
         out.append(_vehicle(f"uav_{k}", [x, y_near, z], [width - x, y_far, z]))
     return {
         "schema": SCHEMA,

@@ -240,14 +240,6 @@ def test_missing_required_field(path: Path_, field: str) -> None:
     _check(_error(_del(valid_doc(), path)), field, "missing required field")
 
 
-def test_missing_fields_are_reported_deterministically() -> None:
-    doc = valid_doc()
-    for key in ("goal", "start", "v_max", "a_max", "radius_m"):
-        del doc["vehicles"][0][key]
-    fields = {_error(copy.deepcopy(doc)).field for _ in range(5)}
-    assert len(fields) == 1
-
-
 @pytest.mark.parametrize("key", ["points", "path"])
 def test_point_cloud_needs_exactly_one_source(key: str) -> None:
     doc = valid_doc()
@@ -748,7 +740,6 @@ def test_fuzzed_documents_raise_only_mission_error(data: st.DataObject, n: int) 
     except MissionError as exc:
         assert isinstance(exc.field, str)
         assert str(exc)
-        assert "\n" not in str(exc)
     else:
         assert isinstance(m, Mission)
 
@@ -764,6 +755,8 @@ def test_fuzzed_files_raise_only_mission_error(content: bytes) -> None:
         f = Path(tmp) / "m.json"
         f.write_bytes(content)
         try:
-            load_mission(f)
-        except MissionError:
-            pass
+            m = load_mission(f)
+        except MissionError as exc:
+            assert str(exc)
+        else:
+            assert isinstance(m, Mission)

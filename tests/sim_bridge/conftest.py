@@ -11,7 +11,7 @@ from contextlib import contextmanager
 
 os.environ["MAVLINK20"] = "1"
 os.environ.setdefault("MAVLINK_DIALECT", "common")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 mavlink = mavutil.mavlink
 
@@ -53,13 +53,22 @@ class Gcs:
                 return msg
         return None
 
-    def command(self, command: int, *params: float, timeout_s: float = 3.0) -> int | None:
-        """Send COMMAND_LONG; the MAV_RESULT of its COMMAND_ACK (None if none came)."""
+    def fresh(self, mtype: str, after_sim_s: float, timeout_s: float = 5.0):
+        """Next ``mtype`` stamped (time_boot_ms = simulated time) at or after ``after_sim_s``."""
+        return self.wait(mtype, timeout_s, lambda m: m.time_boot_ms / 1e3 >= after_sim_s)
+
+    def command(self, command: int, *params: float, timeout_s: float = 1.0,
+                attempts: int = 3) -> int | None:
+        """Send COMMAND_LONG (resent with confirmation+1 like real ground stations, UDP may drop
+        it); the MAV_RESULT of its COMMAND_ACK, or None."""
         p = [*params, *([0.0] * (7 - len(params)))]
-        with self._lock:
-            self.m.mav.command_long_send(self.target, 1, command, 0, *p)
-        ack = self.wait("COMMAND_ACK", timeout_s, lambda a: a.command == command)
-        return None if ack is None else ack.result
+        for confirmation in range(attempts):
+            with self._lock:
+                self.m.mav.command_long_send(self.target, 1, command, confirmation, *p)
+            ack = self.wait("COMMAND_ACK", timeout_s, lambda a: a.command == command)
+            if ack is not None:
+                return ack.result
+        return None
 
     def set_mode(self, custom_main: int, px4_sub: int = 0) -> int | None:
         return self.command(mavlink.MAV_CMD_DO_SET_MODE,

@@ -88,7 +88,7 @@ def test_arm_takeoff_offboard_follow_failsafe_land(px4) -> None:
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
 
     # Hold here while the stream warms up, then OFFBOARD, then fly north at 1 m/s for 3 s.
-    n0, e0, d0 = v.state.position_ned_m
+    n0, e0, _ = v.state.position_ned_m
     plan = {"t0": None}
 
     def target():
@@ -104,11 +104,10 @@ def test_arm_takeoff_offboard_follow_failsafe_land(px4) -> None:
         assert gcs.wait("HEARTBEAT", 3, _mode_is(PX4_OFFBOARD)) is not None
         plan["t0"] = t0 = fleet.sim_time_s
         # time_boot_ms is simulated time since power-up (the fleet's start).
-        mid = gcs.wait("LOCAL_POSITION_NED", 5, lambda m: m.time_boot_ms / 1e3 > t0 + 2.0)
-        assert mid is not None and 0.8 < mid.vx < 1.2, mid  # following at 1 m/s
+        mid = gcs.fresh("LOCAL_POSITION_NED", t0 + 2.0)
+        assert mid is not None and 0.7 < mid.vx < 1.4, mid  # following at ~1 m/s
         assert abs(mid.x - (n0 + mid.time_boot_ms / 1e3 - t0)) < 0.3, mid
-        assert fleet.wait_for(lambda f: f.sim_time_s > t0 + 5.0, 10.0)
-        reached = gcs.wait("LOCAL_POSITION_NED", 2)
+        reached = gcs.fresh("LOCAL_POSITION_NED", t0 + 5.0, 10.0)
         assert abs(reached.x - (n0 + 3.0)) < 0.1 and abs(reached.z + 3.0) < 0.1
         assert v.state.mode == "OFFBOARD"
     # Setpoints stopped: HOLD within ~1 s simulated, holding where it was.

@@ -1,0 +1,144 @@
+"""Command line: `python -m gcs_service serve ...` and `python -m gcs_service worker ...`.
+
+serve   the whole service: HTTP API, Zenoh intake and queryable, SQLite store, planner workers.
+worker  a planner node only: answers `p/plan` (and `p/planners/{instance}/plan`) over Zenoh with
+        its own worker processes; no HTTP, no database. Run several to scale out.
+
+Command-line flags override `GCS_*` environment variables. Exit status 2 on a refused
+configuration (e.g. bound beyond loopback without a token).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import signal
+import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from gcs_service.settings import Settings
+
+log = logging.getLogger("gcs_service")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable), e.g. tcp/zenohd:7447")
+    p.add_argument("--zenoh-prefix", help="key prefix (default gcs)")
+    p.add_argument("--instance", help="name on the Zenoh network (default host-pid)")
+    p.add_argument("--workers", type=int, help="planner processes (default: one per core)")
+    p.add_argument("--plan-timeout", dest="plan_timeout_s", type=float,
+                   help="seconds allowed for one plan")
+    p.add_argument("--api-token", help="require this token (Bearer / Zenoh attachment)")
+    p.add_argument("--allow-remote-without-token", action="store_true", default=None,
+                   help="allow binding beyond loopback with no token (unsafe)")
+    p.add_argument("--log-level", help="debug, info, warning, error")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `python -m gcs_service`."""
+    parser = argparse.ArgumentParser(prog="python -m gcs_service",
+                                     description="corridor-gcs ground-station service")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("serve", help="run the service (HTTP + Zenoh + store + planners)")
+    p.add_argument("--host", help="HTTP bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="HTTP port (default 8080)")
+    p.add_argument("--data-dir", help="folder of the SQLite database (default ./var)")
+    p.add_argument("--no-zenoh", dest="zenoh_enabled", action="store_false", default=None,
+                   help="run without Zenoh")
+    _common(p)
+    p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
+    _common(p)
+    return parser
+
+
+def _settings(args: argparse.Namespace) -> Settings | None:
+    from pydantic import ValidationError
+
+    from gcs_service.settings import Settings
+
+    keys = ("host", "port", "data_dir", "zenoh_enabled", "zenoh_listen", "zenoh_connect",
+            "zenoh_prefix", "instance", "workers", "plan_timeout_s", "api_token",
+            "allow_remote_without_token", "log_level")
+    overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    if args.command == "worker" and "zenoh_listen" not in overrides \
+            and "GCS_ZENOH_LISTEN" not in os.environ:
+        overrides["zenoh_listen"] = []  # a worker connects; it need not listen
+    try:
+        return Settings(**overrides)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(p) for p in first["loc"])
+        print(f"error: setting {field}: {first['msg']}", file=sys.stderr)
+        return None
+
+
+def cmd_serve(settings: Settings) -> int:
+    """Run uvicorn with the app until SIGINT/SIGTERM."""
+    import uvicorn
+
+    from gcs_service.app import create_app
+
+    config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
+                            log_config=None, timeout_graceful_shutdown=3, lifespan="on")
+    server = uvicorn.Server(config)
+    server.run()
+    return 0 if server.started else 1
+
+
+async def _planner_node(settings: Settings) -> None:
+    from gcs_service.bus import ZenohBus
+    from gcs_service.jobs import WorkerPool
+    from gcs_service.missions import plan_query
+
+    pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
+    bus = ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
+                   settings.zenoh_connect)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    pool.start()
+    try:
+        await pool.wait_warm(300.0)
+
+        async def on_plan(payload: bytes, attachment: dict) -> tuple[bool, dict]:
+            return await plan_query(settings, pool, payload, attachment)
+
+        await bus.open(on_plan=on_plan, role="planner")
+        log.info("planner node ready", extra={"fields": {
+            "instance": settings.instance, "workers": pool.size}})
+        await stop.wait()
+    finally:
+        await bus.close()
+        await pool.close()
+        log.info("planner node stopped")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    settings = _settings(args)
+    if settings is None:
+        return 2
+    from gcs_service.logs import configure_logging
+
+    configure_logging(settings.log_level)
+    problem = settings.exposure_problem()
+    if problem:
+        log.error(problem)
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    if args.command == "serve":
+        return cmd_serve(settings)
+    asyncio.run(_planner_node(settings))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

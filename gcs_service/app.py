@@ -1,0 +1,302 @@
+"""create_app(settings): the FastAPI application, its routes and its lifespan.
+
+Lifespan: open the store, spawn and warm the planner workers, re-queue unfinished missions, join
+Zenoh; on shutdown the reverse. Routes are thin: they read the request, call MissionService or
+the store, and return wire models. Errors leave as `{"error": {"field", "message"}}`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Annotated
+
+from fastapi import Depends, FastAPI, Header, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from gcs_service.bus import ZenohBus
+from gcs_service.errors import ServiceError, to_service_error
+from gcs_service.jobs import WorkerPool
+from gcs_service.missions import EventHub, MissionService, token_ok
+from gcs_service.schemas import (
+    ErrorResponse,
+    Health,
+    MissionAccepted,
+    MissionList,
+    MissionStatusName,
+    MissionView,
+    VehicleList,
+    decode_json_object,
+)
+from gcs_service.settings import Settings
+from gcs_service.store import MissionRecord, Store
+from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
+
+log = logging.getLogger("gcs_service.app")
+
+_bearer = HTTPBearer(auto_error=False, description="the API token (setting api_token)")
+_ERRORS = {code: {"model": ErrorResponse} for code in (400, 401, 404, 409, 413, 415, 422)}
+_MISSION_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {
+            "type": "object",
+            "description": "a mission document `corridor-gcs/mission/v1` (CONTRACTS.md §1)",
+            "required": ["schema", "map", "vehicles"],
+        }}},
+    }
+}
+
+
+def _state(request: Request) -> MissionService:
+    return request.app.state.missions
+
+
+def _require_token(request: Request,
+                   creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
+    settings: Settings = request.app.state.settings
+    if not token_ok(settings.token, creds.credentials if creds else None):
+        raise ServiceError(401, "missing or wrong API token; send 'Authorization: Bearer <token>'",
+                           "Authorization")
+
+
+async def _read_body(request: Request, limit: int) -> bytes:
+    """The request body, refusing more than `limit` bytes (413) before reading them all."""
+    ctype = request.headers.get("content-type", "application/json")
+    if "json" not in ctype.lower():
+        raise ServiceError(415, f"content type {ctype!r} is not JSON; send application/json",
+                           "Content-Type")
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise ServiceError(413, f"body of {declared} bytes exceeds the limit of {limit} bytes "
+                           "(setting max_body_bytes)", "body")
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise ServiceError(413, f"body exceeds the limit of {limit} bytes "
+                               "(setting max_body_bytes)", "body")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    def respond(err: ServiceError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if err.status == 401 else None
+        return JSONResponse(err.body(), status_code=err.status, headers=headers)
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(_: Request, exc: ServiceError) -> JSONResponse:
+        return respond(exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
+        first = exc.errors()[0] if exc.errors() else {}
+        loc = [str(p) for p in first.get("loc", ()) if p not in ("query", "path", "header")]
+        return respond(ServiceError(422, str(first.get("msg", "invalid request")),
+                                    ".".join(loc) or None))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return respond(ServiceError(exc.status_code, str(exc.detail)))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
+        log.error("unhandled error", exc_info=exc)
+        return respond(to_service_error(exc))
+
+
+def _sse(event: str, data: dict) -> str:
+    return f"event: {event}\ndata: {json.dumps(data, allow_nan=False)}\n\n"
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """Build the application for `settings` (nothing starts until the lifespan runs)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = Store.open(settings.data_dir)
+        pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
+        hub = EventHub()
+        bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
+                        settings.zenoh_connect) if settings.zenoh_enabled else None)
+        service = MissionService(settings, store, pool, bus, hub)
+        registry: VehicleRegistry = app.state.vehicles
+        registry.listeners.append(lambda s: hub.publish({"type": "vehicle", "data": s.view()}))
+        app.state.store, app.state.pool, app.state.bus = store, pool, bus
+        app.state.hub, app.state.missions = hub, service
+        try:
+            pool.start()
+            await service.start()
+            if bus is not None:
+                await bus.open(on_plan=service.plan_query, on_submit=service.submit_zenoh)
+            log.info("service started", extra={"fields": {
+                "host": settings.host, "port": settings.port, "data_dir": str(settings.data_dir),
+                "workers": pool.size, "auth": settings.token is not None,
+                "schema_version": store.schema_version()}})
+            yield
+        finally:
+            hub.close()
+            if bus is not None:
+                await bus.close()
+            await service.stop()
+            await pool.close()
+            store.close()
+            log.info("service stopped")
+
+    app = FastAPI(title="corridor-gcs", version="0.1.0", lifespan=lifespan,
+                  description="Ground-station planning service: submit missions, get certified "
+                  "plans. Errors are `{\"error\": {\"field\", \"message\"}}`.")
+    app.state.settings = settings
+    app.state.vehicles = VehicleRegistry()
+    app.state.execution = None  # an ExecutionBackend, installed by the MAVLink layer
+    _install_error_handlers(app)
+    auth = [Depends(_require_token)]
+
+    @app.get("/healthz", response_model=Health, tags=["health"])
+    async def healthz() -> Health:
+        """Liveness: the process answers."""
+        return Health(status="ok")
+
+    @app.get("/readyz", response_model=Health, tags=["health"],
+             responses={503: {"model": Health}})
+    async def readyz(request: Request) -> JSONResponse:
+        """Readiness: database open, workers warm, Zenoh session up (when enabled)."""
+        st = request.app.state
+        checks = {"database": hasattr(st, "store") and st.store.ping(),
+                  "workers": hasattr(st, "pool") and st.pool.warm}
+        if settings.zenoh_enabled:
+            checks["zenoh"] = getattr(st, "bus", None) is not None and st.bus.up
+        ready = all(checks.values())
+        body = Health(status="ok" if ready else "unavailable", checks=checks,
+                      workers=st.pool.size if hasattr(st, "pool") else 0)
+        return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
+
+    @app.post("/v1/missions", status_code=202, response_model=MissionAccepted, tags=["missions"],
+              dependencies=auth, responses=_ERRORS, openapi_extra=_MISSION_BODY)
+    async def submit_mission(
+        request: Request,
+        idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
+    ) -> JSONResponse:
+        """Accept a mission document; planning runs in the background (202 with the id).
+
+        The same `Idempotency-Key` returns the same mission; reusing it with a different body
+        is a 422 on the field `Idempotency-Key`.
+        """
+        raw = await _read_body(request, settings.max_body_bytes)
+        doc = decode_json_object(raw)
+        rec, created = await _state(request).submit(doc, idempotency_key, "http")
+        headers = {"Location": f"/v1/missions/{rec.id}"}
+        if not created:
+            headers["Idempotent-Replayed"] = "true"
+        return JSONResponse({"id": rec.id, "status": rec.status}, status_code=202,
+                            headers=headers)
+
+    @app.get("/v1/missions", response_model=MissionList, tags=["missions"], responses=_ERRORS)
+    async def list_missions(request: Request, status: MissionStatusName | None = None,
+                            limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> MissionList:
+        """Missions, newest first (optionally only those with `status`)."""
+        recs = _state(request).store.list(limit, status)
+        return MissionList(missions=[MissionView(**r.view()) for r in recs])
+
+    def _get(request: Request, mission_id: str) -> MissionRecord:
+        rec = _state(request).store.get(mission_id)
+        if rec is None:
+            raise ServiceError(404, f"no mission with id {mission_id!r}", "id")
+        return rec
+
+    @app.get("/v1/missions/{mission_id}", response_model=MissionView, tags=["missions"],
+             responses=_ERRORS)
+    async def get_mission(request: Request, mission_id: str) -> MissionView:
+        """Status (queued, planning, planned, failed, ...), the error naming the field, metrics."""
+        return MissionView(**_get(request, mission_id).view())
+
+    @app.get("/v1/missions/{mission_id}/plan", tags=["missions"], responses=_ERRORS)
+    async def get_plan(request: Request, mission_id: str) -> JSONResponse:
+        """The plan document (`corridor-gcs/plan/v1`); 409 until the mission is planned."""
+        rec = _get(request, mission_id)
+        plan = _state(request).store.plan(mission_id)
+        if plan is None:
+            why = f": {rec.error['message']}" if rec.status == "failed" and rec.error else ""
+            raise ServiceError(409, f"mission {mission_id} has no plan (status {rec.status}{why})",
+                               "status")
+        return JSONResponse(plan)
+
+    @app.get("/v1/missions/{mission_id}/events", tags=["missions"], responses=_ERRORS)
+    async def get_events(request: Request, mission_id: str) -> JSONResponse:
+        """The mission's event log (every status change), oldest first."""
+        _get(request, mission_id)
+        return JSONResponse({"events": _state(request).store.events(mission_id)})
+
+    def _backend(request: Request, mission_id: str) -> tuple[ExecutionBackend, dict, dict]:
+        rec = _get(request, mission_id)
+        backend: ExecutionBackend | None = request.app.state.execution
+        if backend is None:
+            raise ServiceError(409, "no vehicle links configured for this mission: this service "
+                               "runs without an execution backend", "vehicles")
+        plan = _state(request).store.plan(mission_id)
+        if plan is None:
+            raise ServiceError(409, f"mission {mission_id} is {rec.status}, not planned", "status")
+        return backend, rec.document, plan
+
+    @app.post("/v1/missions/{mission_id}/execute", status_code=202, tags=["execution"],
+              dependencies=auth, responses=_ERRORS)
+    async def execute_mission(request: Request, mission_id: str) -> JSONResponse:
+        """Start streaming the plan to the vehicles (needs an execution backend)."""
+        backend, doc, plan = _backend(request, mission_id)
+        await backend.execute(mission_id, doc, plan)
+        return JSONResponse({"id": mission_id, "status": "executing"}, status_code=202)
+
+    @app.post("/v1/missions/{mission_id}/abort", status_code=202, tags=["execution"],
+              dependencies=auth, responses=_ERRORS)
+    async def abort_mission(request: Request, mission_id: str) -> JSONResponse:
+        """Make every vehicle of the mission hold position now (needs an execution backend)."""
+        _get(request, mission_id)
+        backend: ExecutionBackend | None = request.app.state.execution
+        if backend is None:
+            raise ServiceError(409, "no vehicle links configured for this mission: this service "
+                               "runs without an execution backend", "vehicles")
+        await backend.abort(mission_id)
+        return JSONResponse({"id": mission_id, "status": "aborted"}, status_code=202)
+
+    @app.get("/v1/vehicles", response_model=VehicleList, tags=["vehicles"])
+    async def list_vehicles(request: Request) -> VehicleList:
+        """Every vehicle with a link: link state, heartbeat age, mode, armed, position (ENU)."""
+        return VehicleList(vehicles=request.app.state.vehicles.views())
+
+    @app.get("/v1/stream", tags=["stream"],
+             responses={200: {"content": {"text/event-stream": {}}}})
+    async def stream(request: Request, mission_id: str | None = None) -> StreamingResponse:
+        """Server-sent events: `mission` (status objects) and `vehicle` (telemetry) events."""
+        hub: EventHub = request.app.state.hub
+        queue = hub.subscribe()
+
+        async def events() -> AsyncIterator[str]:
+            try:
+                yield ": connected\n\n"
+                while True:
+                    try:
+                        ev = await asyncio.wait_for(queue.get(), settings.sse_keepalive_s)
+                    except TimeoutError:
+                        yield ": keepalive\n\n"
+                        continue
+                    if ev is None:
+                        return
+                    if mission_id is not None and ev["data"].get("id") != mission_id:
+                        continue
+                    yield _sse(ev["type"], ev["data"])
+            finally:
+                hub.unsubscribe(queue)
+
+        return StreamingResponse(events(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+    return app
+

@@ -1,0 +1,291 @@
+"""The Zenoh adapter: every Zenoh call of the service lives in this module.
+
+Keys (prefix `p`, default `gcs`; CONTRACTS.md §5):
+- `p/missions/submit`            subscriber: a mission document → the HTTP intake path
+- `p/missions/ack/{request_id}`  publication: the outcome of one submission (id + status, or error)
+- `p/plan`                       queryable: mission → plan document, or `reply_err` with an error
+- `p/planners/{instance}/plan`   queryable: the same, addressed to one planner (load balancing)
+- `p/missions/{id}/status`, `p/missions/{id}/plan`  publications
+- `p/alive/service/{instance}`, `p/alive/planner/{instance}`  liveliness tokens
+
+Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
+token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
+the bare token. Callbacks run on a Zenoh (Rust) thread: they only copy bytes and hand the work to
+the asyncio loop with `call_soon_threadsafe`. Puts and replies run on one dedicated thread, in
+order, with `CongestionControl.BLOCK`, so the loop never blocks on the network.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import logging
+import threading
+from collections.abc import Awaitable, Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from gcs_service.errors import error_body
+
+log = logging.getLogger("gcs_service.bus")
+
+SubmitHandler = Callable[[bytes, dict], Awaitable[None]]
+PlanHandler = Callable[[bytes, dict], Awaitable[tuple[bool, dict]]]
+
+
+def make_config(listen: list[str], connect: list[str]) -> zenoh.Config:
+    """Peer mode, multicast scouting off, explicit endpoints."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    return c
+
+
+def parse_attachment(raw: bytes | None) -> dict:
+    """The attachment as a dict: `{"token"?, "request_id"?, "idempotency_key"?}`."""
+    if not raw:
+        return {}
+    try:
+        obj = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return {"token": raw.decode("utf-8", "replace")}
+    if isinstance(obj, dict):
+        return {k: v for k, v in obj.items() if isinstance(v, str)}
+    return {"token": raw.decode("utf-8", "replace")}
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+
+
+def _bytes_of(zb: zenoh.ZBytes | None) -> bytes:
+    return zb.to_bytes() if zb is not None else b""
+
+
+class ZenohBus:
+    """One Zenoh session with the service's (or a planner worker's) declarations."""
+
+    def __init__(self, prefix: str, instance: str, listen: list[str], connect: list[str]) -> None:
+        self.prefix = prefix
+        self.instance = instance
+        self._listen = listen
+        self._connect = connect
+        self._session: zenoh.Session | None = None
+        self._decls: list[Any] = []
+        self._io = ThreadPoolExecutor(max_workers=1, thread_name_prefix="zenoh-io")
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: set[asyncio.Task] = set()
+        self._on_submit: SubmitHandler | None = None
+        self._on_plan: PlanHandler | None = None
+
+    @property
+    def up(self) -> bool:
+        """True while the session is open and the declarations are in place."""
+        return self._session is not None and not self._session.is_closed()
+
+    async def open(self, *, on_plan: PlanHandler, on_submit: SubmitHandler | None = None,
+                   role: str = "service") -> None:
+        """Open the session and declare: plan queryables, submit subscriber (if given), tokens."""
+        self._loop = asyncio.get_running_loop()
+        self._on_plan, self._on_submit = on_plan, on_submit
+        await self._loop.run_in_executor(self._io, self._open_sync, role)
+        log.info("zenoh session up", extra={"fields": {
+            "listen": self._listen, "connect": self._connect, "prefix": self.prefix,
+            "instance": self.instance, "role": role}})
+
+    def _open_sync(self, role: str) -> None:
+        s = zenoh.open(make_config(self._listen, self._connect))
+        self._session = s
+        p = self.prefix
+        self._decls.append(s.declare_queryable(f"{p}/plan", self._on_query, complete=True))
+        self._decls.append(s.declare_queryable(f"{p}/planners/{self.instance}/plan",
+                                               self._on_query, complete=True))
+        if self._on_submit is not None:
+            self._decls.append(s.declare_subscriber(f"{p}/missions/submit", self._on_sample))
+        self._decls.append(s.liveliness().declare_token(f"{p}/alive/planner/{self.instance}"))
+        if role == "service":
+            self._decls.append(s.liveliness().declare_token(f"{p}/alive/service/{self.instance}"))
+
+    async def close(self) -> None:
+        """Undeclare everything, then close the session; idempotent."""
+        if self._loop is not None and self._session is not None:
+            await self._loop.run_in_executor(self._io, self._close_sync)
+        self._io.shutdown(wait=True)
+
+    def _close_sync(self) -> None:
+        for d in reversed(self._decls):
+            with contextlib.suppress(Exception):
+                d.undeclare()
+        self._decls.clear()
+        if self._session is not None:
+            with contextlib.suppress(Exception):
+                self._session.close()
+
+    # ------------------------------------------------------------ callbacks (Rust thread)
+
+    def _hand_off(self, coro_fn: Callable[..., Awaitable[None]], *args: Any) -> bool:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return False
+        try:
+            loop.call_soon_threadsafe(self._start_task, coro_fn, args)
+        except RuntimeError:  # the loop closed between the check and the call
+            return False
+        return True
+
+    def _start_task(self, coro_fn: Callable[..., Awaitable[None]], args: tuple) -> None:
+        task = asyncio.ensure_future(coro_fn(*args))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._hand_off(self._handle_submit, _bytes_of(sample.payload),
+                       parse_attachment(_bytes_of(sample.attachment)))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        payload, att = _bytes_of(query.payload), parse_attachment(_bytes_of(query.attachment))
+        if not self._hand_off(self._handle_query, query, payload, att):
+            self._reply_sync(query, False, error_body(None, "service is shutting down"))
+
+    # ------------------------------------------------------------ handlers (event loop)
+
+    async def _handle_submit(self, payload: bytes, attachment: dict) -> None:
+        assert self._on_submit is not None
+        try:
+            await self._on_submit(payload, attachment)
+        except Exception:
+            log.exception("zenoh submission handler failed")
+
+    async def _handle_query(self, query: zenoh.Query, payload: bytes, attachment: dict) -> None:
+        assert self._on_plan is not None and self._loop is not None
+        try:
+            ok, body = await self._on_plan(payload, attachment)
+        except Exception:
+            log.exception("zenoh plan query handler failed")
+            ok, body = False, error_body(None, "internal error; see the service log")
+        await self._loop.run_in_executor(self._io, self._reply_sync, query, ok, body)
+
+    def _reply_sync(self, query: zenoh.Query, ok: bool, body: dict) -> None:
+        """Answer and finish the query (always drops it, so the querier never waits)."""
+        try:
+            if ok:
+                query.reply(query.key_expr, _json_bytes(body),
+                            encoding=zenoh.Encoding.APPLICATION_JSON,
+                            congestion_control=zenoh.CongestionControl.BLOCK,
+                            attachment=_json_bytes({"instance": self.instance}))
+            else:
+                query.reply_err(_json_bytes(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception:
+            log.exception("zenoh reply failed")
+        finally:
+            query.drop()
+
+    # ------------------------------------------------------------ publications
+
+    async def publish(self, key_suffix: str, obj: dict) -> None:
+        """Put `obj` (JSON) on `prefix/key_suffix`, reliably and in order."""
+        if not self.up or self._loop is None:
+            return
+        await self._loop.run_in_executor(self._io, self._put_sync, key_suffix, obj)
+
+    def _put_sync(self, key_suffix: str, obj: dict) -> None:
+        if self._session is None:
+            return
+        try:
+            self._session.put(f"{self.prefix}/{key_suffix}", _json_bytes(obj),
+                              encoding=zenoh.Encoding.APPLICATION_JSON,
+                              congestion_control=zenoh.CongestionControl.BLOCK)
+        except Exception:
+            log.exception("zenoh put failed", extra={"fields": {"key": key_suffix}})
+
+    async def publish_status(self, mission_id: str, status: dict) -> None:
+        """`p/missions/{id}/status`."""
+        await self.publish(f"missions/{mission_id}/status", status)
+
+    async def publish_plan(self, mission_id: str, plan_doc: dict) -> None:
+        """`p/missions/{id}/plan`."""
+        await self.publish(f"missions/{mission_id}/plan", plan_doc)
+
+    async def publish_ack(self, request_id: str, ack: dict) -> None:
+        """`p/missions/ack/{request_id}`: the outcome of one Zenoh submission."""
+        await self.publish(f"missions/ack/{request_id}", ack)
+
+
+# ---------------------------------------------------------------- client side
+
+
+@dataclass(frozen=True)
+class PlanReply:
+    """Answer of a planner: `ok` with the plan document, or the error object."""
+
+    ok: bool
+    body: dict
+    instance: str | None
+
+
+class PlannerClient:
+    """Load-balancing client of the planners on a Zenoh network.
+
+    Zenoh routes a `get` on `p/plan` to one best-matching queryable, always the same one; to share
+    the work, this client follows the planners' liveliness tokens and sends each query to the
+    next planner in turn on `p/planners/{instance}/plan`, trying the others if one is silent.
+    """
+
+    def __init__(self, prefix: str = "gcs", connect: list[str] | None = None,
+                 listen: list[str] | None = None) -> None:
+        self.prefix = prefix
+        self._session = zenoh.open(make_config(listen or [], connect or []))
+        self._planners: set[str] = set()
+        self._lock = threading.Lock()
+        self._rr = itertools.count()
+        self._sub = self._session.liveliness().declare_subscriber(
+            f"{prefix}/alive/planner/*", self._on_alive, history=True)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._planners.add(name)
+            else:
+                self._planners.discard(name)
+
+    def planners(self) -> list[str]:
+        """Instances whose liveliness token is visible, sorted."""
+        with self._lock:
+            return sorted(self._planners)
+
+    def plan(self, document: dict, token: str | None = None, timeout_s: float = 60.0,
+             instance: str | None = None) -> PlanReply:
+        """Plan `document` on the next planner (or on `instance`); blocking.
+
+        Raises LookupError when no planner answers.
+        """
+        names = [instance] if instance else self.planners()
+        if not names:
+            raise LookupError(f"no planner is alive under {self.prefix}/alive/planner/*")
+        start = next(self._rr) % len(names)
+        attachment = _json_bytes({"token": token}) if token else None
+        for name in names[start:] + names[:start]:
+            replies = self._session.get(f"{self.prefix}/planners/{name}/plan",
+                                        payload=_json_bytes(document), attachment=attachment,
+                                        timeout=timeout_s,
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+            for r in replies:
+                if r.ok is not None:
+                    att = parse_attachment(_bytes_of(r.ok.attachment))
+                    return PlanReply(True, json.loads(_bytes_of(r.ok.payload)), att.get("instance"))
+                return PlanReply(False, json.loads(_bytes_of(r.err.payload)), name)
+        raise LookupError("no planner answered")
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        with contextlib.suppress(Exception):
+            self._sub.undeclare()
+        self._session.close()

@@ -1,0 +1,68 @@
+"""The service's error tree and the one place that maps errors to HTTP codes and Zenoh replies.
+
+Every error a user sees has one JSON shape: `{"error": {"field": str | None, "message": str}}`.
+planning_core errors become 422 with the field they name; nothing else leaks a stack trace.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from planning_core.errors import PlanningError
+from planning_core.mission import MissionError
+
+# "vehicles[1] (uav_1): no path ..." or "planner.method: 'miqp' is not available"
+_FIELD_PREFIX = re.compile(r"^(?P<field>[A-Za-z_][A-Za-z0-9_]*(?:\[\d+\]|\.[A-Za-z0-9_]+)*)"
+                           r"(?: \([^)]*\))?: ")
+
+
+class ServiceError(Exception):
+    """An error with an HTTP status, the field at fault (or None) and a user-facing message."""
+
+    def __init__(self, status: int, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.field = field
+        self.message = message
+
+    def body(self) -> dict:
+        """The wire form `{"error": {"field", "message"}}`."""
+        return error_body(self.field, self.message)
+
+
+@dataclass(frozen=True)
+class ErrorInfo:
+    """An error as stored with a mission and sent on the wire."""
+
+    field: str | None
+    message: str
+
+    def to_json(self) -> dict:
+        return {"field": self.field, "message": self.message}
+
+
+def error_body(field: str | None, message: str) -> dict:
+    """The one error shape of the service."""
+    return {"error": {"field": field, "message": message}}
+
+
+def planning_error_info(exc: BaseException) -> ErrorInfo:
+    """The field and message of a planning_core error (or of an unexpected exception)."""
+    if isinstance(exc, MissionError):
+        return ErrorInfo(exc.field or None, str(exc))
+    if isinstance(exc, PlanningError):
+        text = str(exc)
+        m = _FIELD_PREFIX.match(text)
+        return ErrorInfo(m.group("field") if m else None, text)
+    return ErrorInfo(None, f"internal planner error ({type(exc).__name__}); see the service log")
+
+
+def to_service_error(exc: BaseException) -> ServiceError:
+    """Map any error to a ServiceError: the single mapping of errors to HTTP status codes."""
+    if isinstance(exc, ServiceError):
+        return exc
+    if isinstance(exc, PlanningError):
+        info = planning_error_info(exc)
+        return ServiceError(422, info.message, info.field)
+    return ServiceError(500, "internal error; see the service log")

@@ -1,0 +1,225 @@
+"""The mission intake and planning loop, shared by HTTP and Zenoh.
+
+submit → validate (schemas) → store (queued) → dispatcher → worker pool (planning) →
+store (planned | failed); every status change goes to the event hub (live stream) and to Zenoh.
+At start, missions left queued or planning by a crash are queued again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import logging
+import uuid
+
+from gcs_service.bus import ZenohBus
+from gcs_service.errors import ServiceError, error_body, to_service_error
+from gcs_service.jobs import WorkerPool
+from gcs_service.schemas import ACTIVE_STATUSES, decode_json_object, validate_mission_document
+from gcs_service.settings import Settings
+from gcs_service.store import MissionRecord, Store
+
+log = logging.getLogger("gcs_service.missions")
+
+
+def token_ok(expected: str | None, supplied: str | None) -> bool:
+    """Constant-time token check; True when auth is off."""
+    if expected is None:
+        return True
+    return supplied is not None and hmac.compare_digest(expected.encode(), supplied.encode())
+
+
+async def plan_query(settings: Settings, pool: WorkerPool, payload: bytes,
+                     attachment: dict) -> tuple[bool, dict]:
+    """Answer a plan query: (True, plan document) or (False, `{"error": ...}`); never raises.
+
+    Stateless (nothing is stored), so any number of planner processes can answer `p/plan`.
+    """
+    try:
+        if not token_ok(settings.token, attachment.get("token")):
+            raise ServiceError(401, "missing or wrong API token (attachment field 'token')",
+                               "attachment.token")
+        doc = decode_json_object(payload, "payload")
+        validate_mission_document(doc, settings)
+    except ServiceError as exc:
+        return False, exc.body()
+    res = await pool.run(doc, settings.plan_timeout_s)
+    if res.ok and res.result is not None:
+        return True, res.result["plan"]
+    assert res.error is not None
+    return False, error_body(res.error.field, res.error.message)
+
+
+class EventHub:
+    """Fan-out of live events to the stream's subscribers (bounded queues; slow ones dropped)."""
+
+    def __init__(self, maxsize: int = 1000) -> None:
+        self._subs: set[asyncio.Queue] = set()
+        self._maxsize = maxsize
+
+    def subscribe(self) -> asyncio.Queue:
+        """A new queue that receives every later event (None means: stream over)."""
+        q: asyncio.Queue = asyncio.Queue(self._maxsize)
+        self._subs.add(q)
+        return q
+
+    def unsubscribe(self, q: asyncio.Queue) -> None:
+        """Stop delivering to `q`."""
+        self._subs.discard(q)
+
+    def publish(self, event: dict) -> None:
+        """Deliver `{"type", "data"}` to every subscriber; a full queue ends that stream."""
+        for q in list(self._subs):
+            try:
+                q.put_nowait(event)
+            except asyncio.QueueFull:
+                self._subs.discard(q)
+                with contextlib.suppress(asyncio.QueueEmpty):
+                    q.get_nowait()
+                q.put_nowait(None)
+
+    def close(self) -> None:
+        """End every stream."""
+        for q in list(self._subs):
+            with contextlib.suppress(asyncio.QueueFull):
+                q.put_nowait(None)
+        self._subs.clear()
+
+
+class MissionService:
+    """Owns the planning queue; HTTP routes and Zenoh handlers call into it."""
+
+    def __init__(self, settings: Settings, store: Store, pool: WorkerPool,
+                 bus: ZenohBus | None, hub: EventHub) -> None:
+        self.settings = settings
+        self.store = store
+        self.pool = pool
+        self.bus = bus
+        self.hub = hub
+        self._queue: asyncio.Queue[str] = asyncio.Queue()
+        self._dispatchers: list[asyncio.Task] = []
+
+    async def start(self) -> None:
+        """Re-queue unfinished missions, then start one dispatcher per worker."""
+        recovered = self.store.unfinished()
+        for rec in recovered:
+            if rec.status == "planning":
+                rec = self.store.set_status(rec.id, "queued")
+            self._queue.put_nowait(rec.id)
+        if recovered:
+            log.info("re-queued unfinished missions", extra={"fields": {
+                "count": len(recovered), "ids": [r.id for r in recovered]}})
+        for k in range(self.pool.size):
+            self._dispatchers.append(asyncio.create_task(self._dispatch(), name=f"dispatch-{k}"))
+
+    async def stop(self) -> None:
+        """Stop dispatching; a mission being planned stays `planning` and resumes at restart."""
+        for t in self._dispatchers:
+            t.cancel()
+        for t in self._dispatchers:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._dispatchers.clear()
+
+    @property
+    def queue_depth(self) -> int:
+        """Missions waiting for a worker."""
+        return self._queue.qsize()
+
+    # ------------------------------------------------------------------ intake
+
+    async def submit(self, doc: dict, idempotency_key: str | None,
+                     source: str) -> tuple[MissionRecord, bool]:
+        """Validate and store a mission, queue it; returns (record, created).
+
+        Raises ServiceError (422 naming the field) for bad input, and 422 on the field
+        `Idempotency-Key` when the key was used before with a different body.
+        """
+        valid = validate_mission_document(doc, self.settings)
+        rec, created = self.store.create_mission(valid.mission.name, valid.document,
+                                                 valid.digest, source, idempotency_key)
+        if not created:
+            if rec.digest != valid.digest:
+                raise ServiceError(422, "this Idempotency-Key was already used with a different "
+                                   f"mission document (mission {rec.id})", "Idempotency-Key")
+            return rec, False
+        log.info("mission accepted", extra={"fields": {
+            "mission_id": rec.id, "name": rec.name, "source": source,
+            "vehicles": len(valid.mission.vehicles)}})
+        await self._announce(rec)
+        self._queue.put_nowait(rec.id)
+        return rec, True
+
+    async def submit_zenoh(self, payload: bytes, attachment: dict) -> None:
+        """A put on `p/missions/submit`: outcome on `p/missions/ack/{request_id}`, never silence."""
+        request_id = attachment.get("request_id") or uuid.uuid4().hex
+        try:
+            if not token_ok(self.settings.token, attachment.get("token")):
+                raise ServiceError(401, "missing or wrong API token (attachment field 'token')",
+                                   "attachment.token")
+            doc = decode_json_object(payload, "payload")
+            rec, _ = await self.submit(doc, attachment.get("idempotency_key"), "zenoh")
+            ack = {"request_id": request_id, "id": rec.id, "status": rec.status}
+        except Exception as exc:
+            err = to_service_error(exc)
+            if err.status >= 500:
+                log.exception("zenoh submission failed")
+            log.info("zenoh submission rejected", extra={"fields": {
+                "request_id": request_id, "field": err.field, "reason": err.message}})
+            ack = {"request_id": request_id, "status": "rejected", **err.body()}
+        if self.bus is not None:
+            await self.bus.publish_ack(request_id, ack)
+
+    async def plan_query(self, payload: bytes, attachment: dict) -> tuple[bool, dict]:
+        """A get on `p/plan`: plan without storing; (True, plan document) or (False, error)."""
+        return await plan_query(self.settings, self.pool, payload, attachment)
+
+    # ------------------------------------------------------------------ planning
+
+    async def _dispatch(self) -> None:
+        while True:
+            mission_id = await self._queue.get()
+            try:
+                await self._plan_one(mission_id)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("planning loop error", extra={"fields": {"mission_id": mission_id}})
+
+    async def _plan_one(self, mission_id: str) -> None:
+        rec = self.store.get(mission_id)
+        if rec is None or rec.status not in ACTIVE_STATUSES:
+            return
+        if rec.attempts >= self.settings.max_attempts:
+            rec = self.store.set_status(mission_id, "failed", error={
+                "field": None, "message": f"planning was interrupted {rec.attempts} times "
+                "(service restarts); giving up (setting max_attempts)"})
+            await self._announce(rec)
+            return
+        rec = self.store.set_status(mission_id, "planning", count_attempt=True)
+        await self._announce(rec)
+        res = await self.pool.run(rec.document, self.settings.plan_timeout_s)
+        if res.ok and res.result is not None:
+            summary = dict(res.result["summary"])
+            summary["planner_wall_s"] = res.elapsed_s
+            rec = self.store.save_plan(mission_id, res.result["plan"], summary)
+            log.info("mission planned", extra={"fields": {
+                "mission_id": mission_id, "feasible": summary.get("feasible"),
+                "conflict_free": summary.get("conflict_free"), "worker": res.worker,
+                "plan_s": round(res.elapsed_s, 3)}})
+            await self._announce(rec)
+            if self.bus is not None:
+                await self.bus.publish_plan(mission_id, res.result["plan"])
+        else:
+            assert res.error is not None
+            rec = self.store.set_status(mission_id, "failed", error=res.error.to_json())
+            log.info("mission failed", extra={"fields": {
+                "mission_id": mission_id, "field": res.error.field, "reason": res.error.message}})
+            await self._announce(rec)
+
+    async def _announce(self, rec: MissionRecord) -> None:
+        view = rec.view()
+        self.hub.publish({"type": "mission", "data": view})
+        if self.bus is not None:
+            await self.bus.publish_status(rec.id, view)

@@ -1,0 +1,280 @@
+"""SQLite repository (WAL): missions, plans and events; survives restarts and `kill -9`.
+
+Every state change is one transaction that updates the mission and appends its event, so a
+crash never leaves a half-written record. The schema is created or migrated at open time
+(`schema_version` holds the applied version). One connection, guarded by a lock; calls are short.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+DB_FILE = "gcs.sqlite3"
+
+# Migration k brings the schema from version k to k + 1. Append, never edit.
+_MIGRATIONS: tuple[str, ...] = (
+    """
+    CREATE TABLE missions (
+        id TEXT PRIMARY KEY,
+        name TEXT NOT NULL,
+        status TEXT NOT NULL,
+        source TEXT NOT NULL,
+        document TEXT NOT NULL,
+        digest TEXT NOT NULL,
+        idempotency_key TEXT UNIQUE,
+        created_at REAL NOT NULL,
+        updated_at REAL NOT NULL,
+        attempts INTEGER NOT NULL DEFAULT 0,
+        error TEXT,
+        summary TEXT
+    );
+    CREATE INDEX missions_status ON missions(status, created_at);
+    CREATE TABLE plans (
+        mission_id TEXT PRIMARY KEY REFERENCES missions(id) ON DELETE CASCADE,
+        document TEXT NOT NULL,
+        created_at REAL NOT NULL
+    );
+    CREATE TABLE events (
+        seq INTEGER PRIMARY KEY AUTOINCREMENT,
+        mission_id TEXT NOT NULL REFERENCES missions(id) ON DELETE CASCADE,
+        kind TEXT NOT NULL,
+        data TEXT NOT NULL,
+        created_at REAL NOT NULL
+    );
+    CREATE INDEX events_mission ON events(mission_id, seq);
+    """,
+)
+SCHEMA_VERSION = len(_MIGRATIONS)
+
+
+class StoreError(Exception):
+    """The database cannot be opened, or holds a schema newer than this code."""
+
+
+@dataclass(frozen=True)
+class MissionRecord:
+    """One row of `missions`, decoded."""
+
+    id: str
+    name: str
+    status: str
+    source: str
+    document: dict
+    digest: str
+    idempotency_key: str | None
+    created_at: float
+    updated_at: float
+    attempts: int
+    error: dict | None
+    summary: dict | None
+
+    def view(self) -> dict:
+        """The public status object (HTTP `GET /v1/missions/{id}`, Zenoh status publication)."""
+        return {
+            "id": self.id, "name": self.name, "status": self.status, "source": self.source,
+            "created_at": self.created_at, "updated_at": self.updated_at,
+            "attempts": self.attempts, "error": self.error, "metrics": self.summary,
+        }
+
+
+_COLUMNS = ("id, name, status, source, document, digest, idempotency_key, created_at, "
+            "updated_at, attempts, error, summary")
+
+
+def _record(row: tuple) -> MissionRecord:
+    return MissionRecord(
+        id=row[0], name=row[1], status=row[2], source=row[3], document=json.loads(row[4]),
+        digest=row[5], idempotency_key=row[6], created_at=row[7], updated_at=row[8],
+        attempts=row[9], error=json.loads(row[10]) if row[10] else None,
+        summary=json.loads(row[11]) if row[11] else None,
+    )
+
+
+def _dumps(obj: object) -> str:
+    return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+
+
+class Store:
+    """The mission repository. Open with `Store.open(data_dir)`; close with `close()`."""
+
+    def __init__(self, conn: sqlite3.Connection, path: Path) -> None:
+        self._conn = conn
+        self._lock = threading.Lock()
+        self.path = path
+
+    @classmethod
+    def open(cls, data_dir: Path) -> Store:
+        """Open (creating if needed) `data_dir/gcs.sqlite3`, in WAL mode, migrated."""
+        data_dir.mkdir(parents=True, exist_ok=True)
+        path = data_dir / DB_FILE
+        try:
+            conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False,
+                                   timeout=10.0)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            store = cls(conn, path)
+            store._migrate()
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open database {path}: {exc}") from exc
+        return store
+
+    def close(self) -> None:
+        """Close the connection (checkpointing the WAL)."""
+        with self._lock:
+            self._conn.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._conn
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+
+    def _migrate(self) -> None:
+        with self._tx() as c:
+            c.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL)")
+            row = c.execute("SELECT version FROM schema_version").fetchone()
+            version = row[0] if row else 0
+            if row is None:
+                c.execute("INSERT INTO schema_version (version) VALUES (0)")
+            if version > SCHEMA_VERSION:
+                raise StoreError(f"database schema version {version} is newer than this "
+                                 f"service ({SCHEMA_VERSION})")
+            for script in _MIGRATIONS[version:]:
+                for statement in script.split(";"):
+                    if statement.strip():
+                        c.execute(statement)
+            c.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+
+    def schema_version(self) -> int:
+        """The schema version recorded in the database."""
+        with self._lock:
+            return int(self._conn.execute("SELECT version FROM schema_version").fetchone()[0])
+
+    def ping(self) -> bool:
+        """True when the database answers."""
+        try:
+            with self._lock:
+                self._conn.execute("SELECT 1").fetchone()
+        except sqlite3.Error:
+            return False
+        return True
+
+    # ------------------------------------------------------------------ missions
+
+    def create_mission(self, name: str, document: dict, digest: str, source: str,
+                       idempotency_key: str | None) -> tuple[MissionRecord, bool]:
+        """Insert a queued mission; returns (record, created).
+
+        With an idempotency key already on file, returns the existing mission and False (the
+        caller compares digests).
+        """
+        now = time.time()
+        mission_id = uuid.uuid4().hex
+        with self._tx() as c:
+            if idempotency_key is not None:
+                row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE idempotency_key = ?",
+                                (idempotency_key,)).fetchone()
+                if row is not None:
+                    return _record(row), False
+            c.execute(
+                f"INSERT INTO missions ({_COLUMNS}) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, 0,"
+                " NULL, NULL)",
+                (mission_id, name, source, _dumps(document), digest, idempotency_key, now, now),
+            )
+            self._event(c, mission_id, "status", {"status": "queued"}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return _record(row), True
+
+    @staticmethod
+    def _event(c: sqlite3.Connection, mission_id: str, kind: str, data: dict, now: float) -> None:
+        c.execute("INSERT INTO events (mission_id, kind, data, created_at) VALUES (?, ?, ?, ?)",
+                  (mission_id, kind, _dumps(data), now))
+
+    def set_status(self, mission_id: str, status: str, *, error: dict | None = None,
+                   summary: dict | None = None, count_attempt: bool = False) -> MissionRecord:
+        """Move a mission to `status` (with its error or summary) and log the event."""
+        now = time.time()
+        with self._tx() as c:
+            c.execute(
+                "UPDATE missions SET status = ?, updated_at = ?, error = ?, "
+                "summary = COALESCE(?, summary), attempts = attempts + ? WHERE id = ?",
+                (status, now, _dumps(error) if error else None,
+                 _dumps(summary) if summary else None, int(count_attempt), mission_id),
+            )
+            self._event(c, mission_id, "status", {"status": status, "error": error}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        if row is None:
+            raise KeyError(mission_id)
+        return _record(row)
+
+    def save_plan(self, mission_id: str, plan_doc: dict, summary: dict) -> MissionRecord:
+        """Store the plan and mark the mission planned, in one transaction."""
+        now = time.time()
+        with self._tx() as c:
+            c.execute("INSERT OR REPLACE INTO plans (mission_id, document, created_at) "
+                      "VALUES (?, ?, ?)", (mission_id, _dumps(plan_doc), now))
+            c.execute("UPDATE missions SET status = 'planned', updated_at = ?, error = NULL, "
+                      "summary = ? WHERE id = ?", (now, _dumps(summary), mission_id))
+            self._event(c, mission_id, "status", {"status": "planned"}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return _record(row)
+
+    def get(self, mission_id: str) -> MissionRecord | None:
+        """One mission, or None."""
+        with self._lock:
+            row = self._conn.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                                     (mission_id,)).fetchone()
+        return _record(row) if row else None
+
+    def plan(self, mission_id: str) -> dict | None:
+        """The stored plan document, or None."""
+        with self._lock:
+            row = self._conn.execute("SELECT document FROM plans WHERE mission_id = ?",
+                                     (mission_id,)).fetchone()
+        return json.loads(row[0]) if row else None
+
+    def list(self, limit: int = 100, status: str | None = None) -> list[MissionRecord]:
+        """Missions, newest first."""
+        sql = f"SELECT {_COLUMNS} FROM missions"
+        args: tuple = ()
+        if status is not None:
+            sql += " WHERE status = ?"
+            args = (status,)
+        sql += " ORDER BY created_at DESC, rowid DESC LIMIT ?"
+        with self._lock:
+            rows = self._conn.execute(sql, (*args, limit)).fetchall()
+        return [_record(r) for r in rows]
+
+    def unfinished(self) -> list[MissionRecord]:
+        """Missions left queued or planning (by a crash or a stop), oldest first."""
+        with self._lock:
+            rows = self._conn.execute(
+                f"SELECT {_COLUMNS} FROM missions WHERE status IN ('queued', 'planning') "
+                "ORDER BY created_at, rowid").fetchall()
+        return [_record(r) for r in rows]
+
+    def events(self, mission_id: str) -> list[dict]:
+        """The mission's event log, oldest first."""
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT seq, kind, data, created_at FROM events WHERE mission_id = ? "
+                "ORDER BY seq", (mission_id,)).fetchall()
+        return [{"seq": s, "kind": k, "data": json.loads(d), "created_at": t}
+                for s, k, d, t in rows]

@@ -1,0 +1,75 @@
+"""Extension points for vehicle execution: the link registry and the `ExecutionBackend` protocol.
+
+The MAVLink side (gcs_service/links/, execution.py, setpoints.py) plugs in here: it registers
+vehicles in `VehicleRegistry` (shown by `GET /v1/vehicles`, and its changes are pushed on the
+live stream) and provides an `ExecutionBackend` that the execute/abort routes call. Until one is
+installed on `app.state.execution`, those routes answer 409.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Protocol, runtime_checkable
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """What the service knows of one vehicle; positions in metres, local ENU."""
+
+    id: str
+    link_state: str = "unknown"  # "connected", "lost", "unknown"
+    last_heartbeat_monotonic: float | None = None
+    mode: str | None = None
+    armed: bool | None = None
+    position_enu_m: tuple[float, float, float] | None = None
+
+    def view(self, now_monotonic: float | None = None) -> dict:
+        """The wire form, with the heartbeat age in seconds."""
+        now = time.monotonic() if now_monotonic is None else now_monotonic
+        d = asdict(self)
+        last = d.pop("last_heartbeat_monotonic")
+        d["heartbeat_age_s"] = None if last is None else max(0.0, now - last)
+        d["position_enu_m"] = list(self.position_enu_m) if self.position_enu_m else None
+        return d
+
+
+@dataclass
+class VehicleRegistry:
+    """Vehicles by id; `listeners` are called with each updated state (e.g. the live stream)."""
+
+    vehicles: dict[str, VehicleState] = field(default_factory=dict)
+    listeners: list[Callable[[VehicleState], None]] = field(default_factory=list)
+
+    def update(self, state: VehicleState) -> None:
+        """Insert or replace a vehicle's state and notify the listeners."""
+        self.vehicles[state.id] = state
+        for fn in list(self.listeners):
+            fn(state)
+
+    def remove(self, vehicle_id: str) -> None:
+        """Forget a vehicle."""
+        self.vehicles.pop(vehicle_id, None)
+
+    def views(self) -> list[dict]:
+        """Every vehicle's wire form, sorted by id."""
+        now = time.monotonic()
+        return [self.vehicles[k].view(now) for k in sorted(self.vehicles)]
+
+
+@runtime_checkable
+class ExecutionBackend(Protocol):
+    """Streams a planned mission to its vehicles. Implementations raise ServiceError to refuse.
+
+    `execute` returns once streaming has started (status `executing`); `abort` returns once every
+    vehicle was told to hold position.
+    """
+
+    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict) -> None:
+        """Start streaming the plan's setpoints to the mission's vehicles."""
+        ...
+
+    async def abort(self, mission_id: str) -> None:
+        """Make every vehicle of the mission hold position now."""
+        ...

@@ -1,0 +1,274 @@
+"""Fleet deconfliction: the seed's local temporal strategy (§3.6, §4.5, Algorithm 1).
+
+Each round: detect pairwise conflicts by sampling at Δt_cd over the whole mission (a vehicle
+waits at its start before t0 and hovers at its goal after landing), keep the earliest event per
+unordered pair, sort by start time; for each event pick winner and loser (kept per pair across
+rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the loser's pieces 0..k* in proportion to
+their durations (4.18), and re-optimise only the loser with τ_{0..k*} frozen, waypoints from k*
+on frozen and a smaller time weight λ'_T (frozen-segment STO, 4.37-4.38), then certify it.
+
+Beyond the seed: the loop's stopping test and the reported `conflict_free` come from the exact
+separation certificate (`certify.min_separation`), never from the coarse samples; a pair that
+the samples miss but the certificate catches becomes an event around its closest approach.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from planning_core.certify import min_separation
+from planning_core.mission import PlannerParams
+from planning_core.pipeline import (
+    Conflict,
+    DeconflictionReport,
+    VehiclePlan,
+    metrics_of,
+    optimise_and_certify,
+)
+from planning_core.trajectory import PiecewisePolynomial
+
+
+@dataclass(frozen=True)
+class ConflictEvent:
+    """Vehicles i, j (indices) closer than required over [t_start_s, t_end_s]."""
+
+    i: int
+    j: int
+    t_start_s: float
+    t_end_s: float
+
+
+def _required(plans: Sequence[VehiclePlan], i: int, j: int, margin_m: float) -> float:
+    return plans[i].vehicle.radius_m + plans[j].vehicle.radius_m + margin_m
+
+
+def _mission_window(trajs: Sequence[PiecewisePolynomial]) -> tuple[float, float]:
+    return min(t.t0_s for t in trajs), max(t.end_time_s for t in trajs)
+
+
+def detect_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
+                     dt_s: float) -> list[ConflictEvent]:
+    """Earliest sampled conflict window per unordered pair, sorted by start time."""
+    trajs = [p.trajectory for p in plans]
+    t_lo, t_hi = _mission_window(trajs)
+    t = np.arange(t_lo, t_hi + dt_s, dt_s)
+    pos = np.stack([tr.evaluate(t) for tr in trajs], axis=1)  # (S, n, 3)
+    events = []
+    n = len(plans)
+    for i in range(n):
+        d = np.linalg.norm(pos[:, i + 1:] - pos[:, i:i + 1], axis=2)  # (S, n-i-1)
+        for jj in range(d.shape[1]):
+            j = i + 1 + jj
+            close = d[:, jj] < _required(plans, i, j, margin_m)
+            if not close.any():
+                continue
+            first = int(np.argmax(close))
+            last = first
+            while last + 1 < len(t) and close[last + 1]:
+                last += 1
+            events.append(ConflictEvent(i, j, float(t[first]), float(t[last])))
+    return sorted(events, key=lambda e: (e.t_start_s, e.i, e.j))
+
+
+def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
+                    ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
+    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time."""
+    conflicts = []
+    min_sep = float("inf")
+    times: dict[tuple[int, int], float] = {}
+    for i in range(len(plans)):
+        for j in range(i + 1, len(plans)):
+            d, t = min_separation(plans[i].trajectory, plans[j].trajectory)
+            min_sep = min(min_sep, d)
+            req = _required(plans, i, j, margin_m)
+            if d < req:
+                conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
+                times[(i, j)] = t
+    return conflicts, min_sep, times
+
+
+def _length_in_window(traj: PiecewisePolynomial, t_s: float, t_e: float, dt: float) -> float:
+    """Seed eq. (3.16): path length travelled in the window, sampled at dt."""
+    t = np.arange(t_s, t_e + dt, dt)
+    if len(t) < 2:
+        return 0.0
+    p = traj.evaluate(t)
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+
+def _arrival_time(traj: PiecewisePolynomial, point: np.ndarray, radius_m: float,
+                  dt: float) -> float:
+    """First mission time at which the trajectory comes within radius_m of `point`."""
+    t = np.arange(traj.t0_s, traj.end_time_s + dt, dt)
+    d = np.linalg.norm(traj.evaluate(t) - point, axis=1)
+    inside = np.flatnonzero(d <= radius_m)
+    return float(t[inside[0]]) if inside.size else float("inf")
+
+
+def choose_winner(plans: Sequence[VehiclePlan], ev: ConflictEvent, params: PlannerParams
+                  ) -> tuple[int, int]:
+    """(winner, loser) by the seed's path-length rule or by earliest arrival."""
+    ti, tj = plans[ev.i].trajectory, plans[ev.j].trajectory
+    if params.ordering == "earliest_arrival":
+        t_mid = 0.5 * (ev.t_start_s + ev.t_end_s)
+        centre = 0.5 * (ti.evaluate(np.array([t_mid]))[0] + tj.evaluate(np.array([t_mid]))[0])
+        req = _required(plans, ev.i, ev.j, params.safety_margin_m)
+        ai = _arrival_time(ti, centre, req, params.conflict_dt_s)
+        aj = _arrival_time(tj, centre, req, params.conflict_dt_s)
+        return (ev.i, ev.j) if ai <= aj else (ev.j, ev.i)
+    dt = params.conflict_dt_s
+    li = _length_in_window(ti, ev.t_start_s, ev.t_end_s, dt)
+    lj = _length_in_window(tj, ev.t_start_s, ev.t_end_s, dt)
+    return (ev.i, ev.j) if li >= lj else (ev.j, ev.i)
+
+
+CLEARING_BUFFER_M = 0.25  # slack over the sampled clearance, for the re-optimisation's drift
+MAX_CLEARING_DELAY_S = 120.0
+
+
+def clearing_delay(loser: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
+                   required_m: Sequence[float], dt_s: float, minimum_s: float) -> float:
+    """Smallest time shift δ ≥ minimum_s (on a dt grid) of `loser` that keeps it, sampled,
+    at least required + CLEARING_BUFFER_M from each of `others`; MAX_CLEARING_DELAY_S if none.
+
+    A shifted vehicle waits longer at its start; everyone hovers at its goal after landing.
+    With B[s, s'] = (other at sample s is too close to the loser's original sample s'), shift
+    m is bad when some B[s, s − m] holds, or when the other comes near the loser's start while
+    the shifted loser still waits there.
+    """
+    from scipy.spatial.distance import cdist
+
+    dt = max(dt_s, 0.1)
+    t_lo = min(loser.t0_s, *(o.t0_s for o in others))
+    t_hi = max(loser.end_time_s, *(o.end_time_s for o in others)) + MAX_CLEARING_DELAY_S
+    t = np.arange(t_lo, t_hi + dt, dt)
+    L = loser.evaluate(t)
+    n_shift = int(MAX_CLEARING_DELAY_S / dt) + 1
+    bad = np.zeros(n_shift, bool)
+    for other, req in zip(others, required_m, strict=True):
+        B = cdist(other.evaluate(t), L) < req + CLEARING_BUFFER_M
+        s, sp = np.nonzero(B)
+        m = s - sp
+        m = m[(m >= 0) & (m < n_shift)]
+        bad[m] = True
+        at_start = np.flatnonzero(B[:, 0])
+        if at_start.size:
+            bad[int(at_start[0]):] = True
+    m0 = int(np.ceil(minimum_s / dt - 1e-9))
+    free = np.flatnonzero(~bad[m0:])
+    return float((m0 + free[0]) * dt) if free.size else MAX_CLEARING_DELAY_S
+
+
+def _clearing_for(plans: Sequence[VehiclePlan], assignment: dict, loser: int, margin_m: float,
+                  params: PlannerParams, minimum_s: float) -> float:
+    """Clearing delay of `loser` against every vehicle it has lost to."""
+    beats = [w for (w, lo) in assignment.values() if lo == loser]
+    return clearing_delay(plans[loser].trajectory, [plans[w].trajectory for w in beats],
+                          [_required(plans, w, loser, margin_m) for w in beats],
+                          params.conflict_dt_s, minimum_s)
+
+
+def _pair_conflicts(a: VehiclePlan, b: VehiclePlan, margin_m: float) -> bool:
+    d, _ = min_separation(a.trajectory, b.trajectory)
+    return d < a.vehicle.radius_m + b.vehicle.radius_m + margin_m
+
+
+def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
+                 params: PlannerParams) -> VehiclePlan:
+    """Inject the delay into pieces 0..k* and re-optimise with frozen segments (4.36-4.38)."""
+    traj = plan.trajectory
+    T = np.array(traj.durations_s, dtype=float)
+    local = t_conflict_s - traj.t0_s
+    if local <= 0:
+        # the conflict happens while it still waits at its start: start later instead
+        new_t0 = traj.t0_s + delay_s
+        moved = PiecewisePolynomial(traj.durations_s, traj.coefficients, new_t0)
+        return replace(plan, trajectory=moved)
+    ends = np.cumsum(T)
+    k_star = int(min(np.searchsorted(ends, local, side="right"), len(T) - 1))
+    head = T[: k_star + 1]
+    T_new = T.copy()
+    T_new[: k_star + 1] = head + delay_s * head / head.sum()
+    n = len(T)
+    free_q = np.zeros(n - 1, bool)
+    free_q[:k_star] = True  # waypoints before the conflict piece move; the rest are frozen
+    free_T = np.zeros(n, bool)
+    free_T[k_star + 1:] = True
+    sto_params = plan.sto_params
+    assert sto_params is not None and plan.problem is not None
+    sto_params = replace(sto_params, weight_time=sto_params.weight_time
+                         * params.replan_time_weight)
+    waypoints = plan.sto.waypoints_m
+    result = optimise_and_certify(plan.problem, plan.corridor, plan.segment_corridor,
+                                  plan.vehicle, sto_params, waypoints, T_new, free_q, free_T,
+                                  t0_s=traj.t0_s)
+    return replace(plan, trajectory=result.trajectory, certificate=result.certificate,
+                   sto=replace(result.sto, durations_s=np.array(result.trajectory.durations_s)),
+                   metrics=metrics_of(result.trajectory, result.certificate,
+                                      plan.metrics.runtime_s + result.sto.runtime_s),
+                   repairs=plan.repairs + result.repairs)
+
+
+def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams
+               ) -> tuple[tuple[VehiclePlan, ...], DeconflictionReport, tuple[VehiclePlan, ...]]:
+    """Algorithm 1 with the exact separation certificate; returns (plans, report, initial)."""
+    initial = tuple(plans)
+    current = list(plans)
+    margin = params.safety_margin_m
+    assignment: dict[tuple[int, int], tuple[int, int]] = {}
+    rounds: list[dict] = []
+    t_start = time.perf_counter()
+    for r in range(params.max_rounds):
+        events = detect_conflicts(current, margin, params.conflict_dt_s)
+        exact, _, times = exact_conflicts(current, margin)
+        if not exact:
+            break
+        sampled_pairs = {(e.i, e.j) for e in events}
+        for (i, j), t in times.items():
+            if (i, j) not in sampled_pairs:
+                h = params.conflict_dt_s
+                events.append(ConflictEvent(i, j, t - h, t + h))
+        events.sort(key=lambda e: (e.t_start_s, e.i, e.j))
+        changed: set[int] = set()
+        for ev in events:
+            pair = (ev.i, ev.j)
+            if (ev.i in changed or ev.j in changed) and not _pair_conflicts(
+                    current[ev.i], current[ev.j], margin):
+                continue  # an earlier change in this round already cleared the pair
+            if pair not in assignment:
+                assignment[pair] = choose_winner(current, ev, params)
+            winner, loser = assignment[pair]
+            delay = max(params.delay_alpha * (ev.t_end_s - ev.t_start_s), params.min_delay_s)
+            if params.delay_rule == "clearing":
+                shift = _clearing_for(current, assignment, loser, margin, params, delay)
+                if shift >= MAX_CLEARING_DELAY_S:
+                    # no delay of the loser clears it (e.g. the winner hovers on its path):
+                    # the pair swaps roles when delaying the winner can clear it
+                    assignment[pair] = (loser, winner)
+                    swapped = _clearing_for(current, assignment, winner, margin, params, delay)
+                    if swapped < MAX_CLEARING_DELAY_S:
+                        winner, loser, shift = loser, winner, swapped
+                    else:
+                        assignment[pair] = (winner, loser)
+                        shift = delay
+                delay = shift
+            changed.add(loser)
+            current[loser] = _delay_loser(current[loser], ev.t_start_s, delay, params)
+            rounds.append({
+                "round": r + 1,
+                "pair": [current[ev.i].vehicle.id, current[ev.j].vehicle.id],
+                "winner": current[winner].vehicle.id,
+                "loser": current[loser].vehicle.id,
+                "window_s": [ev.t_start_s, ev.t_end_s],
+                "delay_s": delay,
+                "loser_final_time_s": current[loser].trajectory.end_time_s,
+                "loser_feasible": bool(current[loser].certificate.feasible),
+            })
+    conflicts, min_sep, _ = exact_conflicts(current, margin)
+    report = DeconflictionReport(tuple(rounds), min_sep, not conflicts, tuple(conflicts),
+                                 runtime_s=time.perf_counter() - t_start)
+    return tuple(current), report, initial
