@@ -120,7 +120,8 @@ def decode_json_object(raw: bytes, what: str = "body") -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ServiceError(400, f"not UTF-8 text ({exc.reason} at byte {exc.start})", what) from None
+        msg = f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+        raise ServiceError(400, msg, what) from None
     if not text.strip():
         raise ServiceError(400, "empty; expected a JSON object (a mission document)", what)
     try:

@@ -10,6 +10,10 @@ on frozen and a smaller time weight λ'_T (frozen-segment STO, 4.37-4.38), then 
 Beyond the seed: the loop's stopping test and the reported `conflict_free` come from the exact
 separation certificate (`certify.min_separation`), never from the coarse samples; a pair that
 the samples miss but the certificate catches becomes an event around its closest approach.
+With `delay_rule = "clearing"` the loser departs later by the smallest shift that clears it
+(sampled) from every vehicle it has lost to, its certified trajectory unchanged; when no shift
+can (the winner hovers on its path), the pair swaps roles. The seed's proportional delay
+stalls on head-on encounters in a gap, whose conflict windows are a fraction of a second.
 """
 
 from __future__ import annotations
@@ -183,8 +187,9 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
     traj = plan.trajectory
     T = np.array(traj.durations_s, dtype=float)
     local = t_conflict_s - traj.t0_s
-    if local <= 0:
-        # the conflict happens while it still waits at its start: start later instead
+    if local <= 0 or params.delay_rule == "clearing":
+        # a departure delay: the same certified trajectory, started later (the clearing rule,
+        # or a conflict that happens while the loser still waits at its start)
         new_t0 = traj.t0_s + delay_s
         moved = PiecewisePolynomial(traj.durations_s, traj.coefficients, new_t0)
         return replace(plan, trajectory=moved)
@@ -213,9 +218,103 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
                    repairs=plan.repairs + result.repairs)
 
 
+def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list[int]:
+    """Vehicles without conflicts first, then by arrival at their earliest conflict."""
+    events = detect_conflicts(plans, params.safety_margin_m, params.conflict_dt_s)
+    key = {k: -np.inf for k in range(len(plans))}
+    seen: set[int] = set()
+    for ev in events:  # sorted by start time: the first event of a vehicle is its earliest
+        winner, loser = choose_winner(plans, ev, replace(params, ordering="earliest_arrival"))
+        for k, rank in ((winner, 0), (loser, 1)):
+            if k not in seen:
+                seen.add(k)
+                key[k] = ev.t_start_s + 1e-6 * rank
+    return sorted(range(len(plans)), key=lambda k: (key[k], k))
+
+
+def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
+                        ) -> tuple[list[VehiclePlan], list[dict]]:
+    """Prioritised departure delays (the clearing rule): in priority order, each vehicle
+    departs at the earliest shift that keeps it clear of every vehicle before it. A vehicle
+    that no shift can clear (one before it hovers on its path, or waits on it) moves ahead of
+    that vehicle, and the pass restarts; at most len(plans)² moves."""
+    margin = params.safety_margin_m
+    order = _priority_order(plans, params)
+    base = list(plans)
+    moves = 0
+    while True:
+        current = list(base)
+        rows: list[dict] = []
+        blocked = None
+        for pos, k in enumerate(order):
+            ahead = order[:pos]
+            if not ahead:
+                continue
+            others = [current[j].trajectory for j in ahead]
+            req = [_required(current, j, k, margin) for j in ahead]
+            delay = clearing_delay(current[k].trajectory, others, req, params.conflict_dt_s, 0.0)
+            if delay >= MAX_CLEARING_DELAY_S:
+                blocker = next(j for j in reversed(ahead) if clearing_delay(
+                    current[k].trajectory, [current[j].trajectory],
+                    [_required(current, j, k, margin)], params.conflict_dt_s, 0.0)
+                    >= MAX_CLEARING_DELAY_S)
+                blocked = (pos, order.index(blocker))
+                break
+            if delay > 0:
+                tr = current[k].trajectory
+                current[k] = replace(current[k], trajectory=PiecewisePolynomial(
+                    tr.durations_s, tr.coefficients, tr.t0_s + delay))
+                binding = _binding_vehicle(current, k, ahead, margin, params, delay)
+                rows.append({
+                    "round": 1 + moves,
+                    "pair": sorted([current[binding].vehicle.id, current[k].vehicle.id]),
+                    "winner": current[binding].vehicle.id,
+                    "loser": current[k].vehicle.id,
+                    "window_s": list(_window(plans[binding], plans[k], margin, params)),
+                    "delay_s": delay,
+                    "loser_final_time_s": current[k].trajectory.end_time_s,
+                    "loser_feasible": bool(current[k].certificate.feasible),
+                })
+        if blocked is None or moves >= len(plans) ** 2:
+            return current, rows
+        pos, blocker_pos = blocked
+        order.insert(blocker_pos, order.pop(pos))
+        moves += 1
+
+
+def _binding_vehicle(plans: Sequence[VehiclePlan], k: int, ahead: Sequence[int],
+                     margin_m: float, params: PlannerParams, delay_s: float) -> int:
+    """The vehicle ahead that needs the largest part of k's delay."""
+    tr = plans[k].trajectory
+    undelayed = PiecewisePolynomial(tr.durations_s, tr.coefficients, tr.t0_s - delay_s)
+    need = [clearing_delay(undelayed, [plans[j].trajectory], [_required(plans, j, k, margin_m)],
+                           params.conflict_dt_s, 0.0) for j in ahead]
+    return ahead[int(np.argmax(need))]
+
+
+def _window(a: VehiclePlan, b: VehiclePlan, margin_m: float, params: PlannerParams
+            ) -> tuple[float, float]:
+    """The first sampled conflict window of a pair in their undelayed plans (or its minimum)."""
+    ev = detect_conflicts([a, b], margin_m, params.conflict_dt_s)
+    if ev:
+        return ev[0].t_start_s, ev[0].t_end_s
+    _, t = min_separation(a.trajectory, b.trajectory)
+    return t, t
+
+
 def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams
                ) -> tuple[tuple[VehiclePlan, ...], DeconflictionReport, tuple[VehiclePlan, ...]]:
-    """Algorithm 1 with the exact separation certificate; returns (plans, report, initial)."""
+    """Algorithm 1 (or the clearing schedule) with the exact separation certificate.
+
+    Returns (plans, report, initial plans).
+    """
+    if params.delay_rule == "clearing":
+        t_start = time.perf_counter()
+        current, rows = schedule_departures(plans, params)
+        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m)
+        report = DeconflictionReport(tuple(rows), min_sep, not conflicts, tuple(conflicts),
+                                     runtime_s=time.perf_counter() - t_start)
+        return tuple(current), report, tuple(plans)
     initial = tuple(plans)
     current = list(plans)
     margin = params.safety_margin_m

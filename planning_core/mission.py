@@ -123,9 +123,10 @@ class PlannerParams:
     min_delay_s: Δt_min.
     replan_time_weight: λ'_T of the frozen-segment re-optimisation (< the normal λ_T).
     ordering: "path_length" (the seed's rule) or "earliest_arrival".
-    delay_rule: "seed" (Δt = max(α (t_e − t_s), Δt_min) only) or "clearing" (at least the
-        smallest time shift of the loser that clears the pair, found on the samples; the
-        seed's rule stalls on head-on encounters, whose windows are short).
+    delay_rule: "seed" (Δt = max(α (t_e − t_s), Δt_min) spread over pieces 0..k*, then the
+        frozen-segment re-optimisation) or "clearing" (a departure delay of the loser by the
+        smallest time shift that clears it from every vehicle it lost to; the seed's rule
+        stalls on head-on encounters, whose windows are short).
     """
 
     method: str = "sto"
@@ -137,7 +138,7 @@ class PlannerParams:
     min_delay_s: float = 0.5
     replan_time_weight: float = 0.5
     ordering: str = "path_length"
-    delay_rule: str = "clearing"
+    delay_rule: str = "seed"
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ from math import comb
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from scipy.sparse.linalg import splu
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
@@ -161,52 +162,63 @@ class SplineSpace:
         return e
 
 
-def _index(i: int, axis: int, k: int) -> int:
-    return 18 * i + 6 * axis + k
+def block_diag_dense(blocks: np.ndarray) -> sp.csr_matrix:
+    """Sparse block-diagonal matrix of K dense blocks (K, r, c), vectorised."""
+    K, r, c = blocks.shape
+    rows = (np.arange(K)[:, None, None] * r + np.arange(r)[None, :, None]).repeat(c, axis=2)
+    cols = (np.arange(K)[:, None, None] * c + np.arange(c)[None, None, :]).repeat(r, axis=1)
+    M = sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(K * r, K * c))
+    M.eliminate_zeros()
+    return M
+
+
+def _difference_rows(T: np.ndarray, order: int, factor: float) -> sp.csr_matrix:
+    """Rows (n (6−order) 3, 18N), order (i, k, axis): factor/T_i^order · Δ^order r_{i,k,axis}."""
+    n = T.size
+    Dd = _diff(order)
+    kk, jj = np.nonzero(Dd)
+    i = np.arange(n)[:, None, None, None]
+    ax = np.arange(3)[None, None, :, None]
+    npts = 6 - order
+    # entry for (i, kk[t], axis) at column (i, axis, kk[t] + jj[t] - kk[t]) = jj[t]
+    rows = (i * npts * 3 + kk[None, None, None, :] * 3 + ax).astype(np.int64)
+    cols = (18 * i + 6 * ax + jj[None, None, None, :]).astype(np.int64)
+    vals = (factor / T[:, None, None, None] ** order) * Dd[kk, jj][None, None, None, :]
+    shape = (n, 1, 3, kk.size)
+    rows, cols, vals = (np.broadcast_to(x, shape).ravel() for x in (rows, cols, vals))
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n * npts * 3, 18 * n))
 
 
 @lru_cache(maxsize=32)
 def _spline_space_cached(durations: tuple[float, ...], continuity: int) -> SplineSpace:
     T = np.array(durations)
     n = T.size
-    rows: list[int] = []
-    cols: list[int] = []
-    vals: list[float] = []
-    r = 0
-    for axis in range(3):  # boundary: r_{0,0..2} = start
-        for k in range(3):
-            rows.append(r)
-            cols.append(_index(0, axis, k))
-            vals.append(1.0)
-            r += 1
-    for axis in range(3):  # r_{N-1,3..5} = goal
-        for k in range(3, 6):
-            rows.append(r)
-            cols.append(_index(n - 1, axis, k))
-            vals.append(1.0)
-            r += 1
-    n_boundary = r
-    for i in range(n - 1):
-        scale = min(T[i], T[i + 1])
+    # boundary rows: r_{0,0..2} = start (rows axis-major), r_{N-1,3..5} = goal
+    b_cols = np.concatenate([18 * 0 + 6 * a + np.arange(3) for a in range(3)]
+                            + [18 * (n - 1) + 6 * a + np.arange(3, 6) for a in range(3)])
+    rows = [np.arange(18)]
+    cols = [b_cols]
+    vals = [np.ones(18)]
+    r0 = 18
+    n_boundary = 18
+    if n > 1:
+        i = np.arange(n - 1)
+        scale = np.minimum(T[:-1], T[1:])
         for d in range(continuity + 1):
-            Dd = _diff(d)
+            Dd = _diff(d)[0]
             for axis in range(3):
+                row = r0 + i
                 for j in range(d + 1):
-                    rows += [r, r]
-                    cols += [_index(i, axis, 5 - d + j), _index(i + 1, axis, j)]
-                    vals += [Dd[0, j] * (scale / T[i]) ** d, -Dd[0, j] * (scale / T[i + 1]) ** d]
-                r += 1
-    E = sp.csr_matrix((vals, (rows, cols)), shape=(r, 18 * n))
-    blocks = [sp.csr_matrix(jerk_hessian(t)) for t in T for _ in range(3)]
-    H = sp.block_diag(blocks, format="csc")
-    D1, D2 = _diff(1), _diff(2)
-    vel = sp.block_diag([sp.csr_matrix(5.0 / t * D1) for t in T for _ in range(3)])
-    acc = sp.block_diag([sp.csr_matrix(20.0 / t**2 * D2) for t in T for _ in range(3)])
-    # reorder rows from (i, axis, k) to (i, k, axis)
-    vperm = np.array([15 * i + 5 * a + k for i in range(n) for k in range(5) for a in range(3)])
-    aperm = np.array([12 * i + 4 * a + k for i in range(n) for k in range(4) for a in range(3)])
-    vel = sp.csr_matrix(vel)[vperm]
-    acc = sp.csr_matrix(acc)[aperm]
+                    rows += [row, row]
+                    cols += [18 * i + 6 * axis + 5 - d + j, 18 * (i + 1) + 6 * axis + j]
+                    vals += [Dd[j] * (scale / T[:-1]) ** d, -Dd[j] * (scale / T[1:]) ** d]
+                r0 += n - 1
+    E = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(r0, 18 * n))
+    Hb = jerk_hessian(1.0)[None] * (T ** -5.0)[:, None, None]
+    H = sp.csc_matrix(block_diag_dense(np.repeat(Hb, 3, axis=0)))
+    vel = _difference_rows(T, 1, 5.0)
+    acc = _difference_rows(T, 2, 20.0)
     vel_keep = np.ones((n, 5), bool)
     acc_keep = np.ones((n, 4), bool)
     vel_keep[0, :2] = acc_keep[0, 0] = False  # rest at the start: r0 = r1 = r2
@@ -246,24 +258,32 @@ def control_points_to_coefficients(x: np.ndarray, durations_s: np.ndarray) -> np
 
 def polytope_rows(polytopes: Polytopes, sigma: np.ndarray, margin: float,
                   offset: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-    """Rows C x ≤ d putting the six control points of piece i in polytope σ(i) (unit normals)."""
-    mats = []
-    rhs = []
-    for i, p in enumerate(np.asarray(sigma).tolist()):
+    """Rows C x ≤ d putting the six control points of piece i in polytope σ(i) (unit normals).
+
+    Row order (piece, k, face); the polytopes are shifted by −offset and shrunk by `margin`.
+    """
+    normed = {}
+    for p in np.unique(sigma).tolist():
         A = np.asarray(polytopes[p][0], float)
         b = np.asarray(polytopes[p][1], float)
         nrm = np.linalg.norm(A, axis=1)
-        A, b = A / nrm[:, None], b / nrm - A @ offset / nrm - margin
-        # rows (k, face) over the piece's columns (axis, k)
-        block = np.kron(np.eye(6), A)  # (6 m, 18) in column order (k, axis)
-        perm = np.array([6 * a + k for k in range(6) for a in range(3)])
-        local = np.zeros_like(block)
-        local[:, perm] = block
-        M = sp.csr_matrix(local)
-        mats.append(sp.hstack([sp.csr_matrix((M.shape[0], 18 * i)), M,
-                               sp.csr_matrix((M.shape[0], 18 * (len(sigma) - i - 1)))]))
+        normed[p] = (A / nrm[:, None], b / nrm - (A @ offset) / nrm - margin)
+    rows, cols, vals, rhs = [], [], [], []
+    r0 = 0
+    for i, p in enumerate(np.asarray(sigma).tolist()):
+        A, b = normed[p]
+        m = A.shape[0]
+        k = np.arange(6)[:, None, None]
+        h = np.arange(m)[None, :, None]
+        ax = np.arange(3)[None, None, :]
+        shape = (6, m, 3)
+        rows.append(np.broadcast_to(r0 + k * m + h, shape).ravel())
+        cols.append(np.broadcast_to(18 * i + 6 * ax + k, shape).ravel())
+        vals.append(np.broadcast_to(A[None], shape).ravel())
         rhs.append(np.tile(b, 6))
-    C = sp.vstack(mats, format="csr")
+        r0 += 6 * m
+    C = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(r0, 18 * len(sigma)))
     C.eliminate_zeros()
     return C, np.concatenate(rhs)
 
@@ -321,21 +341,43 @@ _OSQP_STATUS = {
 }
 
 
-def finish_solution(x: np.ndarray, offset: np.ndarray, start: np.ndarray, goal: np.ndarray,
-                    T: np.ndarray, continuity: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """(waypoints (N-1, 3), coefficients (N, 3, 6), jerk) from shifted control points x.
+def coefficient_basis(durations_s: np.ndarray) -> sp.csr_matrix:
+    """S (18N, 18N) with control points x = S c for power coefficients c (N, 3, 6) raveled.
 
-    With C⁴ joints the spline is rebuilt by MINCO from its waypoints, which removes the solver's
-    equality residual exactly; otherwise the control points are converted directly.
+    The QP's variables are the power coefficients in local time: physical derivatives at each
+    piece start, whose scale does not depend on T_i. In control points a 0.07 s piece next to a
+    3 s one makes the reduced Hessian ~1e9-conditioned (T⁻⁵) and ADMM stalls; in coefficients
+    OSQP's equilibration copes (measured on the forest: eq-only QP 50 vs > 10⁴ iterations).
     """
-    r = x.reshape(-1, 3, 6)
-    wps = r[:-1, :, 5] + offset
+    Mb = power_to_bernstein(5)
+    T = np.asarray(durations_s, float)
+    blocks = Mb[None] * (T[:, None, None] ** np.arange(6)[None, None, :])
+    return block_diag_dense(np.repeat(blocks, 3, axis=0))
+
+
+def finish_solution(c: np.ndarray, offset: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                    T: np.ndarray, continuity: int,
+                    space: SplineSpace) -> tuple[np.ndarray, np.ndarray, float]:
+    """(waypoints (N-1, 3), coefficients (N, 3, 6), jerk) from shifted power coefficients c.
+
+    The solver leaves an equality residual; it is removed exactly. With C⁴ joints the spline is
+    rebuilt by MINCO through the solution's waypoints (the C⁴ spline is unique given them);
+    otherwise the control points are projected onto {E x = e} (least change in metres).
+    """
+    coeffs = np.asarray(c, float).reshape(-1, 3, 6).copy()
+    ends = np.einsum("naj,nj->na", coeffs, T[:, None] ** np.arange(6))
+    wps = ends[:-1] + offset
     if continuity == 4:
         res = minco_trajectory(start, goal, wps, T)
         return wps, res.coefficients, res.jerk_cost
-    xs = (r + offset[None, :, None]).ravel()
-    coeffs = control_points_to_coefficients(xs, T)
-    return wps, coeffs, PiecewisePolynomial(T, coeffs).jerk_cost()
+    x = coefficient_basis(T) @ coeffs.ravel()
+    E = space.E
+    resid = E @ x - space.eq_rhs(start - offset, goal - offset)
+    x = x - E.T @ splu(sp.csc_matrix(E @ E.T)).solve(resid)
+    r = x.reshape(-1, 3, 6) + offset[None, :, None]
+    coeffs = control_points_to_coefficients(r.ravel(), T)
+    ends = np.einsum("naj,nj->na", coeffs, T[:, None] ** np.arange(6))
+    return ends[:-1], coeffs, PiecewisePolynomial(T, coeffs).jerk_cost()
 
 
 def solve_fixed_assignment_qp(
@@ -343,8 +385,8 @@ def solve_fixed_assignment_qp(
     segment_corridor: np.ndarray, durations_s: np.ndarray, v_max: float, a_max: float,
     warm_waypoints: np.ndarray | None = None, *, margin_m: float = 0.0,
     limit_margin: float = 0.0, n_facets: int = 32, continuity: int = 4,
-    time_limit_s: float = 1.0, max_iter: int = 20000, eps: float = 1e-7,
-    certify: bool = True, max_retries: int = 2,
+    time_limit_s: float = 1.0, max_iter: int = 20000, eps: float = 1e-3,
+    tighten: float = 5e-3, certify: bool = True, max_retries: int = 3,
 ) -> QpResult:
     """Minimum-jerk pieces with σ and T fixed, hard corridor/speed/acceleration constraints.
 
@@ -359,8 +401,12 @@ def solve_fixed_assignment_qp(
         limit_margin: relative shrink of v_max and a_max (limits × (1 − limit_margin)).
         n_facets: facets of the inscribed polytope of the speed/acceleration balls (6, 32, 42).
         continuity: joint smoothness C^k, 4 = the MINCO space (default), 2 = more freedom.
-        time_limit_s, max_iter, eps: OSQP limits and eps_abs = eps_rel.
-        certify: run `certify_trajectory` (and tighten + re-solve on tiny violations).
+        time_limit_s, max_iter, eps: OSQP limits and eps_abs = eps_rel (per solve).
+        tighten: every inequality is first tightened by this much (m, m/s, m/s²) so that an
+            ADMM solution at tolerance `eps` (or a polished one) is exactly feasible; if the
+            exact certificate still finds a violation, the tightening grows by twice that
+            violation and OSQP re-solves warm (no refactorisation), up to `max_retries` times.
+        certify: check the result with `certify_trajectory` (tol 1e-6) — the success criterion.
     """
     t_start = time.perf_counter()
     start = np.asarray(start_m, float)
@@ -371,27 +417,25 @@ def solve_fixed_assignment_qp(
     if sigma.shape != (n,):
         raise ValueError(f"segment_corridor: expected shape ({n},), got {sigma.shape}")
     space = spline_space(T, continuity)
+    S = coefficient_basis(T)
     offset = 0.5 * (start + goal)
     e = space.eq_rhs(start - offset, goal - offset)
     Cp, dp = polytope_rows(polytopes, sigma, margin_m, offset)
-    v_lim = v_max * (1.0 - limit_margin)
-    a_lim = a_max * (1.0 - limit_margin)
-    Cv, dv = ball_rows(space.vel, space.vel_keep, v_lim, n_facets)
-    Ca, da = ball_rows(space.acc, space.acc_keep, a_lim, n_facets)
-    A = sp.vstack([space.E, Cp, Cv, Ca], format="csc")
-    n_eq = space.E.shape[0]
-    tighten = np.full(A.shape[0] - n_eq, TIGHTEN)
+    Cv, dv = ball_rows(space.vel, space.vel_keep, v_max * (1.0 - limit_margin), n_facets)
+    Ca, da = ball_rows(space.acc, space.acc_keep, a_max * (1.0 - limit_margin), n_facets)
+    A = sp.csc_matrix(sp.vstack([space.E, Cp, Cv, Ca]) @ S)
     upper_base = np.concatenate((dp, dv, da))
+    shrink = np.full(upper_base.size, tighten + TIGHTEN)
     lower = np.concatenate((e, np.full(upper_base.size, -np.inf)))
-    P = sp.triu(2.0 * space.H, format="csc")
+    P = sp.triu(2.0 * (S.T @ space.H @ S), format="csc")
     solver = osqp.OSQP()
-    solver.setup(P, np.zeros(18 * n), A, lower, np.concatenate((e, upper_base - tighten)),
+    solver.setup(P, np.zeros(18 * n), A, lower, np.concatenate((e, upper_base - shrink)),
                  verbose=False, polishing=True, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
-                 time_limit=time_limit_s, polish_refine_iter=10, warm_starting=True)
+                 time_limit=time_limit_s, warm_starting=True)
     if warm_waypoints is not None:
-        x0 = waypoints_to_control_points(start, goal, warm_waypoints, T)
-        x0 = (x0.reshape(-1, 3, 6) - offset[None, :, None]).ravel()
-        solver.warm_start(x=x0)
+        c0 = minco_trajectory(start - offset, goal - offset,
+                              np.asarray(warm_waypoints, float) - offset, T).coefficients
+        solver.warm_start(x=c0.ravel())
     iterations = 0
     polytope_list = list(polytopes)
     for attempt in range(max_retries + 1):
@@ -401,7 +445,7 @@ def solve_fixed_assignment_qp(
         if status not in ("solved", "solved_inaccurate"):
             return QpResult(status, False, None, None, float("nan"),
                             time.perf_counter() - t_start, iterations, None, T)
-        wps, coeffs, jerk = finish_solution(res.x, offset, start, goal, T, continuity)
+        wps, coeffs, jerk = finish_solution(res.x, offset, start, goal, T, continuity, space)
         if not certify:
             return QpResult(status, True, wps, coeffs, jerk, time.perf_counter() - t_start,
                             iterations, None, T)
@@ -411,8 +455,8 @@ def solve_fixed_assignment_qp(
             break
         worst = max(cert.max_corridor_violation_m, cert.max_velocity_violation,
                     cert.max_acceleration_violation)
-        tighten = tighten + 2.0 * worst + TIGHTEN
-        solver.update(u=np.concatenate((e, upper_base - tighten)))
+        shrink = shrink + 2.0 * worst + TIGHTEN
+        solver.update(u=np.concatenate((e, upper_base - shrink)))
         solver.warm_start(x=res.x, y=res.y)
     final_status = status if cert.feasible else "not_certified"
     return QpResult(final_status, bool(cert.feasible), wps, coeffs, jerk,

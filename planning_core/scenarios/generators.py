@@ -67,37 +67,45 @@ def narrow_passage() -> dict:
 
 
 def wall_gap(vehicles: int = 8) -> dict:
-    """N vehicles on mirrored grids either side of a wall with one gap (2 m wide, 2 m high)."""
+    """N vehicles on grids either side of a wall with one gap (2 m wide, 2 m high).
+
+    Even-numbered vehicles start on the near side (y = 3 m), odd ones on the far side
+    (y = depth - 3 m); each flies through the gap to the other side's grid, shifted by half a
+    column (1.5 m) so that no goal sits on another vehicle's start or on the straight way out
+    of it.
+    """
     if vehicles < 1:
         raise ValueError("wall_gap needs at least one vehicle")
     cols = int(np.ceil(np.sqrt(vehicles / 2)))
     rows_per_side = int(np.ceil(vehicles / (2 * cols)))
+    spacing = 3.0
     depth = 30.0
-    width = max(20.0, 3.0 * cols + 6.0)
+    width = max(20.0, spacing * cols + 8.0)
     height = max(6.0, 1.5 * rows_per_side + 2.0)
     cx, cz = width / 2, 2.5
+    wall_y0, wall_y1 = 14.5, 15.5
     obstacles = [
-        {"type": "box", "min": [0, 14.5, 0], "max": [cx - 1.0, 15.5, height]},
-        {"type": "box", "min": [cx + 1.0, 14.5, 0], "max": [width, 15.5, height]},
-        {"type": "box", "min": [cx - 1.0, 14.5, 0], "max": [cx + 1.0, 15.5, cz - 1.0]},
-        {"type": "box", "min": [cx - 1.0, 14.5, cz + 1.0], "max": [cx + 1.0, 15.5, height]},
+        {"type": "box", "min": [0, wall_y0, 0], "max": [cx - 1.0, wall_y1, height]},
+        {"type": "box", "min": [cx + 1.0, wall_y0, 0], "max": [width, wall_y1, height]},
+        {"type": "box", "min": [cx - 1.0, wall_y0, 0], "max": [cx + 1.0, wall_y1, cz - 1.0]},
+        {"type": "box", "min": [cx - 1.0, wall_y0, cz + 1.0], "max": [cx + 1.0, wall_y1, height]},
     ]
     out = []
+    x_first = cx - spacing * cols / 2
     for k in range(vehicles):
         side = k % 2
         slot = k // 2
         col, row = slot % cols, slot // cols
-        x = cx + (col - (cols - 1) / 2) * 3.0
+        x = x_first + col * spacing
         z = 1.0 + row * 1.5
-        y_near, y_far = (3.0, depth - 6.0) if side == 0 else (depth - 3.0, 6.0)
-        # each vehicle crosses to the mirrored slot on the other side, 3 m short of the
-        # other side's starting line, so no goal sits on another vehicle's start
-        out.append(_vehicle(f"uav_{k}", [x, y_near, z], [width - x, y_far, z]))
+        y_near, y_far = (3.0, depth - 3.0) if side == 0 else (depth - 3.0, 3.0)
+        out.append(_vehicle(f"uav_{k}", [x, y_near, z], [x + spacing / 2, y_far, z]))
     return {
         "schema": SCHEMA,
         "name": f"wall-gap-{vehicles}",
         "map": {"bounds": {"min": [0, 0, 0], "max": [width, depth, height]}, "resolution_m": 0.2,
                 "obstacles": obstacles},
         "vehicles": out,
-        "planner": {"method": "sto", "corridor_penalty": "l2"},
+        "planner": {"method": "sto", "corridor_penalty": "l2", "delay_rule": "clearing",
+                    "ordering": "earliest_arrival", "max_rounds": 20},
     }

@@ -1,0 +1,172 @@
+"""Fixtures: a real uvicorn server on 127.0.0.1 (in a thread), Zenoh sessions on loopback.
+
+Every server gets free ports (never 7447) and a SQLite file under tmp_path. One server is shared
+by the module-level tests so that the planner workers are spawned and warmed once.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+import zenoh
+
+from gcs_service.app import create_app
+from gcs_service.bus import make_config
+from gcs_service.settings import Settings
+from planning_core.scenarios import load_scenario
+
+TOKEN = "test-token-123"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+FAULTY = "tests.gcs_service.faulty:plan_job"
+
+
+def free_port() -> int:
+    """A TCP port that was free a moment ago on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def narrow_passage(name: str | None = None) -> dict:
+    """A fresh copy of the narrow_passage mission, optionally renamed."""
+    doc = copy.deepcopy(load_scenario("narrow_passage"))
+    if name is not None:
+        doc["name"] = name
+    return doc
+
+
+def small_mission(name: str = "small", blocked: bool = False) -> dict:
+    """A one-vehicle mission that plans in milliseconds; `blocked` walls the goal off."""
+    obstacles = [{"type": "box", "min": [4, 0, 0], "max": [5, 6, 3]}] if blocked else []
+    return {
+        "schema": "corridor-gcs/mission/v1",
+        "name": name,
+        "map": {"bounds": {"min": [0, 0, 0], "max": [8, 6, 3]}, "resolution_m": 0.25,
+                "obstacles": obstacles},
+        "vehicles": [{"id": "solo", "start": [1, 3, 1.5], "goal": [7, 3, 1.5],
+                      "radius_m": 0.3, "v_max": 2.0, "a_max": 2.0}],
+    }
+
+
+class ServerThread:
+    """uvicorn serving create_app(settings) in a background thread."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.app = create_app(settings)
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=settings.port, log_config=None,
+                                lifespan="on", timeout_graceful_shutdown=2)
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.url = f"http://127.0.0.1:{settings.port}"
+
+    def start(self, ready_timeout_s: float = 60.0) -> ServerThread:
+        self.thread.start()
+        wait_ready(self.url, ready_timeout_s)
+        return self
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(30)
+
+
+def wait_ready(url: str, timeout_s: float = 60.0) -> None:
+    """Poll /readyz until 200."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        try:
+            r = httpx.get(f"{url}/readyz", timeout=2)
+            if r.status_code == 200:
+                return
+            last = r.text
+        except httpx.TransportError as exc:
+            last = repr(exc)
+        time.sleep(0.1)
+    raise AssertionError(f"server at {url} not ready in {timeout_s} s: {last}")
+
+
+def wait_status(client: httpx.Client, mission_id: str, want: tuple[str, ...] = (
+        "planned", "failed"), timeout_s: float = 60.0) -> dict:
+    """Poll GET /v1/missions/{id} until its status is one of `want`."""
+    deadline = time.monotonic() + timeout_s
+    body: dict = {}
+    while time.monotonic() < deadline:
+        r = client.get(f"/v1/missions/{mission_id}")
+        assert r.status_code == 200, r.text
+        body = r.json()
+        if body["status"] in want:
+            return body
+        time.sleep(0.05)
+    raise AssertionError(f"mission {mission_id} still {body.get('status')} after {timeout_s} s")
+
+
+def make_settings(tmp: Path, **kw: object) -> Settings:
+    """Settings for a test server: free ports, a tmp data dir, small limits."""
+    base: dict = {
+        "port": free_port(), "data_dir": tmp / "data",
+        "zenoh_listen": [f"tcp/127.0.0.1:{free_port()}"], "workers": 2,
+        "instance": f"test{free_port()}",
+    }
+    base.update(kw)
+    return Settings(**base)
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    """The shared server: token auth on, small limits, the fault-injecting planner."""
+    settings = make_settings(
+        tmp_path_factory.mktemp("gcs"), api_token=TOKEN, planner_function=FAULTY,
+        plan_timeout_s=5.0, max_body_bytes=200_000, max_vehicles=4, max_voxels=2_000_000)
+    srv = ServerThread(settings).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def client(server: ServerThread) -> Iterator[httpx.Client]:
+    """An httpx client of the shared server, sending the token."""
+    with httpx.Client(base_url=server.url, headers=AUTH, timeout=30) as c:
+        yield c
+
+
+@dataclass
+class Collector:
+    """Samples received by a Zenoh subscriber: (key, JSON payload), thread-safe."""
+
+    items: list[tuple[str, dict]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.items.append((str(sample.key_expr), json.loads(sample.payload.to_bytes())))
+
+    def wait_for(self, pred: Callable[[str, dict], bool],
+                 timeout_s: float = 30.0) -> tuple[str, dict]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                for item in self.items:
+                    if pred(*item):
+                        return item
+            time.sleep(0.02)
+        raise AssertionError(f"no matching sample in {timeout_s} s; got {self.items[-5:]}")
+
+
+@pytest.fixture
+def zsession(server: ServerThread) -> Iterator[zenoh.Session]:
+    """A Zenoh peer session connected to the shared server."""
+    s = zenoh.open(make_config([], server.settings.zenoh_listen))
+    time.sleep(0.3)
+    yield s
+    s.close()
