@@ -178,12 +178,13 @@ class ZenohBus:
             if ok:
                 query.reply(query.key_expr, _json_bytes(body),
                             encoding=zenoh.Encoding.APPLICATION_JSON,
-                            congestion_control=zenoh.CongestionControl.BLOCK,
                             attachment=_json_bytes({"instance": self.instance}))
             else:
                 query.reply_err(_json_bytes(body), encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception:
             log.exception("zenoh reply failed")
+            with contextlib.suppress(Exception):
+                query.reply_err(_json_bytes(error_body(None, "internal error; see the log")))
         finally:
             query.drop()
 

@@ -292,118 +292,15 @@ class WorkerPool:
             worker.conn.send((job_id, document))
             msg = await self._receive(worker, timeout_s)
         except TimeoutError:  # before OSError, of which it is a subclass
-            return False
-        return True
-
-    def _spawn(self) -> None:
-        if self._closing:
-            return
-        self._counter += 1
-        parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, name=f"gcs-planner-{self._counter}",
-                                 args=(child, self._fn, self._warmup, os.getpid()), daemon=True)
-        proc.start()
-        child.close()
-        worker = _Worker(self._counter, proc, parent)
-        self._workers.add(worker)
-        self.stats.started += 1
-        task = asyncio.get_running_loop().create_task(self._await_ready(worker))
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
-
-    async def _await_ready(self, worker: _Worker) -> None:
-        try:
-            msg = await self._receive(worker, self._warmup_timeout_s)
-        except (_WorkerDiedError, TimeoutError) as exc:
-            log.error("planner worker failed to start", extra={"fields": {
-                "worker": worker.number, "reason": str(exc) or "warm-up timed out"}})
-            await self._retire(worker)
-            await asyncio.sleep(1.0)
-            self._spawn()
-            return
-        worker.warm_s = float(msg[1])
-        self.stats.warm_s.append(worker.warm_s)
-        log.info("planner worker ready", extra={"fields": {
-            "worker": worker.number, "pid": worker.process.pid, "warm_s": round(worker.warm_s, 3)}})
-        self._ready_count += 1
-        if self._ready_count >= self.size:
-            self._initial_ready.set()
-        self._idle.put_nowait(worker)
-
-    async def _receive(self, worker: _Worker, timeout_s: float) -> Any:
-        """The next message from the worker; raises _WorkerDiedError or TimeoutError."""
-        loop = asyncio.get_running_loop()
-        fut: asyncio.Future = loop.create_future()
-
-        def on_message() -> None:
-            if fut.done():
-                return
-            try:
-                fut.set_result(worker.conn.recv())
-            except (EOFError, OSError):
-                fut.set_exception(_WorkerDiedError(worker.process.exitcode))
-
-        def on_exit() -> None:
-            if fut.done():
-                return
-            if worker.conn.poll():
-                on_message()
-                return
-            worker.process.join(0)
-            fut.set_exception(_WorkerDiedError(worker.process.exitcode))
-
-        fd, sentinel = worker.conn.fileno(), worker.process.sentinel
-        loop.add_reader(fd, on_message)
-        loop.add_reader(sentinel, on_exit)
-        try:
-            return await asyncio.wait_for(fut, timeout_s)
-        finally:
-            loop.remove_reader(fd)
-            loop.remove_reader(sentinel)
-
-    async def _retire(self, worker: _Worker) -> None:
-        """Kill a worker (if alive) and reap it without blocking the loop."""
-        self._workers.discard(worker)
-        if worker.process.is_alive():
-            worker.process.kill()
-        await asyncio.to_thread(worker.process.join, 5.0)
-        worker.conn.close()
-        with contextlib.suppress(ValueError):
-            worker.process.close()
-
-    async def close(self) -> None:
-        """Stop every worker (politely, then by force)."""
-        self._closing = True
-        for task in list(self._tasks):
-            task.cancel()
-        for w in list(self._workers):
-            with contextlib.suppress(OSError, ValueError):
-                w.conn.send(None)
-        deadline = time.monotonic() + 3.0
-        for w in list(self._workers):
-            await asyncio.to_thread(w.process.join, max(0.0, deadline - time.monotonic()))
-            await self._retire(w)
-
-    # ------------------------------------------------------------------ jobs
-
-    async def run(self, document: dict, timeout_s: float) -> JobResult:
-        """Plan `document` on an idle worker within `timeout_s` of worker time."""
-        while True:
-            worker = await self._idle.get()
-            if worker.process.is_alive():
-                break
-            log.warning("planner worker found dead while idle; replacing it",
-                        extra={"fields": {"worker": worker.number}})
-            self.stats.crashed += 1
+            self.stats.timed_out += 1
+            log.error("plan exceeded the time limit; killing the worker", extra={"fields": {
+                "worker": worker.number, "timeout_s": timeout_s}})
             await self._retire(worker)
             self._spawn()
-        self._jobs += 1
-        job_id = self._jobs
-        self.stats.jobs += 1
-        t0 = time.perf_counter()
-        try:
-            worker.conn.send((job_id, document))
-            msg = await self._receive(worker, timeout_s)
+            return JobResult(False, error=ErrorInfo(None, (
+                f"planning exceeded the time limit of {timeout_s:g} s (setting plan_timeout_s); "
+                "the planner worker was stopped and replaced")),
+                elapsed_s=time.perf_counter() - t0, worker=worker.number)
         except (_WorkerDiedError, OSError):
             await asyncio.to_thread(worker.process.join, 2.0)  # reap it to learn the exit code
             code = worker.process.exitcode
@@ -415,16 +312,6 @@ class WorkerPool:
             return JobResult(False, error=ErrorInfo(None, (
                 f"the planner worker crashed (exit code {code}) while planning this mission; "
                 "it was replaced")), elapsed_s=time.perf_counter() - t0, worker=worker.number)
-        except TimeoutError:  # before OSError, of which it is a subclass
-            self.stats.timed_out += 1
-            log.error("plan exceeded the time limit; killing the worker", extra={"fields": {
-                "worker": worker.number, "timeout_s": timeout_s}})
-            await self._retire(worker)
-            self._spawn()
-            return JobResult(False, error=ErrorInfo(None, (
-                f"planning exceeded the time limit of {timeout_s:g} s (setting plan_timeout_s); "
-                "the planner worker was stopped and replaced")),
-                elapsed_s=time.perf_counter() - t0, worker=worker.number)
         except asyncio.CancelledError:
             await self._retire(worker)
             self._spawn()

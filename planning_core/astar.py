@@ -19,6 +19,7 @@ from numba import njit
 from planning_core.errors import NoPathError
 from planning_core.occupancy import VoxelGrid
 
+
 def _moves() -> np.ndarray:
     out = []
     for dx in (-1, 0, 1):

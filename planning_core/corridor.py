@@ -121,7 +121,7 @@ def build_corridor(grid: VoxelGrid, walk_idx: np.ndarray, max_box_size_m: float 
         raise CorridorError("path crosses an occupied voxel")
     S = summed_volume(occ) if summed is None else summed
     shape = np.array(occ.shape, dtype=np.int64)
-    reach = max(1, int(round(0.5 * max_box_size_m / grid.resolution_m)))
+    reach = max(1, round(0.5 * max_box_size_m / grid.resolution_m))
     los: list[np.ndarray] = []
     his: list[np.ndarray] = []
     starts: list[int] = []  # walk index from which each box is responsible

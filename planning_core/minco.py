@@ -289,8 +289,10 @@ def minco_trajectory(start_m: np.ndarray, goal_m: np.ndarray, waypoints_m: np.nd
 
     Start and goal at rest unless `start_va` / `goal_va` (2, 3) give velocity, acceleration.
     """
-    head = _boundary(np.asarray(start_m, float), *(start_va if start_va is not None else (None, None)))
-    tail = _boundary(np.asarray(goal_m, float), *(goal_va if goal_va is not None else (None, None)))
+    sv, sa = start_va if start_va is not None else (None, None)
+    gv, ga = goal_va if goal_va is not None else (None, None)
+    head = _boundary(np.asarray(start_m, float), sv, sa)
+    tail = _boundary(np.asarray(goal_m, float), gv, ga)
     q = np.ascontiguousarray(np.asarray(waypoints_m, float).reshape(-1, 3))
     T = np.ascontiguousarray(np.asarray(durations_s, float))
     c, _ = solve_coefficients(head, tail, q, T)

@@ -223,8 +223,9 @@ def solve_miqp(
     space = spline_space(T, 4)
     allowed = _allowed(n, n_poly, polys, start, goal, window, reference_sigma)
     if any(not a for a in allowed):
+        elapsed = time.perf_counter() - t0
         return MiqpResult("infeasible", False, False, float("inf"), float("nan"), float("nan"),
-                          None, None, None, time.perf_counter() - t0, 0, T, time.perf_counter() - t0)
+                          None, None, None, elapsed, 0, T, elapsed)
 
     m = Model("miqp")
     if not verbose:
@@ -332,7 +333,11 @@ def solve_miqp(
             for i, t_i in enumerate(epi):
                 ti = sum(float(row @ xv) ** 2 for row in epi_rows[i])
                 m.setSolVal(sol, t_i, ti * (1 + 1e-9) + 1e-12)
-            accepted = bool(m.trySol(sol, free=True))
+            accepted = bool(m.checkSol(sol, printreason=False, completely=True, original=True))
+            if accepted:
+                m.addSol(sol, free=True)
+            else:
+                m.freeSol(sol)
         else:
             accepted = False
     build_s = time.perf_counter() - t0
@@ -367,6 +372,25 @@ def solve_miqp(
                       dual, accepted, cert)
 
 
+def _covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.ndarray,
+                         polys: list[tuple[np.ndarray, np.ndarray]],
+                         samples: int = 16) -> np.ndarray:
+    """Per new piece, the polytope near `guess` (±2) that best contains STO's sub-arc.
+
+    Midpoint resampling can give consecutive pieces polytopes that do not meet; choosing the
+    polytope with the smallest sampled violation of the piece's stretch of the STO curve keeps
+    the reference (and the incumbent QP on it) feasible far more often.
+    """
+    b = np.concatenate(([0.0], np.cumsum(T))) * traj.total_time_s / float(np.sum(T))
+    out = np.array(guess, dtype=np.int64)
+    for i in range(T.size):
+        pts = traj.evaluate(np.linspace(b[i], b[i + 1], samples))
+        cands = range(max(0, int(guess[i]) - 2), min(len(polys), int(guess[i]) + 3))
+        out[i] = min(cands, key=lambda p: (float(np.max(pts @ polys[p][0].T - polys[p][1])),
+                                           abs(p - int(guess[i]))))
+    return out
+
+
 def miqp_from_sto(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, sto_durations_s: np.ndarray,
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
@@ -386,8 +410,9 @@ def miqp_from_sto(
         T = T_sto.copy()
     else:
         T = uniform_durations(float(T_sto.sum()), n_pieces or T_sto.size)
-    sigma = resample_assignment(T_sto, sto_sigma, T)
     traj = PiecewisePolynomial(T_sto, sto_coefficients)
+    sigma = _covering_assignment(traj, T, resample_assignment(T_sto, sto_sigma, T),
+                                 _normed(polytopes))
     wps = traj.evaluate(np.cumsum(T)[:-1] * T_sto.sum() / T.sum())
     seed = solve_fixed_assignment_qp(start_m, goal_m, polytopes, sigma, T, v_max, a_max, wps,
                                      margin_m=2 * MIQP_TIGHTEN, limit_margin=2 * MIQP_TIGHTEN)

@@ -62,7 +62,7 @@ CERT_TOL = 1e-6
 
 # --------------------------------------------------------------------------- Bézier algebra
 def _diff(order: int, n: int = 6) -> np.ndarray:
-    """Forward-difference matrix (n − order, n): (Δ^order r)_k = Σ_j (−1)^{order−j} C(order, j) r_{k+j}."""
+    """Forward differences (n − order, n): (Δ^d r)_k = Σ_j (−1)^{d−j} C(d, j) r_{k+j}, d = order."""
     D = np.zeros((n - order, n))
     for k in range(n - order):
         for j in range(order + 1):

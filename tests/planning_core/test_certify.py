@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-import numpy.polynomial.polynomial as P  # noqa: N812
+import numpy.polynomial.polynomial as P
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st

@@ -86,7 +86,7 @@ def test_path_hugging_a_wall():
 
 def test_one_voxel_wide_gap():
     # a wall at x in [5, 6] with a hole whose free-voxel width is exactly one voxel
-    r, res = 0.3, 0.2
+    r = 0.3
     hole_lo, hole_hi = 2.0 - r, 2.2 + r  # free voxels need the whole cube >= r away
     obstacles = [
         {"type": "box", "min": [5, 0, 0], "max": [6, hole_lo, 3]},

@@ -99,15 +99,3 @@ def test_unrepaired_violation_is_repaired_or_reported():
     else:
         assert max(cert.max_corridor_violation_m, cert.max_velocity_violation,
                    cert.max_acceleration_violation) > cert.tol
-
-
-def test_several_vehicles_report_conflicts_honestly():
-    mission = parse_mission(load_scenario("narrow_passage"))
-    plan = plan_mission(mission)
-    rep = plan.deconfliction
-    # independent plans meet in the passage; without deconfliction this must be flagged
-    assert not rep.conflict_free
-    assert rep.conflicts
-    for c in rep.conflicts:
-        assert c.min_distance_m < c.required_m
-        assert {c.vehicle_a, c.vehicle_b} <= {"uav_0", "uav_1", "uav_2"}

@@ -6,7 +6,7 @@ import json
 from math import comb
 
 import numpy as np
-import numpy.polynomial.polynomial as P  # noqa: N812
+import numpy.polynomial.polynomial as P
 import pytest
 
 from planning_core.errors import PlanningError

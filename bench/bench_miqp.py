@@ -1,0 +1,87 @@
+"""Benchmark of the fixed-assignment QP (OSQP) and the MIQP (SCIP) on the forest scenario.
+
+Run: .venv/bin/python bench/bench_miqp.py  — progress on stderr, one JSON object as the last
+stdout line. About 1.5 minutes on one core.
+- qp: STO's corridor, σ and times, warm start from STO's waypoints; median of 7 cold runs
+  (spline-space cache cleared), with the certificate.
+- miqp_forest_*: STO's total time spread uniformly over STO's N pieces (seed §4.1), seeded
+  with the fixed-assignment QP when that is feasible, 10 s limit; windowed (±2 polytopes) and
+  full assignment; and the same with STO's own times (`keep_sto_times`).
+- proof_N*: time to proven optimality on sub-corridors of the forest (the first N/2 boxes,
+  goal at the centre of the last one, 1.3 × STO's time for them, N uniform pieces), windowed.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from planning_core.miqp import MiqpResult, miqp_from_sto, solve_miqp, uniform_durations
+from planning_core.mission import parse_mission
+from planning_core.pipeline import plan_vehicle
+from planning_core.qp import _spline_space_cached, solve_fixed_assignment_qp
+from planning_core.scenarios import load_scenario
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def summary(r: MiqpResult) -> dict:
+    return {"status": r.status, "success": r.success, "optimal": r.optimal,
+            "gap": None if not np.isfinite(r.gap) else r.gap, "jerk_cost": r.jerk_cost,
+            "runtime_s": r.runtime_s, "build_s": r.build_s, "nodes": r.nodes,
+            "incumbent_accepted": r.incumbent_accepted, "n_pieces": int(r.durations_s.size)}
+
+
+def main() -> None:
+    mission = parse_mission(load_scenario("forest"))
+    plan = plan_vehicle(mission.map, mission.vehicles[0], mission.planner)
+    v = plan.vehicle
+    A, b = plan.corridor.halfspaces()
+    polys = [(A[p], b[p]) for p in range(len(A))]
+    sto = plan.sto
+    out: dict = {"scenario": "forest", "polytopes": len(polys),
+                 "sto_pieces": int(sto.durations_s.size), "sto_jerk_cost": sto.jerk_cost,
+                 "sto_total_time_s": float(sto.durations_s.sum())}
+    times = []
+    res = None
+    for _ in range(7):
+        _spline_space_cached.cache_clear()
+        t = time.perf_counter()
+        res = solve_fixed_assignment_qp(v.start_m, v.goal_m, polys, plan.segment_corridor,
+                                        sto.durations_s, v.v_max, v.a_max, sto.waypoints_m)
+        times.append(time.perf_counter() - t)
+    assert res is not None
+    out["qp"] = {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
+                 "status": res.status, "success": res.success, "jerk_cost": res.jerk_cost,
+                 "iterations": res.iterations,
+                 "certificate": res.certificate.metrics() if res.certificate else None}
+    log(f"qp: {out['qp']}")
+    for name, kw in (("miqp_forest_window2", {"window": 2}),
+                     ("miqp_forest_full", {"window": None}),
+                     ("miqp_forest_sto_times_window2", {"window": 2, "keep_sto_times": True})):
+        r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s, plan.segment_corridor,
+                                sto.coefficients, v.v_max, v.a_max, time_limit_s=10.0, **kw)
+        out[name] = summary(r) | {"seed_qp_status": seed.status,
+                                  "seed_qp_jerk_cost": seed.jerk_cost}
+        log(f"{name}: {out[name]}")
+    c = plan.corridor
+    sig = plan.segment_corridor
+    for n, limit in ((8, 30.0), (16, 40.0), (24, 60.0)):
+        k = n // 2
+        goal = 0.5 * (c.lo_m[k - 1] + c.hi_m[k - 1])
+        T = uniform_durations(1.3 * float(sto.durations_s[sig < k].sum()), n)
+        r = solve_miqp(v.start_m, goal, polys[:k], T, v.v_max, v.a_max, window=2,
+                       time_limit_s=limit)
+        out[f"proof_N{n}"] = summary(r) | {"polytopes": k, "time_limit_s": limit}
+        log(f"proof_N{n}: {out[f'proof_N{n}']}")
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

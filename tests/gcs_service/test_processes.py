@@ -1,0 +1,126 @@
+"""Real processes: kill -9 recovery, two planner nodes sharing the load, refused exposure."""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+import pytest
+
+from gcs_service.bus import PlannerClient
+from tests.gcs_service.conftest import FAULTY, free_port, small_mission, wait_ready, wait_status
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["GCS_PLANNER_FUNCTION"] = FAULTY
+    return env
+
+
+def _spawn(args: list[str], log: Path) -> subprocess.Popen:
+    with log.open("ab") as f:
+        return subprocess.Popen([sys.executable, "-m", "gcs_service", *args], cwd=ROOT,
+                                env=_env(), stdout=subprocess.DEVNULL, stderr=f)
+
+
+def _serve(data: Path, log: Path) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    proc = _spawn(["serve", "--port", str(port), "--data-dir", str(data), "--workers", "1",
+                   "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"], log)
+    return proc, f"http://127.0.0.1:{port}"
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.mark.slow
+def test_kill_9_mid_planning_then_restart_finishes_every_mission(tmp_path: Path) -> None:
+    data, log = tmp_path / "data", tmp_path / "serve.log"
+    proc, url = _serve(data, log)
+    try:
+        wait_ready(url, 60)
+        with httpx.Client(base_url=url, timeout=10) as c:
+            ids = [c.post("/v1/missions", json=small_mission(f"slow-{k}")).json()["id"]
+                   for k in range(4)]
+            wait_status(c, ids[0], ("planning",), 20)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        _stop(proc)
+    db = sqlite3.connect(data / "gcs.sqlite3")
+    before = dict(db.execute("SELECT id, status FROM missions").fetchall())
+    db.close()
+    assert set(before) == set(ids)
+    assert "planning" in before.values() and "queued" in before.values(), before
+    proc, url = _serve(data, log)
+    try:
+        wait_ready(url, 60)
+        with httpx.Client(base_url=url, timeout=10) as c:
+            final = [wait_status(c, mid, timeout_s=60) for mid in ids]
+            assert [f["status"] for f in final] == ["planned"] * 4, final
+            interrupted = [f for f in final if before[f["id"]] == "planning"]
+            assert all(f["attempts"] == 2 for f in interrupted)
+            events = c.get(f"/v1/missions/{interrupted[0]['id']}/events").json()["events"]
+            assert [e["data"]["status"] for e in events] == [
+                "queued", "planning", "queued", "planning", "planned"]
+    finally:
+        _stop(proc)
+    # uvicorn re-raises SIGTERM after its graceful shutdown: -15 is a clean stop
+    assert proc.returncode in (0, -signal.SIGTERM), log.read_text()[-2000:]
+    assert '"msg": "service stopped"' in log.read_text()
+
+
+@pytest.mark.slow
+def test_two_planner_nodes_share_the_load(tmp_path: Path) -> None:
+    hub_port = free_port()
+    client = PlannerClient(listen=[f"tcp/127.0.0.1:{hub_port}"])
+    nodes = [_spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{hub_port}", "--workers", "1",
+                     "--instance", name], tmp_path / f"{name}.log") for name in ("nodeA", "nodeB")]
+    try:
+        deadline = time.monotonic() + 60
+        while client.planners() != ["nodeA", "nodeB"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert client.planners() == ["nodeA", "nodeB"]
+        with ThreadPoolExecutor(4) as ex:
+            replies = list(ex.map(lambda k: client.plan(small_mission(f"m{k}"), timeout_s=60),
+                                  range(12)))
+        assert all(r.ok and r.body["schema"] == "corridor-gcs/plan/v1" for r in replies)
+        counts = collections.Counter(r.instance for r in replies)
+        assert set(counts) == {"nodeA", "nodeB"} and min(counts.values()) >= 3, counts
+        bad = client.plan({"schema": "corridor-gcs/mission/v1"}, timeout_s=30)
+        assert not bad.ok and bad.body["error"]["field"] == "map"
+    finally:
+        for p in nodes:
+            _stop(p)
+        client.close()
+    assert [p.returncode for p in nodes] == [0, 0]
+
+
+@pytest.mark.parametrize("args", [
+    ["--host", "0.0.0.0"],
+    ["--zenoh-listen", "tcp/0.0.0.0:17999"],
+])
+def test_refuses_to_listen_beyond_loopback_without_token(tmp_path: Path, args: list[str]) -> None:
+    r = subprocess.run([sys.executable, "-m", "gcs_service", "serve", "--data-dir",
+                        str(tmp_path), *args], cwd=ROOT, env=_env(), capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2
+    assert "refusing to start" in r.stderr and "--allow-remote-without-token" in r.stderr

@@ -1,0 +1,120 @@
+"""Fleet deconfliction: the seed's loop on narrow_passage, honest failure, the clearing rule."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from planning_core.certify import min_separation
+from planning_core.deconflict import clearing_delay, deconflict, detect_conflicts
+from planning_core.mission import parse_mission
+from planning_core.pipeline import plan_mission
+from planning_core.scenarios import load_scenario
+
+
+def _dense_min_distance(a, b, dt=0.01):
+    t = np.arange(min(a.t0_s, b.t0_s), max(a.end_time_s, b.end_time_s) + dt, dt)
+    return float(np.min(np.linalg.norm(a.evaluate(t) - b.evaluate(t), axis=1)))
+
+
+@pytest.fixture(scope="module")
+def narrow():
+    mission = parse_mission(load_scenario("narrow_passage"))
+    return mission, plan_mission(mission)
+
+
+def test_narrow_passage_conflicts_before_and_is_certified_after(narrow):
+    mission, plan = narrow
+    rep = plan.deconfliction
+    assert rep.initial_conflicts, "independent plans must meet in the passage"
+    assert rep.rounds
+    assert rep.conflict_free and not rep.conflicts
+    margin = mission.planner.safety_margin_m
+    for i, a in enumerate(plan.vehicles):
+        for b in plan.vehicles[i + 1:]:
+            required = a.vehicle.radius_m + b.vehicle.radius_m + margin
+            d, _ = min_separation(a.trajectory, b.trajectory)
+            assert d >= required
+            assert _dense_min_distance(a.trajectory, b.trajectory) >= d - 1e-9
+    assert plan.feasible  # every loser's re-optimised trajectory is certified too
+
+
+def test_round_table_has_the_seed_columns(narrow):
+    _, plan = narrow
+    for row in plan.deconfliction.rounds:
+        assert set(row) >= {"round", "pair", "winner", "loser", "window_s", "delay_s",
+                            "loser_final_time_s"}
+        assert row["loser"] in row["pair"] and row["winner"] in row["pair"]
+        assert row["window_s"][0] <= row["window_s"][1]
+        assert row["delay_s"] >= 0.5  # Δt_min
+
+
+def test_only_the_loser_changes_in_a_round(narrow):
+    mission, plan = narrow
+    initial = plan.initial_vehicles
+    params = replace(mission.planner, max_rounds=1)
+    after, report, _ = deconflict(initial, params)
+    losers = {row["loser"] for row in report.rounds}
+    assert losers
+    for before, now in zip(initial, after, strict=True):
+        same = (before.trajectory.t0_s == now.trajectory.t0_s
+                and np.array_equal(before.trajectory.durations_s, now.trajectory.durations_s)
+                and np.array_equal(before.trajectory.coefficients, now.trajectory.coefficients))
+        assert same == (now.vehicle.id not in losers)
+
+
+def test_frozen_segments_keep_the_delay(narrow):
+    _, plan = narrow
+    row = plan.deconfliction.rounds[0]
+    loser = next(v for v in plan.vehicles if v.vehicle.id == row["loser"])
+    before = next(v for v in plan.initial_vehicles if v.vehicle.id == row["loser"])
+    # the loser arrives later than it did, and still at rest on its goal
+    assert loser.trajectory.end_time_s > before.trajectory.end_time_s
+    np.testing.assert_allclose(loser.trajectory.end_m, before.trajectory.end_m, atol=1e-6)
+
+
+def test_seed_rule_that_cannot_clear_reports_conflicts():
+    doc = load_scenario("wall_gap", vehicles=8)
+    doc["planner"].update({"delay_rule": "seed", "max_rounds": 2, "ordering": "path_length"})
+    plan = plan_mission(parse_mission(doc))
+    rep = plan.deconfliction
+    assert not rep.conflict_free
+    assert rep.conflicts
+    for c in rep.conflicts:
+        assert c.min_distance_m < c.required_m
+
+
+def test_clearing_rule_clears_wall_gap_exactly():
+    mission = parse_mission(load_scenario("wall_gap", vehicles=8))
+    plan = plan_mission(mission)
+    rep = plan.deconfliction
+    assert rep.conflict_free
+    assert rep.min_separation_m >= 0.8
+    assert rep.initial_conflicts
+    # departure delays only: every trajectory keeps its certified shape
+    for before, now in zip(plan.initial_vehicles, plan.vehicles, strict=True):
+        np.testing.assert_array_equal(before.trajectory.coefficients, now.trajectory.coefficients)
+        assert now.trajectory.t0_s >= before.trajectory.t0_s
+        assert now.certificate.feasible
+
+
+def test_different_radii_and_late_start():
+    doc = load_scenario("narrow_passage")
+    doc["vehicles"][0]["radius_m"] = 0.4
+    doc["vehicles"][2]["t0_s"] = 2.0
+    mission = parse_mission(doc)
+    plan = plan_mission(mission)
+    assert plan.vehicles[2].trajectory.t0_s >= 2.0
+    a, c = plan.vehicles[0], plan.vehicles[2]
+    assert plan.deconfliction.conflict_free
+    d, _ = min_separation(a.trajectory, c.trajectory)
+    assert d >= 0.4 + 0.3 + mission.planner.safety_margin_m
+
+
+def test_clearing_delay_is_the_smallest_clearing_shift(narrow):
+    mission, plan = narrow
+    a, b = plan.initial_vehicles[0].trajectory, plan.initial_vehicles[2].trajectory
+    delay = clearing_delay(b, [a], [0.8], 0.1, 0.0)
+    assert 0 < delay < 60
+    events = detect_conflicts(plan.initial_vehicles, mission.planner.safety_margin_m, 0.05)
+    assert any({e.i, e.j} == {0, 2} for e in events)
