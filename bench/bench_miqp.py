@@ -31,9 +31,14 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def finite(x: float) -> float | None:
+    """JSON-safe number: None for nan/inf."""
+    return float(x) if np.isfinite(x) else None
+
+
 def summary(r: MiqpResult) -> dict:
     return {"status": r.status, "success": r.success, "optimal": r.optimal,
-            "gap": None if not np.isfinite(r.gap) else r.gap, "jerk_cost": r.jerk_cost,
+            "gap": finite(r.gap), "jerk_cost": finite(r.jerk_cost),
             "runtime_s": r.runtime_s, "build_s": r.build_s, "nodes": r.nodes,
             "incumbent_accepted": r.incumbent_accepted, "n_pieces": int(r.durations_s.size)}
 
@@ -68,7 +73,7 @@ def main() -> None:
         r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s, plan.segment_corridor,
                                 sto.coefficients, v.v_max, v.a_max, time_limit_s=10.0, **kw)
         out[name] = summary(r) | {"seed_qp_status": seed.status,
-                                  "seed_qp_jerk_cost": seed.jerk_cost}
+                                  "seed_qp_jerk_cost": finite(seed.jerk_cost)}
         log(f"{name}: {out[name]}")
     c = plan.corridor
     sig = plan.segment_corridor

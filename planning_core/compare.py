@@ -1,55 +1,117 @@
-"""The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty (and MIQP later).
+"""The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty, STO+QP and MIQP.
 
-Rows report the *unrepaired* STO result, as the seed did, plus whether the pipeline's repair
-step then certified it.
+`sto-*` rows report the *unrepaired* STO result, as the seed did, plus whether the pipeline's
+refinement/repair then certified it. `sto-l2+qp` is STO's times and corridor assignment with
+the fixed-assignment QP (hard constraints). `miqp` is SCIP on the seed's setup (§4.1: STO's
+total time spread uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
+Violations of MIQP and QP rows come from the same exact certificate as STO's.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
+import numpy as np
+
+from planning_core.certify import TrajectoryCertificate
 from planning_core.mission import Mission
 from planning_core.occupancy import build_occupancy
-from planning_core.pipeline import plan_vehicle
+from planning_core.pipeline import VehiclePlan, plan_vehicle
 
 COLUMNS = ("runtime_s", "jerk_cost", "total_time_s", "max_velocity_violation",
            "max_acceleration_violation", "max_jerk_violation", "max_corridor_violation_m")
 
 
-def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None) -> list[dict]:
+def _violations(cert: TrajectoryCertificate | None) -> dict:
+    if cert is None:
+        return {"max_velocity_violation": None, "max_acceleration_violation": None,
+                "max_jerk_violation": None, "max_corridor_violation_m": None}
+    return {"max_velocity_violation": cert.max_velocity_violation,
+            "max_acceleration_violation": cert.max_acceleration_violation,
+            "max_jerk_violation": 0.0,  # no jerk limit in the mission: nothing to violate
+            "max_corridor_violation_m": cert.max_corridor_violation_m}
+
+
+def _polys(vp: VehiclePlan) -> list[tuple[np.ndarray, np.ndarray]]:
+    A, b = vp.corridor.halfspaces()
+    return [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]
+
+
+def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
+                    miqp_time_limit_s: float = 10.0, include_miqp: bool = True) -> list[dict]:
     """One row per method on the mission's first vehicle."""
+    from planning_core.miqp import miqp_from_sto
+    from planning_core.qp import solve_fixed_assignment_qp
+
+    say = progress or (lambda _msg: None)
     vehicle = mission.vehicles[0]
     grid = build_occupancy(mission.map, vehicle.radius_m)
     rows = []
+    plans: dict[str, VehiclePlan] = {}
     for penalty in ("l2", "l1", "log"):
-        if progress:
-            progress(f"compare: sto-{penalty} ...")
-        planner = mission.planner.__class__(**{**mission.planner.__dict__,
-                                               "corridor_penalty": penalty})
+        say(f"compare: sto-{penalty} ...")
+        planner = replace(mission.planner, corridor_penalty=penalty, refine="none")
         vp = plan_vehicle(mission.map, vehicle, planner, grid=grid)
-        raw = vp.sto_certificate
+        plans[penalty] = vp
         rows.append({
             "method": f"sto-{penalty}",
             "runtime_s": vp.sto.runtime_s,
             "jerk_cost": vp.sto.jerk_cost,
             "total_time_s": float(vp.sto.durations_s.sum()),
-            "max_velocity_violation": raw.max_velocity_violation,
-            "max_acceleration_violation": raw.max_acceleration_violation,
-            "max_jerk_violation": 0.0,
-            "max_corridor_violation_m": raw.max_corridor_violation_m,
+            **_violations(vp.sto_certificate),
             "pieces": vp.trajectory.num_pieces,
             "certified_after_repair": bool(vp.certificate.feasible),
             "repairs": list(vp.repairs),
-            "pipeline_runtime_s": vp.metrics.runtime_s,
         })
+    vp = plans["l2"]
+    say("compare: sto-l2+qp ...")
+    qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+                                   vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
+                                   vehicle.a_max, vp.sto.waypoints_m)
+    rows.append({
+        "method": "sto-l2+qp", "runtime_s": vp.sto.runtime_s + qp.runtime_s,
+        "jerk_cost": qp.jerk_cost if qp.success else None,
+        "total_time_s": float(vp.sto.durations_s.sum()),
+        **_violations(qp.certificate), "status": qp.status,
+        "certified_after_repair": bool(qp.success),
+    })
+    if include_miqp:
+        for name, keep in (("miqp", False), ("miqp-sto-times", True)):
+            say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")
+            res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+                                   vp.sto.durations_s, vp.segment_corridor, vp.sto.coefficients,
+                                   vehicle.v_max, vehicle.a_max, keep_sto_times=keep,
+                                   time_limit_s=miqp_time_limit_s)
+            rows.append({
+                "method": name, "runtime_s": res.runtime_s,
+                "jerk_cost": res.jerk_cost if res.success else None,
+                "total_time_s": float(np.sum(res.durations_s)),
+                **_violations(res.certificate if res.success else None),
+                "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
+                "certified_after_repair": bool(res.success),
+            })
     return rows
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return f"{'—':>12}"
+    if isinstance(value, float):
+        return f"{value:>12.5g}"
+    return f"{value!s:>12}"
+
+
+_LABELS = ("runtime s", "jerk cost", "total T s", "vel viol", "acc viol", "jerk viol",
+           "corr viol m")
 
 
 def format_table(rows: list[dict]) -> str:
     """A readable fixed-width table of the rows."""
-    head = f"{'method':<10}" + "".join(f"{c:>28}" for c in COLUMNS) + f"{'certified':>12}"
+    head = f"{'method':<16}" + "".join(f"{c:>12}" for c in _LABELS) + f"{'certified':>11}"
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['method']:<10}" + "".join(f"{r[c]:>28.6g}" for c in COLUMNS)
-                     + f"{r['certified_after_repair']!s:>12}")
+        lines.append(f"{r['method']:<16}" + "".join(_cell(r.get(c)) for c in COLUMNS)
+                     + f"{r['certified_after_repair']!s:>11}"
+                     + (f"  {r['status']}" if "status" in r else ""))
     return "\n".join(lines)

@@ -210,7 +210,7 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
     waypoints = plan.sto.waypoints_m
     result = optimise_and_certify(plan.problem, plan.corridor, plan.segment_corridor,
                                   plan.vehicle, sto_params, waypoints, T_new, free_q, free_T,
-                                  t0_s=traj.t0_s)
+                                  t0_s=traj.t0_s, refine=params.refine)
     return replace(plan, trajectory=result.trajectory, certificate=result.certificate,
                    sto=replace(result.sto, durations_s=np.array(result.trajectory.durations_s)),
                    metrics=metrics_of(result.trajectory, result.certificate,

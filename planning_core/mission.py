@@ -127,6 +127,9 @@ class PlannerParams:
         frozen-segment re-optimisation) or "clearing" (a departure delay of the loser by the
         smallest time shift that clears it from every vehicle it lost to; the seed's rule
         stalls on head-on encounters, whose windows are short).
+    refine: "qp" (after STO, the fixed-assignment QP with STO's times and corridor assignment:
+        hard constraints, certified by construction, lower jerk) or "none" (STO alone; the QP
+        then runs only as the repair step when the certificate fails).
     """
 
     method: str = "sto"
@@ -139,6 +142,7 @@ class PlannerParams:
     replan_time_weight: float = 0.5
     ordering: str = "path_length"
     delay_rule: str = "seed"
+    refine: str = "qp"
 
 
 @dataclass(frozen=True)
@@ -329,6 +333,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
         "replan_time_weight",
         "ordering",
         "delay_rule",
+        "refine",
     }
     _obj(raw, "planner", set(), fields)
     alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
@@ -361,6 +366,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
         ),
         delay_rule=_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
                         ("seed", "clearing")),
+        refine=_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
     )
 
 

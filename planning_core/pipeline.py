@@ -147,16 +147,38 @@ class CertifiedTrajectory:
     repairs: tuple[str, ...]
 
 
+def _refine_qp(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
+               vehicle: VehicleSpec, sto: StoResult, start_time: float,
+               free_waypoints: np.ndarray | None):
+    """Fixed-assignment QP with STO's times and σ; None when it fails or must not move a
+    frozen waypoint. Returns (trajectory, certificate, runtime_s)."""
+    from planning_core.qp import solve_fixed_assignment_qp
+
+    if free_waypoints is not None and not np.all(free_waypoints):
+        return None  # frozen waypoints (deconfliction) are not the QP's to move
+    A, b = corridor.halfspaces()
+    polys = [(A[p], b[p]) for p in range(corridor.num_polytopes)]
+    qp = solve_fixed_assignment_qp(problem.start_m, problem.goal_m, polys, sigma,
+                                   sto.durations_s, vehicle.v_max, vehicle.a_max,
+                                   sto.waypoints_m)
+    if not qp.success:
+        return None
+    traj = PiecewisePolynomial(sto.durations_s, qp.coefficients, start_time)
+    return traj, _certify(traj, corridor, sigma, vehicle), qp.runtime_s
+
+
 def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
                          vehicle: VehicleSpec, params: StoParams, waypoints_m: np.ndarray,
                          durations_s: np.ndarray, free_waypoints: np.ndarray | None = None,
                          free_durations: np.ndarray | None = None,
-                         t0_s: float | None = None) -> CertifiedTrajectory:
-    """STO from an initial guess, then the exact certificate, then repair until it holds.
+                         t0_s: float | None = None, refine: str = "qp") -> CertifiedTrajectory:
+    """STO from an initial guess, then the exact certificate, then refinement or repair.
 
-    Repair: corridor violations → re-optimise with 100× corridor weight and a wider margin
-    (up to 3 times); speed/acceleration violations → stretch time by k (v/k, a/k²), which
-    keeps the path and therefore the corridor. Frozen masks are honoured by the re-runs.
+    refine = "qp": the fixed-assignment QP (STO's times and σ, hard constraints) replaces the
+    STO curve whenever it succeeds and certifies. Otherwise, or when it fails, repair: the QP
+    if the certificate fails; then corridor violations → re-optimise with 100× corridor weight
+    and a wider margin (up to 3 times); speed/acceleration violations → stretch time by k
+    (v/k, a/k²), which keeps the path and therefore the corridor. Frozen masks are honoured.
     """
     start_time = vehicle.t0_s if t0_s is None else t0_s
     sto = optimize_sto(problem, waypoints_m, durations_s, params, free_waypoints, free_durations)
@@ -164,6 +186,11 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
     cert = _certify(traj, corridor, sigma, vehicle)
     raw_cert = cert
     repairs: list[str] = []
+    if refine == "qp" or not cert.feasible:
+        refined = _refine_qp(problem, corridor, sigma, vehicle, sto, start_time, free_waypoints)
+        if refined is not None and refined[1].feasible:
+            traj, cert, qp_s = refined
+            repairs.append(f"fixed-assignment QP ({qp_s * 1e3:.0f} ms)")
     attempt = 0
     while cert.max_corridor_violation_m > 0 and attempt < 3:
         attempt += 1
@@ -221,7 +248,8 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     A, b = corridor.halfspaces()
     problem = StoProblem(start, goal, A, b, sigma, vehicle.v_max, vehicle.a_max)
     result = optimise_and_certify(problem, corridor, sigma, vehicle, params, points[1:-1],
-                                  _initial_durations(points, vehicle.v_max))
+                                  _initial_durations(points, vehicle.v_max),
+                                  refine=planner.refine)
     t4 = time.perf_counter()
     sto_s = result.sto.runtime_s
     return VehiclePlan(

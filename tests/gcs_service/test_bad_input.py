@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from tests.gcs_service.conftest import AUTH, ServerThread, narrow_passage, small_mission, wait_status
+from tests.gcs_service.conftest import ServerThread, narrow_passage, small_mission, wait_status
 
 
 def _post_raw(client: httpx.Client, raw: bytes, ctype: str = "application/json") -> httpx.Response:
@@ -141,4 +141,3 @@ def test_worker_crash_and_hang_fail_the_mission_and_the_service_lives(
     stats = server.app.state.pool.stats
     assert stats.crashed >= 1 and stats.timed_out >= 1
     assert client.get("/healthz").status_code == 200
-    assert AUTH

@@ -1,0 +1,120 @@
+"""Single-vehicle planning speed on the forest (issue 2): each stage, STO alone, the pipeline.
+
+Median of --runs runs after one warm-up (numba JIT caches are loaded, imports excluded).
+Progress on stderr; one JSON object on the last stdout line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine  # noqa: E402
+
+from planning_core.mission import load_mission, parse_mission  # noqa: E402
+from planning_core.occupancy import build_occupancy  # noqa: E402
+from planning_core.pipeline import plan_vehicle  # noqa: E402
+from planning_core.scenarios import load_scenario  # noqa: E402
+from planning_core.sto import StoParams, sto_objective  # noqa: E402
+
+
+def _median(xs: list[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def objective_eval_us(vp, repeats: int = 2000) -> float:
+    """Median cost of one STO objective + gradient evaluation at the final point, µs."""
+    p, params = vp.problem, vp.sto_params
+    q = np.ascontiguousarray(vp.sto.waypoints_m)
+    T = np.ascontiguousarray(vp.sto.durations_s)
+    head = np.zeros((3, 3))
+    head[0] = p.start_m
+    tail = np.zeros((3, 3))
+    tail[0] = p.goal_m
+    gq, gT, viol = np.zeros_like(q), np.zeros_like(T), np.zeros(3)
+    args = (q, T, head, tail, p.polytope_A, p.polytope_b, p.segment_corridor,
+            params.samples_per_piece, 1.0, 1.0, 1e4, 1e4, 1e4, 1.9, 1.9, 0, 0.03, gq, gT, viol)
+    sto_objective(*args)
+    samples = []
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(repeats // 5):
+            sto_objective(*args)
+        samples.append((time.perf_counter() - t) / (repeats // 5) * 1e6)
+    return _median(samples)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--mission", help="mission file (default: the built-in forest)")
+    args = ap.parse_args()
+    mission = (load_mission(args.mission) if args.mission
+               else parse_mission(load_scenario("forest")))
+    vehicle = mission.vehicles[0]
+    plan_vehicle(mission.map, vehicle, mission.planner)  # warm-up: JIT caches
+    stages: dict[str, list[float]] = {k: [] for k in
+                                      ("occupancy", "astar", "corridor", "sto", "certify")}
+    total, feasible, pieces = [], [], []
+    for r in range(args.runs):
+        t = time.perf_counter()
+        vp = plan_vehicle(mission.map, vehicle, mission.planner)
+        total.append(time.perf_counter() - t)
+        st = vp.stage_times
+        for k, v in (("occupancy", st.occupancy_s), ("astar", st.astar_s),
+                     ("corridor", st.corridor_s), ("sto", st.sto_s),
+                     ("certify", st.certify_s)):
+            stages[k].append(v)
+        feasible.append(vp.certificate.feasible)
+        pieces.append(vp.trajectory.num_pieces)
+        print(f"run {r + 1}/{args.runs}: pipeline {total[-1] * 1e3:.1f} ms, "
+              f"sto {st.sto_s * 1e3:.1f} ms, feasible {vp.certificate.feasible}",
+              file=sys.stderr)
+    eval_us = objective_eval_us(vp)
+    # STO time against the number of pieces: split the same corridor finer
+    grid = build_occupancy(mission.map, vehicle.radius_m)
+    scaling = []
+    for piece_len in (100.0, 4.0, 2.0, 1.0):
+        params = replace(StoParams(penalty=mission.planner.corridor_penalty),
+                         piece_length_m=piece_len)
+        plan_vehicle(mission.map, vehicle, mission.planner, params, grid)
+        times, n = [], 0
+        for _ in range(max(3, args.runs // 2)):
+            vp2 = plan_vehicle(mission.map, vehicle, mission.planner, params, grid)
+            times.append(vp2.stage_times.sto_s)
+            n = vp2.trajectory.num_pieces
+        scaling.append({"pieces": n, "sto_ms": _median(times) * 1e3,
+                        "evaluations": vp2.sto.evaluations,
+                        "feasible": bool(vp2.certificate.feasible)})
+        print(f"scaling: {n} pieces → STO {scaling[-1]['sto_ms']:.1f} ms", file=sys.stderr)
+    result = {
+        "benchmark": "single_vehicle_forest",
+        "runs": args.runs,
+        "pieces": pieces[-1],
+        "polytopes": vp.corridor.num_polytopes,
+        "feasible_all_runs": all(feasible),
+        "median_ms": {k: _median(v) * 1e3 for k, v in stages.items()},
+        "pipeline_median_ms": _median(total) * 1e3,
+        "sto_median_ms": _median(stages["sto"]) * 1e3,
+        "sto_evaluations": vp.sto.evaluations,
+        "sto_iterations": vp.sto.iterations,
+        "objective_eval_us": eval_us,
+        "jerk_cost": vp.metrics.jerk_cost,
+        "total_time_s": vp.metrics.total_time_s,
+        "sto_scaling": scaling,
+        "machine": machine(),
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Store, settings, limits and error mapping, without a server."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from gcs_service.errors import planning_error_info, to_service_error
+from gcs_service.schemas import validate_mission_document, voxel_count
+from gcs_service.settings import Settings, is_loopback_host
+from gcs_service.store import SCHEMA_VERSION, Store, StoreError
+from planning_core.errors import NoPathError, PlanningError
+from planning_core.mission import MissionError, parse_mission
+from tests.gcs_service.conftest import narrow_passage, small_mission
+
+
+def test_store_creates_schema_and_survives_reopen(tmp_path: Path) -> None:
+    store = Store.open(tmp_path)
+    assert store.schema_version() == SCHEMA_VERSION
+    rec, created = store.create_mission("m", {"a": 1}, "d1", "http", "key-1")
+    again, created2 = store.create_mission("m", {"a": 1}, "d1", "http", "key-1")
+    assert created and not created2 and again.id == rec.id
+    store.set_status(rec.id, "planning", count_attempt=True)
+    store.close()
+    store = Store.open(tmp_path)
+    assert [r.id for r in store.unfinished()] == [rec.id]
+    done = store.save_plan(rec.id, {"schema": "p"}, {"feasible": True})
+    assert done.status == "planned" and done.attempts == 1 and store.plan(rec.id) == {"schema": "p"}
+    assert [e["data"]["status"] for e in store.events(rec.id)] == ["queued", "planning", "planned"]
+    journal = store._conn.execute("PRAGMA journal_mode").fetchone()[0]
+    assert journal == "wal"
+    store.close()
+
+
+def test_store_transactions_are_all_or_nothing(tmp_path: Path) -> None:
+    store = Store.open(tmp_path)
+    rec, _ = store.create_mission("m", {}, "d", "http", None)
+    with pytest.raises(ValueError):  # NaN cannot be stored: nothing of the change lands
+        store.save_plan(rec.id, {"x": float("nan")}, {})
+    assert store.get(rec.id).status == "queued" and store.plan(rec.id) is None
+    assert len(store.events(rec.id)) == 1
+    store.close()
+
+
+def test_store_refuses_a_newer_schema(tmp_path: Path) -> None:
+    Store.open(tmp_path).close()
+    db = sqlite3.connect(tmp_path / "gcs.sqlite3")
+    db.execute("UPDATE schema_version SET version = 99")
+    db.commit()
+    db.close()
+    with pytest.raises(StoreError, match="newer"):
+        Store.open(tmp_path)
+
+
+def test_settings_from_environment_and_exposure(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GCS_PORT", "9001")
+    monkeypatch.setenv("GCS_ZENOH_CONNECT", '["tcp/zenohd:7447"]')
+    s = Settings()
+    assert s.port == 9001 and s.zenoh_connect == ["tcp/zenohd:7447"]
+    assert s.exposure_problem() is None
+    assert "0.0.0.0" in (Settings(host="0.0.0.0").exposure_problem() or "")
+    assert Settings(host="0.0.0.0", api_token="t").exposure_problem() is None
+    assert Settings(host="0.0.0.0", allow_remote_without_token=True).exposure_problem() is None
+    assert is_loopback_host("127.0.0.2") and is_loopback_host("::1")
+    assert not is_loopback_host("10.0.0.1")
+    with pytest.raises(ValueError):
+        Settings(zenoh_listen=["7447"])
+    assert Settings(workers=0).worker_count >= 1
+
+
+def test_voxel_count_and_limits() -> None:
+    assert voxel_count(parse_mission(narrow_passage())) == 200 * 100 * 30
+    valid = validate_mission_document(small_mission(), Settings())
+    assert valid.mission.vehicles[0].id == "solo" and len(valid.digest) == 64
+
+
+def test_planning_errors_map_to_422_naming_the_field() -> None:
+    info = planning_error_info(NoPathError("vehicles[2] (uav_2): no collision-free path"))
+    assert info.field == "vehicles[2]"
+    assert planning_error_info(PlanningError("planner.method: 'miqp' is not available")).field \
+        == "planner.method"
+    err = to_service_error(MissionError("vehicles[0].goal", "inside obstacle 0"))
+    assert (err.status, err.field) == (422, "vehicles[0].goal")
+    hidden = to_service_error(KeyError("secret"))
+    assert hidden.status == 500 and "secret" not in hidden.message
