@@ -99,3 +99,14 @@ def test_unrepaired_violation_is_repaired_or_reported():
     else:
         assert max(cert.max_corridor_violation_m, cert.max_velocity_violation,
                    cert.max_acceleration_violation) > cert.tol
+
+
+def test_committed_scenarios_match_their_generators():
+    import json
+    from importlib import resources
+
+    from planning_core.scenarios.generators import forest, narrow_passage
+
+    for name, fn in (("forest", forest), ("narrow_passage", narrow_passage)):
+        ref = resources.files("planning_core.scenarios").joinpath(f"{name}.json")
+        assert json.loads(ref.read_text(encoding="utf-8")) == json.loads(json.dumps(fn()))
