@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine  # noqa: E402
+from _machine import machine
 
-from planning_core.mission import parse_mission  # noqa: E402
-from planning_core.pipeline import plan_mission  # noqa: E402
-from planning_core.scenarios import load_scenario  # noqa: E402
+from planning_core.mission import parse_mission
+from planning_core.pipeline import plan_mission
+from planning_core.scenarios import load_scenario
 
 WALL_Y_M = 15.0
 

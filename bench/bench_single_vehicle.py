@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine  # noqa: E402
+from _machine import machine
 
-from planning_core.mission import load_mission, parse_mission  # noqa: E402
-from planning_core.occupancy import build_occupancy  # noqa: E402
-from planning_core.pipeline import plan_vehicle  # noqa: E402
-from planning_core.scenarios import load_scenario  # noqa: E402
-from planning_core.sto import StoParams, sto_objective  # noqa: E402
+from planning_core.mission import load_mission, parse_mission
+from planning_core.occupancy import build_occupancy
+from planning_core.pipeline import plan_vehicle
+from planning_core.scenarios import load_scenario
+from planning_core.sto import StoParams, sto_objective
 
 
 def _median(xs: list[float]) -> float:

@@ -52,6 +52,7 @@ class StoParams:
     ftol: float = 1e-6  # L-BFGS-B relative decrease that ends a phase
     gtol: float = 1e-5  # L-BFGS-B projected-gradient norm that ends a phase
     memory: int = 10  # L-BFGS correction pairs
+    time_integral: bool = False  # penalties as time integrals instead of per-piece means
     tau_scale: float = 1.0  # optimiser variable = tau_scale · τ (preconditioning)
     piece_length_m: float = 4.0  # pieces longer than this are split (initial guess)
 
@@ -93,10 +94,13 @@ class StoResult:
 
 
 @njit(cache=True)
-def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT, viol):
+def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT, viol,
+               integral):
     """Add sampled penalty gradients to gc (6N, 3), gT (N,); return the penalty sum.
 
     viol (3,) receives the max sampled violation of velocity, acceleration, corridor.
+    integral = 1 weights each piece's sample mean by its duration (a time integral, as in
+    GCOPTER); 0 keeps the seed's plain mean per piece.
     """
     total = 0.0
     n_pieces = T.shape[0]
@@ -116,10 +120,12 @@ def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, 
         Ti = T[i]
         poly = sigma[i]
         base = 6 * i
+        piece_start = total
+        scale = Ti if integral == 1 else 1.0
         for j in range(K + 1):
             s = j / K
             t = s * Ti
-            w = (0.5 if (j == 0 or j == K) else 1.0) / K
+            w = (0.5 if (j == 0 or j == K) else 1.0) / K * scale
             b0[0] = 1.0
             for m in range(1, 6):
                 b0[m] = b0[m - 1] * t
@@ -199,12 +205,14 @@ def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, 
             for m in range(6):
                 for ax in range(3):
                     gc[base + m, ax] += b0[m] * gp[ax] + b1[m] * gv[ax] + b2[m] * ga[ax]
+        if integral == 1:
+            gT[i] += (total - piece_start) / Ti
     return total
 
 
 @njit(cache=True)
 def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_lim, a_lim,
-                  kind, margin, gq, gT, viol):
+                  kind, margin, gq, gT, viol, integral=0):
     """Objective L(q, T); fills gq (N-1, 3) and gT (N,) with its exact gradient.
 
     Returns (L, J) with J the jerk cost.
@@ -215,7 +223,7 @@ def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_l
     gq[:] = 0.0
     jerk = jerk_cost_grad(c, T, gc, gT, w_j)
     pen = _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT,
-                     viol)
+                     viol, integral)
     total = w_j * jerk + pen
     for i in range(T.shape[0]):
         total += w_t * T[i]
@@ -304,7 +312,7 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
         f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
                              params.weight_jerk, params.weight_time, weights[0], weights[1],
                              weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq, gT,
-                             viol)
+                             viol, 1 if params.time_integral else 0)
         counters["nfev"] += 1
         grad = np.concatenate((gq.reshape(-1)[q_idx],
                                (gT * _dT_dtau(tau))[T_idx] / params.tau_scale))

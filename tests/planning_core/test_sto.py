@@ -29,7 +29,7 @@ def _two_box_problem(v_max=2.0, a_max=2.0):
                       np.array([0, 0, 1, 1]), v_max, a_max)
 
 
-def _objective(problem, q, T, kind, weights=(1.0, 0.5, 30.0, 20.0, 10.0)):
+def _objective(problem, q, T, kind, weights=(1.0, 0.5, 30.0, 20.0, 10.0), integral=0):
     head = np.zeros((3, 3))
     head[0] = problem.start_m
     tail = np.zeros((3, 3))
@@ -39,18 +39,19 @@ def _objective(problem, q, T, kind, weights=(1.0, 0.5, 30.0, 20.0, 10.0)):
     viol = np.zeros(3)
     f, _ = sto_objective(q, T, head, tail, problem.polytope_A, problem.polytope_b,
                          problem.segment_corridor, 12, *weights, 1.0, 1.0, kind, 0.05, gq, gT,
-                         viol)
+                         viol, integral)
     return f, gq, gT, viol
 
 
+@pytest.mark.parametrize("integral", [0, 1])
 @pytest.mark.parametrize("penalty", sorted(PENALTY_KINDS))
-def test_objective_gradient_matches_finite_differences(penalty):
+def test_objective_gradient_matches_finite_differences(penalty, integral):
     problem = _two_box_problem()
     kind = PENALTY_KINDS[penalty]
     # waypoints pushed outside the corridor and short times, so every penalty is active
     q = np.array([[3.0, 2.3, 1.0], [5.5, 1.0, 2.2], [6.4, 4.0, 1.0]])
     T = np.array([0.9, 1.1, 1.0, 1.3])
-    f, gq, gT, viol = _objective(problem, q, T, kind)
+    f, gq, gT, viol = _objective(problem, q, T, kind, integral=integral)
     assert np.all(viol > 0), "test point must activate all three penalties"
     eps = 1e-7
     for i in range(q.shape[0]):
@@ -58,15 +59,15 @@ def test_objective_gradient_matches_finite_differences(penalty):
             qp, qm = q.copy(), q.copy()
             qp[i, a] += eps
             qm[i, a] -= eps
-            fd = (_objective(problem, qp, T, kind)[0] - _objective(problem, qm, T, kind)[0]) / (
-                2 * eps)
+            fd = (_objective(problem, qp, T, kind, integral=integral)[0]
+                  - _objective(problem, qm, T, kind, integral=integral)[0]) / (2 * eps)
             assert gq[i, a] == pytest.approx(fd, rel=2e-4, abs=2e-4)
     for i in range(len(T)):
         Tp, Tm = T.copy(), T.copy()
         Tp[i] += eps
         Tm[i] -= eps
-        fd = (_objective(problem, q, Tp, kind)[0] - _objective(problem, q, Tm, kind)[0]) / (
-            2 * eps)
+        fd = (_objective(problem, q, Tp, kind, integral=integral)[0]
+              - _objective(problem, q, Tm, kind, integral=integral)[0]) / (2 * eps)
         assert gT[i] == pytest.approx(fd, rel=2e-4, abs=2e-4)
 
 
