@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import replace
@@ -58,7 +59,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     mission = replace(mission, planner=planner)
     _err(f"planning {mission.name}: {len(mission.vehicles)} vehicle(s), "
          f"method {planner.method}, penalty {planner.corridor_penalty}")
-    plan = plan_mission(mission)
+    plan = plan_mission(mission, workers=args.workers)
     for vp in plan.vehicles:
         m = vp.metrics
         _err(f"  {vp.vehicle.id}: {vp.trajectory.num_pieces} pieces in "
@@ -112,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="plan file to write")
     p.add_argument("--method", choices=["sto", "miqp"])
     p.add_argument("--penalty", choices=["l2", "l1", "log"])
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes planning vehicles in parallel (default: the cores)")
     p.set_defaults(func=cmd_plan)
     p = sub.add_parser("compare", help="the seed's Tables 5.1-5.3 on one vehicle")
     p.add_argument("mission")

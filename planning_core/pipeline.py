@@ -189,8 +189,8 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
     if refine == "qp" or not cert.feasible:
         refined = _refine_qp(problem, corridor, sigma, vehicle, sto, start_time, free_waypoints)
         if refined is not None and refined[1].feasible:
-            traj, cert, qp_s = refined
-            repairs.append(f"fixed-assignment QP ({qp_s * 1e3:.0f} ms)")
+            traj, cert, _ = refined
+            repairs.append("fixed-assignment QP")
     attempt = 0
     while cert.max_corridor_violation_m > 0 and attempt < 3:
         attempt += 1
@@ -270,25 +270,46 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     )
 
 
-def plan_mission(mission: Mission, sto_params: StoParams | None = None) -> Plan:
-    """Plan every vehicle of the mission and certify pairwise separation.
+def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
+    """Process-pool entry: plan one vehicle, returning (not raising) planning errors."""
+    mission_map, vehicle, planner, sto_params, grid = args
+    try:
+        return plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
+    except PlanningError as exc:
+        return exc
 
-    Raises PlanningError naming the vehicle when one cannot be planned.
+
+def plan_mission(mission: Mission, sto_params: StoParams | None = None,
+                 workers: int = 1) -> Plan:
+    """Plan every vehicle of the mission, deconflict, and certify pairwise separation.
+
+    workers > 1 plans the vehicles in that many forked processes (each plan is deterministic
+    and independent, so the result is the same as with one). Raises PlanningError naming the
+    vehicle when one cannot be planned.
     """
     if mission.planner.method != "sto":
         raise PlanningError(f"planner.method: {mission.planner.method!r} is not available yet "
                             "(only 'sto')")
     t0 = time.perf_counter()
     grids: dict[float, VoxelGrid] = {}
-    plans = []
-    for k, vehicle in enumerate(mission.vehicles):
+    for vehicle in mission.vehicles:
         if vehicle.radius_m not in grids:
             grids[vehicle.radius_m] = build_occupancy(mission.map, vehicle.radius_m)
-        try:
-            plans.append(plan_vehicle(mission.map, vehicle, mission.planner, sto_params,
-                                      grids[vehicle.radius_m]))
-        except PlanningError as exc:
-            raise type(exc)(f"vehicles[{k}] ({vehicle.id}): {exc}") from None
+    jobs = [(mission.map, v, mission.planner, sto_params, grids[v.radius_m])
+            for v in mission.vehicles]
+    if workers > 1 and len(jobs) > 2:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("fork")) as ex:
+            results = list(ex.map(_plan_one, jobs))
+    else:
+        results = [_plan_one(job) for job in jobs]
+    plans: list[VehiclePlan] = []
+    for k, (vehicle, res) in enumerate(zip(mission.vehicles, results, strict=True)):
+        if isinstance(res, PlanningError):
+            raise type(res)(f"vehicles[{k}] ({vehicle.id}): {res}")
+        plans.append(res)
     if len(plans) < 2:
         return Plan(mission, tuple(plans), DeconflictionReport(), time.perf_counter() - t0)
     from planning_core.deconflict import deconflict, exact_conflicts

@@ -118,3 +118,22 @@ def test_clearing_delay_is_the_smallest_clearing_shift(narrow):
     assert 0 < delay < 60
     events = detect_conflicts(plan.initial_vehicles, mission.planner.safety_margin_m, 0.05)
     assert any({e.i, e.j} == {0, 2} for e in events)
+
+
+@pytest.mark.slow
+def test_parallel_planning_gives_the_same_plan():
+    from planning_core.document import plan_document
+
+    mission = parse_mission(load_scenario("wall_gap", vehicles=4))
+
+    def strip(doc):
+        for v in doc["vehicles"]:
+            v.pop("stage_times_s")
+            v["metrics"].pop("runtime_s")
+        doc.pop("runtime_s")
+        doc["deconfliction"].pop("runtime_s")
+        return doc
+
+    one = strip(plan_document(plan_mission(mission, workers=1)))
+    two = strip(plan_document(plan_mission(mission, workers=2)))
+    assert one == two
