@@ -77,9 +77,20 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from planning_core.compare import compare_methods, format_table
 
     mission = load_mission(args.mission)
-    rows = compare_methods(mission, progress=_err)
+    found: dict = {}
+    rows = compare_methods(mission, progress=_err, miqp_time_limit_s=args.miqp_time_limit,
+                           include_miqp=not args.no_miqp, trajectories=found)
     _err(format_table(rows))
-    print(json.dumps({"rows": rows}))
+    if args.output:
+        from planning_core.document import plan_document
+        from planning_core.pipeline import Plan
+
+        vp = found.pop("plan")
+        doc = plan_document(Plan(replace(mission, vehicles=mission.vehicles[:1]), (vp,)))
+        doc["comparison"] = [{"method": k, "trajectory": t.to_json()} for k, t in found.items()]
+        _write_json(args.output, doc)
+        _err(f"wrote the STO plan with {len(found)} comparison trajectories to {args.output}")
+    print(json.dumps({"rows": rows}, allow_nan=False))
     return 0
 
 
@@ -118,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plan)
     p = sub.add_parser("compare", help="the seed's Tables 5.1-5.3 on one vehicle")
     p.add_argument("mission")
+    p.add_argument("-o", "--output", help="also write a plan file with every method's "
+                   "trajectory under 'comparison' (for `report`: Figures 5.2-5.4)")
+    p.add_argument("--miqp-time-limit", type=float, default=10.0, help="SCIP limit, seconds")
+    p.add_argument("--no-miqp", action="store_true", help="skip the MIQP rows")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("report", help="figures like the seed's Figures 5.1-5.12")
     p.add_argument("mission")

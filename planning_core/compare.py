@@ -18,6 +18,7 @@ from planning_core.certify import TrajectoryCertificate
 from planning_core.mission import Mission
 from planning_core.occupancy import build_occupancy
 from planning_core.pipeline import VehiclePlan, plan_vehicle
+from planning_core.trajectory import PiecewisePolynomial
 
 COLUMNS = ("runtime_s", "jerk_cost", "total_time_s", "max_velocity_violation",
            "max_acceleration_violation", "max_jerk_violation", "max_corridor_violation_m")
@@ -39,8 +40,13 @@ def _polys(vp: VehiclePlan) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
-                    miqp_time_limit_s: float = 10.0, include_miqp: bool = True) -> list[dict]:
-    """One row per method on the mission's first vehicle."""
+                    miqp_time_limit_s: float = 10.0, include_miqp: bool = True,
+                    trajectories: dict | None = None) -> list[dict]:
+    """One row per method on the mission's first vehicle.
+
+    `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
+    one, and "plan" the STO-L2 VehiclePlan, for figures.
+    """
     from planning_core.miqp import miqp_from_sto
     from planning_core.qp import solve_fixed_assignment_qp
 
@@ -65,6 +71,9 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
             "repairs": list(vp.repairs),
         })
     vp = plans["l2"]
+    found = trajectories if trajectories is not None else {}
+    found["plan"] = vp
+    found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
     say("compare: sto-l2+qp ...")
     qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
                                    vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
@@ -76,6 +85,9 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         **_violations(qp.certificate), "status": qp.status,
         "certified_after_repair": bool(qp.success),
     })
+    if qp.success:
+        found["sto-l2+qp"] = PiecewisePolynomial(vp.sto.durations_s, qp.coefficients,
+                                                vehicle.t0_s)
     if include_miqp:
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):
             say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")
@@ -91,7 +103,10 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
                 "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
                 "certified_after_repair": bool(res.success),
             })
-    return rows
+            if res.success and res.coefficients is not None:
+                found[name] = PiecewisePolynomial(res.durations_s, res.coefficients, vehicle.t0_s)
+    return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+             for k, v in row.items()} for row in rows]
 
 
 def _cell(value: object) -> str:
