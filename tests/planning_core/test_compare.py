@@ -1,0 +1,37 @@
+"""The comparison table (seed Tables 5.1-5.3): every method's row, honest about MIQP."""
+
+from planning_core.compare import COLUMNS, compare_methods, format_table
+from planning_core.mission import parse_mission
+
+
+def _mission():
+    return parse_mission({
+        "schema": "corridor-gcs/mission/v1",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [14, 6, 3]}, "resolution_m": 0.2,
+                "obstacles": [{"type": "box", "min": [6, 0, 0], "max": [8, 3.5, 3]}]},
+        "vehicles": [{"id": "a", "start": [1, 1, 1.5], "goal": [13, 1, 1.5], "radius_m": 0.3,
+                      "v_max": 2.0, "a_max": 2.0}],
+    })
+
+
+def test_rows_for_every_method():
+    found: dict = {}
+    rows = compare_methods(_mission(), miqp_time_limit_s=5.0, trajectories=found)
+    methods = [r["method"] for r in rows]
+    assert methods == ["sto-l2", "sto-l1", "sto-log", "sto-l2+qp", "miqp", "miqp-sto-times"]
+    for r in rows:
+        assert set(COLUMNS) <= set(r)
+    qp = rows[3]
+    assert qp["certified_after_repair"]
+    assert qp["max_corridor_violation_m"] == 0.0 and qp["max_velocity_violation"] == 0.0
+    assert qp["jerk_cost"] <= rows[0]["jerk_cost"] * 1.10  # within 10 % of unrepaired STO
+    for r in rows[4:]:
+        assert isinstance(r["status"], str)
+        if r["certified_after_repair"]:
+            assert r["max_corridor_violation_m"] == 0.0
+            assert r["total_time_s"] == rows[0]["total_time_s"]  # the same total time as STO
+        else:
+            assert r["jerk_cost"] is None  # no plan: no numbers, not zeros
+    assert "sto-l2+qp" in found and "plan" in found
+    table = format_table(rows)
+    assert "sto-log" in table and "certified" in table
