@@ -7,7 +7,8 @@ lost (every accepted id reaches a final status and is in the database listing).
 
 Progress on stderr; one JSON object as the last line of stdout:
 {"missions", "planned", "failed", "lost", "workers", "p50_s", "p99_s", "max_s",
- "submit_p50_ms", "submit_p99_ms", "wall_s", "throughput_per_s"}.
+ "planner_p50_s", "planner_max_s" (time on a worker per plan), "submit_p50_ms",
+ "submit_p99_ms", "wall_s", "throughput_per_s"}.
 
 Usage: .venv/bin/python bench/bench_service_load.py [--missions 50] [--workers 0]
 """
@@ -108,6 +109,8 @@ async def _run(url: str, n: int, doc: dict) -> dict:
         wall = max(t for _, t in final.values()) - t_start
         listed = (await c.get("/v1/missions", params={"limit": 1000})).json()["missions"]
     in_db = {m["id"] for m in listed}
+    planner_s = [m["metrics"]["planner_wall_s"] for m in listed
+                 if m["id"] in submitted and m["status"] == "planned"]
     latencies = [final[i][1] - t0 for i, t0 in submitted.items() if final[i][0] == "planned"]
     return {
         "missions": n,
@@ -117,6 +120,8 @@ async def _run(url: str, n: int, doc: dict) -> dict:
         "p50_s": round(_pct(latencies, 50), 3),
         "p99_s": round(_pct(latencies, 99), 3),
         "max_s": round(max(latencies), 3),
+        "planner_p50_s": round(_pct(planner_s, 50), 3),
+        "planner_max_s": round(max(planner_s), 3),
         "submit_p50_ms": round(_pct(submit_ms, 50), 1),
         "submit_p99_ms": round(_pct(submit_ms, 99), 1),
         "wall_s": round(wall, 3),

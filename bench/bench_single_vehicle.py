@@ -79,20 +79,30 @@ def main() -> int:
               f"sto {st.sto_s * 1e3:.1f} ms, feasible {vp.certificate.feasible}",
               file=sys.stderr)
     eval_us = objective_eval_us(vp)
-    # STO time against the number of pieces: split the same corridor finer
+    # STO time against the number of pieces: shorter flights through the same forest, then
+    # the full flight with its corridor split finer
     grid = build_occupancy(mission.map, vehicle.radius_m)
     scaling = []
-    for piece_len in (100.0, 4.0, 2.0, 1.0):
+    start = np.array(vehicle.start_m)
+    goal = np.array(vehicle.goal_m)
+    cases = [(0.25, 4.0), (0.5, 4.0), (1.0, 4.0), (1.0, 2.0), (1.0, 1.0)]
+    for fraction, piece_len in cases:
+        v = replace(vehicle, goal_m=tuple(start + fraction * (goal - start)))
         params = replace(StoParams(penalty=mission.planner.corridor_penalty),
                          piece_length_m=piece_len)
-        plan_vehicle(mission.map, vehicle, mission.planner, params, grid)
+        try:
+            plan_vehicle(mission.map, v, mission.planner, params, grid)
+        except Exception as exc:  # a shortened goal may land in a tree
+            print(f"scaling: skipped goal fraction {fraction}: {exc}", file=sys.stderr)
+            continue
         times, n = [], 0
         for _ in range(max(3, args.runs // 2)):
-            vp2 = plan_vehicle(mission.map, vehicle, mission.planner, params, grid)
+            vp2 = plan_vehicle(mission.map, v, mission.planner, params, grid)
             times.append(vp2.stage_times.sto_s)
             n = vp2.trajectory.num_pieces
         scaling.append({"pieces": n, "sto_ms": _median(times) * 1e3,
                         "evaluations": vp2.sto.evaluations,
+                        "ms_per_evaluation": _median(times) * 1e3 / max(vp2.sto.evaluations, 1),
                         "feasible": bool(vp2.certificate.feasible)})
         print(f"scaling: {n} pieces → STO {scaling[-1]['sto_ms']:.1f} ms", file=sys.stderr)
     result = {

@@ -132,6 +132,10 @@ def create_app(settings: Settings) -> FastAPI:
         registry.listeners.append(lambda s: hub.publish({"type": "vehicle", "data": s.view()}))
         app.state.store, app.state.pool, app.state.bus = store, pool, bus
         app.state.hub, app.state.missions = hub, service
+        if settings.execution_enabled and app.state.execution is None:
+            from gcs_service.execution import ExecutionConfig, MavlinkExecution
+            app.state.execution = MavlinkExecution(ExecutionConfig.from_settings(settings),
+                                                   registry, store=store, hub=hub, bus=bus)
         try:
             pool.start()
             await service.start()
@@ -143,6 +147,9 @@ def create_app(settings: Settings) -> FastAPI:
                 "schema_version": store.schema_version()}})
             yield
         finally:
+            execution = app.state.execution
+            if execution is not None and hasattr(execution, "close"):
+                await execution.close()
             hub.close()
             if bus is not None:
                 await bus.close()

@@ -77,6 +77,20 @@ class Settings(BaseSettings):
     sse_keepalive_s: float = Field(15.0, gt=0)
     log_level: str = "info"
 
+    # MAVLink execution (gcs_service/execution.py); durations in vehicle seconds
+    execution_enabled: bool = Field(True, description="install the MAVLink execution backend")
+    mavlink_system_id: int = Field(255, ge=1, le=255, description="our MAVLink system id")
+    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=50.0)
+    time_scale: float = Field(1.0, gt=0, description="vehicle clock / wall clock (simulation)")
+    heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle lost after this")
+    max_tracking_error_m: float = Field(3.0, gt=0, description="abort beyond this distance")
+    land_at_end: bool = False
+    yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")
+    global_setpoints: bool = Field(False, description="SET_POSITION_TARGET_GLOBAL_INT")
+    mavlink_signing_key: SecretStr | None = None
+    vehicle_offsets_ned_m: dict[str, tuple[float, float, float]] = Field(
+        default_factory=dict, description="mission origin in each vehicle's local NED")
+
     @field_validator("zenoh_prefix")
     @classmethod
     def _check_prefix(cls, v: str) -> str:

@@ -127,7 +127,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
     """The shared server: token auth on, small limits, the fault-injecting planner."""
     settings = make_settings(
         tmp_path_factory.mktemp("gcs"), api_token=TOKEN, planner_function=FAULTY,
-        plan_timeout_s=5.0, max_body_bytes=200_000, max_vehicles=4, max_voxels=2_000_000)
+        plan_timeout_s=120.0, max_body_bytes=200_000, max_vehicles=4, max_voxels=2_000_000)
     srv = ServerThread(settings).start()
     yield srv
     srv.stop()

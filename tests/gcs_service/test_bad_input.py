@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import httpx
 import pytest
 
-from tests.gcs_service.conftest import ServerThread, narrow_passage, small_mission, wait_status
+from tests.gcs_service.conftest import (
+    FAULTY,
+    ServerThread,
+    make_settings,
+    narrow_passage,
+    small_mission,
+    wait_status,
+)
 
 
 def _post_raw(client: httpx.Client, raw: bytes, ctype: str = "application/json") -> httpx.Response:
@@ -128,16 +137,22 @@ def test_unexpected_planner_error_hides_internals(client: httpx.Client) -> None:
     assert "secret internal detail" not in done["error"]["message"]
 
 
-def test_worker_crash_and_hang_fail_the_mission_and_the_service_lives(
-        client: httpx.Client, server: ServerThread) -> None:
-    crash = client.post("/v1/missions", json=small_mission("crash-1")).json()["id"]
-    hang = client.post("/v1/missions", json=small_mission("hang-1")).json()["id"]
-    after = client.post("/v1/missions", json=small_mission("after-faults")).json()["id"]
-    c = wait_status(client, crash)
-    assert c["status"] == "failed" and "crashed (exit code 3)" in c["error"]["message"]
-    h = wait_status(client, hang, timeout_s=30)
-    assert h["status"] == "failed" and "time limit of 5 s" in h["error"]["message"]
-    assert wait_status(client, after, timeout_s=60)["status"] == "planned"
-    stats = server.app.state.pool.stats
-    assert stats.crashed >= 1 and stats.timed_out >= 1
-    assert client.get("/healthz").status_code == 200
+def test_worker_crash_and_hang_fail_the_mission_and_the_service_lives(tmp_path: Path) -> None:
+    srv = ServerThread(make_settings(tmp_path, workers=1, plan_timeout_s=2.0,
+                                     planner_function=FAULTY, zenoh_enabled=False)).start()
+    try:
+        with httpx.Client(base_url=srv.url, timeout=30) as client:
+            crash = client.post("/v1/missions", json=small_mission("crash-1")).json()["id"]
+            hang = client.post("/v1/missions", json=small_mission("hang-1")).json()["id"]
+            after = client.post("/v1/missions", json=small_mission("after-faults")).json()["id"]
+            c = wait_status(client, crash)
+            assert c["status"] == "failed" and "crashed (exit code 3)" in c["error"]["message"]
+            h = wait_status(client, hang, timeout_s=30)
+            assert h["status"] == "failed" and "time limit of 2 s" in h["error"]["message"]
+            assert wait_status(client, after, timeout_s=60)["status"] == "planned"
+            stats = srv.app.state.pool.stats
+            assert (stats.crashed, stats.timed_out, stats.started) == (1, 1, 3)
+            assert client.get("/healthz").status_code == 200
+            assert client.get("/readyz").status_code == 200
+    finally:
+        srv.stop()
