@@ -1,8 +1,8 @@
 """The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty, STO+QP and MIQP.
 
 `sto-*` rows report the *unrepaired* STO result, as the seed did, plus whether the pipeline's
-refinement/repair then certified it. `sto-l2+qp` is STO's times and corridor assignment with
-the fixed-assignment QP (hard constraints). `miqp` is SCIP on the seed's setup (§4.1: STO's
+refinement/repair then certified it. `sto-l2+qp` is STO's corridor assignment and times (stretched
+by the first factor of QP_TIME_FACTORS at which it is feasible) with the fixed-assignment QP. `miqp` is SCIP on the seed's setup (§4.1: STO's
 total time spread uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
 Violations of MIQP and QP rows come from the same exact certificate as STO's.
 """
@@ -20,6 +20,7 @@ from planning_core.occupancy import build_occupancy
 from planning_core.pipeline import VehiclePlan, plan_vehicle
 from planning_core.trajectory import PiecewisePolynomial
 
+QP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 COLUMNS = ("runtime_s", "jerk_cost", "total_time_s", "max_velocity_violation",
            "max_acceleration_violation", "max_jerk_violation", "max_corridor_violation_m")
 
@@ -75,19 +76,26 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     found["plan"] = vp
     found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
     say("compare: sto-l2+qp ...")
-    qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
-                                   vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
-                                   vehicle.a_max, vp.sto.waypoints_m)
+    # the QP's Bézier bounds are conservative: at STO's near-limit times it may be infeasible,
+    # so STO's times are stretched by the first factor that makes it feasible (reported)
+    qp_runtime = 0.0
+    for factor in QP_TIME_FACTORS:
+        durations = vp.sto.durations_s * factor
+        qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+                                       vp.segment_corridor, durations, vehicle.v_max,
+                                       vehicle.a_max, vp.sto.waypoints_m, time_limit_s=0.5)
+        qp_runtime += qp.runtime_s
+        if qp.success:
+            break
     rows.append({
-        "method": "sto-l2+qp", "runtime_s": vp.sto.runtime_s + qp.runtime_s,
+        "method": "sto-l2+qp", "runtime_s": vp.sto.runtime_s + qp_runtime,
         "jerk_cost": qp.jerk_cost if qp.success else None,
-        "total_time_s": float(vp.sto.durations_s.sum()),
-        **_violations(qp.certificate), "status": qp.status,
-        "certified_after_repair": bool(qp.success),
+        "total_time_s": float(durations.sum()),
+        **_violations(qp.certificate if qp.success else None), "status": qp.status,
+        "time_factor": factor, "certified_after_repair": bool(qp.success),
     })
     if qp.success:
-        found["sto-l2+qp"] = PiecewisePolynomial(vp.sto.durations_s, qp.coefficients,
-                                                vehicle.t0_s)
+        found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):
             say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")

@@ -184,18 +184,43 @@ def _shortcut(lo: np.ndarray, hi: np.ndarray, walk: np.ndarray,
     return lo[keep], hi[keep]
 
 
+def _densify(polyline_m: np.ndarray, step_m: float) -> np.ndarray:
+    """Points along a polyline (K, 3) at most step_m apart."""
+    out = [polyline_m[:1]]
+    for a, b in zip(polyline_m[:-1], polyline_m[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step_m)))
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.concatenate(out)
+
+
+def _anchor_in_box(lo: np.ndarray, hi: np.ndarray, guide: np.ndarray | None) -> np.ndarray:
+    """A point well inside the box [lo, hi]: the guide point nearest to the box, clamped into
+    the box shrunk by a quarter of its size (at most 0.1 m) per side; else the box centre."""
+    if guide is None:
+        return 0.5 * (lo + hi)
+    pad = np.minimum(0.25 * (hi - lo), 0.1)
+    lo_in, hi_in = lo + pad, hi - pad
+    gap = np.linalg.norm(np.maximum(np.maximum(lo_in - guide, guide - hi_in), 0.0), axis=1)
+    best = guide[int(np.argmin(gap))]
+    return np.clip(best, lo_in, hi_in)
+
+
 def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,
-                   piece_length_m: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+                   piece_length_m: float = 4.0,
+                   guide_path_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Initial waypoints and piece→box assignment through the corridor.
 
-    The waypoint between box k and k+1 is the centre of their overlap, so every straight piece
-    lies in its box (both ends do, and a box is convex). Pieces longer than `piece_length_m`
-    are split evenly. Returns waypoints (N+1, 3) including start and goal, sigma (N,) int.
+    The waypoint between box k and k+1 lies in their overlap — where the guide path (the
+    pruned A* path) passes through it, or as close to the guide as the overlap allows; without
+    a guide, the overlap's centre. Every straight piece then lies in its box (both ends do, and
+    a box is convex). Pieces longer than `piece_length_m` are split evenly.
+    Returns waypoints (N+1, 3) including start and goal, and sigma (N,) int.
     """
+    guide = None if guide_path_m is None else _densify(np.asarray(guide_path_m, float), 0.05)
     anchors = [np.asarray(start_m, float)]
     for k in range(corridor.num_polytopes - 1):
         lo, hi = corridor.overlap_m(k)
-        anchors.append(0.5 * (lo + hi))
+        anchors.append(_anchor_in_box(lo, hi, guide))
     anchors.append(np.asarray(goal_m, float))
     points = [anchors[0]]
     sigma: list[int] = []

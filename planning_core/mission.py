@@ -127,9 +127,10 @@ class PlannerParams:
         frozen-segment re-optimisation) or "clearing" (a departure delay of the loser by the
         smallest time shift that clears it from every vehicle it lost to; the seed's rule
         stalls on head-on encounters, whose windows are short).
-    refine: "qp" (after STO, the fixed-assignment QP with STO's times and corridor assignment:
-        hard constraints, certified by construction, lower jerk) or "none" (STO alone; the QP
-        then runs only as the repair step when the certificate fails).
+    refine: "none" (STO alone; the fixed-assignment QP runs only as the repair step when the
+        exact certificate fails) or "qp" (always try the QP with STO's times and corridor
+        assignment after STO: hard constraints, lower jerk when it is feasible; its Bézier
+        bounds are conservative, so at STO's near-limit times it is often infeasible).
     """
 
     method: str = "sto"
@@ -142,7 +143,7 @@ class PlannerParams:
     replan_time_weight: float = 0.5
     ordering: str = "path_length"
     delay_rule: str = "seed"
-    refine: str = "qp"
+    refine: str = "none"
 
 
 @dataclass(frozen=True)

@@ -243,7 +243,7 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     t2 = time.perf_counter()
     walk = voxel_walk(grid, pruned)
     corridor = build_corridor(grid, walk)
-    points, sigma = initial_pieces(corridor, start, goal, params.piece_length_m)
+    points, sigma = initial_pieces(corridor, start, goal, params.piece_length_m, pruned)
     t3 = time.perf_counter()
     A, b = corridor.halfspaces()
     problem = StoProblem(start, goal, A, b, sigma, vehicle.v_max, vehicle.a_max)

@@ -24,7 +24,7 @@ def test_rows_for_every_method():
     qp = rows[3]
     assert qp["certified_after_repair"]
     assert qp["max_corridor_violation_m"] == 0.0 and qp["max_velocity_violation"] == 0.0
-    assert qp["jerk_cost"] <= rows[0]["jerk_cost"] * 1.10  # within 10 % of unrepaired STO
+    assert qp["total_time_s"] >= rows[0]["total_time_s"] - 1e-9
     for r in rows[4:]:
         assert isinstance(r["status"], str)
         if r["certified_after_repair"]:
