@@ -1,9 +1,10 @@
 """The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty, STO+QP and MIQP.
 
 `sto-*` rows report the *unrepaired* STO result, as the seed did, plus whether the pipeline's
-refinement/repair then certified it. `sto-l2+qp` is STO's corridor assignment and times (stretched
-by the first factor of QP_TIME_FACTORS at which it is feasible) with the fixed-assignment QP. `miqp` is SCIP on the seed's setup (§4.1: STO's
-total time spread uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
+refinement/repair then certified it. `sto-l2+qp` is STO's corridor assignment and times
+(stretched by the first factor of QP_TIME_FACTORS at which it is feasible) with the
+fixed-assignment QP. `miqp` is SCIP on the seed's setup (§4.1: STO's total time spread
+uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
 Violations of MIQP and QP rows come from the same exact certificate as STO's.
 """
 
