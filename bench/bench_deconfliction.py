@@ -76,17 +76,17 @@ def main() -> int:
                   "round_table": list(plan.deconfliction.rounds)}
     wall = []
     for n in args.sizes:
-        for rule in ("clearing", "seed"):
+        for rule, ordering in (("clearing", "earliest_arrival"), ("clearing", "path_length"),
+                               ("seed", "path_length"), ("seed", "earliest_arrival")):
             doc = load_scenario("wall_gap", vehicles=n)
             doc["planner"]["delay_rule"] = rule
-            if rule == "seed":
-                doc["planner"]["ordering"] = "path_length"
+            doc["planner"]["ordering"] = ordering
             mission = parse_mission(doc)
             t = time.perf_counter()
             plan = plan_mission(mission)
             elapsed = time.perf_counter() - t
             rep = plan.deconfliction
-            row = {"vehicles": n, "delay_rule": rule, "time_s": elapsed,
+            row = {"vehicles": n, "delay_rule": rule, "ordering": ordering, "time_s": elapsed,
                    "deconfliction_s": rep.runtime_s,
                    "rounds": max((r["round"] for r in rep.rounds), default=0),
                    "delays": len(rep.rounds), "conflict_free": rep.conflict_free,
@@ -95,7 +95,8 @@ def main() -> int:
                    "total_added_delay_s": added_delay(plan),
                    "lower_bound_delay_s": lower_bound_delay(plan)}
             wall.append(row)
-            print(f"wall_gap {n} {rule}: {elapsed:.1f} s, conflict_free {rep.conflict_free}, "
+            print(f"wall_gap {n} {rule}/{ordering}: {elapsed:.1f} s, "
+                  f"conflict_free {rep.conflict_free}, "
                   f"delay {row['total_added_delay_s']:.1f} s (bound "
                   f"{row['lower_bound_delay_s']:.1f} s)", file=sys.stderr)
     print(json.dumps({"benchmark": "deconfliction", "narrow_passage": narrow_row,

@@ -219,12 +219,13 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
 
 
 def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list[int]:
-    """Vehicles without conflicts first, then by arrival at their earliest conflict."""
+    """Vehicles without conflicts first, then by their earliest conflict, its winner (by
+    `params.ordering`) before its loser."""
     events = detect_conflicts(plans, params.safety_margin_m, params.conflict_dt_s)
     key = {k: -np.inf for k in range(len(plans))}
     seen: set[int] = set()
     for ev in events:  # sorted by start time: the first event of a vehicle is its earliest
-        winner, loser = choose_winner(plans, ev, replace(params, ordering="earliest_arrival"))
+        winner, loser = choose_winner(plans, ev, params)
         for k, rank in ((winner, 0), (loser, 1)):
             if k not in seen:
                 seen.add(k)
