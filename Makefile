@@ -5,7 +5,7 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench clean venv browser
 
 venv: $(STAMP)
 
@@ -15,13 +15,17 @@ $(STAMP): pyproject.toml
 	$(VPY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The main job: the service and a simulated fleet on loopback; narrow_passage is submitted,
+# planned, deconflicted, executed and flown; figures go to var/demo. Last stdout line: summary.
 demo: $(STAMP)
-	mkdir -p var/demo
-	$(VPY) -m planning_core scenario forest -o var/demo/forest.json
-	$(VPY) -m planning_core plan var/demo/forest.json -o var/demo/forest-plan.json
-	$(VPY) -m planning_core report var/demo/forest.json var/demo/forest-plan.json --out var/demo/figs
+	$(VPY) -m gcs_service.demo --out var/demo
 
-test: $(STAMP)
+# The browser test drives Debian's Chromium through Playwright (never `playwright install`).
+browser:
+	command -v chromium >/dev/null 2>&1 || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+
+test: $(STAMP) browser
 	$(VPY) -m ruff check .
 	$(VPY) -m pytest -q
 

@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from planning_core.compare import QP_TIME_FACTORS
 from planning_core.miqp import MiqpResult, miqp_from_sto, solve_miqp, uniform_durations
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_vehicle
@@ -53,25 +54,41 @@ def main() -> None:
     out: dict = {"scenario": "forest", "polytopes": len(polys),
                  "sto_pieces": int(sto.durations_s.size), "sto_jerk_cost": sto.jerk_cost,
                  "sto_total_time_s": float(sto.durations_s.sum())}
+    # the QP's Bézier bounds are conservative: stretch STO's times by the first factor that
+    # makes it feasible (as `compare` does), then time that QP
+    factor = QP_TIME_FACTORS[-1]
+    for f in QP_TIME_FACTORS:
+        trial = solve_fixed_assignment_qp(v.start_m, v.goal_m, polys, plan.segment_corridor,
+                                          sto.durations_s * f, v.v_max, v.a_max, sto.waypoints_m)
+        log(f"qp at {f:.2f} x STO times: {trial.status}")
+        if trial.success:
+            factor = f
+            break
+    durations = sto.durations_s * factor
     times = []
     res = None
     for _ in range(7):
         _spline_space_cached.cache_clear()
         t = time.perf_counter()
         res = solve_fixed_assignment_qp(v.start_m, v.goal_m, polys, plan.segment_corridor,
-                                        sto.durations_s, v.v_max, v.a_max, sto.waypoints_m)
+                                        durations, v.v_max, v.a_max, sto.waypoints_m)
         times.append(time.perf_counter() - t)
     assert res is not None
     out["qp"] = {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
+                 "time_factor": factor,
                  "status": res.status, "success": res.success, "jerk_cost": res.jerk_cost,
                  "iterations": res.iterations,
                  "certificate": res.certificate.metrics() if res.certificate else None}
     log(f"qp: {out['qp']}")
-    for name, kw in (("miqp_forest_window2", {"window": 2}),
-                     ("miqp_forest_full", {"window": None}),
-                     ("miqp_forest_sto_times_window2", {"window": 2, "keep_sto_times": True})):
-        r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s, plan.segment_corridor,
-                                sto.coefficients, v.v_max, v.a_max, time_limit_s=10.0, **kw)
+    for name, kw, scale in (
+            ("miqp_forest_window2", {"window": 2}, 1.0),
+            ("miqp_forest_full", {"window": None}, 1.0),
+            ("miqp_forest_sto_times_window2", {"window": 2, "keep_sto_times": True}, 1.0),
+            ("miqp_forest_stretched_window2", {"window": 2, "keep_sto_times": True}, factor)):
+        stretched = sto.coefficients / scale ** np.arange(6)  # same path, `scale` x slower
+        r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s * scale,
+                                plan.segment_corridor, stretched, v.v_max, v.a_max,
+                                time_limit_s=10.0, **kw)
         out[name] = summary(r) | {"seed_qp_status": seed.status,
                                   "seed_qp_jerk_cost": finite(seed.jerk_cost)}
         log(f"{name}: {out[name]}")

@@ -77,14 +77,13 @@ async def bench(n: int, rate: float, seconds: float, ports: list[int]) -> dict:
     for v in vehicles:
         await v.link.close()
     period = 1.0 / rate
-    # deadlines: the stream's base is its first deadline; estimate it as the least-late message
-    first = np.array(vehicles[0].link.sent_at)  # type: ignore[attr-defined]
-    k = np.round((first - first[0]) / period)
-    base = float(np.min(first - k * period))
+    # deadlines: base + k / rate, base = the stream's start (t0, clock = monotonic at scale 1);
+    # a send belongs to the last deadline before it (sends never precede their deadline)
+    base = float(run.t0_s)
     lateness = []
     for v in vehicles:
         t = np.array(v.link.sent_at)  # type: ignore[attr-defined]
-        kk = np.round((t - base) / period)
+        kk = np.floor((t - base) / period + 1e-9)
         lateness.append(t - (base + kk * period))
     lat = np.concatenate(lateness) * 1e3
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (w1 - w0)

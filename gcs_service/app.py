@@ -12,12 +12,14 @@ import json
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gcs_service.bus import ZenohBus
@@ -39,6 +41,7 @@ from gcs_service.store import MissionRecord, Store
 from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
 
 log = logging.getLogger("gcs_service.app")
+WEB_DIR = Path(__file__).parent / "web"  # the dashboard (index.html, app.js, style.css)
 
 _bearer = HTTPBearer(auto_error=False, description="the API token (setting api_token)")
 _ERRORS = {code: {"model": ErrorResponse} for code in (400, 401, 404, 409, 413, 415, 422)}
@@ -236,6 +239,11 @@ def create_app(settings: Settings) -> FastAPI:
                                "status")
         return JSONResponse(plan)
 
+    @app.get("/v1/missions/{mission_id}/document", tags=["missions"], responses=_ERRORS)
+    async def get_document(request: Request, mission_id: str) -> JSONResponse:
+        """The mission document as submitted (`corridor-gcs/mission/v1`)."""
+        return JSONResponse(_get(request, mission_id).document)
+
     @app.get("/v1/missions/{mission_id}/events", tags=["missions"], responses=_ERRORS)
     async def get_events(request: Request, mission_id: str) -> JSONResponse:
         """The mission's event log (every status change), oldest first."""
@@ -305,5 +313,11 @@ def create_app(settings: Settings) -> FastAPI:
         return StreamingResponse(events(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
+    @app.get("/", include_in_schema=False)
+    async def dashboard() -> FileResponse:
+        """The operator's dashboard (static page; its assets are under /ui/)."""
+        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/ui", StaticFiles(directory=WEB_DIR, check_dir=False), name="ui")
     return app
 

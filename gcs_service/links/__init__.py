@@ -1,0 +1,32 @@
+"""Vehicle links: the `VehicleLink` interface and its pymavlink and MAVSDK implementations.
+
+`make_link` picks the implementation from the mission's link url (CONTRACTS §1 ``link``):
+pymavlink syntax (``udpout:H:P``, ``udpin:H:P``) → `MavlinkLink`; MAVSDK syntax with ``://``
+(``udpout://H:P``, ``udpin://H:P``) → `MavsdkLink`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from gcs_service.links.base import Clock, CommandRefusedError, LinkError, Telemetry, VehicleLink
+
+__all__ = ["Clock", "CommandRefusedError", "LinkError", "Telemetry", "VehicleLink", "make_link"]
+
+
+def make_link(vehicle_id: str, link: Mapping[str, Any], clock: Clock, *,
+              gcs_system_id: int = 255, signing_secret: str | None = None,
+              accept_unsigned: bool = True) -> VehicleLink:
+    """A link for one mission vehicle's ``link`` object ``{"url", "system_id", "autopilot"}``."""
+    url = str(link["url"])
+    sysid = int(link.get("system_id", 1))
+    autopilot = str(link.get("autopilot", "px4"))
+    if "://" in url:
+        from gcs_service.links.mavsdk import MavsdkLink
+        if signing_secret:
+            raise ValueError(f"{vehicle_id}: MAVLink signing is only supported on pymavlink links")
+        return MavsdkLink(vehicle_id, url, sysid, autopilot, clock, gcs_system_id=gcs_system_id)
+    from gcs_service.links.mavlink import MavlinkLink
+    return MavlinkLink(vehicle_id, url, sysid, autopilot, clock, gcs_system_id=gcs_system_id,
+                       signing_secret=signing_secret, accept_unsigned=accept_unsigned)

@@ -1,0 +1,340 @@
+"""pymavlink link: one UDP endpoint per vehicle, MAVLink 2, driven by the asyncio loop.
+
+URLs (pymavlink syntax): ``udpout:HOST:PORT`` (we send first, the vehicle answers to our source
+port; PX4 SITL's 14540+i convention) or ``udpin:HOST:PORT`` / ``udp:HOST:PORT`` (we listen and
+answer whoever talks with the target system id). In ``udpin`` mode a pymavlink ``mavudp`` would
+send every write to every peer it has heard; this link instead remembers the address that the
+target system id spoke from and writes only there, so one link is one vehicle.
+
+pymavlink's encoder/decoder (``mavlink.MAVLink``) is used without its blocking socket wrapper:
+datagrams arrive through `asyncio.DatagramProtocol`, each is parsed on its own (a truncated or
+hostile frame cannot poison the next one), and any decoder exception is counted, not raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import math
+import os
+import time
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # must precede the first mavutil import
+os.environ.setdefault("MAVLINK_DIALECT", "common")
+from pymavlink import mavutil
+
+from gcs_service.links.base import (
+    COPTER_GUIDED,
+    COPTER_LAND,
+    COPTER_LOITER,
+    HEARTBEAT_PERIOD_S,
+    LOST_AFTER_S,
+    PX4_AUTO_MAIN,
+    PX4_HOLD_SUB,
+    PX4_LAND_SUB,
+    PX4_OFFBOARD_MAIN,
+    Clock,
+    CommandRefusedError,
+    LinkError,
+    Telemetry,
+    mode_name,
+)
+from gcs_service.setpoints import GeoPoint, Setpoint, VehicleFrame
+
+mav = mavutil.mavlink
+log = logging.getLogger("gcs_service.links.mavlink")
+
+MAX_DATAGRAM = 4096
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink 2 signing timestamp epoch
+
+
+def parse_udp_url(url: str) -> tuple[str, str, int]:
+    """``udpout:H:P`` / ``udpin:H:P`` / ``udp:H:P`` → (mode "out"|"in", host, port)."""
+    scheme, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    modes = {"udpout": "out", "udpin": "in", "udp": "in"}
+    if scheme not in modes or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"link url {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+    return modes[scheme], host, int(port)
+
+
+def signing_key(secret: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed."""
+    try:
+        raw = bytes.fromhex(secret)
+        if len(raw) == 32:
+            return raw
+    except ValueError:
+        pass
+    return hashlib.sha256(secret.encode()).digest()
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, link: MavlinkLink) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.link._on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.
+        self.link.stats["socket_errors"] += 1
+
+
+class MavlinkLink:
+    """A `VehicleLink` over pymavlink (see the module docstring).
+
+    Args:
+        vehicle_id: the mission's vehicle id (for messages and the registry).
+        url: ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``.
+        system_id: the vehicle's MAVLink system id (its autopilot is component 1).
+        autopilot: "px4" or "ardupilot" (mode encodings).
+        clock: the shared scaled clock.
+        gcs_system_id: our system id (255 by default), component 190 (MAV_COMP_ID_MISSIONPLANNER).
+        signing_secret: optional MAVLink 2 signing secret (`signing_key`); outgoing frames are
+            signed; unsigned incoming frames are accepted only if ``accept_unsigned``.
+        global_setpoints: send SET_POSITION_TARGET_GLOBAL_INT (needs the setpoint's frame to
+            have a mission origin, see `send_setpoint`).
+    """
+
+    def __init__(self, vehicle_id: str, url: str, system_id: int = 1, autopilot: str = "px4",
+                 clock: Clock | None = None, *, gcs_system_id: int = 255,
+                 signing_secret: str | None = None, accept_unsigned: bool = True,
+                 command_timeout_s: float = 0.5, command_attempts: int = 6) -> None:
+        if autopilot not in ("px4", "ardupilot"):
+            raise ValueError(f"autopilot must be px4 or ardupilot, not {autopilot!r}")
+        self.vehicle_id, self.url, self.system_id, self.autopilot = (vehicle_id, url, system_id,
+                                                                     autopilot)
+        self.mode_, self.host, self.port = parse_udp_url(url)
+        self.clock = clock or Clock()
+        self.telemetry = Telemetry()
+        self.command_timeout_s, self.command_attempts = command_timeout_s, command_attempts
+        self._enc = mav.MAVLink(None, srcSystem=gcs_system_id, srcComponent=190)
+        self._dec = mav.MAVLink(None)
+        self._dec.robust_parsing = True
+        if signing_secret:
+            key = signing_key(signing_secret)
+            for m in (self._enc, self._dec):
+                m.signing.secret_key = key
+                m.signing.link_id = system_id & 0xFF
+                m.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
+            self._enc.signing.sign_outgoing = True
+            self._dec.signing.allow_unsigned_callback = (lambda _m, _id: accept_unsigned)
+        self._transport: asyncio.DatagramTransport | None = None
+        self._peer: tuple[str, int] | None = (self.host, self.port) if self.mode_ == "out" \
+            else None
+        self._acks: dict[int, asyncio.Future[int]] = {}
+        self._hb_task: asyncio.Task | None = None
+        self._t0 = self.clock.now()
+        self.global_frame_origin: GeoPoint | None = None  # set by the caller for GLOBAL_INT
+        self.global_setpoints = False
+        self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
+                      "socket_errors": 0, "sent": 0, "foreign": 0}
+
+    # ------------------------------------------------------------------ lifecycle
+    async def open(self) -> None:
+        """Bind/connect the UDP socket and start the 1 Hz GCS heartbeat."""
+        if self._transport is not None:
+            return
+        loop = asyncio.get_running_loop()
+        try:
+            if self.mode_ == "out":
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Proto(self), remote_addr=(self.host, self.port))
+            else:
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Proto(self), local_addr=(self.host, self.port))
+        except OSError as exc:
+            raise LinkError(f"{self.vehicle_id}: cannot open {self.url}: {exc}") from exc
+        self._hb_task = asyncio.create_task(self._heartbeat_loop(), name=f"hb-{self.vehicle_id}")
+
+    async def close(self) -> None:
+        """Stop the heartbeat and close the socket; idempotent."""
+        if self._hb_task is not None:
+            self._hb_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._hb_task
+            self._hb_task = None
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        for fut in self._acks.values():
+            if not fut.done():
+                fut.cancel()
+
+    def connected(self) -> bool:
+        """True while an autopilot heartbeat was heard within the last 3 s (clock)."""
+        age = self.telemetry.heartbeat_age_s(self.clock.now())
+        return age is not None and age <= LOST_AFTER_S
+
+    async def _heartbeat_loop(self) -> None:
+        t_next = self.clock.now()
+        while True:
+            self._send(self._enc.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,
+                                                  0, 0, mav.MAV_STATE_ACTIVE))
+            t_next += HEARTBEAT_PERIOD_S
+            await self.clock.sleep_until(t_next)
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, msg: Any) -> None:
+        if self._transport is None or self._peer is None:
+            return
+        try:
+            buf = msg.pack(self._enc)
+            if self.mode_ == "out":
+                self._transport.sendto(buf)
+            else:
+                self._transport.sendto(buf, self._peer)
+            self.stats["sent"] += 1
+        except OSError:
+            self.stats["socket_errors"] += 1
+
+    def _boot_ms(self) -> int:
+        return int((self.clock.now() - self._t0) * 1000) & 0xFFFFFFFF
+
+    async def send_setpoint(self, sp: Setpoint) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), or GLOBAL_INT when
+        ``global_setpoints`` and ``global_frame_origin`` are set (MAV_FRAME_GLOBAL_INT, AMSL)."""
+        self.send_setpoint_nowait(sp)
+
+    def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        """`send_setpoint` without the coroutine (the streaming loop's fast path)."""
+        yaw = 0.0 if math.isnan(sp.yaw_rad) else sp.yaw_rad
+        (vn, ve, vd), (an, ae, ad) = sp.vel_ned_m_s, sp.acc_ned_m_s2
+        if self.global_setpoints and self.global_frame_origin is not None:
+            lat, lon, alt = VehicleFrame(mission_origin=self.global_frame_origin).to_global(
+                sp.enu_m)
+            msg = self._enc.set_position_target_global_int_encode(
+                self._boot_ms(), self.system_id, 1, mav.MAV_FRAME_GLOBAL_INT, sp.type_mask,
+                lat, lon, alt, vn, ve, vd, an, ae, ad, yaw, 0.0)
+        else:
+            x, y, z = sp.pos_ned_m
+            msg = self._enc.set_position_target_local_ned_encode(
+                self._boot_ms(), self.system_id, 1, mav.MAV_FRAME_LOCAL_NED, sp.type_mask,
+                x, y, z, vn, ve, vd, an, ae, ad, yaw, 0.0)
+        self._send(msg)
+
+    async def command(self, command: int, *params: float, name: str = "") -> int:
+        """COMMAND_LONG, resent (confirmation 0, 1, …) until a final COMMAND_ACK.
+
+        Returns MAV_RESULT_ACCEPTED; raises `CommandRefusedError` on another result or no ACK.
+        """
+        p = [*params, *([0.0] * (7 - len(params)))]
+        label = name or str(command)
+        loop = asyncio.get_running_loop()
+        for confirmation in range(self.command_attempts):
+            fut: asyncio.Future[int] = loop.create_future()
+            self._acks[command] = fut
+            self._send(self._enc.command_long_encode(self.system_id, 1, command,
+                                                     confirmation & 0xFF, *p))
+            try:
+                result = await asyncio.wait_for(
+                    fut, self.clock.to_wall(self.command_timeout_s * (1 + confirmation / 2)))
+            except TimeoutError:
+                continue
+            finally:
+                self._acks.pop(command, None)
+            if result == mav.MAV_RESULT_IN_PROGRESS:
+                continue
+            if result != mav.MAV_RESULT_ACCEPTED:
+                raise CommandRefusedError(self.vehicle_id, label, result,
+                                     self.telemetry.statustext[-1]
+                                     if self.telemetry.statustext else "")
+            return result
+        raise CommandRefusedError(self.vehicle_id, label, None)
+
+    async def request_message(self, msg_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN, 242 HOME_POSITION)."""
+        await self.command(mav.MAV_CMD_REQUEST_MESSAGE, float(msg_id), name=f"request {msg_id}")
+
+    async def arm(self) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1)."""
+        await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, name="arm")
+
+    async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
+        """MAV_CMD_NAV_TAKEOFF; param7 AMSL for PX4, above home for ArduPilot."""
+        alt = alt_amsl_m if self.autopilot == "px4" else alt_rel_home_m
+        await self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt,
+                           name="takeoff")
+
+    async def set_mode(self, mode: str) -> None:
+        """DO_SET_MODE: PX4 offboard (main 6) / hold (4/3) / land (4/6); ArduPilot guided (4) /
+        hold = LOITER (5) / land (9)."""
+        flag = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.autopilot == "px4":
+            table = {"offboard": (PX4_OFFBOARD_MAIN, 0), "hold": (PX4_AUTO_MAIN, PX4_HOLD_SUB),
+                     "land": (PX4_AUTO_MAIN, PX4_LAND_SUB)}
+        else:
+            table = {"guided": (COPTER_GUIDED, 0), "hold": (COPTER_LOITER, 0),
+                     "land": (COPTER_LAND, 0)}
+        if mode not in table:
+            raise ValueError(f"{self.vehicle_id}: mode {mode!r} not available on {self.autopilot}")
+        main, sub = table[mode]
+        await self.command(mav.MAV_CMD_DO_SET_MODE, flag, main, sub, name=f"set mode {mode}")
+
+    def send_raw(self, data: bytes) -> None:
+        """Write raw bytes to the vehicle (tests of hostile input)."""
+        if self._transport is not None and self._peer is not None:
+            if self.mode_ == "out":
+                self._transport.sendto(data)
+            else:
+                self._transport.sendto(data, self._peer)
+
+    # ------------------------------------------------------------------ receiving
+    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.stats["datagrams"] += 1
+        dec = self._dec
+        dec.buf, dec.buf_index, dec.expected_length = bytearray(), 0, mav.HEADER_LEN_V1 + 2
+        try:
+            msgs = dec.parse_buffer(data[:MAX_DATAGRAM]) or []
+        except Exception:  # pymavlink raises on some malformed input; never let it escape
+            self.stats["parse_errors"] += 1
+            return
+        for m in msgs:
+            mtype = m.get_type()
+            if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+                self.stats["bad_frames"] += 1
+                continue
+            if m.get_srcSystem() != self.system_id:
+                self.stats["foreign"] += 1
+                continue
+            self.stats["frames"] += 1
+            if self.mode_ == "in":
+                self._peer = addr
+            try:
+                self._handle(m, mtype)
+            except Exception:
+                self.stats["parse_errors"] += 1
+                log.debug("%s: bad %s", self.vehicle_id, mtype, exc_info=True)
+
+    def _handle(self, m: Any, mtype: str) -> None:
+        t = self.telemetry
+        now = self.clock.now()
+        if mtype == "HEARTBEAT":
+            if m.get_srcComponent() != 1 or m.autopilot == mav.MAV_AUTOPILOT_INVALID:
+                return
+            t.heartbeat_s, t.heartbeat_wall = now, time.monotonic()
+            t.custom_mode = int(m.custom_mode)
+            t.mode = mode_name(self.autopilot, t.custom_mode)
+            t.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif mtype == "LOCAL_POSITION_NED":
+            vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+            if all(math.isfinite(v) and abs(v) < 1e6 for v in vals):
+                t.position_ned_m = (m.x, m.y, m.z)
+                t.velocity_ned_m_s = (m.vx, m.vy, m.vz)
+                t.note_position(m.time_boot_ms / 1000.0, now)
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            t.origin = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+        elif mtype == "HOME_POSITION":
+            t.home = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+        elif mtype == "EXTENDED_SYS_STATE":
+            t.landed_state = int(m.landed_state)
+        elif mtype == "COMMAND_ACK":
+            fut = self._acks.get(int(m.command))
+            if fut is not None and not fut.done():
+                fut.set_result(int(m.result))
+        elif mtype == "STATUSTEXT":
+            text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
+            t.statustext.append(text.rstrip("\x00"))
