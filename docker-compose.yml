@@ -1,4 +1,5 @@
-# corridor-gcs on one Zenoh network: a zenohd router, the service, and planner nodes.
+# corridor-gcs on one Zenoh network: a zenohd router, the service, planner nodes and a
+# simulated fleet (three PX4-like autopilots; point mission links at udpout:fleet:14540..14542).
 #
 #   GCS_API_TOKEN=$(openssl rand -hex 16) docker compose up --build --scale planner=2
 #
@@ -56,5 +57,19 @@ services:
       interval: 30s
       timeout: 3s
 
+  fleet:
+    build: .
+    restart: unless-stopped
+    command: ["python", "-m", "sim_bridge", "fleet", "--vehicles", "3", "--base-port", "14540",
+              "--host", "0.0.0.0", "--log-dir", "/data/flight"]
+    volumes:
+      - fleet-logs:/data
+    healthcheck:
+      # the simulator has no HTTP; it is healthy while its process runs
+      test: ["CMD", "python", "-c", "import os; os.kill(1, 0)"]
+      interval: 30s
+      timeout: 3s
+
 volumes:
   gcs-data:
+  fleet-logs:

@@ -44,7 +44,9 @@ def _parser() -> argparse.ArgumentParser:
         s.add_argument("--physics-rate-hz", type=float, default=200.0)
         if name == "fleet":
             s.add_argument("--base-port", type=int, default=14540,
-                           help="vehicle i binds 127.0.0.1:(P+i) and answers its peers")
+                           help="vehicle i binds HOST:(P+i) and answers its peers")
+            s.add_argument("--host", default="127.0.0.1",
+                           help="address the vehicles bind (0.0.0.0 inside a container)")
             s.add_argument("--gcs-base-port", type=int, default=None,
                            help="also push vehicle i's stream to 127.0.0.1:(G+i) (PX4 SITL "
                                 "style; for MAVSDK udpin://)")
@@ -71,7 +73,7 @@ def _fleet(args: argparse.Namespace) -> int:
     gcs = ([args.gcs_base_port + i for i in range(args.vehicles)]
            if args.gcs_base_port else None)
     fleet = Fleet(args.vehicles, args.base_port, autopilot=_flavours(args.autopilot, args.vehicles),
-                  time_scale=args.time_scale, gcs_ports=gcs,
+                  time_scale=args.time_scale, gcs_ports=gcs, host=args.host,
                   ref=Geodetic(args.ref_lat, args.ref_lon, args.ref_alt),
                   home_spacing_m=args.home_spacing_m, sysid_base=args.sysid_base,
                   log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz)
@@ -85,7 +87,7 @@ def _fleet(args: argparse.Namespace) -> int:
     for v in fleet.vehicles:
         o = v.origin
         push = f" push->127.0.0.1:{v.endpoint.push[1]}" if v.endpoint.push else ""
-        print(f"sim_bridge: sys {v.sysid} {v.flavour:9s} udp 127.0.0.1:{v.port}{push} "
+        print(f"sim_bridge: sys {v.sysid} {v.flavour:9s} udp {args.host}:{v.port}{push} "
               f"home {o.lat_deg:.7f},{o.lon_deg:.7f},{o.alt_m:.1f}", file=sys.stderr)
     print(f"sim_bridge: {fleet.n} vehicle(s) running, time scale {fleet.time_scale:g}; "
           "Ctrl-C to stop", file=sys.stderr, flush=True)
