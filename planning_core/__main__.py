@@ -66,11 +66,34 @@ def cmd_plan(args: argparse.Namespace) -> int:
              f"{vp.corridor.num_polytopes} boxes, T = {m.total_time_s:.2f} s, "
              f"v_max {m.max_speed:.3f}, a_max {m.max_acceleration:.3f}, "
              f"feasible {vp.certificate.feasible}, {m.runtime_s * 1e3:.0f} ms")
+    if len(plan.vehicles) > 1:
+        _err(format_rounds(plan))
     _write_json(args.output, plan_document(plan))
     if args.output:
         _err(f"wrote plan to {args.output}")
     print(json.dumps(plan_summary(plan)))
     return 0
+
+
+def format_rounds(plan) -> str:
+    """The seed's Table 5.5: one line per resolved conflict, then the exact verdict."""
+    rep = plan.deconfliction
+    lines = [f"deconfliction: {len(rep.rounds)} delay(s), "
+             f"initial min separation {rep.initial_min_separation_m:.3f} m"]
+    if rep.rounds:
+        lines.append(f"  {'round':>5}  {'pair':<22} {'winner':<10} {'loser':<10} "
+                     f"{'window [s]':<17} {'delay s':>8} {'loser end s':>12}")
+    for r in rep.rounds:
+        w0, w1 = r["window_s"]
+        lines.append(f"  {r['round']:>5}  {' vs '.join(r['pair']):<22} {r['winner']:<10} "
+                     f"{r['loser']:<10} [{w0:6.2f}, {w1:6.2f}]  {r['delay_s']:8.2f} "
+                     f"{r['loser_final_time_s']:12.2f}")
+    verdict = "conflict-free" if rep.conflict_free else f"{len(rep.conflicts)} conflict(s) LEFT"
+    lines.append(f"  exact separation certificate: min {rep.min_separation_m:.3f} m, {verdict}")
+    for c in rep.conflicts:
+        lines.append(f"    {c.vehicle_a} vs {c.vehicle_b}: {c.min_distance_m:.3f} m < "
+                     f"{c.required_m:.3f} m at t = {c.time_s:.2f} s")
+    return "\n".join(lines)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

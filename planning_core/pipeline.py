@@ -23,6 +23,8 @@ from planning_core.sto import StoParams, StoProblem, StoResult, optimize_sto
 from planning_core.trajectory import PiecewisePolynomial
 
 MIN_PIECE_TIME_S = 0.05
+# below this many vehicles, forking workers (each loads the JIT caches) costs more than it saves
+PARALLEL_MIN_VEHICLES = 6
 
 
 @dataclass(frozen=True)
@@ -297,7 +299,7 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
             grids[vehicle.radius_m] = build_occupancy(mission.map, vehicle.radius_m)
     jobs = [(mission.map, v, mission.planner, sto_params, grids[v.radius_m])
             for v in mission.vehicles]
-    if workers > 1 and len(jobs) > 2:
+    if workers > 1 and len(jobs) >= PARALLEL_MIN_VEHICLES:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 

@@ -124,7 +124,7 @@ def test_clearing_delay_is_the_smallest_clearing_shift(narrow):
 def test_parallel_planning_gives_the_same_plan():
     from planning_core.document import plan_document
 
-    mission = parse_mission(load_scenario("wall_gap", vehicles=4))
+    mission = parse_mission(load_scenario("wall_gap", vehicles=6))
 
     def strip(doc):
         for v in doc["vehicles"]:
