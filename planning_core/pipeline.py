@@ -272,11 +272,50 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     )
 
 
+MIQP_TIME_FACTORS = (1.05, 1.1, 1.2, 1.35, 1.5)
+
+
+def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
+    """The seed's MIQP (§4.3) on an STO plan's corridor: first with STO's total time spread
+    uniformly (§4.1); if SCIP finds nothing in the limit, with STO's own allocation stretched by
+    the first factor at which the fixed-assignment QP seeds it. Raises PlanningError if neither
+    gives a certified plan."""
+    from planning_core.miqp import miqp_from_sto
+
+    v = vp.vehicle
+    A, b = vp.corridor.halfspaces()
+    polys = [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]
+    attempts = [(1.0, False)] + [(f, True) for f in MIQP_TIME_FACTORS]
+    tried = []
+    spent_s = 0.0
+    for factor, keep in attempts:
+        res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
+                               vp.sto.durations_s * factor, vp.segment_corridor,
+                               vp.sto.coefficients / factor ** np.arange(6), v.v_max, v.a_max,
+                               keep_sto_times=keep, time_limit_s=time_limit_s)
+        spent_s += res.runtime_s
+        tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}: {res.status}")
+        if res.success and res.coefficients is not None:
+            traj = PiecewisePolynomial(res.durations_s, res.coefficients, v.t0_s)
+            sigma = np.asarray(res.sigma, dtype=np.int64)
+            cert = _certify(traj, vp.corridor, sigma, v)
+            if cert.feasible:
+                gap = "" if res.gap is None else f", gap {res.gap:.3g}"
+                note = f"miqp ({'; '.join(tried)}{gap})"
+                return replace(vp, trajectory=traj, segment_corridor=sigma, certificate=cert,
+                               metrics=metrics_of(traj, cert, vp.metrics.runtime_s + spent_s),
+                               repairs=(*vp.repairs, note))
+        if not keep and res.status not in ("time_limit_no_solution", "infeasible"):
+            break
+    raise PlanningError(f"MIQP found no certified plan ({'; '.join(tried)})")
+
+
 def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
     """Process-pool entry: plan one vehicle, returning (not raising) planning errors."""
     mission_map, vehicle, planner, sto_params, grid = args
     try:
-        return plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
+        vp = plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
+        return miqp_vehicle(vp) if planner.method == "miqp" else vp
     except PlanningError as exc:
         return exc
 
@@ -286,12 +325,10 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     """Plan every vehicle of the mission, deconflict, and certify pairwise separation.
 
     workers > 1 plans the vehicles in that many forked processes (each plan is deterministic
-    and independent, so the result is the same as with one). Raises PlanningError naming the
+    and independent, so the result is the same as with one). planner.method "miqp" replaces
+    each STO trajectory by the MIQP's (`miqp_vehicle`). Raises PlanningError naming the
     vehicle when one cannot be planned.
     """
-    if mission.planner.method != "sto":
-        raise PlanningError(f"planner.method: {mission.planner.method!r} is not available yet "
-                            "(only 'sto')")
     t0 = time.perf_counter()
     grids: dict[float, VoxelGrid] = {}
     for vehicle in mission.vehicles:
@@ -317,7 +354,11 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     from planning_core.deconflict import deconflict, exact_conflicts
 
     initial_conflicts, initial_min, _ = exact_conflicts(plans, mission.planner.safety_margin_m)
-    final, report, initial = deconflict(plans, mission.planner)
+    params = mission.planner
+    if params.method == "miqp":
+        # MIQP trajectories have their own pieces: delay them by departure, not by STO re-runs
+        params = replace(params, delay_rule="clearing")
+    final, report, initial = deconflict(plans, params)
     report = replace(report, initial_min_separation_m=initial_min,
                      initial_conflicts=tuple(initial_conflicts))
     return Plan(mission, final, report, time.perf_counter() - t0, initial)

@@ -35,3 +35,17 @@ def test_rows_for_every_method():
     assert "sto-l2+qp" in found and "plan" in found
     table = format_table(rows)
     assert "sto-log" in table and "certified" in table
+
+
+def test_plan_with_method_miqp_is_certified():
+    from dataclasses import replace
+
+    from planning_core.pipeline import plan_mission
+
+    mission = _mission()
+    mission = replace(mission, planner=replace(mission.planner, method="miqp"))
+    plan = plan_mission(mission)
+    vp = plan.vehicles[0]
+    assert vp.certificate.feasible
+    assert any(r.startswith("miqp (") for r in vp.repairs)
+    assert vp.metrics.max_corridor_violation_m == 0.0
