@@ -1,0 +1,823 @@
+/* corridor-gcs operator dashboard (vanilla JS, no dependencies, works offline).
+ *
+ * Data: GET v1/missions, v1/missions/{id}, v1/missions/{id}/document, v1/missions/{id}/plan,
+ * v1/vehicles; live updates from the server-sent events at v1/stream (`event: mission`,
+ * `event: vehicle`), falling back to polling while the stream is down. Mutating calls
+ * (submit, execute, abort) send `Authorization: Bearer <token>` when a token is entered; the
+ * token is kept in localStorage. Everything drawn is in metres, local ENU (x east, y north, z up).
+ */
+(() => {
+  "use strict";
+
+  const PALETTE = ["#1f6feb", "#d81b60", "#2e9d3a", "#f08c00", "#7c3aed", "#0891b2",
+                   "#a16207", "#db2777", "#475569", "#65a30d"];
+  const HAS_PLAN = new Set(["planned", "executing", "completed", "aborted"]);
+  // Only a fresh plan: re-flying from wherever an aborted or completed flight left the
+  // vehicles is not what the certificate covers (submit the mission again instead).
+  const CAN_EXECUTE = new Set(["planned"]);
+  const TOKEN_KEY = "corridor-gcs.api-token";
+  const TRAIL_MAX = 5000;
+  const STALE_S = 3.0;
+
+  const $ = (id) => document.getElementById(id);
+  const state = {
+    missions: new Map(),      // id -> status object (GET v1/missions/{id})
+    selectedId: null,
+    doc: null,                // mission document of the selected mission
+    plan: null,               // plan document of the selected mission
+    planLoading: false,
+    vehicles: new Map(),      // id -> {view, at (ms, performance.now())}
+    trails: new Map(),        // id -> [[x, y, z], ...]
+    live: false,
+    trajectories: [],         // [{id, colour, pts: [[x,y,z], ...]}] sampled from the plan
+  };
+
+  // ------------------------------------------------------------------ helpers
+  function el(tag, attrs, ...children) {
+    const e = document.createElement(tag);
+    for (const [k, v] of Object.entries(attrs || {})) {
+      if (v === null || v === undefined || v === false) continue;
+      if (k === "class") e.className = v;
+      else if (k === "style") e.style.cssText = v;
+      else e.setAttribute(k, v === true ? "" : String(v));
+    }
+    for (const c of children) {
+      if (c === null || c === undefined) continue;
+      e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+    }
+    return e;
+  }
+
+  class ApiError extends Error {
+    constructor(status, field, message) {
+      super(message);
+      this.status = status;
+      this.field = field;
+    }
+  }
+
+  function token() { return ($("api-token").value || "").trim(); }
+
+  async function api(method, path, body) {
+    const headers = {};
+    if (method !== "GET") {
+      const t = token();
+      if (t) headers.Authorization = `Bearer ${t}`;
+    }
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    let resp;
+    try {
+      resp = await fetch(path, {method, headers, body, cache: "no-store"});
+    } catch (exc) {
+      throw new ApiError(0, null, `cannot reach the service (${exc.message || exc})`);
+    }
+    const text = await resp.text();
+    let data = null;
+    try { data = text ? JSON.parse(text) : null; } catch (_) { data = null; }
+    if (!resp.ok) {
+      const err = data && data.error ? data.error : {};
+      throw new ApiError(resp.status, err.field || null,
+                         err.message || `${resp.status} ${resp.statusText || "error"}`);
+    }
+    return data;
+  }
+
+  function showError(box, err) {
+    box.replaceChildren();
+    if (!err) { box.hidden = true; return; }
+    const status = err.status ? `${err.status} ` : "";
+    box.append(status);
+    if (err.field) box.append(el("span", {class: "field", "data-testid": "error-field"},
+                                    err.field), ": ");
+    let msg = String(err.message || "");
+    if (err.field && msg.startsWith(`${err.field}: `)) msg = msg.slice(err.field.length + 2);
+    box.append(msg);
+    box.hidden = false;
+  }
+
+  function colourFor(vehicleId) {
+    const vs = state.doc && Array.isArray(state.doc.vehicles) ? state.doc.vehicles : [];
+    const i = vs.findIndex((v) => v.id === vehicleId);
+    if (i >= 0) return PALETTE[i % PALETTE.length];
+    let h = 0;
+    for (const ch of String(vehicleId)) h = (h * 31 + ch.charCodeAt(0)) >>> 0;
+    return PALETTE[h % PALETTE.length];
+  }
+
+  function rgba(hex, a) {
+    const n = parseInt(hex.slice(1), 16);
+    return `rgba(${(n >> 16) & 255}, ${(n >> 8) & 255}, ${n & 255}, ${a})`;
+  }
+
+  const fmt = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "—");
+
+  // ------------------------------------------------------------------ connection state
+  function setConn(s, text) {
+    const c = $("conn");
+    c.dataset.state = s;
+    c.textContent = text;
+    state.live = s === "live";
+  }
+
+  // ------------------------------------------------------------------ missions
+  function upsertMission(m) {
+    if (!m || !m.id) return;
+    const old = state.missions.get(m.id);
+    state.missions.set(m.id, Object.assign({}, old || {}, m));
+    if (m.id === state.selectedId) {
+      if (m.status === "executing" && (!old || old.status !== "executing")) clearTrails();
+      if (HAS_PLAN.has(m.status) && !state.plan) loadPlan(m.id);
+    }
+    renderMissions();
+    renderSelected();
+  }
+
+  function renderMissions() {
+    const tbody = $("missions");
+    const list = [...state.missions.values()].sort(
+      (a, b) => (b.created_at || 0) - (a.created_at || 0));
+    tbody.replaceChildren(...list.map((m) => {
+      const when = m.updated_at ? new Date(m.updated_at * 1000).toLocaleTimeString() : "";
+      const tr = el("tr", {"data-mission-id": m.id, "data-testid": "mission-row",
+                           class: m.id === state.selectedId ? "selected" : null,
+                           title: m.id},
+        el("td", {}, m.name || m.id),
+        el("td", {}, el("span", {class: "badge", "data-status": m.status,
+                                 "data-testid": "mission-status"}, m.status)),
+        el("td", {class: "muted"}, when));
+      tr.addEventListener("click", () => selectMission(m.id));
+      return tr;
+    }));
+    $("missions-empty").hidden = list.length > 0;
+  }
+
+  function renderSelected() {
+    const m = state.selectedId ? state.missions.get(state.selectedId) : null;
+    $("sel-none").hidden = !!m;
+    $("sel-body").hidden = !m;
+    if (!m) return;
+    $("sel-name").textContent = m.name || "";
+    $("sel-id").textContent = m.id;
+    const st = $("sel-status");
+    st.textContent = m.status;
+    st.dataset.status = m.status;
+    $("selected").dataset.status = m.status;
+    const p = state.plan;
+    if (p) {
+      const cert = p.certificate || {};
+      const dec = p.deconfliction || {};
+      $("sel-plan").textContent =
+        `${(p.vehicles || []).length} vehicles · ` +
+        `${cert.feasible ? "feasible" : "NOT feasible"} · ` +
+        `${dec.conflict_free ? "conflict-free" : "CONFLICTS"}` +
+        (typeof dec.min_separation_m === "number"
+          ? ` · min separation ${fmt(dec.min_separation_m)} m` : "");
+      $("sel-plan").className = cert.feasible && dec.conflict_free ? "" : "stale";
+    } else {
+      $("sel-plan").textContent = HAS_PLAN.has(m.status) ? "loading…" : "not planned yet";
+      $("sel-plan").className = "muted";
+    }
+    const err = m.error;
+    showError($("sel-error"), err ? {status: 0, field: err.field, message: err.message} : null);
+    $("execute-btn").disabled = !CAN_EXECUTE.has(m.status);
+    $("abort-btn").disabled = m.status !== "executing";
+  }
+
+  async function refreshMissions() {
+    try {
+      const data = await api("GET", "v1/missions?limit=100");
+      for (const m of data.missions || []) upsertMission(m);
+    } catch (_) { /* shown by the connection badge */ }
+  }
+
+  async function selectMission(id) {
+    if (state.selectedId === id && state.doc) return;
+    state.selectedId = id;
+    state.doc = null;
+    state.plan = null;
+    state.trajectories = [];
+    showError($("action-error"), null);
+    renderMissions();
+    renderSelected();
+    invalidate(true);
+    try {
+      const [doc, m] = await Promise.all([api("GET", `v1/missions/${id}/document`),
+                                          api("GET", `v1/missions/${id}`)]);
+      if (state.selectedId !== id) return;
+      state.doc = doc;
+      upsertMission(m);
+      renderLegendVehicles();
+      invalidate(true);
+      if (HAS_PLAN.has(m.status)) loadPlan(id);
+    } catch (err) {
+      showError($("action-error"), err);
+    }
+  }
+
+  async function loadPlan(id) {
+    if (state.planLoading) return;
+    state.planLoading = true;
+    try {
+      const plan = await api("GET", `v1/missions/${id}/plan`);
+      if (state.selectedId !== id) return;
+      state.plan = plan;
+      state.trajectories = sampleTrajectories(plan);
+      renderSelected();
+      invalidate(true);
+    } catch (err) {
+      if (err.status !== 409) showError($("action-error"), err);
+    } finally {
+      state.planLoading = false;
+    }
+  }
+
+  function renderLegendVehicles() {
+    const box = $("legend-vehicles");
+    const vs = state.doc && Array.isArray(state.doc.vehicles) ? state.doc.vehicles : [];
+    box.replaceChildren(...vs.map((v) => el("span", {class: "item"},
+      el("i", {class: "vdot", style: `background:${colourFor(v.id)}`}), v.id)));
+  }
+
+  // ------------------------------------------------------------------ submit / execute / abort
+  async function submitMission(ev) {
+    ev.preventDefault();
+    const box = $("submit-error");
+    showError(box, null);
+    $("submit-ok").hidden = true;
+    const file = $("mission-file").files[0];
+    if (!file) {
+      showError(box, {status: 0, field: "file", message: "choose a mission file (JSON) first"});
+      return;
+    }
+    const text = await file.text();
+    $("submit-btn").disabled = true;
+    try {
+      // The raw text goes to the service, which names the field at fault (also for bad JSON).
+      const res = await api("POST", "v1/missions", text);
+      let name = file.name;
+      try { name = JSON.parse(text).name || name; } catch (_) { /* server accepted it */ }
+      $("submit-ok").textContent = `submitted ${name} as mission ${res.id}`;
+      $("submit-ok").dataset.missionId = res.id;
+      $("submit-ok").hidden = false;
+      upsertMission({id: res.id, status: res.status, name, created_at: Date.now() / 1000});
+      await selectMission(res.id);
+      refreshMissions();
+    } catch (err) {
+      showError(box, err);
+    } finally {
+      $("submit-btn").disabled = false;
+    }
+  }
+
+  async function executeSelected() {
+    const id = state.selectedId;
+    if (!id) return;
+    showError($("action-error"), null);
+    $("execute-btn").disabled = true;
+    try {
+      const res = await api("POST", `v1/missions/${id}/execute`);
+      clearTrails();
+      upsertMission({id, status: res.status || "executing"});
+    } catch (err) {
+      showError($("action-error"), err);
+      renderSelected();
+    }
+  }
+
+  async function abortSelected() {
+    const id = state.selectedId;
+    const m = id ? state.missions.get(id) : null;
+    if (!m) return;
+    const ok = window.confirm(`Abort mission "${m.name || id}"?\n\n` +
+                              "Every vehicle of the mission will stop and hold position now.");
+    if (!ok) return;
+    showError($("action-error"), null);
+    try {
+      const res = await api("POST", `v1/missions/${id}/abort`);
+      upsertMission({id, status: res.status || "aborted"});
+      api("GET", `v1/missions/${id}`).then(upsertMission, () => {});
+    } catch (err) {
+      showError($("action-error"), err);
+    }
+  }
+
+  // ------------------------------------------------------------------ vehicles
+  function updateVehicle(v) {
+    if (!v || !v.id) return;
+    state.vehicles.set(v.id, {view: v, at: performance.now()});
+    const p = v.position_enu_m;
+    if (Array.isArray(p) && p.length === 3 && p.every((x) => typeof x === "number")) {
+      let tr = state.trails.get(v.id);
+      if (!tr) state.trails.set(v.id, tr = []);
+      const last = tr[tr.length - 1];
+      if (!last || Math.hypot(p[0] - last[0], p[1] - last[1], p[2] - last[2]) > 0.05) {
+        tr.push(p.slice());
+        if (tr.length > TRAIL_MAX) tr.splice(0, tr.length - TRAIL_MAX);
+      }
+    }
+    scheduleVehicleTable();
+    invalidate(false);
+  }
+
+  function clearTrails() {
+    const ids = state.doc && Array.isArray(state.doc.vehicles)
+      ? state.doc.vehicles.map((v) => v.id) : [...state.trails.keys()];
+    for (const id of ids) state.trails.delete(id);
+    invalidate(false);
+  }
+
+  async function refreshVehicles() {
+    try {
+      const data = await api("GET", "v1/vehicles");
+      for (const v of data.vehicles || []) updateVehicle(v);
+    } catch (_) { /* shown by the connection badge */ }
+  }
+
+  let tableScheduled = false;
+  function scheduleVehicleTable() {
+    if (tableScheduled) return;
+    tableScheduled = true;
+    setTimeout(() => { tableScheduled = false; renderVehicleTable(); }, 200);
+  }
+
+  function renderVehicleTable() {
+    const now = performance.now();
+    const rows = [...state.vehicles.keys()].sort().map((id) => {
+      const {view: v, at} = state.vehicles.get(id);
+      const age = typeof v.heartbeat_age_s === "number"
+        ? v.heartbeat_age_s + (now - at) / 1000 : null;
+      const p = Array.isArray(v.position_enu_m) ? v.position_enu_m : [null, null, null];
+      const link = v.link_state || "unknown";
+      return el("tr", {"data-vehicle-id": id, "data-testid": "vehicle-row",
+                       "data-link": link},
+        el("td", {}, el("i", {class: "vdot", style: `background:${colourFor(id)}`}), id),
+        el("td", {class: `link-${link}`, "data-testid": "v-link"}, link),
+        el("td", {"data-testid": "v-mode"}, v.mode || "—"),
+        el("td", {"data-testid": "v-armed"},
+           v.armed === true ? "armed" : v.armed === false ? "disarmed" : "—"),
+        el("td", {class: `num ${age !== null && age > STALE_S ? "stale" : ""}`,
+                  "data-testid": "v-age"}, age === null ? "—" : `${age.toFixed(1)} s`),
+        el("td", {class: "num", "data-testid": "v-x", "data-value": p[0]}, fmt(p[0])),
+        el("td", {class: "num", "data-testid": "v-y", "data-value": p[1]}, fmt(p[1])),
+        el("td", {class: "num", "data-testid": "v-z", "data-value": p[2]}, fmt(p[2])));
+    });
+    $("vehicles").replaceChildren(...rows);
+    $("vehicles-empty").hidden = rows.length > 0;
+  }
+
+  // ------------------------------------------------------------------ plan geometry
+  function sampleTrajectories(plan) {
+    const out = [];
+    for (const v of plan.vehicles || []) {
+      const tr = v.trajectory;
+      if (!tr || !Array.isArray(tr.durations_s) || !Array.isArray(tr.coefficients)) continue;
+      const pts = [];
+      tr.durations_s.forEach((T, i) => {
+        const c = tr.coefficients[i];
+        if (!c) return;
+        const n = Math.max(8, Math.ceil(T * 10));
+        for (let k = i === 0 ? 0 : 1; k <= n; k++) {
+          const t = (T * k) / n;
+          pts.push(c.map((ax) => {
+            let s = 0;
+            for (let j = ax.length - 1; j >= 0; j--) s = s * t + ax[j];  // ascending powers
+            return s;
+          }));
+        }
+      });
+      if (pts.length) out.push({id: v.id, pts});
+    }
+    return out;
+  }
+
+  /** Axis-aligned box {lo, hi} of a polytope {A, b}, clipped to the map bounds. */
+  function corridorBox(poly, bounds) {
+    const lo = bounds.min.slice(), hi = bounds.max.slice();
+    (poly.A || []).forEach((row, i) => {
+      const nz = row.map((a, k) => [a, k]).filter(([a]) => Math.abs(a) > 1e-9);
+      if (nz.length !== 1) return;  // not an axis face: the box is its axis-aligned hull
+      const [a, k] = nz[0];
+      const lim = poly.b[i] / a;
+      if (a > 0) hi[k] = Math.min(hi[k], lim); else lo[k] = Math.max(lo[k], lim);
+    });
+    return lo.every((x, k) => x < hi[k]) ? {lo, hi} : null;
+  }
+
+  // ------------------------------------------------------------------ drawing
+  const VIEWS = {
+    xy: {axes: [0, 1], labels: ["x (m, east)", "y (m, north)"], note: "xy-note"},
+    xz: {axes: [0, 2], labels: ["x (m, east)", "z (m, up)"], note: "xz-note"},
+  };
+  const M = {l: 56, r: 14, t: 12, b: 40};
+  const layers = {};        // view -> {canvas, statik, frame}
+  let staticDirty = true;
+  let frameRequested = false;
+
+  function invalidate(staticToo) {
+    if (staticToo) staticDirty = true;
+    if (frameRequested) return;
+    frameRequested = true;
+    requestAnimationFrame(() => { frameRequested = false; render(); });
+  }
+
+  function niceStep(range, target) {
+    const raw = range / Math.max(1, target);
+    const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+    const n = raw / mag;
+    return (n < 1.5 ? 1 : n < 3 ? 2 : n < 7 ? 5 : 10) * mag;
+  }
+
+  /** Canvas size and world→pixel transform of one view for the current bounds. */
+  function layout(name, cssW, bounds) {
+    const [a, b] = VIEWS[name].axes;
+    const plotW = Math.max(100, cssW - M.l - M.r);
+    const da = bounds.max[a] - bounds.min[a], db = bounds.max[b] - bounds.min[b];
+    let sa = plotW / da, sb = sa, plotH = db * sa, note = "";
+    if (name === "xy") {
+      const maxH = 520;
+      if (plotH > maxH) { sa = sb = maxH / db; plotH = maxH; }
+    } else {
+      const minH = 190, maxH = 300;
+      if (plotH < minH || plotH > maxH) {
+        plotH = Math.min(maxH, Math.max(minH, plotH));
+        sb = plotH / db;
+        const k = sb / sa;
+        if (Math.abs(k - 1) > 0.05) {
+          note = k > 1 ? `(z exaggerated ×${k.toFixed(1)})` : `(z compressed ×${k.toFixed(2)})`;
+        }
+      }
+    }
+    const usedW = da * sa;
+    const ox = M.l + (plotW - usedW) / 2;
+    return {
+      cssW, cssH: Math.ceil(plotH + M.t + M.b), a, b, sa, sb, ox, oy: M.t, plotW: usedW, plotH,
+      note, bounds,
+      X: (p) => ox + (p[a] - bounds.min[a]) * sa,
+      Y: (p) => M.t + plotH - (p[b] - bounds.min[b]) * sb,
+    };
+  }
+
+  function prepareCanvas(name) {
+    const canvas = $(`map-${name}`);
+    const dpr = window.devicePixelRatio || 1;
+    const cssW = Math.max(320, Math.floor(canvas.parentElement.clientWidth));
+    const bounds = state.doc && state.doc.map && state.doc.map.bounds
+      ? state.doc.map.bounds : {min: [0, 0, 0], max: [40, 20, 6]};
+    const f = layout(name, cssW, bounds);
+    const pw = Math.round(f.cssW * dpr), ph = Math.round(f.cssH * dpr);
+    if (canvas.width !== pw || canvas.height !== ph) {
+      canvas.width = pw; canvas.height = ph;
+      canvas.style.height = `${f.cssH}px`;
+    }
+    let L = layers[name];
+    if (!L) L = layers[name] = {canvas, statik: document.createElement("canvas")};
+    if (L.statik.width !== pw || L.statik.height !== ph) {
+      L.statik.width = pw; L.statik.height = ph;
+      staticDirty = true;
+    }
+    L.frame = f;
+    L.dpr = dpr;
+    $(VIEWS[name].note).textContent = f.note;
+    return L;
+  }
+
+  function drawAxes(ctx, f, name) {
+    const {bounds, a, b} = f;
+    ctx.save();
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.fillStyle = "#ffffff";
+    ctx.fillRect(f.ox, f.oy, f.plotW, f.plotH);
+    const stepA = niceStep(bounds.max[a] - bounds.min[a], f.plotW / 70);
+    const stepB = niceStep(bounds.max[b] - bounds.min[b], f.plotH / 40);
+    ctx.strokeStyle = "#eceff3";
+    ctx.lineWidth = 1;
+    ctx.fillStyle = "#4b5563";
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    for (let v = Math.ceil(bounds.min[a] / stepA - 1e-9) * stepA; v <= bounds.max[a] + 1e-9;
+      v += stepA) {
+      const p = [0, 0, 0]; p[a] = v; p[b] = bounds.min[b];
+      const x = f.X(p);
+      ctx.beginPath(); ctx.moveTo(x, f.oy); ctx.lineTo(x, f.oy + f.plotH); ctx.stroke();
+      ctx.fillText(String(+v.toFixed(6)), x, f.oy + f.plotH + 4);
+    }
+    ctx.textAlign = "right";
+    ctx.textBaseline = "middle";
+    for (let v = Math.ceil(bounds.min[b] / stepB - 1e-9) * stepB; v <= bounds.max[b] + 1e-9;
+      v += stepB) {
+      const p = [0, 0, 0]; p[a] = bounds.min[a]; p[b] = v;
+      const y = f.Y(p);
+      ctx.beginPath(); ctx.moveTo(f.ox, y); ctx.lineTo(f.ox + f.plotW, y); ctx.stroke();
+      ctx.fillText(String(+v.toFixed(6)), f.ox - 5, y);
+    }
+    ctx.fillStyle = "#1c2430";
+    ctx.font = "12px system-ui, sans-serif";
+    ctx.textAlign = "center";
+    ctx.textBaseline = "bottom";
+    ctx.fillText(VIEWS[name].labels[0], f.ox + f.plotW / 2, f.cssH - 4);
+    ctx.save();
+    ctx.translate(Math.max(14, f.ox - 42), f.oy + f.plotH / 2);
+    ctx.rotate(-Math.PI / 2);
+    ctx.textBaseline = "middle";
+    ctx.fillText(VIEWS[name].labels[1], 0, 0);
+    ctx.restore();
+    ctx.restore();
+  }
+
+  function rect(ctx, f, lo, hi) {
+    const x0 = f.X(lo), x1 = f.X(hi), y0 = f.Y(hi), y1 = f.Y(lo);
+    ctx.rect(x0, y0, x1 - x0, y1 - y0);
+  }
+
+  function drawObstacles(ctx, f, name) {
+    const obs = state.doc && state.doc.map && Array.isArray(state.doc.map.obstacles)
+      ? state.doc.map.obstacles : [];
+    let n = 0;
+    ctx.save();
+    ctx.fillStyle = "rgba(93, 100, 112, 0.85)";
+    ctx.strokeStyle = "#3b414b";
+    ctx.lineWidth = 1;
+    for (const o of obs) {
+      ctx.beginPath();
+      if (o.type === "box") {
+        rect(ctx, f, o.min, o.max);
+      } else if (o.type === "cylinder") {
+        if (name === "xy") {
+          const c = [o.center[0], o.center[1], 0];
+          ctx.arc(f.X(c), f.Y(c), o.radius * f.sa, 0, 2 * Math.PI);
+        } else {
+          rect(ctx, f, [o.center[0] - o.radius, o.center[1] - o.radius, o.z_min],
+               [o.center[0] + o.radius, o.center[1] + o.radius, o.z_max]);
+        }
+      } else if (o.type === "sphere") {
+        ctx.ellipse(f.X(o.center), f.Y(o.center), o.radius * f.sa, o.radius * f.sb, 0, 0,
+                    2 * Math.PI);
+      } else {
+        continue;
+      }
+      ctx.fill();
+      ctx.stroke();
+      n++;
+    }
+    const pc = state.doc && state.doc.map && state.doc.map.point_cloud;
+    if (pc && Array.isArray(pc.points)) {
+      const step = Math.max(1, Math.floor(pc.points.length / 20000));
+      ctx.fillStyle = "rgba(59, 65, 75, 0.7)";
+      for (let i = 0; i < pc.points.length; i += step) {
+        const p = pc.points[i];
+        ctx.fillRect(f.X(p) - 1, f.Y(p) - 1, 2, 2);
+      }
+    }
+    ctx.restore();
+    return n;
+  }
+
+  function drawStatic(L, name) {
+    const {statik, frame: f, dpr} = L;
+    const ctx = statik.getContext("2d");
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, statik.width, statik.height);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    drawAxes(ctx, f, name);
+    const counts = {obstacles: 0, corridors: 0, trajectories: 0};
+    if (!state.doc) {
+      ctx.fillStyle = "#6b7685";
+      ctx.font = "14px system-ui, sans-serif";
+      ctx.textAlign = "center";
+      ctx.fillText("no mission selected", f.ox + f.plotW / 2, f.oy + f.plotH / 2);
+      return counts;
+    }
+    ctx.save();
+    ctx.beginPath();
+    ctx.rect(f.ox, f.oy, f.plotW, f.plotH);
+    ctx.clip();
+    // corridors: semi-transparent boxes in the vehicle's colour
+    for (const v of (state.plan && state.plan.vehicles) || []) {
+      const col = colourFor(v.id);
+      ctx.fillStyle = rgba(col, name === "xy" ? 0.07 : 0.025);  // side view: many overlap
+      ctx.strokeStyle = rgba(col, 0.45);
+      ctx.lineWidth = 1;
+      for (const poly of v.corridor || []) {
+        const box = corridorBox(poly, f.bounds);
+        if (!box) continue;
+        ctx.beginPath();
+        rect(ctx, f, box.lo, box.hi);
+        ctx.fill();
+        ctx.stroke();
+        counts.corridors++;
+      }
+    }
+    counts.obstacles = drawObstacles(ctx, f, name);
+    // planned trajectories
+    ctx.lineJoin = "round";
+    ctx.lineCap = "round";
+    const nTraj = state.trajectories.length;
+    state.trajectories.forEach((tr, i) => {
+      ctx.strokeStyle = colourFor(tr.id);
+      // side view: earlier trajectories wider, so that paths at the same height stay visible
+      ctx.lineWidth = name === "xz" ? 2.5 + Math.min(6, 2 * (nTraj - 1 - i)) : 2.5;
+      ctx.beginPath();
+      tr.pts.forEach((p, i) => (i ? ctx.lineTo(f.X(p), f.Y(p)) : ctx.moveTo(f.X(p), f.Y(p))));
+      ctx.stroke();
+      counts.trajectories++;
+    });
+    // starts (hollow circles) and goals (crosses)
+    for (const v of state.doc.vehicles || []) {
+      const col = colourFor(v.id);
+      if (Array.isArray(v.start)) {
+        ctx.beginPath();
+        ctx.fillStyle = "#ffffff";
+        ctx.strokeStyle = col;
+        ctx.lineWidth = 2;
+        ctx.arc(f.X(v.start), f.Y(v.start), 5, 0, 2 * Math.PI);
+        ctx.fill();
+        ctx.stroke();
+      }
+      if (Array.isArray(v.goal)) {
+        const x = f.X(v.goal), y = f.Y(v.goal);
+        ctx.beginPath();
+        ctx.strokeStyle = col;
+        ctx.lineWidth = 2.5;
+        ctx.moveTo(x - 5, y - 5); ctx.lineTo(x + 5, y + 5);
+        ctx.moveTo(x + 5, y - 5); ctx.lineTo(x - 5, y + 5);
+        ctx.stroke();
+      }
+    }
+    ctx.restore();
+    // map bounds
+    ctx.save();
+    ctx.strokeStyle = "#1c2430";
+    ctx.lineWidth = 1.5;
+    ctx.setLineDash([6, 4]);
+    ctx.strokeRect(f.ox, f.oy, f.plotW, f.plotH);
+    ctx.restore();
+    return counts;
+  }
+
+  function drawDynamic(ctx, f) {
+    let vehicles = 0, trailPoints = 0;
+    ctx.save();
+    ctx.beginPath();
+    ctx.rect(f.ox - 8, f.oy - 8, f.plotW + 16, f.plotH + 16);
+    ctx.clip();
+    ctx.lineJoin = "round";
+    for (const tr of state.trails.values()) {
+      if (tr.length < 2) continue;
+      ctx.strokeStyle = "rgba(28, 36, 48, 0.85)";
+      ctx.lineWidth = 2;
+      ctx.setLineDash([2, 3]);
+      ctx.beginPath();
+      tr.forEach((p, i) => (i ? ctx.lineTo(f.X(p), f.Y(p)) : ctx.moveTo(f.X(p), f.Y(p))));
+      ctx.stroke();
+      trailPoints += tr.length;
+    }
+    ctx.setLineDash([]);
+    const radius = new Map(((state.doc && state.doc.vehicles) || []).map((v) => [v.id,
+                                                                               v.radius_m]));
+    ctx.font = "bold 11px system-ui, sans-serif";
+    ctx.textBaseline = "bottom";
+    const labels = [];
+    const placed = [];  // label boxes already drawn: move a label down until it is free
+    const freeY = (x, y, w) => {
+      for (const dy of [0, 13, -13, 26, -26, 39]) {
+        const box = [x, y + dy - 12, x + w, y + dy];
+        if (!placed.some((q) => box[0] < q[2] && q[0] < box[2] && box[1] < q[3] && q[1] < box[3])) {
+          placed.push(box);
+          return y + dy;
+        }
+      }
+      return y;
+    };
+    for (const [id, {view: v}] of [...state.vehicles].sort(([a], [b]) => (a < b ? -1 : 1))) {
+      const p = v.position_enu_m;
+      if (!Array.isArray(p)) continue;
+      const r = Math.max(5, (radius.get(id) || 0.3) * f.sa);
+      const x = f.X(p), y = f.Y(p);
+      ctx.beginPath();
+      ctx.arc(x, y, r, 0, 2 * Math.PI);
+      ctx.fillStyle = v.link_state === "lost" ? "#9ca3af" : colourFor(id);
+      ctx.fill();
+      ctx.lineWidth = 2;
+      ctx.strokeStyle = "#ffffff";
+      ctx.stroke();
+      ctx.lineWidth = 1;
+      ctx.strokeStyle = v.link_state === "lost" ? "#c62828" : "#1c2430";
+      ctx.beginPath();
+      ctx.arc(x, y, r + 1.5, 0, 2 * Math.PI);
+      ctx.stroke();
+      const label = v.link_state === "lost" ? `${id} (lost)` : id;
+      const w = ctx.measureText(label).width;
+      const right = x + r + 3 + w <= f.ox + f.plotW + 6;  // else on the left of the disc
+      labels.push([label, right ? x + r + 3 : x - r - 3 - w, y - 2]);
+      vehicles++;
+    }
+    for (const [label, x, y] of labels) {  // after every disc, so no disc hides a label
+      const ly = freeY(x, y, ctx.measureText(label).width);
+      ctx.lineWidth = 3;
+      ctx.strokeStyle = "rgba(255, 255, 255, 0.9)";
+      ctx.strokeText(label, x, ly);
+      ctx.fillStyle = "#1c2430";
+      ctx.fillText(label, x, ly);
+    }
+    ctx.restore();
+    return {vehicles, trailPoints};
+  }
+
+  let staticCounts = {};
+  function render() {
+    const dirty = staticDirty;
+    staticDirty = false;
+    for (const name of Object.keys(VIEWS)) {
+      const L = prepareCanvas(name);
+      if (dirty || staticDirty || !staticCounts[name]) {
+        staticCounts[name] = drawStatic(L, name);
+      }
+      const ctx = L.canvas.getContext("2d");
+      ctx.setTransform(1, 0, 0, 1, 0, 0);
+      ctx.clearRect(0, 0, L.canvas.width, L.canvas.height);
+      ctx.drawImage(L.statik, 0, 0);
+      ctx.setTransform(L.dpr, 0, 0, L.dpr, 0, 0);
+      const dyn = drawDynamic(ctx, L.frame);
+      const ds = L.canvas.dataset;
+      const c = staticCounts[name];
+      ds.obstacles = c.obstacles;
+      ds.corridors = c.corridors;
+      ds.trajectories = c.trajectories;
+      ds.vehicles = dyn.vehicles;
+      ds.trailPoints = dyn.trailPoints;
+      ds.missionId = state.selectedId || "";
+      ds.drawCount = Number(ds.drawCount || 0) + 1;
+    }
+    staticDirty = false;
+  }
+
+  // ------------------------------------------------------------------ live stream + polling
+  let es = null;
+  let pollTimer = null;
+
+  function schedulePoll() {
+    clearTimeout(pollTimer);
+    pollTimer = setTimeout(async () => {
+      await Promise.all([refreshMissions(), refreshVehicles()]);
+      schedulePoll();
+    }, state.live ? 10000 : 2000);
+  }
+
+  function connectStream() {
+    if (typeof EventSource === "undefined") { setConn("polling", "polling"); return; }
+    es = new EventSource("v1/stream");
+    es.onopen = () => {
+      setConn("live", "live");
+      refreshMissions();
+      refreshVehicles();
+      schedulePoll();
+    };
+    es.addEventListener("mission", (e) => {
+      try { upsertMission(JSON.parse(e.data)); } catch (_) { /* ignore a bad event */ }
+    });
+    es.addEventListener("vehicle", (e) => {
+      try { updateVehicle(JSON.parse(e.data)); } catch (_) { /* ignore a bad event */ }
+    });
+    es.onerror = () => {
+      setConn("polling", "stream down — polling");
+      schedulePoll();
+      if (es.readyState === EventSource.CLOSED) {
+        es = null;
+        setTimeout(connectStream, 5000);
+      }
+    };
+  }
+
+  // ------------------------------------------------------------------ start
+  function start() {
+    const tok = $("api-token");
+    try { tok.value = localStorage.getItem(TOKEN_KEY) || ""; } catch (_) { /* private mode */ }
+    tok.addEventListener("input", () => {
+      try { localStorage.setItem(TOKEN_KEY, tok.value.trim()); } catch (_) { /* ignore */ }
+    });
+    $("submit-form").addEventListener("submit", submitMission);
+    $("execute-btn").addEventListener("click", executeSelected);
+    $("abort-btn").addEventListener("click", abortSelected);
+    if (typeof ResizeObserver !== "undefined") {
+      new ResizeObserver(() => invalidate(true)).observe($("map-xy").parentElement);
+    }
+    window.addEventListener("resize", () => invalidate(true));
+    setInterval(renderVehicleTable, 500);  // heartbeat ages keep counting between events
+    renderMissions();
+    renderSelected();
+    renderVehicleTable();
+    invalidate(true);
+    setConn("polling", "connecting…");
+    refreshMissions().then(() => {
+      const first = [...state.missions.values()].sort(
+        (a, b) => (b.created_at || 0) - (a.created_at || 0))[0];
+      if (first && !state.selectedId) selectMission(first.id);
+    });
+    refreshVehicles();
+    connectStream();
+    schedulePoll();
+  }
+
+  window.corridorDashboard = {state};  // for debugging in the browser console
+  start();
+})();

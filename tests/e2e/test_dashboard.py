@@ -1,0 +1,261 @@
+"""The operator dashboard in a real browser: headless Debian Chromium driven by Playwright.
+
+A real uvicorn on 127.0.0.1 (free port, SQLite in a temporary folder, Zenoh off, an API token
+set) serves the page at `/`. The page submits narrow_passage through its file input, draws the
+plan once it is planned, executes it against a simulated fleet (sim_bridge, loopback MAVLink),
+shows the vehicles moving with trails, and aborts after a confirmation. Screenshots go to
+`artifacts/dashboard/` under the repository root (git-ignored).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright.sync_api import Browser, Dialog, Page, expect, sync_playwright
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
+
+from gcs_service.demo import Server, free_port, make_fleet, with_links
+from gcs_service.settings import Settings
+from planning_core.scenarios import load_scenario
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "dashboard"
+TIME_SCALE = 2.0
+TOKEN = "dashboard-test-token"
+PYMAVLINK = ("pymavlink", "pymavlink", "pymavlink")
+VEHICLE_COLOURS = ("#1f6feb", "#d81b60", "#2e9d3a")  # PALETTE[:3] in gcs_service/web/app.js
+UAV0_COLOUR = VEHICLE_COLOURS[0]
+
+# Pixels of one colour on a canvas (within a small tolerance): proof that something was drawn.
+COUNT_COLOUR_JS = """([id, hex]) => {
+  const c = document.getElementById(id);
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  const n = parseInt(hex.slice(1), 16), r = (n >> 16) & 255, g = (n >> 8) & 255, b = n & 255;
+  let k = 0;
+  for (let i = 0; i < d.length; i += 4) {
+    if (Math.abs(d[i] - r) < 14 && Math.abs(d[i + 1] - g) < 14 && Math.abs(d[i + 2] - b) < 14
+        && d[i + 3] > 200) k++;
+  }
+  return k;
+}"""
+
+POSITIONS_JS = """() => Object.fromEntries([...document.querySelectorAll('#vehicles tr')].map(
+  (tr) => [tr.dataset.vehicleId, ['v-x', 'v-y', 'v-z'].map((t) =>
+    parseFloat(tr.querySelector(`[data-testid=${t}]`).dataset.value))]))"""
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    tmp = tmp_path_factory.mktemp("dashboard")
+    settings = Settings(port=free_port(), data_dir=tmp / "data", workers=1, zenoh_enabled=False,
+                        time_scale=TIME_SCALE, api_token=TOKEN, instance=f"dash{free_port()}")
+    srv = Server(settings).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(server: Server) -> Iterator[Browser]:
+    """Chromium; torn down before the server (its open event stream would delay the stop)."""
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is missing: install Debian's chromium (`make browser`)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@contextlib.contextmanager
+def open_page(browser: Browser, server: Server, init_script: str | None = None,
+              conn: str = "live") -> Iterator[Page]:
+    """A fresh browser context on the dashboard; fails on any uncaught JavaScript error."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+    if init_script:
+        ctx.add_init_script(init_script)
+    pg = ctx.new_page()
+    pg.set_default_timeout(20_000)
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    pg.goto(server.url + "/")
+    expect(pg.locator("#conn")).to_have_attribute("data-state", conn)
+    try:
+        yield pg
+    finally:
+        ctx.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+@pytest.fixture
+def page(browser: Browser, server: Server) -> Iterator[Page]:
+    with open_page(browser, server) as pg:
+        yield pg
+
+
+def mission_count(server: Server) -> int:
+    return len(httpx.get(f"{server.url}/v1/missions", timeout=10).json()["missions"])
+
+
+def test_page_and_assets_are_served(server: Server) -> None:
+    r = httpx.get(server.url + "/", timeout=10)
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    assert 'src="ui/app.js"' in r.text
+    for asset, ctype in (("app.js", "javascript"), ("style.css", "text/css")):
+        a = httpx.get(f"{server.url}/ui/{asset}", timeout=10)
+        assert a.status_code == 200 and ctype in a.headers["content-type"], asset
+    missing = httpx.get(server.url + "/ui/nope.js", timeout=10)
+    assert missing.status_code == 404 and "error" in missing.json()
+    assert httpx.get(server.url + "/v1/missions/nope/document", timeout=10).status_code == 404
+
+
+def test_bad_mission_file_shows_the_field(page: Page, server: Server, tmp_path: Path) -> None:
+    before = mission_count(server)
+    bad = copy.deepcopy(load_scenario("narrow_passage"))
+    bad["vehicles"][0]["start"] = [2, "north", 1.5]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(bad))
+    err = page.locator("#submit-error")
+
+    page.set_input_files("#mission-file", str(path))
+    page.click("#submit-btn")  # no token yet: the service refuses, naming the header
+    expect(err).to_be_visible()
+    expect(page.locator("#submit-error [data-testid=error-field]")).to_have_text("Authorization")
+
+    page.fill("#api-token", TOKEN)
+    page.click("#submit-btn")
+    expect(page.locator("#submit-error [data-testid=error-field]")).to_have_text(
+        "vehicles[0].start[1]")
+    expect(err).to_contain_text("422")
+    page.screenshot(path=str(ARTIFACTS / "00-bad-mission.png"), full_page=True)
+
+    path.write_text("{not json")
+    page.set_input_files("#mission-file", str(path))
+    page.click("#submit-btn")
+    expect(page.locator("#submit-error [data-testid=error-field]")).to_have_text("body")
+    assert page.evaluate("() => localStorage.getItem('corridor-gcs.api-token')") == TOKEN
+    assert mission_count(server) == before  # nothing was accepted
+
+
+@pytest.mark.slow
+def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -> None:
+    t_start = time.monotonic()
+    page.fill("#api-token", TOKEN)
+    assert page.evaluate(COUNT_COLOUR_JS, ["map-xy", UAV0_COLOUR]) == 0  # nothing drawn yet
+
+    with make_fleet(load_scenario("narrow_passage"), TIME_SCALE, tmp_path / "logs") as fleet:
+        mission = with_links(load_scenario("narrow_passage"), fleet.ports, PYMAVLINK)
+        path = tmp_path / "narrow_passage.json"
+        path.write_text(json.dumps(mission, indent=1))
+        page.set_input_files("#mission-file", str(path))
+        page.click("#submit-btn")
+        expect(page.locator("#submit-ok")).to_be_visible()
+        mid = page.locator("#submit-ok").get_attribute("data-mission-id")
+        assert mid
+        row = page.locator(f"#missions tr[data-mission-id='{mid}']")
+        expect(row).to_have_count(1)
+        expect(page.locator("#sel-id")).to_have_text(mid)
+
+        # planned, then drawn: 3 trajectories, corridors, the 2 obstacles, on both views
+        status = page.locator("#sel-status")
+        expect(status).to_have_attribute("data-status", "planned", timeout=120_000)
+        expect(row.locator("[data-testid=mission-status]")).to_have_text("planned")
+        for view in ("#map-xy", "#map-xz"):
+            expect(page.locator(view)).to_have_attribute("data-trajectories", "3")
+            expect(page.locator(view)).to_have_attribute("data-obstacles", "2")
+            assert int(page.locator(view).get_attribute("data-corridors") or 0) >= 3
+        assert page.evaluate(COUNT_COLOUR_JS, ["map-xy", UAV0_COLOUR]) > 500
+        side = sum(page.evaluate(COUNT_COLOUR_JS, ["map-xz", c]) for c in VEHICLE_COLOURS)
+        assert side > 500  # in the side view the three overlap (uav_2 flies at uav_0's height)
+        expect(page.locator("#sel-plan")).to_contain_text("conflict-free")
+        expect(page.locator("#abort-btn")).to_be_disabled()
+        page.screenshot(path=str(ARTIFACTS / "01-planned.png"), full_page=True)
+
+        # execute: the vehicles appear, move, and leave trails
+        page.click("#execute-btn")
+        expect(status).to_have_attribute("data-status", "executing")
+        expect(page.locator("#vehicles tr")).to_have_count(3, timeout=60_000)
+        page.wait_for_function(f"() => Object.values(({POSITIONS_JS})()).every("
+                               "(p) => p.every(Number.isFinite))", timeout=60_000)
+        first = page.evaluate(POSITIONS_JS)
+        page.wait_for_function(  # in the plan phase: everyone past x = 7 m
+            f"() => Object.values(({POSITIONS_JS})()).every((p) => p[0] > 7)", timeout=90_000)
+        later = page.evaluate(POSITIONS_JS)
+        assert set(later) == {"uav_0", "uav_1", "uav_2"}
+        for vid in later:
+            assert later[vid][0] - first[vid][0] > 3.0, (vid, first[vid], later[vid])
+        for vid in later:
+            vrow = page.locator(f"#vehicles tr[data-vehicle-id={vid}]")
+            expect(vrow.locator("[data-testid=v-link]")).to_have_text("connected")
+            expect(vrow.locator("[data-testid=v-armed]")).to_have_text("armed")
+            assert vrow.locator("[data-testid=v-age]").inner_text().endswith(" s")
+        with contextlib.suppress(PlaywrightTimeoutError):  # a more telling screenshot
+            page.wait_for_function(
+                f"() => Object.values(({POSITIONS_JS})()).some((p) => p[0] > 14)",
+                timeout=20_000)
+        xy = page.locator("#map-xy")
+        expect(xy).to_have_attribute("data-vehicles", "3")
+        assert int(xy.get_attribute("data-trail-points") or 0) > 30
+        page.screenshot(path=str(ARTIFACTS / "02-flight.png"), full_page=True)
+
+        # abort: cancelling the confirmation changes nothing; accepting it aborts
+        dialogs: list[str] = []
+
+        def dismiss(d: Dialog) -> None:
+            dialogs.append(d.message)
+            d.dismiss()
+
+        page.once("dialog", dismiss)
+        page.click("#abort-btn")
+        page.wait_for_timeout(500)
+        assert len(dialogs) == 1 and "hold position" in dialogs[0]
+        assert httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()["status"] == \
+            "executing"
+
+        def accept(d: Dialog) -> None:
+            dialogs.append(d.message)
+            d.accept()
+
+        page.once("dialog", accept)
+        page.click("#abort-btn")
+        expect(status).to_have_attribute("data-status", "aborted")
+        expect(page.locator("#sel-error")).to_contain_text("aborted by request")
+        assert len(dialogs) == 2
+        body = httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()
+        assert body["status"] == "aborted"
+        page.wait_for_timeout(1000)  # let the hold show up in the table
+        page.screenshot(path=str(ARTIFACTS / "03-aborted.png"), full_page=True)
+    assert time.monotonic() - t_start < 150
+
+
+def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,
+                                                  tmp_path: Path) -> None:
+    """With no EventSource at all the page polls: a submitted mission still reaches planned."""
+    mission = copy.deepcopy(load_scenario("narrow_passage"))
+    mission["name"] = "polled"
+    mission["vehicles"] = mission["vehicles"][:1]
+    path = tmp_path / "polled.json"
+    path.write_text(json.dumps(mission))
+    with open_page(browser, server, "delete window.EventSource;", conn="polling") as page:
+        page.fill("#api-token", TOKEN)
+        page.set_input_files("#mission-file", str(path))
+        page.click("#submit-btn")
+        expect(page.locator("#submit-ok")).to_be_visible()
+        mid = page.locator("#submit-ok").get_attribute("data-mission-id")
+        row = page.locator(f"#missions tr[data-mission-id='{mid}']")
+        expect(row.locator("[data-testid=mission-status]")).to_have_text("planned",
+                                                                          timeout=60_000)
+        expect(page.locator("#map-xy")).to_have_attribute("data-trajectories", "1")
+        expect(page.locator("#execute-btn")).to_be_enabled()
+        page.click("#execute-btn")  # no links in this mission: the service says which field
+        expect(page.locator("#action-error [data-testid=error-field]")).to_have_text(
+            "vehicles[0].link")
