@@ -35,8 +35,9 @@ import numpy as np
 import uvicorn
 
 from gcs_service.app import create_app
-from gcs_service.setpoints import GeoPoint, VehicleFrame, geodetic_from_ned
+from gcs_service.setpoints import GeoPoint, VehicleFrame
 from gcs_service.settings import Settings
+from planning_core.geodesy import geodetic_from_ned
 from planning_core.scenarios import load_scenario
 from sim_bridge import AutopilotOptions, Fleet, Geodetic
 

@@ -26,9 +26,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
-EARTH_RADIUS_M = 6_371_000.0  # PX4's spherical Earth for the local projection
 DEFAULT_RATE_HZ = 20.0
 MAX_RATE_HZ = 50.0
 MIN_RATE_HZ = 2.0  # PX4 leaves OFFBOARD below this
@@ -52,34 +52,6 @@ def ned_to_enu(v: Any) -> np.ndarray:
     """(north, east, down) → (east, north, up); the inverse of `enu_to_ned`."""
     a = np.asarray(v, dtype=float)
     return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
-
-
-def ned_from_geodetic(lat_deg: float, lon_deg: float, ref_lat_deg: float,
-                      ref_lon_deg: float) -> tuple[float, float]:
-    """(north_m, east_m) of a point about a reference point (azimuthal equidistant, as PX4)."""
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    rlat, rlon = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
-    cos_dlon = math.cos(lon - rlon)
-    arg = math.sin(rlat) * math.sin(lat) + math.cos(rlat) * math.cos(lat) * cos_dlon
-    c = math.acos(max(-1.0, min(1.0, arg)))
-    k = c / math.sin(c) if abs(c) > 1e-12 else 1.0
-    north = k * (math.cos(rlat) * math.sin(lat) - math.sin(rlat) * math.cos(lat) * cos_dlon)
-    east = k * math.cos(lat) * math.sin(lon - rlon)
-    return north * EARTH_RADIUS_M, east * EARTH_RADIUS_M
-
-
-def geodetic_from_ned(north_m: float, east_m: float, ref_lat_deg: float,
-                      ref_lon_deg: float) -> tuple[float, float]:
-    """(lat_deg, lon_deg) of the point north_m/east_m from the reference (inverse projection)."""
-    rlat, rlon = math.radians(ref_lat_deg), math.radians(ref_lon_deg)
-    x, y = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
-    c = math.hypot(x, y)
-    if c < 1e-15:
-        return ref_lat_deg, ref_lon_deg
-    sc, cc = math.sin(c), math.cos(c)
-    lat = math.asin(cc * math.sin(rlat) + x * sc * math.cos(rlat) / c)
-    lon = rlon + math.atan2(y * sc, c * math.cos(rlat) * cc - x * math.sin(rlat) * sc)
-    return math.degrees(lat), math.degrees(lon)
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,9 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
+from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
+
 from .dynamics import FleetDynamics
-from .geo import geodetic_from_ned, ned_from_geodetic
 from .telemetry import TelemetryMixin
 
 log = logging.getLogger("sim_bridge")

@@ -43,10 +43,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO
 
+from planning_core.geodesy import geodetic_from_ned
+
 from .autopilot import Autopilot, AutopilotOptions, Geodetic, VehicleState
 from .dynamics import FleetDynamics, QuadParams
 from .flavours import ArduPilotAutopilot, Px4Autopilot
-from .geo import geodetic_from_ned
 
 log = logging.getLogger("sim_bridge")
 

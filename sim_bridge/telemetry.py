@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
-from .geo import ned_from_geodetic
+from planning_core.geodesy import ned_from_geodetic
 
 if TYPE_CHECKING:
     from .autopilot import Geodetic

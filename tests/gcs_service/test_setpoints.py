@@ -15,12 +15,11 @@ from gcs_service.setpoints import (
     VehicleFrame,
     check_rate,
     enu_to_ned,
-    geodetic_from_ned,
     hold_setpoint,
-    ned_from_geodetic,
     ned_to_enu,
     tick_times,
 )
+from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
 ORIGIN = GeoPoint(48.1351, 11.582, 520.0)

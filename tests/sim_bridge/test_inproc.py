@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
+from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
 from sim_bridge import PX4_HOLD, PX4_OFFBOARD, Fleet, Geodetic
-from sim_bridge.geo import geodetic_from_ned, ned_from_geodetic
 
 from .conftest import InProcLink, mavlink
 from .test_dynamics import MJ_D_M, MJ_T_S, min_jerk

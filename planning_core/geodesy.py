@@ -1,5 +1,8 @@
 """Local-NED ↔ geodetic conversion as PX4 does it (azimuthal equidistant projection, spherical
-Earth of radius 6 371 000 m, about a reference point). Angles in degrees, distances in metres."""
+Earth of radius 6 371 000 m, about a reference point). Angles in degrees, distances in metres.
+
+One implementation for both ends of the link: the ground station (gcs_service.setpoints) and
+the simulated autopilots (sim_bridge) must project exactly alike."""
 
 from __future__ import annotations
 
