@@ -173,11 +173,11 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
                          vehicle: VehicleSpec, params: StoParams, waypoints_m: np.ndarray,
                          durations_s: np.ndarray, free_waypoints: np.ndarray | None = None,
                          free_durations: np.ndarray | None = None,
-                         t0_s: float | None = None, refine: str = "qp") -> CertifiedTrajectory:
+                         t0_s: float | None = None, refine: str = "none") -> CertifiedTrajectory:
     """STO from an initial guess, then the exact certificate, then refinement or repair.
 
     refine = "qp": the fixed-assignment QP (STO's times and σ, hard constraints) replaces the
-    STO curve whenever it succeeds and certifies. Otherwise, or when it fails, repair: the QP
+    STO curve whenever it succeeds and certifies. With "none", or when it fails, repair: the QP
     if the certificate fails; then corridor violations → re-optimise with 100× corridor weight
     and a wider margin (up to 3 times); speed/acceleration violations → stretch time by k
     (v/k, a/k²), which keeps the path and therefore the corridor. Frozen masks are honoured.
