@@ -27,6 +27,7 @@ browser:
 
 test: $(STAMP) browser
 	$(VPY) -m ruff check .
+	$(VPY) -m mypy planning_core
 	$(VPY) -m pytest -q
 
 bench: $(STAMP)

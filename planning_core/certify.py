@@ -188,7 +188,9 @@ class TrajectoryCertificate:
 
 
 def _stack_faces(
-    polytopes: Sequence[tuple[np.ndarray, np.ndarray]], segment_corridor: Sequence[int], n: int
+    polytopes: Sequence[tuple[np.ndarray, np.ndarray]],
+    segment_corridor: Sequence[int] | np.ndarray,
+    n: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit-normal faces of every piece's polytope: A (F, 3), b (F,), piece of each face (F,)."""
     sigma = np.asarray(segment_corridor)
@@ -221,7 +223,7 @@ def _stack_faces(
 def certify_trajectory(
     traj: PiecewisePolynomial,
     polytopes: Sequence[tuple[np.ndarray, np.ndarray]],
-    segment_corridor: Sequence[int],
+    segment_corridor: Sequence[int] | np.ndarray,
     v_max: float,
     a_max: float,
     tol: float = 1e-6,
@@ -328,7 +330,7 @@ def min_separation(
     if not np.isfinite(hi):
         raise CertificateError("min_separation: t_end_s must be finite")
     if hi <= lo:
-        d = traj_a.evaluate([hi])[0] - traj_b.evaluate([hi])[0]
+        d = traj_a.evaluate(np.asarray([hi]))[0] - traj_b.evaluate(np.asarray([hi]))[0]
         return float(np.linalg.norm(d)), float(hi)
     knots = np.concatenate(([lo, hi], traj_a.breakpoints_s, traj_b.breakpoints_s))
     knots = np.unique(knots[(knots >= lo) & (knots <= hi)])
@@ -342,7 +344,8 @@ def min_separation(
     k = int(np.argmax(neg))
     t_star = float(starts[k] + t_loc[k])
     d_poly = float(np.sqrt(max(-neg[k], 0.0)))
-    d_direct = float(np.linalg.norm(traj_a.evaluate([t_star])[0] - traj_b.evaluate([t_star])[0]))
+    t_arr = np.asarray([t_star])
+    d_direct = float(np.linalg.norm(traj_a.evaluate(t_arr)[0] - traj_b.evaluate(t_arr)[0]))
     return min(d_poly, d_direct), t_star
 
 

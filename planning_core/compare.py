@@ -73,6 +73,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
             "repairs": list(vp.repairs),
         })
     vp = plans["l2"]
+    assert vp.problem is not None  # plan_vehicle always records its STO problem
     found = trajectories if trajectories is not None else {}
     found["plan"] = vp
     found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
@@ -96,6 +97,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         "time_factor": factor, "certified_after_repair": bool(qp.success),
     })
     if qp.success:
+        assert qp.coefficients is not None  # a successful QpResult carries its coefficients
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):

@@ -194,7 +194,7 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
         moved = PiecewisePolynomial(traj.durations_s, traj.coefficients, new_t0)
         return replace(plan, trajectory=moved)
     ends = np.cumsum(T)
-    k_star = int(min(np.searchsorted(ends, local, side="right"), len(T) - 1))
+    k_star = min(int(np.searchsorted(ends, local, side="right")), len(T) - 1)
     head = T[: k_star + 1]
     T_new = T.copy()
     T_new[: k_star + 1] = head + delay_s * head / head.sum()

@@ -107,7 +107,7 @@ def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1)) -> Non
     from matplotlib.patches import Circle, Rectangle
 
     i, j = plane
-    style = {"facecolor": "0.55", "edgecolor": "0.25", "alpha": 0.8, "zorder": 3.5}
+    style: dict[str, Any] = {"facecolor": "0.55", "edgecolor": "0.25", "alpha": 0.8, "zorder": 3.5}
     for ob in mission.map.obstacles:
         if isinstance(ob, BoxObstacle):
             lo, hi = ob.min_m, ob.max_m
@@ -323,10 +323,10 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
                for v in vehicles]
     norm = Normalize(0.0, max(max(s.max() for _, s in samples), 1e-6))
     for k, (v, (p, speed)) in enumerate(zip(vehicles, samples, strict=True)):
-        c = _colour(k) if multi else "tab:blue"
+        colour = _colour(k) if multi else "tab:blue"
         edges = [e for verts in v.corridor for e in _polytope_edges(verts)]
         if edges:
-            ax.add_collection3d(Line3DCollection(edges, colors=[c], linewidths=0.6, alpha=0.45,
+            ax.add_collection3d(Line3DCollection(edges, colors=[colour], linewidths=0.6, alpha=0.45,
                                                  label=f"corridor ({v.id})" if multi else
                                                  "corridor"))
         segs = np.stack((p[:-1], p[1:]), axis=1)

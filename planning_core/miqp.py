@@ -25,9 +25,10 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
-from pyscipopt import Model, quicksum
+from pyscipopt import Model, Variable, quicksum
 from scipy.optimize import linprog
 
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
@@ -237,7 +238,7 @@ def solve_miqp(
         sl = slice(E.indptr[r], E.indptr[r + 1])
         m.addCons(quicksum(float(v) * x[c] for c, v in zip(E.indices[sl], E.data[sl],
                                                            strict=True)) == float(e[r]))
-    z: dict[tuple[int, int], object] = {}
+    z: dict[tuple[int, int], Variable] = {}
     for i in range(n):
         for p in allowed[i]:
             z[i, p] = m.addVar(f"z{i}_{p}", vtype="B")
@@ -267,7 +268,7 @@ def solve_miqp(
                                                        is_box[p] and is_box[q])
                 if not cache[key]:
                     m.addCons(z[i, p] + z[i + 1, q] <= 1)
-    aux: list[tuple[object, np.ndarray]] = []  # (variable, row over x) for the incumbent
+    aux: list[tuple[Variable, np.ndarray]] = []  # (variable, row over x) for the incumbent
     for D, keep, limit in ((space.vel, space.vel_keep, v_max), (space.acc, space.acc_keep, a_max)):
         lim = limit * (1.0 - MIQP_TIGHTEN)
         Dr = D.tocsr()
@@ -354,11 +355,15 @@ def solve_miqp(
                           None, time.perf_counter() - t0, nodes, T, build_s, dual, accepted)
     best = m.getBestSol()
     xv = np.array([m.getSolVal(best, v) for v in x])
-    sigma = np.array([max(allowed[i], key=lambda p, i=i: m.getSolVal(best, z[i, p]))
-                      for i in range(n)], dtype=np.int64)
+
+    def z_value(i: int, p: int) -> float:
+        return m.getSolVal(best, z[i, p])
+
+    sigma = np.array([max(allowed[i], key=partial(z_value, i)) for i in range(n)],
+                     dtype=np.int64)
     objective = float(m.getSolObjVal(best))
-    r = xv.reshape(-1, 3, 6)
-    wps = r[:-1, :, 5] + offset
+    ctrl = xv.reshape(-1, 3, 6)
+    wps = ctrl[:-1, :, 5] + offset
     res = minco_trajectory(start, goal, wps, T)
     cert = certify_trajectory(PiecewisePolynomial(T, res.coefficients), polys, sigma, v_max,
                               a_max, tol=CERT_TOL)
@@ -416,7 +421,10 @@ def miqp_from_sto(
     wps = traj.evaluate(np.cumsum(T)[:-1] * T_sto.sum() / T.sum())
     seed = solve_fixed_assignment_qp(start_m, goal_m, polytopes, sigma, T, v_max, a_max, wps,
                                      margin_m=2 * MIQP_TIGHTEN, limit_margin=2 * MIQP_TIGHTEN)
-    incumbent = (seed.waypoints_m, sigma) if seed.success else None
+    incumbent: tuple[np.ndarray, np.ndarray] | None = None
+    if seed.success:
+        assert seed.waypoints_m is not None  # a successful QpResult carries its waypoints
+        incumbent = (seed.waypoints_m, sigma)
     result = solve_miqp(start_m, goal_m, polytopes, T, v_max, a_max, window=window,
                         reference_sigma=sigma, time_limit_s=time_limit_s, threads=threads,
                         incumbent=incumbent, dynamics=dynamics)

@@ -165,6 +165,7 @@ def _refine_qp(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
                                    sto.waypoints_m)
     if not qp.success:
         return None
+    assert qp.coefficients is not None  # a successful QpResult always carries its coefficients
     traj = PiecewisePolynomial(sto.durations_s, qp.coefficients, start_time)
     return traj, _certify(traj, corridor, sigma, vehicle), qp.runtime_s
 
@@ -282,6 +283,7 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
     gives a certified plan."""
     from planning_core.miqp import miqp_from_sto
 
+    assert vp.problem is not None  # set by plan_vehicle
     v = vp.vehicle
     A, b = vp.corridor.halfspaces()
     polys = [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]

@@ -16,6 +16,7 @@ mission parser rejects them). Malformed files raise `PointCloudError`; I/O failu
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -154,7 +155,8 @@ def _read_ply(data: bytes) -> np.ndarray:
     endian = _PLY_FORMATS[fmt]
     for elem in before:
         offset = _skip_binary_element(data, offset, elem, endian)
-    dtype = np.dtype([(f"f{k}", endian + t) for k, (_, t) in enumerate(vertex.props)])
+    # `vertex.has_list` is False here, so every property type is a scalar dtype code (str).
+    dtype = np.dtype([(f"f{k}", endian + cast(str, t)) for k, (_, t) in enumerate(vertex.props)])
     need = vertex.count * dtype.itemsize
     if len(data) - offset < need:
         raise PointCloudError(
@@ -168,7 +170,7 @@ def _read_ply(data: bytes) -> np.ndarray:
 def _skip_binary_element(data: bytes, offset: int, elem: _PlyElement, endian: str) -> int:
     """Offset just past a binary element's rows (elements before `vertex` only)."""
     if not elem.has_list:
-        size = sum(np.dtype(t).itemsize for _, t in elem.props) * elem.count  # type: ignore[arg-type]
+        size = sum(np.dtype(t).itemsize for _, t in elem.props) * elem.count
         if offset + size > len(data):
             raise PointCloudError(f"PLY element {elem.name!r} truncated")
         return offset + size
@@ -292,8 +294,8 @@ def _read_pcd(data: bytes) -> np.ndarray:
             raise PointCloudError(
                 f"PCD binary data truncated: need {need} bytes, file has {len(data) - offset}"
             )
-        rows = np.frombuffer(data, dtype=dtype, count=n, offset=offset)
-        return _xyz(rows, names, "PCD file")
+        records = np.frombuffer(data, dtype=dtype, count=n, offset=offset)
+        return _xyz(records, names, "PCD file")
     if mode == "binary_compressed":
         return _read_pcd_compressed(data[offset:], names, dtypes, n)
     raise PointCloudError(f"unsupported PCD DATA mode {mode!r}")
