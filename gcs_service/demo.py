@@ -24,7 +24,6 @@ import math
 import socket
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,9 +31,8 @@ from typing import Any
 
 import httpx
 import numpy as np
-import uvicorn
 
-from gcs_service.app import create_app
+from gcs_service.embedded import EmbeddedServer
 from gcs_service.setpoints import GeoPoint, VehicleFrame
 from gcs_service.settings import Settings
 from planning_core.geodesy import geodetic_from_ned
@@ -58,32 +56,7 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-class Server:
-    """uvicorn serving create_app(settings) in a daemon thread."""
-
-    def __init__(self, settings: Settings) -> None:
-        self.app = create_app(settings)
-        cfg = uvicorn.Config(self.app, host="127.0.0.1", port=settings.port, log_config=None,
-                             lifespan="on", timeout_graceful_shutdown=2)
-        self.server = uvicorn.Server(cfg)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.url = f"http://127.0.0.1:{settings.port}"
-
-    def start(self, timeout_s: float = 90.0) -> Server:
-        self.thread.start()
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError(f"service at {self.url} not ready in {timeout_s} s")
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(30)
+Server = EmbeddedServer  # the name the tests and scripts import
 
 
 def homes_for(mission: dict) -> list[Geodetic]:

@@ -17,11 +17,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
 import zenoh
 
-from gcs_service.app import create_app
 from gcs_service.bus import make_config
+from gcs_service.embedded import EmbeddedServer
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 
@@ -58,42 +57,8 @@ def small_mission(name: str = "small", blocked: bool = False) -> dict:
     }
 
 
-class ServerThread:
-    """uvicorn serving create_app(settings) in a background thread."""
+ServerThread = EmbeddedServer
 
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        self.app = create_app(settings)
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=settings.port, log_config=None,
-                                lifespan="on", timeout_graceful_shutdown=2)
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.url = f"http://127.0.0.1:{settings.port}"
-
-    def start(self, ready_timeout_s: float = 60.0) -> ServerThread:
-        self.thread.start()
-        wait_ready(self.url, ready_timeout_s)
-        return self
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(30)
-
-
-def wait_ready(url: str, timeout_s: float = 60.0) -> None:
-    """Poll /readyz until 200."""
-    deadline = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < deadline:
-        try:
-            r = httpx.get(f"{url}/readyz", timeout=2)
-            if r.status_code == 200:
-                return
-            last = r.text
-        except httpx.TransportError as exc:
-            last = repr(exc)
-        time.sleep(0.1)
-    raise AssertionError(f"server at {url} not ready in {timeout_s} s: {last}")
 
 
 def wait_status(client: httpx.Client, mission_id: str, want: tuple[str, ...] = (

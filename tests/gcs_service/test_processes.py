@@ -16,7 +16,8 @@ import httpx
 import pytest
 
 from gcs_service.bus import PlannerClient
-from tests.gcs_service.conftest import FAULTY, free_port, small_mission, wait_ready, wait_status
+from gcs_service.embedded import wait_ready
+from tests.gcs_service.conftest import FAULTY, free_port, small_mission, wait_status
 
 ROOT = Path(__file__).resolve().parents[2]
 
