@@ -4,7 +4,8 @@
 refinement/repair then certified it. `sto-l2+qp` is STO's corridor assignment and times
 (stretched by the first factor of QP_TIME_FACTORS at which it is feasible) with the
 fixed-assignment QP. `miqp` is SCIP on the seed's setup (§4.1: STO's total time spread
-uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
+uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation, and
+`miqp-sto-times-xF` stretches it by the QP's factor F so that the QP seeds SCIP.
 Violations of MIQP and QP rows come from the same exact certificate as STO's.
 """
 
@@ -100,10 +101,15 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         assert qp.coefficients is not None  # a successful QpResult carries its coefficients
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
-        for name, keep in (("miqp", False), ("miqp-sto-times", True)):
+        runs = [("miqp", False, 1.0), ("miqp-sto-times", True, 1.0)]
+        if qp.success and factor != 1.0:
+            # the time STO's allocation needs for the QP to seed SCIP with an incumbent
+            runs.append((f"miqp-sto-times-x{factor:g}", True, factor))
+        for name, keep, scale in runs:
             say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")
             res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
-                                   vp.sto.durations_s, vp.segment_corridor, vp.sto.coefficients,
+                                   vp.sto.durations_s * scale, vp.segment_corridor,
+                                   vp.sto.coefficients / scale ** np.arange(6),
                                    vehicle.v_max, vehicle.a_max, keep_sto_times=keep,
                                    time_limit_s=miqp_time_limit_s)
             rows.append({
@@ -134,10 +140,10 @@ _LABELS = ("runtime s", "jerk cost", "total T s", "vel viol", "acc viol", "jerk 
 
 def format_table(rows: list[dict]) -> str:
     """A readable fixed-width table of the rows."""
-    head = f"{'method':<16}" + "".join(f"{c:>12}" for c in _LABELS) + f"{'certified':>11}"
+    head = f"{'method':<22}" + "".join(f"{c:>12}" for c in _LABELS) + f"{'certified':>11}"
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['method']:<16}" + "".join(_cell(r.get(c)) for c in COLUMNS)
+        lines.append(f"{r['method']:<22}" + "".join(_cell(r.get(c)) for c in COLUMNS)
                      + f"{r['certified_after_repair']!s:>11}"
                      + (f"  {r['status']}" if "status" in r else ""))
     return "\n".join(lines)

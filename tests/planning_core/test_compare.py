@@ -18,7 +18,8 @@ def test_rows_for_every_method():
     found: dict = {}
     rows = compare_methods(_mission(), miqp_time_limit_s=5.0, trajectories=found)
     methods = [r["method"] for r in rows]
-    assert methods == ["sto-l2", "sto-l1", "sto-log", "sto-l2+qp", "miqp", "miqp-sto-times"]
+    assert methods[:6] == ["sto-l2", "sto-l1", "sto-log", "sto-l2+qp", "miqp", "miqp-sto-times"]
+    assert all(m.startswith("miqp-sto-times-x") for m in methods[6:])
     for r in rows:
         assert set(COLUMNS) <= set(r)
     qp = rows[3]
@@ -29,7 +30,9 @@ def test_rows_for_every_method():
         assert isinstance(r["status"], str)
         if r["certified_after_repair"]:
             assert r["max_corridor_violation_m"] == 0.0
-            assert r["total_time_s"] == rows[0]["total_time_s"]  # the same total time as STO
+            factor = float(r["method"].rpartition("-x")[2]) if "-x" in r["method"] else 1.0
+            # the same total time as STO (times the stated factor)
+            assert abs(r["total_time_s"] - factor * rows[0]["total_time_s"]) < 1e-6
         else:
             assert r["jerk_cost"] is None  # no plan: no numbers, not zeros
     assert "sto-l2+qp" in found and "plan" in found
