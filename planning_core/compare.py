@@ -1,12 +1,12 @@
-"""The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty, STO+QP and MIQP.
+"""The seed's Tables 5.1-5.3 on one vehicle: STO with each corridor penalty, STO+SOCP/QP, MIQP.
 
 `sto-*` rows report the *unrepaired* STO result, as the seed did, plus whether the pipeline's
-refinement/repair then certified it. `sto-l2+qp` is STO's corridor assignment and times
-(stretched by the first factor of QP_TIME_FACTORS at which it is feasible) with the
-fixed-assignment QP. `miqp` is SCIP on the seed's setup (§4.1: STO's total time spread
-uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation, and
-`miqp-sto-times-xF` stretches it by the QP's factor F so that the QP seeds SCIP.
-Violations of MIQP and QP rows come from the same exact certificate as STO's.
+refinement/repair then certified it. `sto-l2+socp` is STO's corridor assignment and times
+with the fixed-assignment SOCP (the seed's exact control-point cones); `sto-l2+qp` the same
+with the QP's inscribed polytopes (its times stretched by the first factor of
+QP_TIME_FACTORS at which it is feasible). `miqp` is SCIP on the seed's setup (§4.1: STO's
+total time spread uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
+Violations of every row come from the same exact certificate as STO's.
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     """
     from planning_core.miqp import miqp_from_sto
     from planning_core.qp import solve_fixed_assignment_qp
+    from planning_core.socp import solve_fixed_assignment_socp
 
     say = progress or (lambda _msg: None)
     vehicle = mission.vehicles[0]
@@ -78,6 +79,21 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     found = trajectories if trajectories is not None else {}
     found["plan"] = vp
     found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
+    say("compare: sto-l2+socp ...")
+    socp = solve_fixed_assignment_socp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+                                       vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
+                                       vehicle.a_max)
+    rows.append({
+        "method": "sto-l2+socp", "runtime_s": vp.sto.runtime_s + socp.runtime_s,
+        "jerk_cost": socp.jerk_cost if socp.success else None,
+        "total_time_s": float(vp.sto.durations_s.sum()),
+        **_violations(socp.certificate if socp.success else None), "status": socp.status,
+        "certified_after_repair": bool(socp.success),
+    })
+    if socp.success:
+        assert socp.coefficients is not None  # a successful result carries its coefficients
+        found["sto-l2+socp"] = PiecewisePolynomial(vp.sto.durations_s, socp.coefficients,
+                                                   vehicle.t0_s)
     say("compare: sto-l2+qp ...")
     # the QP's Bézier bounds are conservative: at STO's near-limit times it may be infeasible,
     # so STO's times are stretched by the first factor that makes it feasible (reported)
@@ -101,17 +117,12 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         assert qp.coefficients is not None  # a successful QpResult carries its coefficients
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
-        runs = [("miqp", False, 1.0), ("miqp-sto-times", True, 1.0)]
-        if qp.success and factor != 1.0:
-            # the time STO's allocation needs for the QP to seed SCIP with an incumbent
-            runs.append((f"miqp-sto-times-x{factor:g}", True, factor))
-        for name, keep, scale in runs:
+        for name, keep in (("miqp", False), ("miqp-sto-times", True)):
             say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")
             res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
-                                   vp.sto.durations_s * scale, vp.segment_corridor,
-                                   vp.sto.coefficients / scale ** np.arange(6),
-                                   vehicle.v_max, vehicle.a_max, keep_sto_times=keep,
-                                   time_limit_s=miqp_time_limit_s)
+                                   vp.sto.durations_s, vp.segment_corridor,
+                                   vp.sto.coefficients, vehicle.v_max, vehicle.a_max,
+                                   keep_sto_times=keep, time_limit_s=miqp_time_limit_s)
             rows.append({
                 "method": name, "runtime_s": res.runtime_s,
                 "jerk_cost": res.jerk_cost if res.success else None,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -34,17 +34,17 @@ from scipy.optimize import linprog
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.minco import minco_trajectory
 from planning_core.qp import (
-    QpResult,
     inscribed_ball_polytope,
     jerk_factor,
-    solve_fixed_assignment_qp,
     spline_space,
     waypoints_to_control_points,
 )
+from planning_core.socp import SocpResult, solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
 
 __all__ = [
     "MiqpResult",
+    "meets_matrix",
     "miqp_from_sto",
     "pieces_for_miqp",
     "resample_assignment",
@@ -93,7 +93,8 @@ class MiqpResult:
     status string. success: a plan came back and passes the exact certificate (tol 1e-6).
     gap: SCIP's relative primal-dual gap (inf without a solution); objective: SCIP's Σ t_i;
     jerk_cost: exact ∫‖p'''‖² of the returned spline, m²/s⁵; sigma (N,) the chosen polytopes;
-    runtime_s wall time including model build; build_s the build alone; nodes B&B nodes.
+    runtime_s wall time including model build (and, from `miqp_from_sto`, the incumbent
+    search, heuristic_s alone); build_s the build alone; nodes B&B nodes.
     """
 
     status: str
@@ -112,6 +113,7 @@ class MiqpResult:
     dual_bound: float = float("nan")
     incumbent_accepted: bool | None = None
     certificate: TrajectoryCertificate | None = None
+    heuristic_s: float = 0.0
 
     def trajectory(self, t0_s: float = 0.0) -> PiecewisePolynomial | None:
         """The result as a trajectory starting at mission time `t0_s`."""
@@ -396,36 +398,77 @@ def _covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.nda
     return out
 
 
+def meets_matrix(polytopes: Polytopes, margin_m: float = 0.0) -> np.ndarray:
+    """(P, P) bool: polytopes p and q, each shrunk by `margin_m`, share a point strictly
+    inside (a piece in p may then be followed by one in q; boxes that only touch do not)."""
+    polys = [(A, b - margin_m - 1e-9) for A, b in _normed(polytopes)]
+    P = len(polys)
+    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
+    boxes = [_bounding_box(p) if is_box[k] else None for k, p in enumerate(polys)]
+    out = np.eye(P, dtype=bool)
+    for p in range(P):
+        for q in range(p + 1, P):
+            bp, bq = boxes[p], boxes[q]
+            if bp is not None and bq is not None:  # boxes: the overlap box is non-empty
+                out[p, q] = out[q, p] = bool(np.all(np.maximum(bp[0], bq[0])
+                                                    < np.minimum(bp[1], bq[1])))
+                continue
+            res = linprog(np.zeros(3), A_ub=np.vstack((polys[p][0], polys[q][0])),
+                          b_ub=np.concatenate((polys[p][1], polys[q][1])),
+                          bounds=[(None, None)] * 3, method="highs")
+            out[p, q] = out[q, p] = res.status == 0
+    return out
+
+
 def miqp_from_sto(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, sto_durations_s: np.ndarray,
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
-    n_pieces: int | None = None, keep_sto_times: bool = False, window: int | None = 2,
+    n_pieces: int | None = None, keep_sto_times: bool = False, window: int | None = None,
     time_limit_s: float = 10.0, dynamics: str = "soc", threads: int = 1,
-) -> tuple[MiqpResult, QpResult]:
+    search: bool = True,
+) -> tuple[MiqpResult, SocpResult]:
     """The comparison's MIQP row: STO's total time, a seeded, time-limited SCIP run.
 
     Times: STO's total spread uniformly over `n_pieces` (default: STO's N, as in the seed), or
-    STO's own allocation (`keep_sto_times`, then N = STO's). The reference σ and the warm
-    waypoints are STO's trajectory resampled at the new breakpoints; the fixed-assignment QP on
-    them (tightened to the MIQP's margins) gives the incumbent, so a time-limited run returns a
-    plan no worse than it. Returns (MIQP result, the incumbent QP's result).
+    STO's own allocation (`keep_sto_times`, then N = STO's). The reference σ is STO's
+    trajectory resampled at the new breakpoints. The incumbent: the fixed-assignment SOCP on
+    that σ (the seed's exact cones, tightened to the MIQP's margins), or, when it is
+    infeasible — as at uniform times, where equal pieces must fit boxes of very different
+    sizes — the assignment found by `search_assignment` (at most half the time limit).
+    SCIP then searches σ within ±`window` of it (default 1 with an incumbent — a local
+    branching step that it can close —, 2 without), never returning worse than the
+    incumbent. `time_limit_s` bounds the whole call (search + SCIP); runtime_s and
+    heuristic_s in the result include the search. Returns (MIQP result, incumbent SOCP).
     """
+    from planning_core.assignment import search_assignment
+
+    t0 = time.perf_counter()
     T_sto = np.asarray(sto_durations_s, float)
     if keep_sto_times:
         T = T_sto.copy()
     else:
         T = uniform_durations(float(T_sto.sum()), n_pieces or T_sto.size)
     traj = PiecewisePolynomial(T_sto, sto_coefficients)
-    sigma = _covering_assignment(traj, T, resample_assignment(T_sto, sto_sigma, T),
-                                 _normed(polytopes))
-    wps = traj.evaluate(np.cumsum(T)[:-1] * T_sto.sum() / T.sum())
-    seed = solve_fixed_assignment_qp(start_m, goal_m, polytopes, sigma, T, v_max, a_max, wps,
-                                     margin_m=2 * MIQP_TIGHTEN, limit_margin=2 * MIQP_TIGHTEN)
+    polys = _normed(polytopes)
+    sigma = _covering_assignment(traj, T, resample_assignment(T_sto, sto_sigma, T), polys)
+    margin = 2 * MIQP_TIGHTEN  # the incumbent must pass SCIP's tightened constraints
+    seed = solve_fixed_assignment_socp(start_m, goal_m, polys, sigma, T, v_max, a_max,
+                                       margin_m=margin, limit_margin=margin)
+    if not seed.success and search:
+        found = search_assignment(start_m, goal_m, polys, T, v_max, a_max, sigma,
+                                  meets_matrix(polys, 2 * margin),
+                                  time_budget_s=0.5 * time_limit_s, margin_m=margin,
+                                  limit_margin=margin)
+        if found.success and found.result is not None:
+            sigma, seed = found.sigma, found.result
     incumbent: tuple[np.ndarray, np.ndarray] | None = None
     if seed.success:
-        assert seed.waypoints_m is not None  # a successful QpResult carries its waypoints
+        assert seed.waypoints_m is not None  # a successful result carries its waypoints
         incumbent = (seed.waypoints_m, sigma)
-    result = solve_miqp(start_m, goal_m, polytopes, T, v_max, a_max, window=window,
-                        reference_sigma=sigma, time_limit_s=time_limit_s, threads=threads,
-                        incumbent=incumbent, dynamics=dynamics)
-    return result, seed
+    if window is None:
+        window = 1 if incumbent is not None else 2
+    heuristic_s = time.perf_counter() - t0
+    result = solve_miqp(start_m, goal_m, polys, T, v_max, a_max, window=window,
+                        reference_sigma=sigma, time_limit_s=max(1.0, time_limit_s - heuristic_s),
+                        threads=threads, incumbent=incumbent, dynamics=dynamics)
+    return replace(result, runtime_s=time.perf_counter() - t0, heuristic_s=heuristic_s), seed

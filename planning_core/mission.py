@@ -127,10 +127,10 @@ class PlannerParams:
         frozen-segment re-optimisation) or "clearing" (a departure delay of the loser by the
         smallest time shift that clears it from every vehicle it lost to; the seed's rule
         stalls on head-on encounters, whose windows are short).
-    refine: "none" (STO alone; the fixed-assignment QP runs only as the repair step when the
-        exact certificate fails) or "qp" (always try the QP with STO's times and corridor
-        assignment after STO: hard constraints, lower jerk when it is feasible; its Bézier
-        bounds are conservative, so at STO's near-limit times it is often infeasible).
+    refine: "none" (STO alone; the hard fixed-assignment refinement runs only as the repair
+        step when the exact certificate fails) or "qp" (always run it after STO: STO's times
+        and corridor assignment, hard constraints — the SOCP with the seed's exact
+        control-point cones, else the QP with inscribed polytopes —, lower jerk when feasible).
     """
 
     method: str = "sto"

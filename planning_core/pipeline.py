@@ -149,25 +149,33 @@ class CertifiedTrajectory:
     repairs: tuple[str, ...]
 
 
-def _refine_qp(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
-               vehicle: VehicleSpec, sto: StoResult, start_time: float,
-               free_waypoints: np.ndarray | None):
-    """Fixed-assignment QP with STO's times and σ; None when it fails or must not move a
-    frozen waypoint. Returns (trajectory, certificate, runtime_s)."""
-    from planning_core.qp import solve_fixed_assignment_qp
+def _refine_fixed_assignment(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
+                             vehicle: VehicleSpec, sto: StoResult, start_time: float,
+                             free_waypoints: np.ndarray | None):
+    """Hard fixed-assignment refinement with STO's times and σ: the SOCP (the seed's exact
+    control-point cones), else the QP (inscribed polytopes). None when both fail or a
+    waypoint is frozen. Returns (trajectory, certificate, label)."""
+    from planning_core.qp import QpResult, solve_fixed_assignment_qp
+    from planning_core.socp import solve_fixed_assignment_socp
 
     if free_waypoints is not None and not np.all(free_waypoints):
-        return None  # frozen waypoints (deconfliction) are not the QP's to move
+        return None  # frozen waypoints (deconfliction) are not the refinement's to move
     A, b = corridor.halfspaces()
     polys = [(A[p], b[p]) for p in range(corridor.num_polytopes)]
-    qp = solve_fixed_assignment_qp(problem.start_m, problem.goal_m, polys, sigma,
-                                   sto.durations_s, vehicle.v_max, vehicle.a_max,
-                                   sto.waypoints_m)
-    if not qp.success:
+    socp = solve_fixed_assignment_socp(problem.start_m, problem.goal_m, polys, sigma,
+                                       sto.durations_s, vehicle.v_max, vehicle.a_max)
+    found: QpResult = socp
+    label = "fixed-assignment SOCP"
+    if not socp.success:
+        found = solve_fixed_assignment_qp(problem.start_m, problem.goal_m, polys, sigma,
+                                          sto.durations_s, vehicle.v_max, vehicle.a_max,
+                                          sto.waypoints_m)
+        label = "fixed-assignment QP"
+    if not found.success:
         return None
-    assert qp.coefficients is not None  # a successful QpResult always carries its coefficients
-    traj = PiecewisePolynomial(sto.durations_s, qp.coefficients, start_time)
-    return traj, _certify(traj, corridor, sigma, vehicle), qp.runtime_s
+    assert found.coefficients is not None  # a successful result always carries them
+    traj = PiecewisePolynomial(sto.durations_s, found.coefficients, start_time)
+    return traj, _certify(traj, corridor, sigma, vehicle), label
 
 
 def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
@@ -177,9 +185,10 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
                          t0_s: float | None = None, refine: str = "none") -> CertifiedTrajectory:
     """STO from an initial guess, then the exact certificate, then refinement or repair.
 
-    refine = "qp": the fixed-assignment QP (STO's times and σ, hard constraints) replaces the
-    STO curve whenever it succeeds and certifies. With "none", or when it fails, repair: the QP
-    if the certificate fails; then corridor violations → re-optimise with 100× corridor weight
+    refine = "qp": the hard fixed-assignment refinement (STO's times and σ: the SOCP with the
+    seed's exact control-point cones, else the QP) replaces the STO curve whenever it succeeds
+    and certifies. With "none", or when it fails, repair: that refinement if the certificate
+    fails; then corridor violations → re-optimise with 100× corridor weight
     and a wider margin (up to 3 times); speed/acceleration violations → stretch time by k
     (v/k, a/k²), which keeps the path and therefore the corridor. Frozen masks are honoured.
     """
@@ -190,10 +199,11 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
     raw_cert = cert
     repairs: list[str] = []
     if refine == "qp" or not cert.feasible:
-        refined = _refine_qp(problem, corridor, sigma, vehicle, sto, start_time, free_waypoints)
+        refined = _refine_fixed_assignment(problem, corridor, sigma, vehicle, sto, start_time,
+                                           free_waypoints)
         if refined is not None and refined[1].feasible:
-            traj, cert, _ = refined
-            repairs.append("fixed-assignment QP")
+            traj, cert, label = refined
+            repairs.append(label)
     attempt = 0
     while cert.max_corridor_violation_m > 0 and attempt < 3:
         attempt += 1
@@ -273,14 +283,14 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     )
 
 
-MIQP_TIME_FACTORS = (1.05, 1.1, 1.2, 1.35, 1.5)
+MIQP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 
 
 def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
     """The seed's MIQP (§4.3) on an STO plan's corridor: first with STO's total time spread
-    uniformly (§4.1); if SCIP finds nothing in the limit, with STO's own allocation stretched by
-    the first factor at which the fixed-assignment QP seeds it. Raises PlanningError if neither
-    gives a certified plan."""
+    uniformly (§4.1); if that gives no certified plan in the limit, with STO's own allocation
+    (stretched by the first factor of MIQP_TIME_FACTORS that gives one). Raises PlanningError
+    if none does."""
     from planning_core.miqp import miqp_from_sto
 
     assert vp.problem is not None  # set by plan_vehicle
@@ -307,8 +317,6 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
                 return replace(vp, trajectory=traj, segment_corridor=sigma, certificate=cert,
                                metrics=metrics_of(traj, cert, vp.metrics.runtime_s + spent_s),
                                repairs=(*vp.repairs, note))
-        if not keep and res.status not in ("time_limit_no_solution", "infeasible"):
-            break
     raise PlanningError(f"MIQP found no certified plan ({'; '.join(tried)})")
 
 

@@ -18,24 +18,28 @@ def test_rows_for_every_method():
     found: dict = {}
     rows = compare_methods(_mission(), miqp_time_limit_s=5.0, trajectories=found)
     methods = [r["method"] for r in rows]
-    assert methods[:6] == ["sto-l2", "sto-l1", "sto-log", "sto-l2+qp", "miqp", "miqp-sto-times"]
-    assert all(m.startswith("miqp-sto-times-x") for m in methods[6:])
+    assert methods == ["sto-l2", "sto-l1", "sto-log", "sto-l2+socp", "sto-l2+qp", "miqp",
+                       "miqp-sto-times"]
     for r in rows:
         assert set(COLUMNS) <= set(r)
-    qp = rows[3]
-    assert qp["certified_after_repair"]
-    assert qp["max_corridor_violation_m"] == 0.0 and qp["max_velocity_violation"] == 0.0
-    assert qp["total_time_s"] >= rows[0]["total_time_s"] - 1e-9
-    for r in rows[4:]:
+    socp, qp = rows[3], rows[4]
+    for hard in (socp, qp):
+        assert hard["certified_after_repair"]
+        assert hard["max_corridor_violation_m"] == 0.0 and hard["max_velocity_violation"] == 0.0
+        assert hard["total_time_s"] >= rows[0]["total_time_s"] - 1e-9
+    # the exact cones admit STO's own times; the SOCP is never worse than the QP at them
+    assert socp["total_time_s"] == rows[0]["total_time_s"]
+    if qp["time_factor"] == 1.0:
+        assert socp["jerk_cost"] <= qp["jerk_cost"] * (1 + 1e-6)
+    for r in rows[5:]:
         assert isinstance(r["status"], str)
         if r["certified_after_repair"]:
             assert r["max_corridor_violation_m"] == 0.0
-            factor = float(r["method"].rpartition("-x")[2]) if "-x" in r["method"] else 1.0
-            # the same total time as STO (times the stated factor)
-            assert abs(r["total_time_s"] - factor * rows[0]["total_time_s"]) < 1e-6
+            # the same total time as STO
+            assert abs(r["total_time_s"] - rows[0]["total_time_s"]) < 1e-6
         else:
             assert r["jerk_cost"] is None  # no plan: no numbers, not zeros
-    assert "sto-l2+qp" in found and "plan" in found
+    assert "sto-l2+socp" in found and "sto-l2+qp" in found and "plan" in found
     table = format_table(rows)
     assert "sto-log" in table and "certified" in table
 

@@ -1,0 +1,236 @@
+"""A feasible piece → polytope assignment at fixed times, found by alternation.
+
+The MIQP's hard part at the seed's uniform time allocation is finding any feasible assignment:
+pieces of equal duration must fit boxes of very different sizes, and SCIP's relaxation says
+little about which. This heuristic alternates two convex/combinatorial steps, in the spirit of
+the alternation of Marcucci et al. ("Fast path planning through large collections of safe
+boxes", 2024) between a box sequence and a continuous problem:
+
+1. With σ fixed, the soft-corridor SOCP (`solve_fixed_assignment_socp`, exact dynamics, an L1
+   penalty on each piece's corridor slack) gives the minimum-jerk curve and its violations.
+2. With the curve fixed, σ is re-chosen for all pieces at once by dynamic programming: each
+   piece costs the worst violation of its six control points in the candidate polytope,
+   consecutive pieces must use intersecting polytopes (they share a control point), the first
+   piece's polytope must hold the start and the last's the goal.
+
+It stops with a hard-feasible, certified curve once a σ needs no slack, or reports failure
+after `max_rounds` or when σ stops changing. Deterministic; no solver time limit is hidden.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning_core.socp import SocpResult, solve_fixed_assignment_socp
+from planning_core.trajectory import PiecewisePolynomial
+
+__all__ = ["AssignmentSearch", "search_assignment"]
+
+Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
+SLACK_TOL_M = 1e-7
+
+
+@dataclass(frozen=True, eq=False)
+class AssignmentSearch:
+    """Outcome of `search_assignment`.
+
+    success: `result` is a certified hard SOCP solution on `sigma`. sigma (N,) the last
+    assignment tried; rounds: soft solves done; max_slack_m per round (metres); runtime_s.
+    """
+
+    success: bool
+    sigma: np.ndarray
+    result: SocpResult | None
+    rounds: int
+    max_slack_m: tuple[float, ...]
+    runtime_s: float
+
+
+def _violations(ctrl: np.ndarray, polys: Polytopes, allowed: list[list[int]]) -> np.ndarray:
+    """(N, P) worst violation (m, ≥ 0) of each piece's control points (N, 6, 3) per polytope;
+    +inf where the polytope is not allowed for the piece."""
+    n = ctrl.shape[0]
+    out = np.full((n, len(polys)), np.inf)
+    for i in range(n):
+        for p in allowed[i]:
+            A, b = polys[p]
+            out[i, p] = max(0.0, float(np.max(ctrl[i] @ np.asarray(A).T - np.asarray(b))))
+    return out
+
+
+def _best_sequence(cost: np.ndarray, meets: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """Viterbi: σ minimising Σ_i cost[i, σ_i] (ties: fewer changes from `previous`) with
+    meets[σ_i, σ_{i+1}] for every i. cost (N, P) may hold inf. Returns (N,) int."""
+    n, P = cost.shape
+    change = 1e-9 * (np.arange(P)[None, :] != previous[:, None])
+    c = cost + change
+    value = c[0].copy()
+    back = np.zeros((n, P), dtype=np.int64)
+    penalty = np.where(meets, 0.0, np.inf)
+    for i in range(1, n):
+        total = value[:, None] + penalty  # (from, to)
+        back[i] = np.argmin(total, axis=0)
+        value = total[back[i], np.arange(P)] + c[i]
+    seq = np.empty(n, dtype=np.int64)
+    seq[-1] = int(np.argmin(value))
+    for i in range(n - 1, 0, -1):
+        seq[i - 1] = back[i, seq[i]]
+    return seq
+
+
+def search_assignment(
+    start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, durations_s: np.ndarray,
+    v_max: float, a_max: float, initial_sigma: np.ndarray, meets: np.ndarray, *,
+    window: int | None = 3, max_rounds: int = 10,
+    weights: Sequence[float] = (1.0, 10.0, 100.0, 1e3), max_moves: int = 12,
+    time_budget_s: float = float("inf"), accept_ratio: float = 0.5,
+    margin_m: float = 0.0, limit_margin: float = 0.0,
+) -> AssignmentSearch:
+    """Alternate soft SOCP and DP re-assignment from `initial_sigma` (N,) until no slack.
+
+    Args:
+        polytopes: P × (A (m, 3), b (m,)) with unit-norm rows, metres.
+        durations_s: (N,) fixed seconds. meets: (P, P) bool, polytopes p, q intersect
+            (a piece may follow p with q). window: piece i may use polytopes within ±window
+            of `initial_sigma[i]` (None: any).
+        weights: L1 slack weights of the alternation, in order (a continuation: a light
+            penalty lets the curve find its way, a heavy one pushes it inside).
+        max_rounds: alternation rounds per weight; max_moves: local-search steps after it
+            (each tries every one-move neighbour of σ near the pieces with slack, keeps the
+            best: a piece changes polytope, or a polytope gains a piece that another run
+            loses, shifting the pieces between — the move that redistributes time).
+        margin_m, limit_margin: passed to the SOCPs (the MIQP's tightening).
+        time_budget_s: stop (unsuccessfully) once this much wall time is spent.
+        accept_ratio: a local-search step takes the first move that cuts the total slack to
+            this fraction, else the best of all moves.
+    """
+    t0 = time.perf_counter()
+    start = np.asarray(start_m, float)
+    goal = np.asarray(goal_m, float)
+    T = np.asarray(durations_s, float)
+    n, P = T.size, len(polytopes)
+    ref = np.asarray(initial_sigma, dtype=np.int64)
+    allowed = [[p for p in range(P) if window is None or abs(p - int(ref[i])) <= window]
+               for i in range(n)]
+    for i, point in ((0, start), (n - 1, goal)):
+        allowed[i] = [p for p in allowed[i]
+                      if np.all(np.asarray(polytopes[p][0]) @ point <= polytopes[p][1] + 1e-9)]
+    sigma = ref.copy()
+    history: list[float] = []
+    for weight in weights:
+        seen: set[bytes] = set()
+        for _ in range(max_rounds):
+            if time.perf_counter() - t0 > time_budget_s:
+                break
+            seen.add(sigma.tobytes())
+            soft = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
+                                               margin_m=margin_m, limit_margin=limit_margin,
+                                               soft_corridor_weight=weight, certify=False)
+            if not soft.success or soft.coefficients is None or soft.slack_m is None:
+                break
+            history.append(float(np.max(soft.slack_m)))
+            if history[-1] <= SLACK_TOL_M:
+                hard = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max,
+                                                   a_max, margin_m=margin_m,
+                                                   limit_margin=limit_margin)
+                if hard.success:
+                    return AssignmentSearch(True, sigma, hard, len(history), tuple(history),
+                                            time.perf_counter() - t0)
+            ctrl = PiecewisePolynomial(T, soft.coefficients).bezier_control_points()
+            cost = _violations(ctrl, polytopes, allowed)
+            new = _best_sequence(cost, meets, sigma)
+            if new.tobytes() in seen:
+                break
+            sigma = new
+    # the alternation cycles: local search on σ near the pieces that still need slack
+    best = _soft_slack(start, goal, polytopes, sigma, T, v_max, a_max, margin_m, limit_margin,
+                       weights[-1])
+    for _ in range(max_moves):
+        if best is None:
+            break
+        total, slack = best
+        history.append(float(np.max(slack)))
+        if history[-1] <= SLACK_TOL_M:
+            hard = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
+                                               margin_m=margin_m, limit_margin=limit_margin)
+            if hard.success:
+                return AssignmentSearch(True, sigma, hard, len(history), tuple(history),
+                                        time.perf_counter() - t0)
+            break
+        move = None
+        for cand in _neighbours(sigma, np.flatnonzero(slack > SLACK_TOL_M), allowed, meets):
+            if time.perf_counter() - t0 > time_budget_s:
+                break
+            got = _soft_slack(start, goal, polytopes, cand, T, v_max, a_max, margin_m,
+                              limit_margin, weights[-1])
+            if got is not None and got[0] < total - 1e-9 and (move is None or got[0] < move[1][0]):
+                move = (cand, got)
+                if got[0] <= accept_ratio * total:
+                    break  # good enough: take it without trying the rest
+        if move is None:
+            break
+        sigma, best = move
+    return AssignmentSearch(False, sigma, None, len(history), tuple(history),
+                            time.perf_counter() - t0)
+
+
+def _soft_slack(start: np.ndarray, goal: np.ndarray, polytopes: Polytopes, sigma: np.ndarray,
+                T: np.ndarray, v_max: float, a_max: float, margin_m: float, limit_margin: float,
+                weight: float) -> tuple[float, np.ndarray] | None:
+    """(Σ slack, slack (N,)) of the soft SOCP on σ, or None if it does not solve."""
+    soft = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
+                                       margin_m=margin_m, limit_margin=limit_margin,
+                                       soft_corridor_weight=weight, certify=False)
+    if not soft.success or soft.slack_m is None:
+        return None
+    return float(np.sum(soft.slack_m)), soft.slack_m
+
+
+def _neighbours(sigma: np.ndarray, bad: np.ndarray, allowed: list[list[int]],
+                meets: np.ndarray, reach: int = 2,
+                shift_reach: int | None = None) -> list[np.ndarray]:
+    """Assignments one move from σ near the pieces `bad`: one piece within ±reach of a bad
+    one takes another allowed polytope; or a bad piece's polytope gains a piece that a run
+    within ±shift_reach (None: anywhere) loses. Only sequences of allowed polytopes whose
+    consecutive polytopes meet."""
+    n = sigma.size
+    out: list[np.ndarray] = []
+    seen: set[bytes] = {sigma.tobytes()}
+    for i in bad.tolist():
+        for j in range(max(0, i - reach), min(n, i + reach + 1)):
+            for p in allowed[j]:
+                if p == sigma[j]:
+                    continue
+                if (j > 0 and not meets[sigma[j - 1], p]) or (j < n - 1
+                                                              and not meets[p, sigma[j + 1]]):
+                    continue
+                cand = sigma.copy()
+                cand[j] = p
+                key = cand.tobytes()
+                if key not in seen:
+                    seen.add(key)
+                    out.append(cand)
+    # time moves: one more piece for the polytope of a bad piece, one fewer for another run
+    # within ±shift_reach pieces (the pieces between shift by one)
+    far = n if shift_reach is None else shift_reach
+    for i in bad.tolist():
+        for k in range(max(0, i - far), min(n, i + far + 1)):
+            if k == i or (0 < k < n - 1 and sigma[k] not in (sigma[k - 1], sigma[k + 1])
+                          and not meets[sigma[k - 1], sigma[k + 1]]):
+                continue
+            seq = list(sigma.tolist())
+            del seq[k]
+            seq.insert(i if k > i else i - 1, int(sigma[i]))
+            cand = np.asarray(seq, dtype=np.int64)
+            key = cand.tobytes()
+            if key in seen or any(int(cand[j]) not in allowed[j] for j in range(n)):
+                continue
+            if not all(meets[cand[j], cand[j + 1]] for j in range(n - 1)):
+                continue
+            seen.add(key)
+            out.append(cand)
+    return out
