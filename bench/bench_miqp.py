@@ -1,12 +1,15 @@
-"""Benchmark of the fixed-assignment QP (OSQP) and the MIQP (SCIP) on the forest scenario.
+"""Benchmark of the fixed-assignment SOCP/QP and the MIQP (SCIP) on the forest scenario.
 
 Run: .venv/bin/python bench/bench_miqp.py  — progress on stderr, one JSON object as the last
-stdout line. About 1.5 minutes on one core.
-- qp: STO's corridor, σ and times, warm start from STO's waypoints; median of 7 cold runs
-  (spline-space cache cleared), with the certificate.
-- miqp_forest_*: STO's total time spread uniformly over STO's N pieces (seed §4.1), seeded
-  with the fixed-assignment QP when that is feasible, 10 s limit; windowed (±2 polytopes) and
-  full assignment; and the same with STO's own times (`keep_sto_times`).
+stdout line. About 2 minutes on one core.
+- socp: STO's corridor, σ and times, the seed's exact cones (Clarabel); median of 7 cold runs
+  (caches cleared), with the certificate. qp: the same with inscribed polytopes (OSQP), warm
+  from STO's waypoints, at the first time factor at which it is feasible.
+- miqp_forest_*: 10 s limit for the whole call. `seed_setup`: STO's total time spread
+  uniformly over STO's N pieces (seed §4.1), incumbent from the assignment search, SCIP
+  within ±1 of it; `seed_setup_scip_only`: no search, SCIP alone within ±2 of the resampled
+  STO assignment (what the first version did); `sto_times`: STO's own allocation, incumbent
+  the SOCP on STO's σ.
 - proof_N*: time to proven optimality on sub-corridors of the forest (the first N/2 boxes,
   goal at the centre of the last one, 1.3 × STO's time for them, N uniform pieces), windowed.
 """
@@ -20,12 +23,21 @@ import time
 
 import numpy as np
 
+from planning_core.assignment import search_assignment
 from planning_core.compare import QP_TIME_FACTORS
-from planning_core.miqp import MiqpResult, miqp_from_sto, solve_miqp, uniform_durations
+from planning_core.miqp import (
+    MIQP_TIGHTEN,
+    MiqpResult,
+    meets_matrix,
+    miqp_from_sto,
+    solve_miqp,
+    uniform_durations,
+)
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_vehicle
 from planning_core.qp import _spline_space_cached, solve_fixed_assignment_qp
 from planning_core.scenarios import load_scenario
+from planning_core.socp import _time_blocks, solve_fixed_assignment_socp
 
 
 def log(msg: str) -> None:
@@ -54,6 +66,22 @@ def main() -> None:
     out: dict = {"scenario": "forest", "polytopes": len(polys),
                  "sto_pieces": int(sto.durations_s.size), "sto_jerk_cost": sto.jerk_cost,
                  "sto_total_time_s": float(sto.durations_s.sum())}
+    times = []
+    socp = None
+    for _ in range(7):
+        _spline_space_cached.cache_clear()
+        _time_blocks.cache_clear()
+        t = time.perf_counter()
+        socp = solve_fixed_assignment_socp(v.start_m, v.goal_m, polys, plan.segment_corridor,
+                                           sto.durations_s, v.v_max, v.a_max)
+        times.append(time.perf_counter() - t)
+    assert socp is not None
+    out["socp"] = {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
+                   "status": socp.status, "success": socp.success,
+                   "jerk_cost": finite(socp.jerk_cost), "iterations": socp.iterations,
+                   "jerk_vs_sto": finite(socp.jerk_cost / sto.jerk_cost),
+                   "certificate": socp.certificate.metrics() if socp.certificate else None}
+    log(f"socp: {out['socp']}")
     # the QP's Bézier bounds are conservative: stretch STO's times by the first factor that
     # makes it feasible (as `compare` does), then time that QP
     factor = QP_TIME_FACTORS[-1]
@@ -80,17 +108,16 @@ def main() -> None:
                  "iterations": res.iterations,
                  "certificate": res.certificate.metrics() if res.certificate else None}
     log(f"qp: {out['qp']}")
-    for name, kw, scale in (
-            ("miqp_forest_window2", {"window": 2}, 1.0),
-            ("miqp_forest_full", {"window": None}, 1.0),
-            ("miqp_forest_sto_times_window2", {"window": 2, "keep_sto_times": True}, 1.0),
-            ("miqp_forest_stretched_window2", {"window": 2, "keep_sto_times": True}, factor)):
-        stretched = sto.coefficients / scale ** np.arange(6)  # same path, `scale` x slower
-        r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s * scale,
-                                plan.segment_corridor, stretched, v.v_max, v.a_max,
+    for name, kw in (
+            ("miqp_forest_seed_setup", {}),
+            ("miqp_forest_seed_setup_scip_only", {"search": False, "window": 2}),
+            ("miqp_forest_sto_times", {"keep_sto_times": True})):
+        r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s,
+                                plan.segment_corridor, sto.coefficients, v.v_max, v.a_max,
                                 time_limit_s=10.0, **kw)
-        out[name] = summary(r) | {"seed_qp_status": seed.status,
-                                  "seed_qp_jerk_cost": finite(seed.jerk_cost)}
+        out[name] = summary(r) | {"heuristic_s": r.heuristic_s,
+                                  "incumbent_status": seed.status,
+                                  "incumbent_jerk_cost": finite(seed.jerk_cost)}
         log(f"{name}: {out[name]}")
     c = plan.corridor
     sig = plan.segment_corridor
@@ -102,6 +129,19 @@ def main() -> None:
                        time_limit_s=limit)
         out[f"proof_N{n}"] = summary(r) | {"polytopes": k, "time_limit_s": limit}
         log(f"proof_N{n}: {out[f'proof_N{n}']}")
+        # the same, seeded: the assignment search's incumbent, SCIP within ±2 of it
+        t = time.perf_counter()
+        ref = (np.arange(n) * k) // n
+        found = search_assignment(v.start_m, goal, polys[:k], T, v.v_max, v.a_max, ref,
+                                  meets_matrix(polys[:k], 4 * MIQP_TIGHTEN),
+                                  margin_m=2 * MIQP_TIGHTEN, limit_margin=2 * MIQP_TIGHTEN)
+        inc = (found.result.waypoints_m, found.sigma) if found.result is not None else None
+        r = solve_miqp(v.start_m, goal, polys[:k], T, v.v_max, v.a_max, window=2,
+                       reference_sigma=found.sigma if inc else None, time_limit_s=limit,
+                       incumbent=inc)
+        out[f"proof_N{n}_seeded"] = summary(r) | {"search_s": found.runtime_s,
+                                                  "total_s": time.perf_counter() - t}
+        log(f"proof_N{n}_seeded: {out[f'proof_N{n}_seeded']}")
     print(json.dumps(out))
 
 

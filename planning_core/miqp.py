@@ -18,6 +18,13 @@ z_{i,p} for the polytopes p allowed for piece i (all, or a window around a refer
 Every inequality is tightened by 2e-5 (m, relative for the limits) and SCIP's feasibility
 tolerance set to 1e-7 so that the returned plan passes the exact certificate at 1e-6; the
 spline is rebuilt by MINCO through the solution's waypoints (exact continuity).
+
+SCIP's relaxation says little about which assignment is feasible at the seed's uniform times
+(on the forest it found none in 10 s, and one in ~10 s with the objective dropped), so
+`miqp_from_sto` gives it an incumbent from `planning_core.assignment` and lets it search
+within ±1 polytope of it, where it closes the gap within the limit. A convex-hull
+(perspective) formulation of the position disjunction was tried and was slower than big-M
+here (N = 16: 11.9 s against 6.0 s to optimality), so it is not offered.
 """
 
 from __future__ import annotations
@@ -203,7 +210,7 @@ def solve_miqp(
         time_limit_s: SCIP's limit (the build is not counted in it, but is in runtime_s).
         threads: SCIP's `parallel/maxnthreads`.
         incumbent: (waypoints (N-1, 3), sigma (N,)) a feasible start solution, e.g. the
-            fixed-assignment QP's; SCIP then returns a plan no worse than it.
+            fixed-assignment SOCP's; SCIP then returns a plan no worse than it.
         dynamics: "soc" (‖·‖² ≤ limit², the seed's) or "polytope" (the QP's inscribed polytope).
         bounds_m: (lo (3,), hi (3,)) box for the control points; default the corridor's.
         gap_limit: SCIP's relative gap at which it stops as optimal.
