@@ -41,6 +41,7 @@ from scipy.optimize import linprog
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.minco import minco_trajectory
 from planning_core.qp import (
+    SplineSpace,
     inscribed_ball_polytope,
     jerk_factor,
     spline_space,
@@ -51,6 +52,7 @@ from planning_core.trajectory import PiecewisePolynomial
 
 __all__ = [
     "MiqpResult",
+    "PreparedMiqp",
     "meets_matrix",
     "miqp_from_sto",
     "pieces_for_miqp",
@@ -197,7 +199,7 @@ def solve_miqp(
     reference_sigma: np.ndarray | None = None, time_limit_s: float = 10.0, threads: int = 1,
     incumbent: tuple[np.ndarray, np.ndarray] | None = None, dynamics: str = "soc",
     n_facets: int = 32, bounds_m: tuple[np.ndarray, np.ndarray] | None = None,
-    gap_limit: float = 1e-4, verbose: bool = False,
+    gap_limit: float = 1e-4, verbose: bool = False, solver: str = "scip",
 ) -> MiqpResult:
     """Minimum-jerk rest-to-rest pieces with fixed `durations_s` (N,) and free assignment.
 
@@ -214,28 +216,30 @@ def solve_miqp(
         dynamics: "soc" (‖·‖² ≤ limit², the seed's) or "polytope" (the QP's inscribed polytope).
         bounds_m: (lo (3,), hi (3,)) box for the control points; default the corridor's.
         gap_limit: SCIP's relative gap at which it stops as optimal.
+        solver: "scip" (pyscipopt, the default) or "gurobi" (gurobipy, the seed's solver; the
+            same model with the quadratic objective and cones written directly — see
+            `planning_core.miqp_gurobi` for its licence limits).
     """
     t0 = time.perf_counter()
-    start = np.asarray(start_m, float)
-    goal = np.asarray(goal_m, float)
-    T = np.asarray(durations_s, float)
-    n = T.size
-    polys = _normed(polytopes)
-    n_poly = len(polys)
-    boxes = [_bounding_box(p) for p in polys]
-    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
-    lo = np.min([bx[0] for bx in boxes], axis=0)
-    hi = np.max([bx[1] for bx in boxes], axis=0)
-    if bounds_m is not None:
-        lo, hi = np.maximum(lo, bounds_m[0]), np.minimum(hi, bounds_m[1])
-    offset = 0.5 * (lo + hi)
-    lo_s, hi_s = lo - offset, hi - offset
-    space = spline_space(T, 4)
-    allowed = _allowed(n, n_poly, polys, start, goal, window, reference_sigma)
-    if any(not a for a in allowed):
+    if solver not in ("scip", "gurobi"):
+        raise ValueError(f"solver: 'scip' or 'gurobi', got {solver!r}")
+    if dynamics not in ("soc", "polytope"):
+        raise ValueError(f"dynamics: 'soc' or 'polytope', got {dynamics!r}")
+    prep = _prepare(start_m, goal_m, polytopes, durations_s, window, reference_sigma, bounds_m)
+    T = prep.durations_s
+    if any(not a for a in prep.allowed):
         elapsed = time.perf_counter() - t0
         return MiqpResult("infeasible", False, False, float("inf"), float("nan"), float("nan"),
                           None, None, None, elapsed, 0, T, elapsed)
+    if solver == "gurobi":
+        from planning_core.miqp_gurobi import solve_prepared_gurobi
+
+        return solve_prepared_gurobi(prep, v_max, a_max, t0=t0, time_limit_s=time_limit_s,
+                                     threads=threads, incumbent=incumbent, dynamics=dynamics,
+                                     n_facets=n_facets, gap_limit=gap_limit, verbose=verbose)
+    start, goal, polys, n = prep.start_m, prep.goal_m, prep.polys, T.size
+    boxes, is_box, allowed, space = prep.boxes, prep.is_box, prep.allowed, prep.space
+    offset, lo_s, hi_s = prep.offset, prep.lo_s, prep.hi_s
 
     m = Model("miqp")
     if not verbose:
@@ -294,12 +298,10 @@ def solve_miqp(
                     m.addCons(u[a] == exprs[a])
                     aux.append((u[a], Dr[3 * pt + a].toarray().ravel()))
                 m.addCons(quicksum(ua * ua for ua in u) <= lim * lim)
-            elif dynamics == "polytope":
+            else:
                 for f in range(Nf.shape[0]):
                     m.addCons(quicksum(float(Nf[f, a]) * exprs[a] for a in range(3))
                               <= float(hf[f] * lim))
-            else:
-                raise ValueError(f"dynamics: 'soc' or 'polytope', got {dynamics!r}")
     epi = []
     epi_rows: list[list[np.ndarray]] = []  # per piece: the rows of its nine y variables
     for i in range(n):
@@ -370,14 +372,61 @@ def solve_miqp(
 
     sigma = np.array([max(allowed[i], key=partial(z_value, i)) for i in range(n)],
                      dtype=np.int64)
-    objective = float(m.getSolObjVal(best))
-    ctrl = xv.reshape(-1, 3, 6)
-    wps = ctrl[:-1, :, 5] + offset
-    res = minco_trajectory(start, goal, wps, T)
-    cert = certify_trajectory(PiecewisePolynomial(T, res.coefficients), polys, sigma, v_max,
-                              a_max, tol=CERT_TOL)
     status = {"optimal": "optimal", "gaplimit": "optimal", "timelimit": "time_limit"}.get(
         scip_status, scip_status)
+    return _finish(prep, v_max, a_max, xv, sigma, status, gap, float(m.getSolObjVal(best)), t0,
+                   nodes, build_s, dual, accepted)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedMiqp:
+    """What every MIQP backend builds on: unit-row polytopes `polys` with their bounding
+    `boxes` and `is_box` flags, the control-point box (lo_s, hi_s) (3,) in coordinates shifted
+    by `offset` (3,), the sparse `space` of the fixed `durations_s` (N,), and per piece the
+    `allowed` polytopes."""
+
+    start_m: np.ndarray
+    goal_m: np.ndarray
+    durations_s: np.ndarray
+    polys: list[tuple[np.ndarray, np.ndarray]]
+    boxes: list[tuple[np.ndarray, np.ndarray]]
+    is_box: list[bool]
+    offset: np.ndarray
+    lo_s: np.ndarray
+    hi_s: np.ndarray
+    space: SplineSpace
+    allowed: list[list[int]]
+
+
+def _prepare(start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,
+             durations_s: np.ndarray, window: int | None, reference_sigma: np.ndarray | None,
+             bounds_m: tuple[np.ndarray, np.ndarray] | None) -> PreparedMiqp:
+    start = np.asarray(start_m, float)
+    goal = np.asarray(goal_m, float)
+    T = np.asarray(durations_s, float)
+    polys = _normed(polytopes)
+    boxes = [_bounding_box(p) for p in polys]
+    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
+    lo = np.min([bx[0] for bx in boxes], axis=0)
+    hi = np.max([bx[1] for bx in boxes], axis=0)
+    if bounds_m is not None:
+        lo, hi = np.maximum(lo, bounds_m[0]), np.minimum(hi, bounds_m[1])
+    offset = 0.5 * (lo + hi)
+    allowed = _allowed(T.size, len(polys), polys, start, goal, window, reference_sigma)
+    return PreparedMiqp(start, goal, T, polys, boxes, is_box, offset, lo - offset, hi - offset,
+                        spline_space(T, 4), allowed)
+
+
+def _finish(prep: PreparedMiqp, v_max: float, a_max: float, xv: np.ndarray, sigma: np.ndarray,
+            status: str, gap: float, objective: float, t0: float, nodes: int, build_s: float,
+            dual: float, accepted: bool | None) -> MiqpResult:
+    """MiqpResult from a solver's shifted control points xv (18N,): the spline rebuilt by MINCO
+    through their waypoints, then certified exactly ("not_certified" if it fails)."""
+    T = prep.durations_s
+    wps = xv.reshape(-1, 3, 6)[:-1, :, 5] + prep.offset
+    res = minco_trajectory(prep.start_m, prep.goal_m, wps, T)
+    cert = certify_trajectory(PiecewisePolynomial(T, res.coefficients), prep.polys, sigma, v_max,
+                              a_max, tol=CERT_TOL)
     optimal = status == "optimal"
     if not cert.feasible:
         status = "not_certified"
@@ -432,7 +481,7 @@ def miqp_from_sto(
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
     n_pieces: int | None = None, keep_sto_times: bool = False, window: int | None = None,
     time_limit_s: float = 10.0, dynamics: str = "soc", threads: int = 1,
-    search: bool = True,
+    search: bool = True, solver: str = "scip",
 ) -> tuple[MiqpResult, SocpResult]:
     """The comparison's MIQP row: STO's total time, a seeded, time-limited SCIP run.
 
@@ -445,7 +494,8 @@ def miqp_from_sto(
     SCIP then searches σ within ±`window` of it (default 1 with an incumbent — a local
     branching step that it can close —, 2 without), never returning worse than the
     incumbent. `time_limit_s` bounds the whole call (search + SCIP); runtime_s and
-    heuristic_s in the result include the search. Returns (MIQP result, incumbent SOCP).
+    heuristic_s in the result include the search. `solver`: "scip" or "gurobi" (see
+    `solve_miqp`). Returns (MIQP result, incumbent SOCP).
     """
     from planning_core.assignment import search_assignment
 
@@ -477,5 +527,5 @@ def miqp_from_sto(
     heuristic_s = time.perf_counter() - t0
     result = solve_miqp(start_m, goal_m, polys, T, v_max, a_max, window=window,
                         reference_sigma=sigma, time_limit_s=max(1.0, time_limit_s - heuristic_s),
-                        threads=threads, incumbent=incumbent, dynamics=dynamics)
+                        threads=threads, incumbent=incumbent, dynamics=dynamics, solver=solver)
     return replace(result, runtime_s=time.perf_counter() - t0, heuristic_s=heuristic_s), seed

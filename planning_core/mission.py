@@ -144,6 +144,7 @@ class PlannerParams:
     ordering: str = "path_length"
     delay_rule: str = "seed"
     refine: str = "none"
+    miqp_solver: str = "scip"
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
         "ordering",
         "delay_rule",
         "refine",
+        "miqp_solver",
     }
     _obj(raw, "planner", set(), fields)
     alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
@@ -368,7 +370,20 @@ def _parse_planner(raw: Any) -> PlannerParams:
         delay_rule=_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
                         ("seed", "clearing")),
         refine=_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
+        miqp_solver=_miqp_solver(raw.get("miqp_solver", d.miqp_solver)),
     )
+
+
+def _miqp_solver(raw: object) -> str:
+    """planner.miqp_solver: "scip" or "gurobi"; gurobi only when gurobipy can be imported."""
+    solver = _str(raw, "planner.miqp_solver", ("scip", "gurobi"))
+    if solver == "gurobi":
+        import importlib.util
+
+        if importlib.util.find_spec("gurobipy") is None:
+            raise MissionError("planner.miqp_solver",
+                               "'gurobi' needs gurobipy, which is not installed here; use 'scip'")
+    return solver
 
 
 def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str) -> None:

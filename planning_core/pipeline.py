@@ -286,7 +286,8 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
 MIQP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 
 
-def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
+def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0,
+                 solver: str = "scip") -> VehiclePlan:
     """The seed's MIQP (§4.3) on an STO plan's corridor: first with STO's total time spread
     uniformly (§4.1); if that gives no certified plan in the limit, with STO's own allocation
     (stretched by the first factor of MIQP_TIME_FACTORS that gives one). Raises PlanningError
@@ -304,7 +305,8 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0) -> VehiclePlan:
         res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
                                vp.sto.durations_s * factor, vp.segment_corridor,
                                vp.sto.coefficients / factor ** np.arange(6), v.v_max, v.a_max,
-                               keep_sto_times=keep, time_limit_s=time_limit_s)
+                               keep_sto_times=keep, time_limit_s=time_limit_s,
+                               solver=solver)
         spent_s += res.runtime_s
         tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}: {res.status}")
         if res.success and res.coefficients is not None:
@@ -325,7 +327,9 @@ def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
     mission_map, vehicle, planner, sto_params, grid = args
     try:
         vp = plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
-        return miqp_vehicle(vp) if planner.method == "miqp" else vp
+        if planner.method == "miqp":
+            return miqp_vehicle(vp, solver=planner.miqp_solver)
+        return vp
     except PlanningError as exc:
         return exc
 

@@ -146,3 +146,34 @@ def test_timeout_returns_a_status_and_the_incumbent():
     assert seeded.status in ("time_limit", "optimal") and seeded.success
     assert seeded.jerk_cost <= qp.jerk_cost * (1 + 1e-6)
     assert seeded.gap >= 0.0
+
+
+def test_gurobi_backend_finds_the_known_optimum():
+    pytest.importorskip("gurobipy")
+    n, total = 4, 10.0  # 72 + 8 variables: inside the pip licence's 200-variable limit
+    T = uniform_durations(total, n)
+    expected = minco_trajectory(START, GOAL, _quintic_waypoints(n, total), T)
+    mi = solve_miqp(START, GOAL, WIDE, T, 4.0, 4.0, time_limit_s=20.0, solver="gurobi")
+    assert mi.success and mi.optimal, mi.status
+    np.testing.assert_allclose(mi.coefficients, expected.coefficients, atol=1e-4)
+    assert mi.jerk_cost == pytest.approx(expected.jerk_cost, rel=1e-4)
+    slow = solve_miqp(START, GOAL, WIDE, T, 1.0, 4.0, time_limit_s=20.0, solver="gurobi")
+    assert slow.status == "infeasible" and not slow.success and slow.coefficients is None
+
+
+def test_gurobi_over_the_licence_is_a_status_not_an_exception():
+    pytest.importorskip("gurobipy")
+    boxes = _zigzag(6)
+    T = uniform_durations(16.0, pieces_for_miqp(len(boxes)))
+    mi = solve_miqp(np.array([1.0, 1.0, 1.0]), np.array([17.0, 2.5, 1.0]), boxes, T, 2.0, 2.0,
+                    time_limit_s=5.0, solver="gurobi")
+    assert mi.status in ("licence_limit", "optimal", "time_limit"), mi.status
+    if mi.status == "licence_limit":  # the pip wheel's size-limited licence
+        assert not mi.success and mi.coefficients is None
+    else:  # a full licence
+        assert mi.success
+
+
+def test_unknown_solver_is_refused():
+    with pytest.raises(ValueError, match="solver"):
+        solve_miqp(START, GOAL, WIDE, uniform_durations(10.0, 4), 4.0, 4.0, solver="cplex")

@@ -161,13 +161,27 @@ def test_minimal_mission_takes_every_default() -> None:
 def test_every_planner_field_is_read() -> None:
     planner = {"method": "sto", "corridor_penalty": "log", "safety_margin_m": 0.0,
                "max_rounds": 0, "conflict_dt_s": 0.1, "delay_alpha": 1.0, "min_delay_s": 0.25,
-               "replan_time_weight": 0.1, "ordering": "earliest_arrival"}
+               "replan_time_weight": 0.1, "ordering": "earliest_arrival",
+               "delay_rule": "clearing", "refine": "qp", "miqp_solver": "scip"}
     m = parse_mission(_set(minimal_doc(), ("planner",), planner))
     assert m.planner == PlannerParams(
         method="sto", corridor_penalty="log", safety_margin_m=0.0, max_rounds=0,
         conflict_dt_s=0.1, delay_alpha=1.0, min_delay_s=0.25, replan_time_weight=0.1,
-        ordering="earliest_arrival",
+        ordering="earliest_arrival", delay_rule="clearing", refine="qp", miqp_solver="scip",
     )
+
+
+def test_gurobi_solver_is_accepted_only_where_gurobipy_is_installed(monkeypatch) -> None:
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "gurobipy" else real(name, *a))
+    doc = _set(minimal_doc(), ("planner",), {"method": "miqp", "miqp_solver": "gurobi"})
+    _check(_error(doc), "planner.miqp_solver", "needs gurobipy, which is not installed")
+    monkeypatch.undo()
+    if real("gurobipy") is not None:
+        assert parse_mission(doc).planner.miqp_solver == "gurobi"
 
 
 @pytest.mark.parametrize(
@@ -563,6 +577,8 @@ LIMITS = [
      "must be one of l2, l1, log; got 'l3'"),
     (("planner", "ordering"), "random", "planner.ordering",
      "must be one of path_length, earliest_arrival"),
+    (("planner", "miqp_solver"), "cplex", "planner.miqp_solver",
+     "must be one of scip, gurobi; got 'cplex'"),
     (("origin", "lat_deg"), 90.5, "origin.lat_deg", "must lie in [-90, 90]"),
     (("origin", "lat_deg"), -91, "origin.lat_deg", "must lie in [-90, 90]"),
     (("origin", "lon_deg"), 180.1, "origin.lon_deg", "must lie in [-180, 180]"),

@@ -1,0 +1,129 @@
+"""The MIQP of `planning_core.miqp` on Gurobi (gurobipy), the solver the seed used.
+
+Same variables, big-M position rows, cuts and limits as the SCIP model, but written the way
+Gurobi takes them: the jerk cost as a convex quadratic objective xᵀHx (no epigraph), the speed
+and acceleration limits as convex quadratic constraints xᵀ(D_kᵀD_k)x ≤ limit² on the control
+points (no auxiliary variables), the incumbent as a MIP start.
+
+Licences: the pip wheel runs with a size-limited licence — 2000 variables and constraints,
+and only 200 variables once anything is quadratic, which every model here is beyond the
+smallest instances. A model over the limit comes back with status "licence_limit" (no
+exception); with a full licence installed the same code solves the forest. gurobipy is not a
+dependency: `solve_miqp(..., solver="gurobi")` raises ImportError with a clear message when it
+is missing.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from planning_core.miqp import MIQP_TIGHTEN, MiqpResult, PreparedMiqp, _finish, _intersects
+from planning_core.qp import inscribed_ball_polytope, waypoints_to_control_points
+
+__all__ = ["LICENCE_LIMIT_ERROR", "solve_prepared_gurobi"]
+
+#: Gurobi's error code for a model too large for the licence
+LICENCE_LIMIT_ERROR = 10010
+
+
+def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0: float,
+                          time_limit_s: float, threads: int,
+                          incumbent: tuple[np.ndarray, np.ndarray] | None, dynamics: str,
+                          n_facets: int, gap_limit: float, verbose: bool) -> MiqpResult:
+    """Build and solve a `PreparedMiqp` on Gurobi; returns a `MiqpResult` (see `solve_miqp`)."""
+    try:
+        import gurobipy as gp
+        from gurobipy import GRB
+    except ImportError as exc:  # pragma: no cover - depends on the machine
+        raise ImportError("solver='gurobi' needs gurobipy (pip install gurobipy) and, for "
+                          "models over 200 variables, a full Gurobi licence") from exc
+    T = prep.durations_s
+    n = T.size
+    polys, allowed, space = prep.polys, prep.allowed, prep.space
+    offset, lo_s, hi_s = prep.offset, prep.lo_s, prep.hi_s
+
+    def failed(status: str, build_s: float = 0.0) -> MiqpResult:
+        return MiqpResult(status, False, False, float("inf"), float("nan"), float("nan"), None,
+                          None, None, time.perf_counter() - t0, 0, T, build_s)
+
+    try:
+        env = gp.Env(empty=True)
+        env.setParam("OutputFlag", 1 if verbose else 0)
+        env.start()
+        m = gp.Model("miqp", env=env)
+        lb = np.tile(np.repeat(lo_s, 6), n)
+        ub = np.tile(np.repeat(hi_s, 6), n)
+        x = m.addMVar(18 * n, lb=lb, ub=ub, name="r")
+        xs = x.tolist()  # the same variables, one by one, for the scalar rows
+        m.addConstr(sp.csr_matrix(space.E) @ x == space.eq_rhs(prep.start_m - offset,
+                                                              prep.goal_m - offset))
+        z = {(i, p): m.addVar(vtype=GRB.BINARY, name=f"z{i}_{p}")
+             for i in range(n) for p in allowed[i]}
+        for i in range(n):
+            m.addConstr(gp.quicksum(z[i, p] for p in allowed[i]) == 1)
+            single = len(allowed[i]) == 1
+            for p in allowed[i]:
+                A, b = polys[p]
+                b_s = b - A @ offset - MIQP_TIGHTEN
+                big = np.maximum(A, 0) @ hi_s + np.minimum(A, 0) @ lo_s - b_s
+                for h in np.flatnonzero(big > 0):
+                    for k in range(6):
+                        lhs = gp.quicksum(float(A[h, a]) * xs[18 * i + 6 * int(a) + k]
+                                          for a in np.flatnonzero(A[h]))
+                        rhs = float(b_s[h]) + (0.0 if single else float(big[h])) * (1 - z[i, p])
+                        m.addConstr(lhs <= rhs)
+        for i in range(n - 1):
+            for p in allowed[i]:
+                for q in allowed[i + 1]:
+                    if p != q and not _intersects(polys[p], polys[q], prep.boxes[p],
+                                                  prep.boxes[q],
+                                                  prep.is_box[p] and prep.is_box[q]):
+                        m.addConstr(z[i, p] + z[i + 1, q] <= 1)
+        Nf, hf = inscribed_ball_polytope(n_facets)
+        for D, keep, limit in ((space.vel, space.vel_keep, v_max),
+                               (space.acc, space.acc_keep, a_max)):
+            lim = limit * (1.0 - MIQP_TIGHTEN)
+            Dr = sp.csr_matrix(D)
+            for pt in np.flatnonzero(keep):
+                Dk = Dr[3 * pt: 3 * pt + 3]
+                if dynamics == "soc":
+                    m.addConstr(x @ sp.csr_matrix(Dk.T @ Dk) @ x <= lim * lim)
+                else:
+                    m.addConstr(sp.csr_matrix(Nf @ Dk.toarray()) @ x <= hf * lim)
+        m.setObjective(x @ sp.csr_matrix(space.H) @ x, GRB.MINIMIZE)
+        m.Params.TimeLimit = float(time_limit_s)
+        m.Params.MIPGap = float(gap_limit)
+        m.Params.FeasibilityTol = 1e-7
+        m.Params.Threads = int(threads)
+        if incumbent is not None:
+            wps, sig = incumbent
+            sig = np.asarray(sig, dtype=np.int64)
+            xv = waypoints_to_control_points(prep.start_m, prep.goal_m, wps, T)
+            x.Start = (xv.reshape(-1, 3, 6) - offset[None, :, None]).ravel()
+            for (i, p), var in z.items():
+                var.Start = 1.0 if sig[i] == p else 0.0
+        build_s = time.perf_counter() - t0
+        m.optimize()
+    except gp.GurobiError as exc:
+        if getattr(exc, "errno", None) == LICENCE_LIMIT_ERROR:
+            return failed("licence_limit", time.perf_counter() - t0)
+        raise
+    nodes = int(m.NodeCount)
+    if m.SolCount == 0:
+        status = {GRB.TIME_LIMIT: "time_limit_no_solution", GRB.INFEASIBLE: "infeasible",
+                  GRB.INF_OR_UNBD: "infeasible"}.get(m.Status, f"gurobi_status_{m.Status}")
+        out = failed(status, build_s)
+        return MiqpResult(out.status, False, False, out.gap, out.objective, out.jerk_cost, None,
+                          None, None, out.runtime_s, nodes, T, build_s, float(m.ObjBound))
+    xv = np.asarray(x.X, float)
+    z_value = {key: float(var.X) for key, var in z.items()}
+    sigma = np.array([allowed[i][int(np.argmax([z_value[i, p] for p in allowed[i]]))]
+                      for i in range(n)], dtype=np.int64)
+    status = {GRB.OPTIMAL: "optimal", GRB.TIME_LIMIT: "time_limit"}.get(
+        m.Status, f"gurobi_status_{m.Status}")
+    # Gurobi reports no flag for an accepted MIP start: incumbent_accepted stays None
+    return _finish(prep, v_max, a_max, xv, sigma, status, float(m.MIPGap), float(m.ObjVal), t0,
+                   nodes, build_s, float(m.ObjBound), None)
