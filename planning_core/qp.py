@@ -380,6 +380,17 @@ def finish_solution(c: np.ndarray, offset: np.ndarray, start: np.ndarray, goal: 
     return ends[:-1], coeffs, PiecewisePolynomial(T, coeffs).jerk_cost()
 
 
+def fixed_assignment_inputs(start_m: np.ndarray, goal_m: np.ndarray, durations_s: np.ndarray,
+                            segment_corridor: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(start (3,), goal (3,), T (N,), σ (N,) int) as arrays; ValueError if σ's shape is wrong."""
+    T = np.asarray(durations_s, float)
+    sigma = np.asarray(segment_corridor, dtype=np.int64)
+    if sigma.shape != (T.size,):
+        raise ValueError(f"segment_corridor: expected shape ({T.size},), got {sigma.shape}")
+    return np.asarray(start_m, float), np.asarray(goal_m, float), T, sigma
+
+
 def solve_fixed_assignment_qp(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,
     segment_corridor: np.ndarray, durations_s: np.ndarray, v_max: float, a_max: float,
@@ -409,13 +420,9 @@ def solve_fixed_assignment_qp(
         certify: check the result with `certify_trajectory` (tol 1e-6) — the success criterion.
     """
     t_start = time.perf_counter()
-    start = np.asarray(start_m, float)
-    goal = np.asarray(goal_m, float)
-    T = np.asarray(durations_s, float)
-    sigma = np.asarray(segment_corridor, dtype=np.int64)
+    start, goal, T, sigma = fixed_assignment_inputs(start_m, goal_m, durations_s,
+                                                    segment_corridor)
     n = T.size
-    if sigma.shape != (n,):
-        raise ValueError(f"segment_corridor: expected shape ({n},), got {sigma.shape}")
     space = spline_space(T, continuity)
     S = coefficient_basis(T)
     offset = 0.5 * (start + goal)

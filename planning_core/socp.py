@@ -33,6 +33,7 @@ from planning_core.qp import (
     QpResult,
     coefficient_basis,
     finish_solution,
+    fixed_assignment_inputs,
     polytope_rows,
     spline_space,
 )
@@ -115,13 +116,9 @@ def solve_fixed_assignment_socp(
             (hard mode only; soft results are never certified).
     """
     t_start = time.perf_counter()
-    start = np.asarray(start_m, float)
-    goal = np.asarray(goal_m, float)
-    T = np.asarray(durations_s, float)
-    sigma = np.asarray(segment_corridor, dtype=np.int64)
+    start, goal, T, sigma = fixed_assignment_inputs(start_m, goal_m, durations_s,
+                                                    segment_corridor)
     n = T.size
-    if sigma.shape != (n,):
-        raise ValueError(f"segment_corridor: expected shape ({n},), got {sigma.shape}")
     soft = soft_corridor_weight is not None
     space, S, ES, dyn, b_dyn, K_dyn, H = _time_blocks(
         tuple(T.tolist()), v_max * (1.0 - limit_margin), a_max * (1.0 - limit_margin))
