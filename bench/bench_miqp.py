@@ -23,12 +23,11 @@ import time
 
 import numpy as np
 
-from planning_core.assignment import search_assignment
+from planning_core.assignment import meets_matrix, search_assignment
 from planning_core.compare import QP_TIME_FACTORS
 from planning_core.miqp import (
     MIQP_TIGHTEN,
     MiqpResult,
-    meets_matrix,
     miqp_from_sto,
     solve_miqp,
     uniform_durations,

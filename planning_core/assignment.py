@@ -13,8 +13,18 @@ boxes", 2024) between a box sequence and a continuous problem:
    consecutive pieces must use intersecting polytopes (they share a control point), the first
    piece's polytope must hold the start and the last's the goal.
 
+The slack weight is raised in steps (a light penalty lets the curve find its way, a heavy one
+pushes it inside). When the alternation cycles, a local search takes over: from σ it tries
+every one-move neighbour near the pieces that still need slack — a piece changes polytope,
+or a polytope gains a piece that another run loses, the pieces between shifting by one (at
+equal durations this is the move that gives a box more time) — and keeps the best.
+
 It stops with a hard-feasible, certified curve once a σ needs no slack, or reports failure
-after `max_rounds` or when σ stops changing. Deterministic; no solver time limit is hidden.
+when no move helps, after its rounds, or at its time budget. Deterministic.
+
+Measured on the forest at the seed's uniform times (31 pieces, 24 boxes): the alternation
+alone stalls with 0.83 m of slack at one corner; with the local search it finds a certified
+assignment in 3.7 s (bench/bench_miqp.py), where SCIP alone finds none in 10 s.
 """
 
 from __future__ import annotations
@@ -24,11 +34,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linprog
 
+from planning_core.polytope import axis_bounds, unit_rows
 from planning_core.socp import SocpResult, solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
 
-__all__ = ["AssignmentSearch", "search_assignment"]
+__all__ = [
+    "AssignmentSearch",
+    "covering_assignment",
+    "meets_matrix",
+    "resample_assignment",
+    "search_assignment",
+]
 
 Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
 SLACK_TOL_M = 1e-7
@@ -48,6 +66,58 @@ class AssignmentSearch:
     rounds: int
     max_slack_m: tuple[float, ...]
     runtime_s: float
+
+
+def resample_assignment(durations_from_s: np.ndarray, sigma_from: np.ndarray,
+                        durations_to_s: np.ndarray) -> np.ndarray:
+    """σ for a new time grid: each new piece takes the polytope of the old piece holding its
+    midpoint time (both grids are scaled to the same total). Returns (N_to,) int."""
+    b_from = np.concatenate(([0.0], np.cumsum(durations_from_s)))
+    b_to = np.concatenate(([0.0], np.cumsum(durations_to_s)))
+    mids = 0.5 * (b_to[:-1] + b_to[1:]) * b_from[-1] / b_to[-1]
+    idx = np.clip(np.searchsorted(b_from, mids, side="right") - 1, 0, len(sigma_from) - 1)
+    return np.asarray(sigma_from, dtype=np.int64)[idx]
+
+
+def covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.ndarray,
+                         polys: list[tuple[np.ndarray, np.ndarray]],
+                         samples: int = 16) -> np.ndarray:
+    """Per new piece, the polytope near `guess` (±2) that best contains STO's sub-arc.
+
+    Midpoint resampling can give consecutive pieces polytopes that do not meet; choosing the
+    polytope with the smallest sampled violation of the piece's stretch of the STO curve keeps
+    the reference (and the incumbent QP on it) feasible far more often.
+    """
+    b = np.concatenate(([0.0], np.cumsum(T))) * traj.total_time_s / float(np.sum(T))
+    out = np.array(guess, dtype=np.int64)
+    for i in range(T.size):
+        pts = traj.evaluate(np.linspace(b[i], b[i + 1], samples))
+        cands = range(max(0, int(guess[i]) - 2), min(len(polys), int(guess[i]) + 3))
+        out[i] = min(cands, key=lambda p: (float(np.max(pts @ polys[p][0].T - polys[p][1])),
+                                           abs(p - int(guess[i]))))
+    return out
+
+
+def meets_matrix(polytopes: Polytopes, margin_m: float = 0.0) -> np.ndarray:
+    """(P, P) bool: polytopes p and q, each shrunk by `margin_m`, share a point strictly
+    inside (a piece in p may then be followed by one in q; boxes that only touch do not)."""
+    polys = [(A, b - margin_m - 1e-9) for A, b in unit_rows(polytopes)]
+    P = len(polys)
+    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
+    boxes = [axis_bounds(p) if is_box[k] else None for k, p in enumerate(polys)]
+    out = np.eye(P, dtype=bool)
+    for p in range(P):
+        for q in range(p + 1, P):
+            bp, bq = boxes[p], boxes[q]
+            if bp is not None and bq is not None:  # boxes: the overlap box is non-empty
+                out[p, q] = out[q, p] = bool(np.all(np.maximum(bp[0], bq[0])
+                                                    < np.minimum(bp[1], bq[1])))
+                continue
+            res = linprog(np.zeros(3), A_ub=np.vstack((polys[p][0], polys[q][0])),
+                          b_ub=np.concatenate((polys[p][1], polys[q][1])),
+                          bounds=[(None, None)] * 3, method="highs")
+            out[p, q] = out[q, p] = res.status == 0
+    return out
 
 
 def _violations(ctrl: np.ndarray, polys: Polytopes, allowed: list[list[int]]) -> np.ndarray:

@@ -38,8 +38,15 @@ import numpy as np
 from pyscipopt import Model, Variable, quicksum
 from scipy.optimize import linprog
 
+from planning_core.assignment import (
+    covering_assignment,
+    meets_matrix,
+    resample_assignment,
+    search_assignment,
+)
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.minco import minco_trajectory
+from planning_core.polytope import axis_bounds, unit_rows
 from planning_core.qp import (
     SplineSpace,
     inscribed_ball_polytope,
@@ -53,10 +60,8 @@ from planning_core.trajectory import PiecewisePolynomial
 __all__ = [
     "MiqpResult",
     "PreparedMiqp",
-    "meets_matrix",
     "miqp_from_sto",
     "pieces_for_miqp",
-    "resample_assignment",
     "solve_miqp",
     "uniform_durations",
 ]
@@ -80,17 +85,6 @@ def pieces_for_miqp(num_polytopes: int, per_polytope: float = 2.0, minimum: int 
     cruise (issue 3's probe); two per polytope leave room to accelerate inside each box.
     """
     return max(int(minimum), int(np.ceil(per_polytope * num_polytopes)))
-
-
-def resample_assignment(durations_from_s: np.ndarray, sigma_from: np.ndarray,
-                        durations_to_s: np.ndarray) -> np.ndarray:
-    """σ for a new time grid: each new piece takes the polytope of the old piece holding its
-    midpoint time (both grids are scaled to the same total). Returns (N_to,) int."""
-    b_from = np.concatenate(([0.0], np.cumsum(durations_from_s)))
-    b_to = np.concatenate(([0.0], np.cumsum(durations_to_s)))
-    mids = 0.5 * (b_to[:-1] + b_to[1:]) * b_from[-1] / b_to[-1]
-    idx = np.clip(np.searchsorted(b_from, mids, side="right") - 1, 0, len(sigma_from) - 1)
-    return np.asarray(sigma_from, dtype=np.int64)[idx]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,42 +123,6 @@ class MiqpResult:
         if self.coefficients is None:
             return None
         return PiecewisePolynomial(self.durations_s, self.coefficients, t0_s)
-
-
-def _normed(polytopes: Polytopes) -> list[tuple[np.ndarray, np.ndarray]]:
-    out = []
-    for A, b in polytopes:
-        A = np.asarray(A, float)
-        nrm = np.linalg.norm(A, axis=1)
-        out.append((A / nrm[:, None], np.asarray(b, float) / nrm))
-    return out
-
-
-def _bounding_box(poly: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Axis bounds (lo (3,), hi (3,)) of one bounded polytope (exact for boxes, else 6 LPs)."""
-    A, b = poly
-    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
-    axis_rows = np.isclose(np.abs(A).max(axis=1), 1.0) & (np.count_nonzero(A, axis=1) == 1)
-    for h in np.flatnonzero(axis_rows):
-        a = int(np.argmax(np.abs(A[h])))
-        if A[h, a] > 0:
-            hi[a] = min(hi[a], b[h])
-        else:
-            lo[a] = max(lo[a], -b[h])
-    for a in range(3):
-        for sign in (1.0, -1.0):
-            if (hi if sign > 0 else lo)[a] != (np.inf if sign > 0 else -np.inf):
-                continue
-            c = np.zeros(3)
-            c[a] = -sign
-            res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 3, method="highs")
-            if res.status != 0:
-                raise ValueError("solve_miqp: every polytope must be bounded and non-empty")
-            if sign > 0:
-                hi[a] = res.x[a]
-            else:
-                lo[a] = res.x[a]
-    return lo, hi
 
 
 def _intersects(p: tuple[np.ndarray, np.ndarray], q: tuple[np.ndarray, np.ndarray],
@@ -404,8 +362,8 @@ def _prepare(start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,
     start = np.asarray(start_m, float)
     goal = np.asarray(goal_m, float)
     T = np.asarray(durations_s, float)
-    polys = _normed(polytopes)
-    boxes = [_bounding_box(p) for p in polys]
+    polys = unit_rows(polytopes)
+    boxes = [axis_bounds(p) for p in polys]
     is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
     lo = np.min([bx[0] for bx in boxes], axis=0)
     hi = np.max([bx[1] for bx in boxes], axis=0)
@@ -435,47 +393,6 @@ def _finish(prep: PreparedMiqp, v_max: float, a_max: float, xv: np.ndarray, sigm
                       dual, accepted, cert)
 
 
-def _covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.ndarray,
-                         polys: list[tuple[np.ndarray, np.ndarray]],
-                         samples: int = 16) -> np.ndarray:
-    """Per new piece, the polytope near `guess` (±2) that best contains STO's sub-arc.
-
-    Midpoint resampling can give consecutive pieces polytopes that do not meet; choosing the
-    polytope with the smallest sampled violation of the piece's stretch of the STO curve keeps
-    the reference (and the incumbent QP on it) feasible far more often.
-    """
-    b = np.concatenate(([0.0], np.cumsum(T))) * traj.total_time_s / float(np.sum(T))
-    out = np.array(guess, dtype=np.int64)
-    for i in range(T.size):
-        pts = traj.evaluate(np.linspace(b[i], b[i + 1], samples))
-        cands = range(max(0, int(guess[i]) - 2), min(len(polys), int(guess[i]) + 3))
-        out[i] = min(cands, key=lambda p: (float(np.max(pts @ polys[p][0].T - polys[p][1])),
-                                           abs(p - int(guess[i]))))
-    return out
-
-
-def meets_matrix(polytopes: Polytopes, margin_m: float = 0.0) -> np.ndarray:
-    """(P, P) bool: polytopes p and q, each shrunk by `margin_m`, share a point strictly
-    inside (a piece in p may then be followed by one in q; boxes that only touch do not)."""
-    polys = [(A, b - margin_m - 1e-9) for A, b in _normed(polytopes)]
-    P = len(polys)
-    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
-    boxes = [_bounding_box(p) if is_box[k] else None for k, p in enumerate(polys)]
-    out = np.eye(P, dtype=bool)
-    for p in range(P):
-        for q in range(p + 1, P):
-            bp, bq = boxes[p], boxes[q]
-            if bp is not None and bq is not None:  # boxes: the overlap box is non-empty
-                out[p, q] = out[q, p] = bool(np.all(np.maximum(bp[0], bq[0])
-                                                    < np.minimum(bp[1], bq[1])))
-                continue
-            res = linprog(np.zeros(3), A_ub=np.vstack((polys[p][0], polys[q][0])),
-                          b_ub=np.concatenate((polys[p][1], polys[q][1])),
-                          bounds=[(None, None)] * 3, method="highs")
-            out[p, q] = out[q, p] = res.status == 0
-    return out
-
-
 def miqp_from_sto(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, sto_durations_s: np.ndarray,
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
@@ -497,8 +414,6 @@ def miqp_from_sto(
     heuristic_s in the result include the search. `solver`: "scip" or "gurobi" (see
     `solve_miqp`). Returns (MIQP result, incumbent SOCP).
     """
-    from planning_core.assignment import search_assignment
-
     t0 = time.perf_counter()
     T_sto = np.asarray(sto_durations_s, float)
     if keep_sto_times:
@@ -506,8 +421,8 @@ def miqp_from_sto(
     else:
         T = uniform_durations(float(T_sto.sum()), n_pieces or T_sto.size)
     traj = PiecewisePolynomial(T_sto, sto_coefficients)
-    polys = _normed(polytopes)
-    sigma = _covering_assignment(traj, T, resample_assignment(T_sto, sto_sigma, T), polys)
+    polys = unit_rows(polytopes)
+    sigma = covering_assignment(traj, T, resample_assignment(T_sto, sto_sigma, T), polys)
     margin = 2 * MIQP_TIGHTEN  # the incumbent must pass SCIP's tightened constraints
     seed = solve_fixed_assignment_socp(start_m, goal_m, polys, sigma, T, v_max, a_max,
                                        margin_m=margin, limit_margin=margin)

@@ -6,6 +6,7 @@ that is empty, flat or unbounded raises instead of returning NaN or far-away poi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,3 +84,41 @@ class Polytope:
     def to_json(self) -> dict:
         """{"A": m×3 list, "b": m list} as in the plan document."""
         return {"A": self.A.tolist(), "b": self.b.tolist()}
+
+
+def unit_rows(polytopes: Sequence[tuple[np.ndarray, np.ndarray]]
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The same polytopes (A, b) with every row of A scaled to unit norm (b with it)."""
+    out = []
+    for A, b in polytopes:
+        A = np.asarray(A, float)
+        nrm = np.linalg.norm(A, axis=1)
+        out.append((A / nrm[:, None], np.asarray(b, float) / nrm))
+    return out
+
+
+def axis_bounds(poly: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Axis bounds (lo (3,), hi (3,)) of one bounded polytope (exact for boxes, else 6 LPs)."""
+    A, b = poly
+    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+    axis_rows = np.isclose(np.abs(A).max(axis=1), 1.0) & (np.count_nonzero(A, axis=1) == 1)
+    for h in np.flatnonzero(axis_rows):
+        a = int(np.argmax(np.abs(A[h])))
+        if A[h, a] > 0:
+            hi[a] = min(hi[a], b[h])
+        else:
+            lo[a] = max(lo[a], -b[h])
+    for a in range(3):
+        for sign in (1.0, -1.0):
+            if (hi if sign > 0 else lo)[a] != (np.inf if sign > 0 else -np.inf):
+                continue
+            c = np.zeros(3)
+            c[a] = -sign
+            res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 3, method="highs")
+            if res.status != 0:
+                raise ValueError("axis_bounds: the polytope must be bounded and non-empty")
+            if sign > 0:
+                hi[a] = res.x[a]
+            else:
+                lo[a] = res.x[a]
+    return lo, hi

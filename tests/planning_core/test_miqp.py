@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
+from planning_core.assignment import resample_assignment
 from planning_core.certify import certify_trajectory
 from planning_core.minco import minco_trajectory
 from planning_core.miqp import (
     pieces_for_miqp,
-    resample_assignment,
     solve_miqp,
     uniform_durations,
 )

@@ -5,12 +5,15 @@ import itertools
 import numpy as np
 import pytest
 
-from planning_core.assignment import _best_sequence, search_assignment
+from planning_core.assignment import (
+    _best_sequence,
+    meets_matrix,
+    resample_assignment,
+    search_assignment,
+)
 from planning_core.certify import certify_trajectory
 from planning_core.miqp import (
-    meets_matrix,
     miqp_from_sto,
-    resample_assignment,
     uniform_durations,
 )
 from planning_core.mission import parse_mission
