@@ -7,9 +7,9 @@ stdout line. About 2 minutes on one core.
   from STO's waypoints, at the first time factor at which it is feasible.
 - miqp_forest_*: 10 s limit for the whole call. `seed_setup`: STO's total time spread
   uniformly over STO's N pieces (seed §4.1), incumbent from the assignment search, SCIP
-  within ±1 of it; `seed_setup_scip_only`: no search, SCIP alone within ±2 of the resampled
-  STO assignment (what the first version did); `sto_times`: STO's own allocation, incumbent
-  the SOCP on STO's σ.
+  within ±1 of it (`_window2`: ±2, `_full`: every polytope); `seed_setup_scip_only`: no
+  search, SCIP alone within ±2 of the resampled STO assignment (what the first version did);
+  `sto_times`: STO's own allocation, incumbent the SOCP on STO's σ.
 - proof_N*: time to proven optimality on sub-corridors of the forest (the first N/2 boxes,
   goal at the centre of the last one, 1.3 × STO's time for them, N uniform pieces), windowed.
 """
@@ -109,6 +109,8 @@ def main() -> None:
     log(f"qp: {out['qp']}")
     for name, kw in (
             ("miqp_forest_seed_setup", {}),
+            ("miqp_forest_seed_setup_window2", {"window": 2}),
+            ("miqp_forest_seed_setup_full", {"window": None}),
             ("miqp_forest_seed_setup_scip_only", {"search": False, "window": 2}),
             ("miqp_forest_sto_times", {"keep_sto_times": True})):
         r, seed = miqp_from_sto(v.start_m, v.goal_m, polys, sto.durations_s,

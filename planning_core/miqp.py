@@ -396,7 +396,8 @@ def _finish(prep: PreparedMiqp, v_max: float, a_max: float, xv: np.ndarray, sigm
 def miqp_from_sto(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, sto_durations_s: np.ndarray,
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
-    n_pieces: int | None = None, keep_sto_times: bool = False, window: int | None = None,
+    n_pieces: int | None = None, keep_sto_times: bool = False,
+    window: int | str | None = "auto",
     time_limit_s: float = 10.0, dynamics: str = "soc", threads: int = 1,
     search: bool = True, solver: str = "scip",
 ) -> tuple[MiqpResult, SocpResult]:
@@ -408,9 +409,9 @@ def miqp_from_sto(
     that σ (the seed's exact cones, tightened to the MIQP's margins), or, when it is
     infeasible — as at uniform times, where equal pieces must fit boxes of very different
     sizes — the assignment found by `search_assignment` (at most half the time limit).
-    SCIP then searches σ within ±`window` of it (default 1 with an incumbent — a local
-    branching step that it can close —, 2 without), never returning worse than the
-    incumbent. `time_limit_s` bounds the whole call (search + SCIP); runtime_s and
+    SCIP then searches σ within ±`window` of it ("auto": 1 with an incumbent — a local
+    branching step that it can close —, 2 without; None: every polytope), never returning
+    worse than the incumbent. `time_limit_s` bounds the whole call (search + SCIP); runtime_s and
     heuristic_s in the result include the search. `solver`: "scip" or "gurobi" (see
     `solve_miqp`). Returns (MIQP result, incumbent SOCP).
     """
@@ -437,8 +438,10 @@ def miqp_from_sto(
     if seed.success:
         assert seed.waypoints_m is not None  # a successful result carries its waypoints
         incumbent = (seed.waypoints_m, sigma)
-    if window is None:
+    if window == "auto":
         window = 1 if incumbent is not None else 2
+    elif isinstance(window, str):
+        raise ValueError(f"window: an int, None (every polytope) or 'auto', got {window!r}")
     heuristic_s = time.perf_counter() - t0
     result = solve_miqp(start_m, goal_m, polys, T, v_max, a_max, window=window,
                         reference_sigma=sigma, time_limit_s=max(1.0, time_limit_s - heuristic_s),
