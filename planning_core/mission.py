@@ -145,6 +145,7 @@ class PlannerParams:
     delay_rule: str = "seed"
     refine: str = "none"
     miqp_solver: str = "scip"
+    miqp_times: str = "uniform"
 
 
 @dataclass(frozen=True)
@@ -337,6 +338,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
         "delay_rule",
         "refine",
         "miqp_solver",
+        "miqp_times",
     }
     _obj(raw, "planner", set(), fields)
     alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
@@ -371,6 +373,8 @@ def _parse_planner(raw: Any) -> PlannerParams:
                         ("seed", "clearing")),
         refine=_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
         miqp_solver=_miqp_solver(raw.get("miqp_solver", d.miqp_solver)),
+        miqp_times=_str(raw.get("miqp_times", d.miqp_times), "planner.miqp_times",
+                        ("uniform", "sto")),
     )
 
 

@@ -286,19 +286,23 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
 MIQP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 
 
-def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0,
-                 solver: str = "scip") -> VehiclePlan:
-    """The seed's MIQP (§4.3) on an STO plan's corridor: first with STO's total time spread
-    uniformly (§4.1); if that gives no certified plan in the limit, with STO's own allocation
-    (stretched by the first factor of MIQP_TIME_FACTORS that gives one). Raises PlanningError
-    if none does."""
+def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0, solver: str = "scip",
+                 times: str = "uniform") -> VehiclePlan:
+    """The seed's MIQP (§4.3) on an STO plan's corridor: with times "uniform", first with
+    STO's total time spread uniformly (§4.1); if that gives no certified plan in the limit (or
+    with times "sto" straight away), with STO's own allocation (stretched by the first factor
+    of MIQP_TIME_FACTORS that gives one). `time_limit_s` bounds each attempt; `solver`:
+    "scip" or "gurobi". Raises PlanningError if no attempt gives a certified plan."""
     from planning_core.miqp import miqp_from_sto
 
     assert vp.problem is not None  # set by plan_vehicle
     v = vp.vehicle
     A, b = vp.corridor.halfspaces()
     polys = [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]
-    attempts = [(1.0, False)] + [(f, True) for f in MIQP_TIME_FACTORS]
+    if times not in ("uniform", "sto"):
+        raise ValueError(f"times: 'uniform' or 'sto', got {times!r}")
+    attempts = [(1.0, False)] if times == "uniform" else []
+    attempts += [(f, True) for f in MIQP_TIME_FACTORS]
     tried = []
     spent_s = 0.0
     for factor, keep in attempts:
@@ -328,7 +332,7 @@ def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
     try:
         vp = plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
         if planner.method == "miqp":
-            return miqp_vehicle(vp, solver=planner.miqp_solver)
+            return miqp_vehicle(vp, solver=planner.miqp_solver, times=planner.miqp_times)
         return vp
     except PlanningError as exc:
         return exc

@@ -56,3 +56,20 @@ def test_plan_with_method_miqp_is_certified():
     assert vp.certificate.feasible
     assert any(r.startswith("miqp (") for r in vp.repairs)
     assert vp.metrics.max_corridor_violation_m == 0.0
+
+
+def test_miqp_times_sto_skips_the_uniform_attempt():
+    from dataclasses import replace
+
+    import numpy as np
+
+    from planning_core.pipeline import plan_mission
+
+    mission = _mission()
+    mission = replace(mission, planner=replace(mission.planner, method="miqp",
+                                               miqp_times="sto"))
+    vp = plan_mission(mission).vehicles[0]
+    assert vp.certificate.feasible
+    note = next(r for r in vp.repairs if r.startswith("miqp ("))
+    assert "uniform" not in note and "x1 STO times" in note
+    assert np.ptp(vp.trajectory.durations_s) > 1e-6  # STO's own (non-uniform) allocation

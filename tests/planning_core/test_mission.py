@@ -162,12 +162,14 @@ def test_every_planner_field_is_read() -> None:
     planner = {"method": "sto", "corridor_penalty": "log", "safety_margin_m": 0.0,
                "max_rounds": 0, "conflict_dt_s": 0.1, "delay_alpha": 1.0, "min_delay_s": 0.25,
                "replan_time_weight": 0.1, "ordering": "earliest_arrival",
-               "delay_rule": "clearing", "refine": "qp", "miqp_solver": "scip"}
+               "delay_rule": "clearing", "refine": "qp", "miqp_solver": "scip",
+               "miqp_times": "sto"}
     m = parse_mission(_set(minimal_doc(), ("planner",), planner))
     assert m.planner == PlannerParams(
         method="sto", corridor_penalty="log", safety_margin_m=0.0, max_rounds=0,
         conflict_dt_s=0.1, delay_alpha=1.0, min_delay_s=0.25, replan_time_weight=0.1,
         ordering="earliest_arrival", delay_rule="clearing", refine="qp", miqp_solver="scip",
+        miqp_times="sto",
     )
 
 
@@ -579,6 +581,8 @@ LIMITS = [
      "must be one of path_length, earliest_arrival"),
     (("planner", "miqp_solver"), "cplex", "planner.miqp_solver",
      "must be one of scip, gurobi; got 'cplex'"),
+    (("planner", "miqp_times"), "random", "planner.miqp_times",
+     "must be one of uniform, sto; got 'random'"),
     (("origin", "lat_deg"), 90.5, "origin.lat_deg", "must lie in [-90, 90]"),
     (("origin", "lat_deg"), -91, "origin.lat_deg", "must lie in [-90, 90]"),
     (("origin", "lon_deg"), 180.1, "origin.lon_deg", "must lie in [-180, 180]"),
