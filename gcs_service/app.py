@@ -116,8 +116,9 @@ def _install_error_handlers(app: FastAPI) -> None:
         return respond(to_service_error(exc))
 
 
-def _sse(event: str, data: dict) -> str:
-    return f"event: {event}\ndata: {json.dumps(data, allow_nan=False)}\n\n"
+def _sse(event: str, data: dict, event_id: str | None = None) -> str:
+    head = f"id: {event_id}\n" if event_id is not None else ""
+    return f"{head}event: {event}\ndata: {json.dumps(data, allow_nan=False)}\n\n"
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -127,7 +128,7 @@ def create_app(settings: Settings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store.open(settings.data_dir)
         pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
-        hub = EventHub()
+        hub = EventHub(replay=settings.sse_replay_events)
         bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
                         settings.zenoh_connect) if settings.zenoh_enabled else None)
         service = MissionService(settings, store, pool, bus, hub)
@@ -288,14 +289,33 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/v1/stream", tags=["stream"],
              responses={200: {"content": {"text/event-stream": {}}}})
-    async def stream(request: Request, mission_id: str | None = None) -> StreamingResponse:
-        """Server-sent events: `mission` (status objects) and `vehicle` (telemetry) events."""
+    async def stream(request: Request, mission_id: str | None = None,
+                     last_event_id: str | None = None) -> StreamingResponse:
+        """Server-sent events: `mission` (status objects) and `vehicle` (telemetry) events,
+        each with an `id`. Reconnecting with the `Last-Event-ID` header (browsers send it
+        themselves; or `?last_event_id=`) first replays what was missed; if that cannot be
+        known (the service restarted, or too much happened), a `reset` event says so and the
+        client should refetch missions and vehicles."""
         hub: EventHub = request.app.state.hub
-        queue = hub.subscribe()
+        queue = hub.subscribe()  # before reading the backlog, so nothing falls in between
+        resume = request.headers.get("last-event-id") or last_event_id
+        backlog = hub.since(resume) if resume else []
+
+        def wanted(ev: dict) -> bool:
+            return mission_id is None or ev["data"].get("id") == mission_id
 
         async def events() -> AsyncIterator[str]:
             try:
-                yield ": connected\n\n"
+                yield f": connected {hub.position}\n\n"  # the id of the newest event so far
+                last_seq = 0
+                if backlog is None:
+                    yield _sse("reset", {"reason": "events since that id are not known here; "
+                                                   "refetch missions and vehicles"})
+                else:
+                    for ev in backlog:
+                        last_seq = ev["seq"]
+                        if wanted(ev):
+                            yield _sse(ev["type"], ev["data"], ev["id"])
                 while True:
                     try:
                         ev = await asyncio.wait_for(queue.get(), settings.sse_keepalive_s)
@@ -304,9 +324,9 @@ def create_app(settings: Settings) -> FastAPI:
                         continue
                     if ev is None:
                         return
-                    if mission_id is not None and ev["data"].get("id") != mission_id:
+                    if ev["seq"] <= last_seq or not wanted(ev):
                         continue
-                    yield _sse(ev["type"], ev["data"])
+                    yield _sse(ev["type"], ev["data"], ev["id"])
             finally:
                 hub.unsubscribe(queue)
 

@@ -8,6 +8,7 @@ At start, missions left queued or planning by a crash are queued again.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import hmac
 import logging
@@ -52,11 +53,24 @@ async def plan_query(settings: Settings, pool: WorkerPool, payload: bytes,
 
 
 class EventHub:
-    """Fan-out of live events to the stream's subscribers (bounded queues; slow ones dropped)."""
+    """Fan-out of live events to the stream's subscribers (bounded queues; slow ones dropped).
 
-    def __init__(self, maxsize: int = 1000) -> None:
+    Every event gets an id "{epoch}-{seq}" (epoch: this hub's random tag, seq counting from 1)
+    and the last `replay` events are kept, so a client that reconnects with the id it saw last
+    (SSE's Last-Event-ID) gets what it missed (`since`), or learns that it must refetch.
+    """
+
+    def __init__(self, maxsize: int = 1000, replay: int = 1000) -> None:
         self._subs: set[asyncio.Queue] = set()
         self._maxsize = maxsize
+        self.epoch = uuid.uuid4().hex[:12]
+        self._seq = 0
+        self._recent: collections.deque[dict] = collections.deque(maxlen=max(1, replay))
+
+    @property
+    def position(self) -> str:
+        """The id of the newest event ("{epoch}-0" before the first)."""
+        return f"{self.epoch}-{self._seq}"
 
     def subscribe(self) -> asyncio.Queue:
         """A new queue that receives every later event (None means: stream over)."""
@@ -69,7 +83,11 @@ class EventHub:
         self._subs.discard(q)
 
     def publish(self, event: dict) -> None:
-        """Deliver `{"type", "data"}` to every subscriber; a full queue ends that stream."""
+        """Deliver `{"type", "data"}` (plus its new "id" and "seq") to every subscriber; a full
+        queue ends that stream."""
+        self._seq += 1
+        event = {**event, "id": f"{self.epoch}-{self._seq}", "seq": self._seq}
+        self._recent.append(event)
         for q in list(self._subs):
             try:
                 q.put_nowait(event)
@@ -78,6 +96,20 @@ class EventHub:
                 with contextlib.suppress(asyncio.QueueEmpty):
                     q.get_nowait()
                 q.put_nowait(None)
+
+    def since(self, last_event_id: str) -> list[dict] | None:
+        """The kept events after `last_event_id`, oldest first; None when they cannot be
+        known (another epoch — the service restarted —, a malformed id, or older than the
+        oldest kept event): the client must refetch its state."""
+        epoch, _, seq_text = last_event_id.strip().rpartition("-")
+        if epoch != self.epoch or not seq_text.isdigit():
+            return None
+        seq = int(seq_text)
+        if seq > self._seq:
+            return None
+        if seq < self._seq and (not self._recent or self._recent[0]["seq"] > seq + 1):
+            return None
+        return [ev for ev in self._recent if ev["seq"] > seq]
 
     def close(self) -> None:
         """End every stream."""

@@ -75,6 +75,7 @@ class Settings(BaseSettings):
     max_obstacles: int = Field(10_000, gt=0)
 
     sse_keepalive_s: float = Field(15.0, gt=0)
+    sse_replay_events: int = Field(1000, ge=1, description="events kept for Last-Event-ID")
     log_level: str = "info"
 
     # MAVLink execution (gcs_service/execution.py); durations in vehicle seconds

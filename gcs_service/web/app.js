@@ -778,6 +778,8 @@
     es.addEventListener("vehicle", (e) => {
       try { updateVehicle(JSON.parse(e.data)); } catch (_) { /* ignore a bad event */ }
     });
+    // after a reconnect the server replays what was missed, or says it cannot: refetch
+    es.addEventListener("reset", () => { refreshMissions(); refreshVehicles(); });
     es.onerror = () => {
       setConn("polling", "stream down — polling");
       schedulePoll();

@@ -145,3 +145,61 @@ def test_headers_are_validated(client: httpx.Client) -> None:
     assert r.json()["error"]["field"] == "idempotency-key"
     assert client.get("/v1/missions", params={"limit": 0}).json()["error"]["field"] == "limit"
     assert AUTH["Authorization"].startswith("Bearer ")
+
+
+def _read_events(url: str, until: int, headers: dict | None = None,
+                 params: dict | None = None) -> list[dict]:
+    """The first `until` events of a stream: [{"id", "event", "data"}]."""
+    out: list[dict] = []
+    current: dict = {}
+    with httpx.Client(base_url=url, timeout=30) as c, \
+            c.stream("GET", "/v1/stream", headers=headers, params=params) as resp:
+        for line in resp.iter_lines():
+            if line.startswith("id: "):
+                current["id"] = line[4:]
+            elif line.startswith("event: "):
+                current["event"] = line[7:]
+            elif line.startswith("data: "):
+                current["data"] = json.loads(line[6:])
+            elif line == "" and "event" in current:
+                out.append(current)
+                current = {}
+                if len(out) >= until:
+                    break
+    return out
+
+
+def test_stream_replays_what_a_reconnecting_client_missed(server: ServerThread,
+                                                          client: httpx.Client) -> None:
+    name = f"replayed-{uuid.uuid4().hex}"
+    mid = client.post("/v1/missions", json=small_mission(name)).json()["id"]
+    assert wait_status(client, mid)["status"] == "planned"
+    # everything since the start of the hub is kept: replay from the first event of the mission
+    events = client.get(f"/v1/missions/{mid}/events").json()["events"]
+    assert [e["data"]["status"] for e in events] == ["queued", "planning", "planned"]
+    first = _read_events(server.url, 1, params={"mission_id": mid,
+                                                 "last_event_id": _epoch(server) + "-0"})
+    assert first[0]["event"] == "mission" and first[0]["data"]["status"] == "queued"
+    rest = _read_events(server.url, 2, headers={"Last-Event-ID": first[0]["id"]},
+                        params={"mission_id": mid})
+    assert [e["data"]["status"] for e in rest] == ["planning", "planned"]
+    assert all(e["id"].startswith(_epoch(server) + "-") for e in rest)
+    seqs = [int(e["id"].rpartition("-")[2]) for e in first + rest]
+    assert seqs == sorted(seqs) and len(set(seqs)) == 3
+
+
+def test_stream_says_reset_when_it_cannot_replay(server: ServerThread) -> None:
+    for bad in ("another-epoch-12", "garbage", _epoch(server) + "-999999999"):
+        got = _read_events(server.url, 1, headers={"Last-Event-ID": bad})
+        assert got[0]["event"] == "reset", (bad, got)
+        assert "refetch" in got[0]["data"]["reason"]
+
+
+def _epoch(server: ServerThread) -> str:
+    """The hub epoch of the running server, from the stream's opening comment."""
+    with httpx.Client(base_url=server.url, timeout=30) as c, \
+            c.stream("GET", "/v1/stream") as resp:
+        for line in resp.iter_lines():
+            if line.startswith(": connected "):
+                return line.split()[-1].rpartition("-")[0]
+    raise AssertionError("no ': connected' line")

@@ -85,3 +85,21 @@ def test_planning_errors_map_to_422_naming_the_field() -> None:
     assert (err.status, err.field) == (422, "vehicles[0].goal")
     hidden = to_service_error(KeyError("secret"))
     assert hidden.status == 500 and "secret" not in hidden.message
+
+
+def test_event_hub_keeps_the_last_events_for_replay() -> None:
+    from gcs_service.missions import EventHub
+
+    hub = EventHub(replay=3)
+    assert hub.position == f"{hub.epoch}-0"
+    assert hub.since(hub.position) == []
+    for k in range(5):
+        hub.publish({"type": "mission", "data": {"k": k}})
+    assert hub.position == f"{hub.epoch}-5"
+    assert [e["data"]["k"] for e in hub.since(f"{hub.epoch}-2")] == [2, 3, 4]
+    assert [e["data"]["k"] for e in hub.since(f"{hub.epoch}-4")] == [4]
+    assert hub.since(f"{hub.epoch}-5") == []
+    assert hub.since(f"{hub.epoch}-1") is None  # event 2 is no longer kept
+    assert hub.since(f"{hub.epoch}-6") is None  # from the future
+    assert hub.since("other-3") is None and hub.since("nonsense") is None
+    assert hub.since(f"{hub.epoch}-x") is None
