@@ -170,7 +170,8 @@ class MissionService:
         """
         valid = validate_mission_document(doc, self.settings)
         rec, created = self.store.create_mission(valid.mission.name, valid.document,
-                                                 valid.digest, source, idempotency_key)
+                                                 valid.digest, source, idempotency_key,
+                                                 self.settings.idempotency_ttl_s)
         if not created:
             if rec.digest != valid.digest:
                 raise ServiceError(422, "this Idempotency-Key was already used with a different "

@@ -76,6 +76,8 @@ class Settings(BaseSettings):
 
     sse_keepalive_s: float = Field(15.0, gt=0)
     sse_replay_events: int = Field(1000, ge=1, description="events kept for Last-Event-ID")
+    idempotency_ttl_s: float | None = Field(
+        86400.0, gt=0, description="an Idempotency-Key is reusable after this (None: never)")
     log_level: str = "info"
 
     # MAVLink execution (gcs_service/execution.py); durations in vehicle seconds

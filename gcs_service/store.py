@@ -176,11 +176,14 @@ class Store:
     # ------------------------------------------------------------------ missions
 
     def create_mission(self, name: str, document: dict, digest: str, source: str,
-                       idempotency_key: str | None) -> tuple[MissionRecord, bool]:
+                       idempotency_key: str | None,
+                       idempotency_ttl_s: float | None = None) -> tuple[MissionRecord, bool]:
         """Insert a queued mission; returns (record, created).
 
         With an idempotency key already on file, returns the existing mission and False (the
-        caller compares digests).
+        caller compares digests) — unless that mission is older than `idempotency_ttl_s`
+        (None: keys never expire): then the key is released from it (the mission itself
+        stays) and a new mission takes it.
         """
         now = time.time()
         mission_id = uuid.uuid4().hex
@@ -189,7 +192,11 @@ class Store:
                 row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE idempotency_key = ?",
                                 (idempotency_key,)).fetchone()
                 if row is not None:
-                    return _record(row), False
+                    old = _record(row)
+                    if idempotency_ttl_s is None or now - old.created_at <= idempotency_ttl_s:
+                        return old, False
+                    c.execute("UPDATE missions SET idempotency_key = NULL WHERE id = ?",
+                              (old.id,))
             c.execute(
                 f"INSERT INTO missions ({_COLUMNS}) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, 0,"
                 " NULL, NULL)",
