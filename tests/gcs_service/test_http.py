@@ -203,3 +203,19 @@ def _epoch(server: ServerThread) -> str:
             if line.startswith(": connected "):
                 return line.split()[-1].rpartition("-")[0]
     raise AssertionError("no ': connected' line")
+
+
+def test_miqp_mission_plans_through_the_service(client: httpx.Client) -> None:
+    doc = small_mission(f"miqp-{uuid.uuid4().hex}")
+    doc["planner"] = {"method": "miqp"}
+    mid = client.post("/v1/missions", json=doc).json()["id"]
+    done = wait_status(client, mid)
+    assert done["status"] == "planned", done
+    plan = client.get(f"/v1/missions/{mid}/plan").json()
+    vehicle = plan["vehicles"][0]
+    assert any(r.startswith("miqp (") for r in vehicle["repairs"]), vehicle["repairs"]
+    assert vehicle["certificate"]["feasible"] is True
+    bad = dict(doc, planner={"method": "miqp", "miqp_times": "sometimes"})
+    r = client.post("/v1/missions", json=bad)
+    assert r.status_code == 422
+    assert r.json()["error"]["field"] == "planner.miqp_times"
