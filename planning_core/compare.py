@@ -4,8 +4,9 @@
 refinement/repair then certified it. `sto-l2+socp` is STO's corridor assignment and times
 with the fixed-assignment SOCP (the seed's exact control-point cones); `sto-l2+qp` the same
 with the QP's inscribed polytopes (its times stretched by the first factor of
-QP_TIME_FACTORS at which it is feasible). `miqp` is SCIP on the seed's setup (§4.1: STO's
-total time spread uniformly over the pieces); `miqp-sto-times` keeps STO's own allocation.
+QP_TIME_FACTORS at which it is feasible). `miqp` is the MIQP (SCIP, or the mission's
+`miqp_solver`) on the seed's setup (§4.1: STO's total time spread uniformly over the pieces);
+`miqp-sto-times` keeps STO's own allocation.
 Violations of every row come from the same exact certificate as STO's.
 """
 
@@ -118,11 +119,13 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):
-            say(f"compare: {name} (SCIP, {miqp_time_limit_s:g} s limit) ...")
+            say(f"compare: {name} ({mission.planner.miqp_solver}, {miqp_time_limit_s:g} s "
+                "limit) ...")
             res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
                                    vp.sto.durations_s, vp.segment_corridor,
                                    vp.sto.coefficients, vehicle.v_max, vehicle.a_max,
-                                   keep_sto_times=keep, time_limit_s=miqp_time_limit_s)
+                                   keep_sto_times=keep, time_limit_s=miqp_time_limit_s,
+                                   solver=mission.planner.miqp_solver)
             rows.append({
                 "method": name, "runtime_s": res.runtime_s,
                 "jerk_cost": res.jerk_cost if res.success else None,
