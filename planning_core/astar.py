@@ -257,22 +257,38 @@ def segment_is_free(grid: VoxelGrid, a_m: np.ndarray, b_m: np.ndarray) -> bool:
 
 def prune_path(grid: VoxelGrid, path_idx: np.ndarray, start_m: np.ndarray,
                goal_m: np.ndarray) -> np.ndarray:
-    """Line-of-sight pruning of a voxel path; returns the polyline (K, 3) metres, start → goal."""
+    """Line-of-sight pruning of a voxel path; returns the polyline (K, 3) metres, start → goal.
+
+    From each kept point, the next kept point is the farthest later path point still in line
+    of sight (the whole closed segment in free voxel cubes).
+    """
     pts = grid.centers(path_idx)
     pts[0] = start_m
     pts[-1] = goal_m
-    kept = [pts[0]]
+    kept = _prune(grid.occupied, _to_grid_units(grid, pts))
+    return pts[kept]
+
+
+@njit(cache=True)
+def _prune(occ, units):
+    """Indices of the kept points of `units` (M, 3) grid units (numba: the same greedy walk
+    in Python cost ~0.2 ms per vehicle per 100 sight tests)."""
+    n = units.shape[0]
+    kept = np.empty(n, dtype=np.int64)
+    kept[0] = 0
+    count = 1
+    buf = np.empty((1, 3), dtype=np.int64)
     anchor = 0
     i = 1
-    while i < len(pts):
-        # extend as far as the line of sight holds from the anchor
+    while i < n:
         j = i
-        while j + 1 < len(pts) and segment_is_free(grid, pts[anchor], pts[j + 1]):
+        while j + 1 < n and supercover(occ, units[anchor], units[j + 1], buf)[1]:
             j += 1
-        kept.append(pts[j])
+        kept[count] = j
+        count += 1
         anchor = j
         i = j + 1
-    return np.array(kept)
+    return kept[:count]
 
 
 def voxel_walk(grid: VoxelGrid, polyline_m: np.ndarray) -> np.ndarray:

@@ -64,10 +64,25 @@ class Corridor:
 
 
 def summed_volume(occupied: np.ndarray) -> np.ndarray:
-    """Summed-volume table S (nx+1, ny+1, nz+1) of occupied counts."""
+    """Summed-volume table S (nx+1, ny+1, nz+1) of occupied counts:
+    S[i, j, k] = occupied voxels with indices < (i, j, k)."""
     S = np.zeros(tuple(n + 1 for n in occupied.shape), dtype=np.int32)
-    S[1:, 1:, 1:] = occupied.astype(np.int32).cumsum(0).cumsum(1).cumsum(2)
+    _prefix_sum_3d(np.ascontiguousarray(occupied, dtype=np.bool_), S)
     return S
+
+
+@njit(cache=True)
+def _prefix_sum_3d(occ, S):
+    """One pass of inclusion-exclusion over the grid (numba; numpy's three cumsums over the
+    forest's 1.6 M voxels took 21 ms, this takes a few)."""
+    nx, ny, nz = occ.shape
+    for i in range(nx):
+        for j in range(ny):
+            row = 0
+            for k in range(nz):
+                row += 1 if occ[i, j, k] else 0
+                S[i + 1, j + 1, k + 1] = row + S[i, j + 1, k + 1] + S[i + 1, j, k + 1] \
+                    - S[i, j, k + 1]
 
 
 @njit(cache=True)

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planning_core.astar import astar, prune_path, voxel_walk
-from planning_core.corridor import build_corridor, initial_pieces
+from planning_core.corridor import build_corridor, initial_pieces, summed_volume
 from planning_core.errors import NoPathError
 from planning_core.mission import parse_mission
 from planning_core.occupancy import VoxelGrid, build_occupancy
@@ -119,3 +119,14 @@ def test_random_forests_give_valid_corridors(seed):
 
         if not isinstance(exc, MissionError):
             raise
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
+       st.floats(0.0, 1.0), st.integers(0, 2**31 - 1))
+def test_summed_volume_counts_every_box(shape, density, seed):
+    occ = np.random.default_rng(seed).uniform(size=shape) < density
+    S = summed_volume(occ)
+    ref = np.zeros(tuple(n + 1 for n in shape), dtype=np.int64)
+    ref[1:, 1:, 1:] = occ.astype(np.int64).cumsum(0).cumsum(1).cumsum(2)
+    assert S.dtype == np.int32 and np.array_equal(S, ref)
