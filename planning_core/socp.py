@@ -5,8 +5,8 @@ points of piece i in polytope σ(i) — but the speed and acceleration limits ar
 second-order cones ‖v_{i,k}‖ ≤ v_max, ‖a_{i,k}‖ ≤ a_max on the Bézier control points instead of
 inscribed polytopes. The polytopes reach only 92.3 % of the limit in their worst direction (32
 facets), so a trajectory cruising at 0.97·v_max, as STO's does, is infeasible for the QP but not
-for this problem. Clarabel (an interior-point conic solver) solves it to 1e-8 in a few
-iterations; its status is read, never trusted blindly, and the result is certified exactly.
+for this problem. Clarabel (an interior-point conic solver) solves it to 1e-8 in about 20
+interior-point iterations; its status is read, and the result is certified exactly.
 
 `soft_corridor_weight` turns the position constraints into an exact L1 penalty: one slack
 s_i ≥ 0 per piece, A r_{i,k} ≤ b + s_i, objective + w Σ s_i. Dynamics stay hard. This is the
