@@ -51,6 +51,7 @@ def plan_document(plan: Plan) -> dict:
     return {
         "schema": PLAN_SCHEMA,
         "mission": plan.mission.name,
+        "method": plan.mission.planner.method,
         "vehicles": vehicles,
         "deconfliction": {
             "rounds": list(rep.rounds),

@@ -167,7 +167,7 @@
       const cert = p.certificate || {};
       const dec = p.deconfliction || {};
       $("sel-plan").textContent =
-        `${(p.vehicles || []).length} vehicles · ` +
+        `${(p.method || "sto").toUpperCase()} · ${(p.vehicles || []).length} vehicles · ` +
         `${cert.feasible ? "feasible" : "NOT feasible"} · ` +
         `${dec.conflict_free ? "conflict-free" : "CONFLICTS"}` +
         (typeof dec.min_separation_m === "number"
@@ -239,6 +239,16 @@
   }
 
   // ------------------------------------------------------------------ submit / execute / abort
+  function withMethod(text, method) {
+    if (!method) return text;
+    let doc;
+    try { doc = JSON.parse(text); } catch (_) { return text; }
+    if (!doc || typeof doc !== "object" || Array.isArray(doc)) return text;
+    const planner = (doc.planner && typeof doc.planner === "object") ? doc.planner : {};
+    doc.planner = Object.assign({}, planner, {method});
+    return JSON.stringify(doc);
+  }
+
   async function submitMission(ev) {
     ev.preventDefault();
     const box = $("submit-error");
@@ -252,8 +262,9 @@
     const text = await file.text();
     $("submit-btn").disabled = true;
     try {
-      // The raw text goes to the service, which names the field at fault (also for bad JSON).
-      const res = await api("POST", "v1/missions", text);
+      // The raw text goes to the service, which names the field at fault (also for bad JSON);
+      // only a chosen method rewrites it, and only when it parses as an object.
+      const res = await api("POST", "v1/missions", withMethod(text, $("method-select").value));
       let name = file.name;
       try { name = JSON.parse(text).name || name; } catch (_) { /* server accepted it */ }
       $("submit-ok").textContent = `submitted ${name} as mission ${res.id}`;
