@@ -80,13 +80,14 @@ def resample_assignment(durations_from_s: np.ndarray, sigma_from: np.ndarray,
 
 
 def covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.ndarray,
-                         polys: list[tuple[np.ndarray, np.ndarray]],
-                         samples: int = 16) -> np.ndarray:
+                        polys: list[tuple[np.ndarray, np.ndarray]],
+                        samples: int = 16) -> np.ndarray:
     """Per new piece, the polytope near `guess` (±2) that best contains STO's sub-arc.
 
     Midpoint resampling can give consecutive pieces polytopes that do not meet; choosing the
     polytope with the smallest sampled violation of the piece's stretch of the STO curve keeps
-    the reference (and the incumbent QP on it) feasible far more often.
+    the reference (and the incumbent SOCP on it) feasible far more often. T (N,) the new
+    durations (scaled to the trajectory's total), guess (N,) int; returns (N,) int.
     """
     b = np.concatenate(([0.0], np.cumsum(T))) * traj.total_time_s / float(np.sum(T))
     out = np.array(guess, dtype=np.int64)
