@@ -146,35 +146,6 @@ def test_bad_mission_file_shows_the_field(page: Page, server: Server, tmp_path: 
     assert mission_count(server) == before  # nothing was accepted
 
 
-def test_method_choice_rewrites_only_the_planner_method(page: Page, server: Server,
-                                                        tmp_path: Path) -> None:
-    mission = {
-        "schema": "corridor-gcs/mission/v1", "name": "choose-miqp",
-        "map": {"bounds": {"min": [0, 0, 0], "max": [8, 6, 3]}, "resolution_m": 0.25,
-                "obstacles": []},
-        "vehicles": [{"id": "solo", "start": [1, 3, 1.5], "goal": [7, 3, 1.5],
-                      "radius_m": 0.3, "v_max": 2.0, "a_max": 2.0}],
-        "planner": {"corridor_penalty": "log"},
-    }
-    path = tmp_path / "choose.json"
-    path.write_text(json.dumps(mission))
-    page.fill("#api-token", TOKEN)
-    page.select_option("#method-select", "miqp")
-    page.set_input_files("#mission-file", str(path))
-    page.click("#submit-btn")
-    expect(page.locator("#submit-ok")).to_be_visible()
-    mid = page.locator("#submit-ok").get_attribute("data-mission-id")
-    expect(page.locator("#sel-status")).to_have_attribute("data-status", "planned",
-                                                          timeout=60_000)
-    expect(page.locator("#sel-plan")).to_contain_text("MIQP")
-    stored = httpx.get(f"{server.url}/v1/missions/{mid}/document", timeout=10).json()
-    assert stored["planner"] == {"corridor_penalty": "log", "method": "miqp"}
-    assert stored["vehicles"] == mission["vehicles"] and stored["map"] == mission["map"]
-    plan = httpx.get(f"{server.url}/v1/missions/{mid}/plan", timeout=10).json()
-    assert plan["method"] == "miqp"
-    assert plan["vehicles"][0]["repairs"][0].startswith("miqp (")
-
-
 @pytest.mark.slow
 def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -> None:
     t_start = time.monotonic()
@@ -288,3 +259,34 @@ def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Serv
         page.click("#execute-btn")  # no links in this mission: the service says which field
         expect(page.locator("#action-error [data-testid=error-field]")).to_have_text(
             "vehicles[0].link")
+
+
+def test_method_choice_rewrites_only_the_planner_method(page: Page, server: Server,
+                                                        tmp_path: Path) -> None:
+    # last in this module: the page selects the newest mission on load, and the flight test
+    # above checks that nothing is drawn before its own submission
+    mission = {
+        "schema": "corridor-gcs/mission/v1", "name": "choose-miqp",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [8, 6, 3]}, "resolution_m": 0.25,
+                "obstacles": []},
+        "vehicles": [{"id": "solo", "start": [1, 3, 1.5], "goal": [7, 3, 1.5],
+                      "radius_m": 0.3, "v_max": 2.0, "a_max": 2.0}],
+        "planner": {"corridor_penalty": "log"},
+    }
+    path = tmp_path / "choose.json"
+    path.write_text(json.dumps(mission))
+    page.fill("#api-token", TOKEN)
+    page.select_option("#method-select", "miqp")
+    page.set_input_files("#mission-file", str(path))
+    page.click("#submit-btn")
+    expect(page.locator("#submit-ok")).to_be_visible()
+    mid = page.locator("#submit-ok").get_attribute("data-mission-id")
+    expect(page.locator("#sel-status")).to_have_attribute("data-status", "planned",
+                                                          timeout=60_000)
+    expect(page.locator("#sel-plan")).to_contain_text("MIQP")
+    stored = httpx.get(f"{server.url}/v1/missions/{mid}/document", timeout=10).json()
+    assert stored["planner"] == {"corridor_penalty": "log", "method": "miqp"}
+    assert stored["vehicles"] == mission["vehicles"] and stored["map"] == mission["map"]
+    plan = httpx.get(f"{server.url}/v1/missions/{mid}/plan", timeout=10).json()
+    assert plan["method"] == "miqp"
+    assert plan["vehicles"][0]["repairs"][0].startswith("miqp (")
