@@ -27,6 +27,8 @@ services:
       GCS_API_TOKEN: ${GCS_API_TOKEN:?set GCS_API_TOKEN to a random secret}
       GCS_WORKERS: ${GCS_WORKERS:-0}
       GCS_PLAN_TIMEOUT_S: ${GCS_PLAN_TIMEOUT_S:-120}
+      # stored missions also go to the planner nodes below (each seen by its liveliness token)
+      GCS_REMOTE_PLANNERS: "true"
     ports:
       - "127.0.0.1:8080:8080"
     volumes:

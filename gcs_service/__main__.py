@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data-dir", help="folder of the SQLite database (default ./var)")
     p.add_argument("--no-zenoh", dest="zenoh_enabled", action="store_false", default=None,
                    help="run without Zenoh")
+    p.add_argument("--remote-planners", action="store_true", default=None,
+                   help="also plan stored missions on the planner nodes seen over Zenoh")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
     _common(p)
@@ -64,7 +66,7 @@ def _settings(args: argparse.Namespace) -> Settings | None:
 
     keys = ("host", "port", "data_dir", "zenoh_enabled", "zenoh_listen", "zenoh_connect",
             "zenoh_prefix", "instance", "workers", "plan_timeout_s", "api_token",
-            "allow_remote_without_token", "log_level")
+            "allow_remote_without_token", "log_level", "remote_planners")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if args.command == "worker" and "zenoh_listen" not in overrides \
             and "GCS_ZENOH_LISTEN" not in os.environ:

@@ -145,6 +145,7 @@ def create_app(settings: Settings) -> FastAPI:
             await service.start()
             if bus is not None:
                 await bus.open(on_plan=service.plan_query, on_submit=service.submit_zenoh)
+                await service.start_remote()
             log.info("service started", extra={"fields": {
                 "host": settings.host, "port": settings.port, "data_dir": str(settings.data_dir),
                 "workers": pool.size, "auth": settings.token is not None,

@@ -8,6 +8,10 @@ Keys (prefix `p`, default `gcs`; CONTRACTS.md §5):
 - `p/missions/{id}/status`, `p/missions/{id}/plan`  publications
 - `p/alive/service/{instance}`, `p/alive/planner/{instance}`  liveliness tokens
 
+With `remote_planners`, the service also follows the planners' liveliness tokens and sends
+stored missions to the other planners' `p/planners/{instance}/plan` (`watch_planners`,
+`plan_on`).
+
 Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
 token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
 the bare token. Callbacks run on a Zenoh (Rust) thread: they only copy bytes and hand the work to
@@ -84,6 +88,8 @@ class ZenohBus:
         self._tasks: set[asyncio.Task] = set()
         self._on_submit: SubmitHandler | None = None
         self._on_plan: PlanHandler | None = None
+        # queries to remote planners wait for a whole plan: their own threads, not the io one
+        self._queries = ThreadPoolExecutor(max_workers=16, thread_name_prefix="zenoh-query")
 
     @property
     def up(self) -> bool:
@@ -113,11 +119,58 @@ class ZenohBus:
         if role == "service":
             self._decls.append(s.liveliness().declare_token(f"{p}/alive/service/{self.instance}"))
 
+    async def watch_planners(self, on_change: Callable[[str, bool], None]) -> None:
+        """Call `on_change(instance, alive)` on the event loop whenever a planner's liveliness
+        token (`p/alive/planner/{instance}`) appears or goes; the ones alive now first."""
+        assert self._loop is not None, "open() first"
+        loop = self._loop
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with contextlib.suppress(RuntimeError):  # the loop closed
+                loop.call_soon_threadsafe(on_change, name, alive)
+
+        def declare() -> None:
+            assert self._session is not None
+            self._decls.append(self._session.liveliness().declare_subscriber(
+                f"{self.prefix}/alive/planner/*", on_sample, history=True))
+
+        await loop.run_in_executor(self._io, declare)
+
+    async def plan_on(self, instance: str, document: dict, token: str | None,
+                      timeout_s: float) -> PlanReply | None:
+        """Ask planner `instance` (`p/planners/{instance}/plan`) for a plan; None when it does
+        not answer within `timeout_s` (gone, or too slow)."""
+        assert self._loop is not None, "open() first"
+        return await self._loop.run_in_executor(self._queries, self._plan_on_sync, instance,
+                                                document, token, timeout_s)
+
+    def _plan_on_sync(self, instance: str, document: dict, token: str | None,
+                      timeout_s: float) -> PlanReply | None:
+        if self._session is None or self._session.is_closed():
+            return None
+        attachment = _json_bytes({"token": token}) if token else None
+        try:
+            replies = self._session.get(f"{self.prefix}/planners/{instance}/plan",
+                                        payload=_json_bytes(document), attachment=attachment,
+                                        timeout=timeout_s,
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+            for r in replies:
+                if r.ok is not None:
+                    return PlanReply(True, json.loads(_bytes_of(r.ok.payload)), instance)
+                return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+        except Exception:
+            log.exception("zenoh query to a planner failed", extra={"fields": {
+                "instance": instance}})
+        return None
+
     async def close(self) -> None:
         """Undeclare everything, then close the session; idempotent."""
         if self._loop is not None and self._session is not None:
             await self._loop.run_in_executor(self._io, self._close_sync)
         self._io.shutdown(wait=True)
+        self._queries.shutdown(wait=False, cancel_futures=True)
 
     def _close_sync(self) -> None:
         for d in reversed(self._decls):

@@ -12,6 +12,7 @@ import collections
 import contextlib
 import hmac
 import logging
+import time
 import uuid
 
 from gcs_service.bus import ZenohBus
@@ -131,6 +132,8 @@ class MissionService:
         self.hub = hub
         self._queue: asyncio.Queue[str] = asyncio.Queue()
         self._dispatchers: list[asyncio.Task] = []
+        self._remote_alive: set[str] = set()
+        self._remote: dict[str, asyncio.Task] = {}
 
     async def start(self) -> None:
         """Re-queue unfinished missions, then start one dispatcher per worker."""
@@ -145,14 +148,38 @@ class MissionService:
         for k in range(self.pool.size):
             self._dispatchers.append(asyncio.create_task(self._dispatch(), name=f"dispatch-{k}"))
 
+    async def start_remote(self) -> None:
+        """With `remote_planners` and an open bus: follow the planner nodes (`planner_seen`)."""
+        if self.settings.remote_planners and self.bus is not None:
+            await self.bus.watch_planners(self.planner_seen)
+
     async def stop(self) -> None:
         """Stop dispatching; a mission being planned stays `planning` and resumes at restart."""
-        for t in self._dispatchers:
+        self._remote_alive.clear()
+        tasks = self._dispatchers + list(self._remote.values())
+        for t in tasks:
             t.cancel()
-        for t in self._dispatchers:
+        for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         self._dispatchers.clear()
+        self._remote.clear()
+
+    def planner_seen(self, instance: str, alive: bool) -> None:
+        """A planner node's liveliness changed: give it a dispatcher of its own, or retire it
+        (after the mission it may be planning). The service's own token is not a remote one."""
+        if instance == self.settings.instance:
+            return
+        if not alive:
+            self._remote_alive.discard(instance)
+            log.info("remote planner gone", extra={"fields": {"planner": instance}})
+            return
+        self._remote_alive.add(instance)
+        task = self._remote.get(instance)
+        if task is None or task.done():
+            self._remote[instance] = asyncio.create_task(self._dispatch_remote(instance),
+                                                         name=f"dispatch-{instance}")
+            log.info("remote planner joined", extra={"fields": {"planner": instance}})
 
     @property
     def queue_depth(self) -> int:
@@ -220,36 +247,104 @@ class MissionService:
             except Exception:
                 log.exception("planning loop error", extra={"fields": {"mission_id": mission_id}})
 
-    async def _plan_one(self, mission_id: str) -> None:
+    async def _dispatch_remote(self, instance: str) -> None:
+        """Feed missions from the shared queue to one remote planner while it is alive; a
+        mission it does not answer goes back to the queue (another planner takes it)."""
+        while instance in self._remote_alive:
+            mission_id = await self._queue.get()
+            if instance not in self._remote_alive:
+                self._queue.put_nowait(mission_id)
+                return
+            try:
+                handed_back = await self._plan_remote(mission_id, instance)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("remote planning error", extra={"fields": {
+                    "mission_id": mission_id, "planner": instance}})
+                handed_back = True
+            if handed_back:
+                self._queue.put_nowait(mission_id)
+                await asyncio.sleep(1.0)  # let a local worker or another planner take it
+
+    async def _begin(self, mission_id: str, count_attempt: bool) -> MissionRecord | None:
+        """Mark a queued mission `planning` (None if it is no longer to be planned)."""
         rec = self.store.get(mission_id)
         if rec is None or rec.status not in ACTIVE_STATUSES:
-            return
+            return None
         if rec.attempts >= self.settings.max_attempts:
             rec = self.store.set_status(mission_id, "failed", error={
                 "field": None, "message": f"planning was interrupted {rec.attempts} times "
                 "(service restarts); giving up (setting max_attempts)"})
             await self._announce(rec)
-            return
-        rec = self.store.set_status(mission_id, "planning", count_attempt=True)
+            return None
+        rec = self.store.set_status(mission_id, "planning", count_attempt=count_attempt)
         await self._announce(rec)
+        return rec
+
+    async def _planned(self, mission_id: str, plan_doc: dict, summary: dict,
+                       planned_by: str) -> None:
+        summary = {**summary, "planned_by": planned_by}
+        rec = self.store.save_plan(mission_id, plan_doc, summary)
+        log.info("mission planned", extra={"fields": {
+            "mission_id": mission_id, "feasible": summary.get("feasible"),
+            "conflict_free": summary.get("conflict_free"), "planned_by": planned_by,
+            "plan_s": round(float(summary.get("planner_wall_s", 0.0)), 3)}})
+        await self._announce(rec)
+        if self.bus is not None:
+            await self.bus.publish_plan(mission_id, plan_doc)
+
+    async def _failed(self, mission_id: str, error: dict) -> None:
+        rec = self.store.set_status(mission_id, "failed", error=error)
+        log.info("mission failed", extra={"fields": {
+            "mission_id": mission_id, "field": error.get("field"),
+            "reason": error.get("message")}})
+        await self._announce(rec)
+
+    async def _plan_one(self, mission_id: str) -> None:
+        rec = await self._begin(mission_id, count_attempt=True)
+        if rec is None:
+            return
         res = await self.pool.run(rec.document, self.settings.plan_timeout_s)
         if res.ok and res.result is not None:
-            summary = dict(res.result["summary"])
-            summary["planner_wall_s"] = res.elapsed_s
-            rec = self.store.save_plan(mission_id, res.result["plan"], summary)
-            log.info("mission planned", extra={"fields": {
-                "mission_id": mission_id, "feasible": summary.get("feasible"),
-                "conflict_free": summary.get("conflict_free"), "worker": res.worker,
-                "plan_s": round(res.elapsed_s, 3)}})
-            await self._announce(rec)
-            if self.bus is not None:
-                await self.bus.publish_plan(mission_id, res.result["plan"])
+            summary = {**res.result["summary"], "planner_wall_s": res.elapsed_s}
+            await self._planned(mission_id, res.result["plan"], summary,
+                                f"{self.settings.instance}/worker-{res.worker}")
         else:
             assert res.error is not None
-            rec = self.store.set_status(mission_id, "failed", error=res.error.to_json())
-            log.info("mission failed", extra={"fields": {
-                "mission_id": mission_id, "field": res.error.field, "reason": res.error.message}})
+            await self._failed(mission_id, res.error.to_json())
+
+    async def _plan_remote(self, mission_id: str, instance: str) -> bool:
+        """Plan one mission on a remote planner; True when it must go back to the queue (no
+        answer, the planner refused our token, or it is shutting down). A remote plan cannot
+        crash this service, so it does not count as an attempt."""
+        from planning_core.document import document_summary
+
+        assert self.bus is not None
+        rec = await self._begin(mission_id, count_attempt=False)
+        if rec is None:
+            return False
+        t0 = time.monotonic()
+        reply = await self.bus.plan_on(instance, rec.document, self.settings.token,
+                                       self.settings.plan_timeout_s)
+        error = (reply.body.get("error") or {}) if reply is not None and not reply.ok else {}
+        if reply is None or error.get("field") == "attachment.token" or \
+                "shutting down" in str(error.get("message", "")):
+            log.warning("remote planner did not plan; mission back in the queue", extra={
+                "fields": {"mission_id": mission_id, "planner": instance,
+                           "reason": error.get("message", "no answer")}})
+            if error.get("field") == "attachment.token":
+                self._remote_alive.discard(instance)  # it never will, with this token
+            rec = self.store.set_status(mission_id, "queued")
             await self._announce(rec)
+            return True
+        if reply.ok:
+            summary = {**document_summary(reply.body), "planner_wall_s": time.monotonic() - t0}
+            await self._planned(mission_id, reply.body, summary, instance)
+        else:
+            await self._failed(mission_id, {"field": error.get("field"),
+                                            "message": str(error.get("message", "failed"))})
+        return False
 
     async def _announce(self, rec: MissionRecord) -> None:
         view = rec.view()

@@ -65,6 +65,8 @@ class Settings(BaseSettings):
         description="`module:function` run in the workers (tests inject faults through it)",
     )
     max_attempts: int = Field(3, ge=1, description="interrupted plans before a mission fails")
+    remote_planners: bool = Field(
+        False, description="also send stored missions to the planner nodes seen over Zenoh")
 
     api_token: SecretStr | None = None
     allow_remote_without_token: bool = False

@@ -81,3 +81,14 @@ def plan_summary(plan: Plan) -> dict:
         "conflict_free": bool(plan.deconfliction.conflict_free),
         "metrics": {v.vehicle.id: v.metrics.to_json() for v in plan.vehicles},
     }
+
+
+def document_summary(plan_doc: dict) -> dict:
+    """`plan_summary` rebuilt from a plan document (e.g. one a remote planner sent back)."""
+    return {
+        "vehicles": len(plan_doc["vehicles"]),
+        "runtime_s": plan_doc["runtime_s"],
+        "feasible": bool(plan_doc["certificate"]["trajectories_feasible"]),
+        "conflict_free": bool(plan_doc["deconfliction"]["conflict_free"]),
+        "metrics": {v["id"]: v["metrics"] for v in plan_doc["vehicles"]},
+    }

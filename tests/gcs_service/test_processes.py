@@ -125,3 +125,49 @@ def test_refuses_to_listen_beyond_loopback_without_token(tmp_path: Path, args: l
                        text=True, timeout=60)
     assert r.returncode == 2
     assert "refusing to start" in r.stderr and "--allow-remote-without-token" in r.stderr
+
+
+@pytest.mark.slow
+def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
+    zport, port = free_port(), free_port()
+    log = tmp_path / "serve.log"
+    serve = _spawn(["serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
+                    "--workers", "1", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
+                    "--instance", "svc", "--remote-planners", "--plan-timeout", "20"], log)
+    node = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
+                   "--instance", "nodeR"], tmp_path / "node.log")
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_ready(url, 60)
+        deadline = time.monotonic() + 60
+        while '"remote planner joined"' not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert '"planner": "nodeR"' in log.read_text()
+        with httpx.Client(base_url=url, timeout=10) as c:
+            ids = [c.post("/v1/missions", json=small_mission(f"slow-r{k}")).json()["id"]
+                   for k in range(6)]
+            final = [wait_status(c, mid, timeout_s=60) for mid in ids]
+            assert [f["status"] for f in final] == ["planned"] * 6, final
+            by = collections.Counter(f["metrics"]["planned_by"] for f in final)
+            local = sum(n for k, n in by.items() if k.startswith("svc/worker-"))
+            assert by["nodeR"] >= 1 and local >= 1, by
+            plan = c.get(f"/v1/missions/{ids[0]}/plan").json()
+            assert plan["schema"] == "corridor-gcs/plan/v1"
+
+            # the node dies mid-plan: its mission goes back to the queue, is planned here
+            more = [c.post("/v1/missions", json=small_mission(f"slow-k{k}")).json()["id"]
+                    for k in range(3)]
+            time.sleep(0.5)
+            node.send_signal(signal.SIGKILL)
+            node.wait(10)
+            final = [wait_status(c, mid, timeout_s=90) for mid in more]
+            assert [f["status"] for f in final] == ["planned"] * 3, final
+            handed_back = [f for f in final if [e["data"]["status"] for e in c.get(
+                f"/v1/missions/{f['id']}/events").json()["events"]].count("planning") == 2]
+            assert handed_back, "no mission was in flight on the killed node"
+            assert all(f["metrics"]["planned_by"].startswith("svc/") for f in handed_back)
+            assert all(f["attempts"] == 1 for f in handed_back)  # a remote loss is no attempt
+    finally:
+        _stop(node)
+        _stop(serve)
+    assert '"remote planner gone"' in log.read_text()

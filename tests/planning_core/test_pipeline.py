@@ -110,3 +110,13 @@ def test_committed_scenarios_match_their_generators():
     for name, fn in (("forest", forest), ("narrow_passage", narrow_passage)):
         ref = resources.files("planning_core.scenarios").joinpath(f"{name}.json")
         assert json.loads(ref.read_text(encoding="utf-8")) == json.loads(json.dumps(fn()))
+
+
+def test_summary_rebuilt_from_the_document_equals_the_plan_summary(forest_plan):
+    import json
+
+    from planning_core.document import document_summary, plan_document, plan_summary
+
+    _, plan = forest_plan
+    doc = json.loads(json.dumps(plan_document(plan)))  # as it arrives over the wire
+    assert document_summary(doc) == json.loads(json.dumps(plan_summary(plan)))
