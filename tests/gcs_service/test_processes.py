@@ -171,3 +171,34 @@ def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
         _stop(node)
         _stop(serve)
     assert '"remote planner gone"' in log.read_text()
+
+
+@pytest.mark.slow
+def test_a_remote_planner_that_refuses_our_token_gets_no_more_missions(tmp_path: Path) -> None:
+    zport, port = free_port(), free_port()
+    log = tmp_path / "serve.log"
+    serve = _spawn(["serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
+                    "--workers", "1", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
+                    "--instance", "svc", "--remote-planners"], log)
+    node = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
+                   "--instance", "strict", "--api-token", "not-the-service-token"],
+                  tmp_path / "node.log")
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_ready(url, 60)
+        deadline = time.monotonic() + 60
+        while '"remote planner joined"' not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        with httpx.Client(base_url=url, timeout=10) as c:
+            ids = [c.post("/v1/missions", json=small_mission(f"tok-{k}")).json()["id"]
+                   for k in range(4)]
+            final = [wait_status(c, mid, timeout_s=60) for mid in ids]
+        assert [f["status"] for f in final] == ["planned"] * 4, final
+        assert all(f["metrics"]["planned_by"].startswith("svc/") for f in final)
+        refusals = [line for line in log.read_text().splitlines()
+                    if '"remote planner did not plan' in line]
+        assert len(refusals) == 1, refusals  # one refusal, then no more missions for it
+        assert "wrong API token" in refusals[0] and '"planner": "strict"' in refusals[0]
+    finally:
+        _stop(node)
+        _stop(serve)
