@@ -150,16 +150,8 @@ class ZenohBus:
                       timeout_s: float) -> PlanReply | None:
         if self._session is None or self._session.is_closed():
             return None
-        attachment = _json_bytes({"token": token}) if token else None
         try:
-            replies = self._session.get(f"{self.prefix}/planners/{instance}/plan",
-                                        payload=_json_bytes(document), attachment=attachment,
-                                        timeout=timeout_s,
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-            for r in replies:
-                if r.ok is not None:
-                    return PlanReply(True, json.loads(_bytes_of(r.ok.payload)), instance)
-                return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+            return ask_planner(self._session, self.prefix, instance, document, token, timeout_s)
         except Exception:
             log.exception("zenoh query to a planner failed", extra={"fields": {
                 "instance": instance}})
@@ -284,6 +276,23 @@ class PlanReply:
     instance: str | None
 
 
+def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: dict,
+                token: str | None, timeout_s: float) -> PlanReply | None:
+    """One blocking query on `prefix/planners/{instance}/plan`: its first reply, or None when
+    there is none within `timeout_s`. An ok reply names the instance that answered."""
+    attachment = _json_bytes({"token": token}) if token else None
+    replies = session.get(f"{prefix}/planners/{instance}/plan", payload=_json_bytes(document),
+                          attachment=attachment, timeout=timeout_s,
+                          congestion_control=zenoh.CongestionControl.BLOCK)
+    for r in replies:
+        if r.ok is not None:
+            att = parse_attachment(_bytes_of(r.ok.attachment))
+            return PlanReply(True, json.loads(_bytes_of(r.ok.payload)),
+                             att.get("instance", instance))
+        return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+    return None
+
+
 class PlannerClient:
     """Load-balancing client of the planners on a Zenoh network.
 
@@ -325,17 +334,10 @@ class PlannerClient:
         if not names:
             raise LookupError(f"no planner is alive under {self.prefix}/alive/planner/*")
         start = next(self._rr) % len(names)
-        attachment = _json_bytes({"token": token}) if token else None
         for name in names[start:] + names[:start]:
-            replies = self._session.get(f"{self.prefix}/planners/{name}/plan",
-                                        payload=_json_bytes(document), attachment=attachment,
-                                        timeout=timeout_s,
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-            for r in replies:
-                if r.ok is not None:
-                    att = parse_attachment(_bytes_of(r.ok.attachment))
-                    return PlanReply(True, json.loads(_bytes_of(r.ok.payload)), att.get("instance"))
-                return PlanReply(False, json.loads(_bytes_of(r.err.payload)), name)
+            reply = ask_planner(self._session, self.prefix, name, document, token, timeout_s)
+            if reply is not None:
+                return reply
         raise LookupError("no planner answered")
 
     def close(self) -> None:
