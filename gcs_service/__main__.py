@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run without Zenoh")
     p.add_argument("--remote-planners", action="store_true", default=None,
                    help="also plan stored missions on the planner nodes seen over Zenoh")
+    p.add_argument("--protect-reads", action="store_true", default=None,
+                   help="GET /v1/* need the API token too")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
     _common(p)
@@ -66,7 +68,7 @@ def _settings(args: argparse.Namespace) -> Settings | None:
 
     keys = ("host", "port", "data_dir", "zenoh_enabled", "zenoh_listen", "zenoh_connect",
             "zenoh_prefix", "instance", "workers", "plan_timeout_s", "api_token",
-            "allow_remote_without_token", "log_level", "remote_planners")
+            "allow_remote_without_token", "log_level", "remote_planners", "protect_reads")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if args.command == "worker" and "zenoh_listen" not in overrides \
             and "GCS_ZENOH_LISTEN" not in os.environ:

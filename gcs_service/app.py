@@ -69,6 +69,21 @@ def _require_token(request: Request,
                            "Authorization")
 
 
+def _require_read_token(request: Request,
+                        creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+                        access_token: Annotated[str | None, Query(
+                            description="the token, for clients that cannot send a header "
+                            "(EventSource); only with protect_reads")] = None) -> None:
+    """With `protect_reads`, reads need the token too: the Bearer header or `?access_token=`."""
+    settings: Settings = request.app.state.settings
+    if not settings.protect_reads:
+        return
+    supplied = creds.credentials if creds else access_token
+    if not token_ok(settings.token, supplied):
+        raise ServiceError(401, "missing or wrong API token; send 'Authorization: Bearer "
+                           "<token>' (or ?access_token= on the stream)", "Authorization")
+
+
 async def _read_body(request: Request, limit: int) -> bytes:
     """The request body, refusing more than `limit` bytes (413) before reading them all."""
     ctype = request.headers.get("content-type", "application/json")
@@ -171,6 +186,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.execution = None  # an ExecutionBackend, installed by the MAVLink layer
     _install_error_handlers(app)
     auth = [Depends(_require_token)]
+    read_auth = [Depends(_require_read_token)]
 
     @app.get("/healthz", response_model=Health, tags=["health"])
     async def healthz() -> Health:
@@ -211,7 +227,8 @@ def create_app(settings: Settings) -> FastAPI:
         return JSONResponse({"id": rec.id, "status": rec.status}, status_code=202,
                             headers=headers)
 
-    @app.get("/v1/missions", response_model=MissionList, tags=["missions"], responses=_ERRORS)
+    @app.get("/v1/missions", response_model=MissionList,
+             dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def list_missions(request: Request, status: MissionStatusName | None = None,
                             limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> MissionList:
         """Missions, newest first (optionally only those with `status`)."""
@@ -224,13 +241,14 @@ def create_app(settings: Settings) -> FastAPI:
             raise ServiceError(404, f"no mission with id {mission_id!r}", "id")
         return rec
 
-    @app.get("/v1/missions/{mission_id}", response_model=MissionView, tags=["missions"],
-             responses=_ERRORS)
+    @app.get("/v1/missions/{mission_id}", response_model=MissionView,
+             dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_mission(request: Request, mission_id: str) -> MissionView:
         """Status (queued, planning, planned, failed, ...), the error naming the field, metrics."""
         return MissionView(**_get(request, mission_id).view())
 
-    @app.get("/v1/missions/{mission_id}/plan", tags=["missions"], responses=_ERRORS)
+    @app.get("/v1/missions/{mission_id}/plan",
+             dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_plan(request: Request, mission_id: str) -> JSONResponse:
         """The plan document (`corridor-gcs/plan/v1`); 409 until the mission is planned."""
         rec = _get(request, mission_id)
@@ -241,12 +259,14 @@ def create_app(settings: Settings) -> FastAPI:
                                "status")
         return JSONResponse(plan)
 
-    @app.get("/v1/missions/{mission_id}/document", tags=["missions"], responses=_ERRORS)
+    @app.get("/v1/missions/{mission_id}/document",
+             dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_document(request: Request, mission_id: str) -> JSONResponse:
         """The mission document as submitted (`corridor-gcs/mission/v1`)."""
         return JSONResponse(_get(request, mission_id).document)
 
-    @app.get("/v1/missions/{mission_id}/events", tags=["missions"], responses=_ERRORS)
+    @app.get("/v1/missions/{mission_id}/events",
+             dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_events(request: Request, mission_id: str) -> JSONResponse:
         """The mission's event log (every status change), oldest first."""
         _get(request, mission_id)
@@ -283,12 +303,12 @@ def create_app(settings: Settings) -> FastAPI:
         await backend.abort(mission_id)
         return JSONResponse({"id": mission_id, "status": "aborted"}, status_code=202)
 
-    @app.get("/v1/vehicles", response_model=VehicleList, tags=["vehicles"])
+    @app.get("/v1/vehicles", dependencies=read_auth, response_model=VehicleList, tags=["vehicles"])
     async def list_vehicles(request: Request) -> VehicleList:
         """Every vehicle with a link: link state, heartbeat age, mode, armed, position (ENU)."""
         return VehicleList(vehicles=request.app.state.vehicles.views())
 
-    @app.get("/v1/stream", tags=["stream"],
+    @app.get("/v1/stream", dependencies=read_auth, tags=["stream"],
              responses={200: {"content": {"text/event-stream": {}}}})
     async def stream(request: Request, mission_id: str | None = None,
                      last_event_id: str | None = None) -> StreamingResponse:

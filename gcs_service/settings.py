@@ -69,6 +69,8 @@ class Settings(BaseSettings):
         False, description="also send stored missions to the planner nodes seen over Zenoh")
 
     api_token: SecretStr | None = None
+    protect_reads: bool = Field(
+        False, description="GET /v1/* need the token too (the stream also takes ?access_token=)")
     allow_remote_without_token: bool = False
 
     max_body_bytes: int = Field(1_000_000, gt=0)
@@ -134,7 +136,11 @@ class Settings(BaseSettings):
         return self.api_token.get_secret_value() if self.api_token else None
 
     def exposure_problem(self) -> str | None:
-        """Why this configuration must not start (reachable beyond loopback without a token)."""
+        """Why this configuration must not start (reachable beyond loopback without a token,
+        or reads to protect without a token to protect them with)."""
+        if self.protect_reads and not self.token:
+            return ("refusing to start: protect_reads (GCS_PROTECT_READS) needs an API token; "
+                    "set --api-token (GCS_API_TOKEN)")
         if self.token or self.allow_remote_without_token:
             return None
         exposed = [] if is_loopback_host(self.host) else [f"HTTP host {self.host}"]

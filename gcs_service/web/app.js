@@ -60,10 +60,8 @@
 
   async function api(method, path, body) {
     const headers = {};
-    if (method !== "GET") {
-      const t = token();
-      if (t) headers.Authorization = `Bearer ${t}`;
-    }
+    const t = token();  // sent on reads too: a service with protect_reads needs it there
+    if (t) headers.Authorization = `Bearer ${t}`;
     if (body !== undefined) headers["Content-Type"] = "application/json";
     let resp;
     try {
@@ -776,7 +774,11 @@
 
   function connectStream() {
     if (typeof EventSource === "undefined") { setConn("polling", "polling"); return; }
-    es = new EventSource("v1/stream");
+    if (es) { es.close(); es = null; }
+    // EventSource cannot send a header: the token goes in the query (read only with
+    // protect_reads; ignored otherwise)
+    const t = token();
+    es = new EventSource(t ? `v1/stream?access_token=${encodeURIComponent(t)}` : "v1/stream");
     es.onopen = () => {
       setConn("live", "live");
       refreshMissions();
@@ -801,12 +803,26 @@
     };
   }
 
+  function selectNewestIfNone() {
+    const first = [...state.missions.values()].sort(
+      (a, b) => (b.created_at || 0) - (a.created_at || 0))[0];
+    if (first && !state.selectedId) selectMission(first.id);
+  }
+
   // ------------------------------------------------------------------ start
   function start() {
     const tok = $("api-token");
     try { tok.value = localStorage.getItem(TOKEN_KEY) || ""; } catch (_) { /* private mode */ }
+    let reconnect = null;
     tok.addEventListener("input", () => {
       try { localStorage.setItem(TOKEN_KEY, tok.value.trim()); } catch (_) { /* ignore */ }
+      clearTimeout(reconnect);  // a new token: reconnect the stream with it, and refetch
+      reconnect = setTimeout(() => {
+        if (es) { es.close(); es = null; }
+        connectStream();
+        refreshMissions().then(selectNewestIfNone);
+        refreshVehicles();
+      }, 400);
     });
     $("submit-form").addEventListener("submit", submitMission);
     $("execute-btn").addEventListener("click", executeSelected);
@@ -821,11 +837,7 @@
     renderVehicleTable();
     invalidate(true);
     setConn("polling", "connecting…");
-    refreshMissions().then(() => {
-      const first = [...state.missions.values()].sort(
-        (a, b) => (b.created_at || 0) - (a.created_at || 0))[0];
-      if (first && !state.selectedId) selectMission(first.id);
-    });
+    refreshMissions().then(selectNewestIfNone);
     refreshVehicles();
     connectStream();
     schedulePoll();

@@ -261,6 +261,26 @@ def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Serv
             "vehicles[0].link")
 
 
+def test_protected_reads_need_the_token_typed_in(browser: Browser, tmp_path: Path) -> None:
+    settings = Settings(port=free_port(), data_dir=tmp_path / "data", workers=1,
+                        zenoh_enabled=False, api_token=TOKEN, protect_reads=True, warmup=False,
+                        instance=f"guard{free_port()}")
+    srv = Server(settings).start()
+    try:
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        mid = httpx.post(f"{srv.url}/v1/missions", json=load_scenario("narrow_passage"),
+                         headers=auth, timeout=10).json()["id"]
+        with open_page(browser, srv, conn="polling") as pg:  # no token yet: 401 everywhere
+            expect(pg.locator("#missions tr")).to_have_count(0)
+            pg.fill("#api-token", TOKEN)
+            expect(pg.locator("#conn")).to_have_attribute("data-state", "live")
+            expect(pg.locator(f"#missions tr[data-mission-id='{mid}']")).to_have_count(1)
+            expect(pg.locator("#sel-status")).to_have_attribute("data-status", "planned",
+                                                                timeout=60_000)
+    finally:
+        srv.stop()
+
+
 def test_method_choice_rewrites_only_the_planner_method(page: Page, server: Server,
                                                         tmp_path: Path) -> None:
     # last in this module: the page selects the newest mission on load, and the flight test

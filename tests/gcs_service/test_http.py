@@ -219,3 +219,35 @@ def test_miqp_mission_plans_through_the_service(client: httpx.Client) -> None:
     r = client.post("/v1/missions", json=bad)
     assert r.status_code == 422
     assert r.json()["error"]["field"] == "planner.miqp_times"
+
+
+def test_protect_reads_guards_every_read_but_health(tmp_path) -> None:
+    from tests.gcs_service.conftest import TOKEN, make_settings
+
+    settings = make_settings(tmp_path, api_token=TOKEN, protect_reads=True, workers=1,
+                             warmup=False, zenoh_enabled=False)
+    srv = ServerThread(settings).start()
+    try:
+        with httpx.Client(base_url=srv.url, timeout=30) as anon, \
+                httpx.Client(base_url=srv.url, timeout=30, headers=AUTH) as authed:
+            mid = authed.post("/v1/missions", json=small_mission("guarded")).json()["id"]
+            assert wait_status(authed, mid)["status"] == "planned"
+            reads = ["/v1/missions", f"/v1/missions/{mid}", f"/v1/missions/{mid}/plan",
+                     f"/v1/missions/{mid}/document", f"/v1/missions/{mid}/events",
+                     "/v1/vehicles"]
+            for path in reads:
+                r = anon.get(path)
+                assert r.status_code == 401, path
+                assert r.json()["error"]["field"] == "Authorization"
+                assert anon.get(path, headers={"Authorization": "Bearer wrong"}).status_code \
+                    == 401
+                assert authed.get(path).status_code == 200, path
+                assert anon.get(path, params={"access_token": TOKEN}).status_code == 200
+            assert anon.get("/v1/stream").status_code == 401
+            with anon.stream("GET", "/v1/stream", params={"access_token": TOKEN}) as resp:
+                assert resp.status_code == 200
+                assert next(resp.iter_lines()).startswith(": connected ")
+            for open_path in ("/healthz", "/readyz", "/"):
+                assert anon.get(open_path).status_code == 200, open_path
+    finally:
+        srv.stop()

@@ -123,3 +123,10 @@ def test_idempotency_keys_expire_after_their_ttl(tmp_path: Path, monkeypatch) ->
     forever, made = store.create_mission("m", {"a": 2}, "d2", "http", "key", None)
     assert not made and forever.id == fresh.id
     store.close()
+
+
+def test_protect_reads_needs_a_token(tmp_path: Path) -> None:
+    bare = Settings(data_dir=tmp_path, protect_reads=True)
+    problem = bare.exposure_problem()
+    assert problem is not None and "protect_reads" in problem and "--api-token" in problem
+    assert Settings(data_dir=tmp_path, protect_reads=True, api_token="t").exposure_problem() is None
