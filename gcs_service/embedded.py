@@ -53,3 +53,9 @@ class EmbeddedServer:
         """Ask uvicorn to exit and wait for the thread (30 s at most)."""
         self.server.should_exit = True
         self.thread.join(30)
+
+    def __enter__(self) -> EmbeddedServer:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()

@@ -144,7 +144,7 @@ class Autopilot(TelemetryMixin):
         self.setpoints_received = 0
         self.stream_start_s = -math.inf
         self.stats = {"frames": 0, "bad_frames": 0, "cut_datagrams": 0, "handler_errors": 0,
-                      "ignored_setpoints": 0}
+                      "ignored_setpoints": 0, "local_setpoints": 0, "global_setpoints": 0}
         self.intervals = dict(self.default_intervals)
         self._next_due = {m: now_s for m in self.intervals}
         self._emitters: dict[int, Callable[[], mav.MAVLink_message | None]] = {
@@ -390,6 +390,7 @@ class Autopilot(TelemetryMixin):
             pos, vel, acc = rot @ pos, rot @ vel, rot @ acc
         if frame != mav.MAV_FRAME_LOCAL_NED:
             pos = pos + self.dyn.pos_ned_m[self.i]
+        self.stats["local_setpoints"] += 1
         self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
 
     def _setpoint_global(self, m: mav.MAVLink_message) -> None:
@@ -412,6 +413,7 @@ class Autopilot(TelemetryMixin):
             pos[:2] = np.nan
         if np.isfinite(pos[2]):
             pos[2] = down
+        self.stats["global_setpoints"] += 1
         self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
 
     def _accept_setpoint(self, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, yaw: float,

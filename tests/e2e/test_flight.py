@@ -144,3 +144,29 @@ def test_heartbeat_loss_aborts_and_the_others_hold(server: Server, tmp_path: Pat
             wait_until(lambda: {v["id"]: v for v in c.get("/v1/vehicles").json()["vehicles"]}
                        ["uav_2"]["link_state"] == "lost", 5)
             assert lost["heartbeat_age_s"] is not None
+
+
+def test_fleet_flies_on_global_int_setpoints(tmp_path: Path) -> None:
+    """The same flight with SET_POSITION_TARGET_GLOBAL_INT (lat/lon from the mission's origin,
+    AMSL altitude): every vehicle on pymavlink, PX4, PX4 and ArduPilot."""
+    settings = Settings(port=free_port(), data_dir=tmp_path / "data", workers=1,
+                        zenoh_enabled=False, time_scale=TIME_SCALE, global_setpoints=True,
+                        instance=f"glob{free_port()}")
+    pymavlink_only = ("pymavlink", "pymavlink", "pymavlink")
+    with Server(settings).start() as srv, httpx.Client(base_url=srv.url, timeout=30) as c, \
+            make_fleet(load_scenario("narrow_passage"), TIME_SCALE, tmp_path / "logs") as fleet:
+        mission = with_links(load_scenario("narrow_passage"), fleet.ports, pymavlink_only)
+        assert mission["origin"]  # GLOBAL_INT needs the mission's geodetic origin
+        mid = c.post("/v1/missions", json=mission).json()["id"]
+        assert wait_status(c, mid, ("planned", "failed"), 120)["status"] == "planned"
+        assert c.post(f"/v1/missions/{mid}/execute").status_code == 202
+        body = wait_status(c, mid, ("completed", "aborted"), 120)
+        assert body["status"] == "completed", body["error"]
+        stats = [v.autopilot.stats for v in fleet.vehicles]
+    assert all(s["global_setpoints"] > 200 and s["ignored_setpoints"] == 0 for s in stats), stats
+    rms = body["metrics"]["execution"]["rms_tracking_error_m"]
+    assert all(0 < e <= 0.3 for e in rms.values()), rms
+    sep, tracks = flight_separation(tmp_path / "logs", mission)
+    assert sep >= 0.8, sep
+    for track, v in zip(tracks, mission["vehicles"], strict=True):
+        assert np.linalg.norm(track[-1, :3] - np.array(v["goal"])) < 0.3
