@@ -11,7 +11,7 @@ Command line: ``python -m sim_bridge fleet --vehicles N`` (see ``--help``). It s
 MAVLink; it imports nothing from the ground-station packages.
 """
 
-from .autopilot import AutopilotOptions, Geodetic, VehicleState
+from .autopilot import AutopilotOptions, Geodetic, VehicleState, signing_key
 from .dynamics import FleetDynamics, QuadParams
 from .flavours import (
     COPTER_GUIDED,
@@ -40,4 +40,5 @@ __all__ = [
     "Vehicle",
     "VehicleState",
     "px4_custom_mode",
+    "signing_key",
 ]

@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from .autopilot import Geodetic
+from .autopilot import AutopilotOptions, Geodetic, signing_key
 from .fleet import DEFAULT_REF, Fleet
 
 
@@ -55,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--log-dir", default=None, help="write per-vehicle CSV flight logs")
             s.add_argument("--status-every-s", type=float, default=10.0,
                            help="wall seconds between status lines on stderr (0: never)")
+            s.add_argument("--signing-secret", default=None,
+                           help="MAVLink 2 signing: sign every frame, drop frames not signed "
+                                "with this secret (the ground station's mavlink_signing_key)")
         else:
             s.add_argument("--sim-seconds", type=float, default=20.0)
     return p
@@ -76,7 +79,9 @@ def _fleet(args: argparse.Namespace) -> int:
                   time_scale=args.time_scale, gcs_ports=gcs, host=args.host,
                   ref=Geodetic(args.ref_lat, args.ref_lon, args.ref_alt),
                   home_spacing_m=args.home_spacing_m, sysid_base=args.sysid_base,
-                  log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz)
+                  log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz,
+                  options=(AutopilotOptions(signing_key=signing_key(args.signing_secret))
+                           if args.signing_secret else None))
     done = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

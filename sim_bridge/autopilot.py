@@ -15,9 +15,11 @@ each arming, as PX4 and ArduPilot do. All times are simulated seconds (``now_s``
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -52,6 +54,21 @@ class Geodetic:
     alt_m: float
 
 
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink 2 signing timestamp epoch
+
+
+def signing_key(secret: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed
+    (the ground station derives it the same way; a test checks that they agree)."""
+    try:
+        raw = bytes.fromhex(secret)
+        if len(raw) == 32:
+            return raw
+    except ValueError:
+        pass
+    return hashlib.sha256(secret.encode()).digest()
+
+
 @dataclass(frozen=True)
 class AutopilotOptions:
     """Timing behaviour (simulated seconds) of the emulated autopilot."""
@@ -64,6 +81,11 @@ class AutopilotOptions:
     disarm_preflight_s: float | None = 10.0  # armed on the ground, never took off
     disarm_land_s: float = 2.0  # landed after a flight
     takeoff_alt_m: float = 2.5  # PX4 MIS_TAKEOFF_ALT when NAV_TAKEOFF gives no altitude
+    #: MAVLink 2 signing (32-byte key, `signing_key`): outgoing frames signed, incoming ones
+    #: verified — an unsigned or wrongly signed frame is dropped (counted in stats
+    #: "rejected_signature") unless `accept_unsigned` lets unsigned ones through
+    signing_key: bytes | None = None
+    accept_unsigned: bool = False
 
 
 @dataclass(frozen=True)
@@ -134,6 +156,16 @@ class Autopilot(TelemetryMixin):
         self._enc = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self._dec = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self._dec.robust_parsing = True
+        if self.opt.signing_key is not None:
+            if len(self.opt.signing_key) != 32:
+                raise ValueError("signing_key: MAVLink 2 signing needs a 32-byte key")
+            for m in (self._enc, self._dec):
+                m.signing.secret_key = self.opt.signing_key
+                m.signing.link_id = sysid & 0xFF
+                m.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
+            self._enc.signing.sign_outgoing = True
+            accept = self.opt.accept_unsigned
+            self._dec.signing.allow_unsigned_callback = lambda _m, _id: accept
         self.boot_s = now_s
         self.now_s = now_s
         self.custom_mode = 0
@@ -144,7 +176,8 @@ class Autopilot(TelemetryMixin):
         self.setpoints_received = 0
         self.stream_start_s = -math.inf
         self.stats = {"frames": 0, "bad_frames": 0, "cut_datagrams": 0, "handler_errors": 0,
-                      "ignored_setpoints": 0, "local_setpoints": 0, "global_setpoints": 0}
+                      "ignored_setpoints": 0, "local_setpoints": 0, "global_setpoints": 0,
+                      "rejected_signature": 0}
         self.intervals = dict(self.default_intervals)
         self._next_due = {m: now_s for m in self.intervals}
         self._emitters: dict[int, Callable[[], mav.MAVLink_message | None]] = {
@@ -259,6 +292,8 @@ class Autopilot(TelemetryMixin):
             mtype = m.get_type()
             if mtype in ("BAD_DATA", "UNKNOWN") or mtype.startswith("UNKNOWN"):
                 self.stats["bad_frames"] += 1
+                if "signature" in str(getattr(m, "reason", "")).lower():
+                    self.stats["rejected_signature"] += 1
                 continue
             valid = True
             self.stats["frames"] += 1

@@ -10,10 +10,11 @@ import time
 
 import pytest
 
-from gcs_service.links import Clock, CommandRefusedError, make_link
+from gcs_service.links import Clock, CommandRefusedError, LinkError, make_link
 from gcs_service.links.mavlink import MavlinkLink, parse_udp_url, signing_key
 from gcs_service.setpoints import VehicleFrame, hold_setpoint
 from sim_bridge import PX4_OFFBOARD, AutopilotOptions, Fleet
+from sim_bridge import signing_key as sim_signing_key
 
 SCALE = 2.0
 OPTS = AutopilotOptions(ekf_init_s=0.5)
@@ -103,10 +104,18 @@ def test_link_survives_hostile_bytes_and_the_simulator_too() -> None:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
 
 
-def test_signed_link_signs_outgoing_frames_and_still_flies() -> None:
+def test_signing_keys_agree_between_ground_station_and_simulator() -> None:
+    for secret in ("corridor-test-key", "ab" * 32, "AB" * 32, "ab" * 31, "zz" * 32, ""):
+        assert sim_signing_key(secret) == signing_key(secret), secret
+
+
+SECRET = "corridor-test-key"
+
+
+def test_signed_link_flies_a_verifying_autopilot_and_others_are_refused() -> None:
     async def run(fleet: Fleet) -> None:
         link = MavlinkLink("v", f"udpout:127.0.0.1:{fleet.ports[0]}", 1, "px4", Clock(SCALE),
-                           signing_secret="corridor-test-key")
+                           signing_secret=SECRET, accept_unsigned=False)
         captured: list[bytes] = []
         orig = link._send
 
@@ -118,13 +127,29 @@ def test_signed_link_signs_outgoing_frames_and_still_flies() -> None:
         try:
             assert await until(lambda: link.connected() and bool(link.telemetry.position_ned_m))
             await asyncio.sleep(0.6 / SCALE + 0.3)  # the simulated EKF needs 0.5 s
-            await link.arm()  # the simulator accepts signed frames (it does not check them)
+            await link.arm()  # the simulator verifies the signature and acts on it
             assert await until(lambda: link.telemetry.armed is True)
             assert captured and all(b[2] & 0x01 for b in captured)  # MAVLINK_IFLAG_SIGNED
+            assert link.stats["bad_frames"] == 0  # every frame of the simulator was signed
         finally:
             await link.close()
+        for secret in (None, "a-different-key"):  # unsigned, or signed with another key
+            rogue = MavlinkLink("r", f"udpout:127.0.0.1:{fleet.ports[1]}", 2, "px4",
+                                Clock(SCALE), signing_secret=secret, command_attempts=2)
+            before = fleet.vehicles[1].autopilot.stats["rejected_signature"]
+            await rogue.open()
+            try:
+                with pytest.raises(LinkError):
+                    await rogue.arm()  # the vehicle acts on none of its frames ...
+                assert fleet.vehicles[1].state.armed is False
+                assert not rogue.connected()  # ... and does not even answer it
+                assert fleet.vehicles[1].autopilot.stats["rejected_signature"] > before
+            finally:
+                await rogue.close()
 
-    with Fleet(1, 0, time_scale=SCALE, options=OPTS) as fleet:
+    key = sim_signing_key(SECRET)
+    opts = AutopilotOptions(ekf_init_s=0.5, signing_key=key)
+    with Fleet(2, 0, time_scale=SCALE, options=opts) as fleet:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
 
 
