@@ -95,23 +95,27 @@ def _heap_pop(hk, hv, size):
 def _astar(occ, start, goal, moves):
     nx, ny, nz = occ.shape
     n = nx * ny * nz
-    g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
+    # g and parent are only read where state says they were written: no O(n) fill (filling
+    # 2 × 12.5 MB took 7 of the 9 ms of a forest search that expands ~500 voxels)
+    g = np.empty(n)
+    parent = np.empty(n, dtype=np.int64)
+    state = np.zeros(n, dtype=np.uint8)  # 0 unseen, 1 open (g, parent valid), 2 closed
     s = (start[0] * ny + start[1]) * nz + start[2]
     t = (goal[0] * ny + goal[1]) * nz + goal[2]
     hk = np.empty(1024)
     hv = np.empty(1024, dtype=np.int64)
     size = 0
     g[s] = 0.0
+    parent[s] = -1
+    state[s] = 1
     hk, hv, size = _heap_push(hk, hv, size, _octile(start[0] - goal[0], start[1] - goal[1],
                                                     start[2] - goal[2]), s)
     expanded = 0
     while size > 0:
         _, u, size = _heap_pop(hk, hv, size)
-        if closed[u]:
+        if state[u] == 2:
             continue
-        closed[u] = True
+        state[u] = 2
         expanded += 1
         if u == t:
             break
@@ -128,7 +132,7 @@ def _astar(occ, start, goal, moves):
             if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
                 continue
             v = (vx * ny + vy) * nz + vz
-            if closed[v] or occ[vx, vy, vz]:
+            if state[v] == 2 or occ[vx, vy, vz]:
                 continue
             # no corner cutting: every voxel of the crossed block must be free
             blocked = False
@@ -142,13 +146,14 @@ def _astar(occ, start, goal, moves):
             nnz = (dx != 0) + (dy != 0) + (dz != 0)
             step = 1.0 if nnz == 1 else (1.4142135623730951 if nnz == 2 else 1.7320508075688772)
             ng = g[u] + step
-            if ng < g[v] - 1e-12:
+            if state[v] == 0 or ng < g[v] - 1e-12:
                 g[v] = ng
                 parent[v] = u
+                state[v] = 1
                 f = ng + _octile(vx - goal[0], vy - goal[1], vz - goal[2])
                 # ties on f go to the deeper node (larger g) through a tiny key offset
                 hk, hv, size = _heap_push(hk, hv, size, f - 1e-9 * ng, v)
-    if not closed[t]:
+    if state[t] != 2:
         return np.zeros((0, 3), dtype=np.int64), expanded
     length = 0
     u = t
