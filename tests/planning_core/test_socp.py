@@ -4,6 +4,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planning_core.assignment import (
     _best_sequence,
@@ -171,3 +173,38 @@ def test_forest_miqp_seed_setup_is_certified_within_its_limit(forest):
     assert np.sum(res.durations_s) == pytest.approx(np.sum(vp.sto.durations_s))
     assert np.ptp(res.durations_s) < 1e-9  # uniform
     assert res.runtime_s < 13.0
+
+
+STATUSES = {"solved", "solved_inaccurate", "infeasible", "max_iter", "time_limit",
+            "not_certified", "unsolved", "unbounded"}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 4), st.integers(2, 8), st.floats(2.0, 30.0), st.integers(0, 2**31 - 1))
+def test_random_box_chains_give_a_status_and_certified_plans_only(n_boxes, n_pieces, total_s,
+                                                                  seed):
+    rng = np.random.default_rng(seed)
+    boxes, lo = [], np.zeros(3)
+    for _ in range(n_boxes):  # each box overlaps the previous one
+        size = rng.uniform(1.0, 4.0, 3)
+        boxes.append(_box(lo, lo + size))
+        lo = lo + size * rng.uniform(0.3, 0.8, 3) * np.array([1.0, 1.0, 0.0])
+    start = -boxes[0][1][3:] + 0.3 * (boxes[0][1][:3] + boxes[0][1][3:])
+    goal = boxes[-1][1][:3] - 0.3 * (boxes[-1][1][:3] + boxes[-1][1][3:])
+    T = uniform_durations(total_s, n_pieces)
+    sigma = (np.arange(n_pieces) * n_boxes) // n_pieces
+    res = solve_fixed_assignment_socp(start, goal, boxes, sigma, T, 2.0, 2.0)
+    assert res.status in STATUSES
+    if res.success:
+        cert = _cert(res, boxes, sigma, 2.0, 2.0)
+        assert cert.feasible
+        traj = PiecewisePolynomial(res.durations_s, res.coefficients)
+        np.testing.assert_allclose(traj.evaluate(np.array([0.0, total_s])), [start, goal],
+                                   atol=1e-6)
+    else:
+        assert res.coefficients is None
+    found = search_assignment(start, goal, boxes, T, 2.0, 2.0, sigma, meets_matrix(boxes),
+                              time_budget_s=2.0)
+    if found.success:
+        assert found.result is not None
+        assert _cert(found.result, boxes, found.sigma, 2.0, 2.0).feasible
