@@ -132,6 +132,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
                 "total_time_s": float(np.sum(res.durations_s)),
                 **_violations(res.certificate if res.success else None),
                 "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
+                "window": res.window,
                 "certified_after_repair": bool(res.success),
             })
             if res.success and res.coefficients is not None:

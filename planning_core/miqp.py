@@ -97,7 +97,9 @@ class MiqpResult:
     gap: SCIP's relative primal-dual gap (inf without a solution); objective: SCIP's Σ t_i;
     jerk_cost: exact ∫‖p'''‖² of the returned spline, m²/s⁵; sigma (N,) the chosen polytopes;
     runtime_s wall time including model build (and, from `miqp_from_sto`, the incumbent
-    search, heuristic_s alone); build_s the build alone; nodes B&B nodes.
+    search, heuristic_s alone); build_s the build alone; nodes B&B nodes. window: the ±window
+    of polytopes around the reference σ the search was restricted to (None: every polytope),
+    so "optimal" and the gap are relative to that restriction.
     """
 
     status: str
@@ -117,6 +119,7 @@ class MiqpResult:
     incumbent_accepted: bool | None = None
     certificate: TrajectoryCertificate | None = None
     heuristic_s: float = 0.0
+    window: int | None = None
 
     def trajectory(self, t0_s: float = 0.0) -> PiecewisePolynomial | None:
         """The result as a trajectory starting at mission time `t0_s`."""
@@ -446,4 +449,5 @@ def miqp_from_sto(
     result = solve_miqp(start_m, goal_m, polys, T, v_max, a_max, window=window,
                         reference_sigma=sigma, time_limit_s=max(1.0, time_limit_s - heuristic_s),
                         threads=threads, incumbent=incumbent, dynamics=dynamics, solver=solver)
-    return replace(result, runtime_s=time.perf_counter() - t0, heuristic_s=heuristic_s), seed
+    return replace(result, runtime_s=time.perf_counter() - t0, heuristic_s=heuristic_s,
+                   window=window), seed

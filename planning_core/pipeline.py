@@ -312,7 +312,8 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0, solver: str = "sci
                                keep_sto_times=keep, time_limit_s=time_limit_s,
                                solver=solver)
         spent_s += res.runtime_s
-        tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}: {res.status}")
+        window = "" if res.window is None else f", window ±{res.window}"
+        tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}{window}: {res.status}")
         if res.success and res.coefficients is not None:
             traj = PiecewisePolynomial(res.durations_s, res.coefficients, v.t0_s)
             sigma = np.asarray(res.sigma, dtype=np.int64)
