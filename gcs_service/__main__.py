@@ -126,6 +126,10 @@ async def _planner_node(settings: Settings) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
+    from gcs_service.jobs import THREAD_ENV
+
+    for var in THREAD_ENV:  # one BLAS/OpenMP thread here too (see jobs.single_threaded_math)
+        os.environ.setdefault(var, "1")
     args = build_parser().parse_args(argv)
     settings = _settings(args)
     if settings is None:

@@ -20,7 +20,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
@@ -66,6 +66,33 @@ def resolve_function(spec: str) -> Callable[[dict], dict]:
     if not callable(fn):
         raise ValueError(f"planner function {spec!r} is not callable")
     return fn
+
+
+#: math libraries' thread pools, one thread each in a worker (unless the user set otherwise)
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def single_threaded_math() -> Iterator[None]:
+    """Within the block, processes started (spawned) get one BLAS/OpenMP thread each.
+
+    A worker plans one mission at a time on small matrices; parallelism comes from the workers.
+    OpenBLAS's default — as many threads as cores, spinning after each call — put 2 workers × 2
+    threads on 2 cores and slowed every plan several-fold (bench_service_load: 2.7 → 18 missions
+    per second with one thread). Variables the user set are left alone; the parent's own
+    libraries are already loaded and keep theirs.
+    """
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    for k in THREAD_ENV:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _orphan_watchdog(parent_pid: int) -> None:
@@ -189,7 +216,8 @@ class WorkerPool:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(target=_worker_main, name=f"gcs-planner-{self._counter}",
                                  args=(child, self._fn, self._warmup, os.getpid()), daemon=True)
-        proc.start()
+        with single_threaded_math():
+            proc.start()
         child.close()
         worker = _Worker(self._counter, proc, parent)
         self._workers.add(worker)

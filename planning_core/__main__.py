@@ -6,9 +6,15 @@ of stdout. Errors print one line naming the field or vehicle at fault and exit w
 
 from __future__ import annotations
 
+import os
+
+# One BLAS/OpenMP thread (before numpy loads): the matrices here are small, and OpenBLAS's
+# default spinning threads only compete with the planner (and its worker processes) for cores.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
-import os
 import sys
 import time
 from dataclasses import replace

@@ -130,3 +130,29 @@ def test_protect_reads_needs_a_token(tmp_path: Path) -> None:
     problem = bare.exposure_problem()
     assert problem is not None and "protect_reads" in problem and "--api-token" in problem
     assert Settings(data_dir=tmp_path, protect_reads=True, api_token="t").exposure_problem() is None
+
+
+def _report_env(queue) -> None:  # runs in a spawned process
+    import os
+
+    queue.put({k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")})
+
+
+def test_spawned_workers_get_one_math_thread_unless_set(monkeypatch) -> None:
+    import multiprocessing
+    import os
+
+    from gcs_service.jobs import single_threaded_math
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the user's choice is kept
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    with single_threaded_math():
+        proc = ctx.Process(target=_report_env, args=(queue,))
+        proc.start()
+    got = queue.get(timeout=60)
+    proc.join(30)
+    assert got == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "3"}
+    assert "OPENBLAS_NUM_THREADS" not in os.environ  # the parent's environment is restored
+    assert os.environ["OMP_NUM_THREADS"] == "3"
