@@ -144,24 +144,30 @@ def clearing_delay(loser: PiecewisePolynomial, others: Sequence[PiecewisePolynom
     m is bad when some B[s, s − m] holds, or when the other comes near the loser's start while
     the shifted loser still waits there.
     """
-    from scipy.spatial.distance import cdist
+    from scipy.spatial import cKDTree
 
     dt = max(dt_s, 0.1)
     t_lo = min(loser.t0_s, *(o.t0_s for o in others))
     t_hi = max(loser.end_time_s, *(o.end_time_s for o in others)) + MAX_CLEARING_DELAY_S
     t = np.arange(t_lo, t_hi + dt, dt)
     L = loser.evaluate(t)
+    loser_tree = cKDTree(L)
     n_shift = int(MAX_CLEARING_DELAY_S / dt) + 1
     bad = np.zeros(n_shift, bool)
     for other, req in zip(others, required_m, strict=True):
-        B = cdist(other.evaluate(t), L) < req + CLEARING_BUFFER_M
-        s, sp = np.nonzero(B)
+        # the close pairs (s, s') of B, from k-d trees instead of the dense |t|² matrix (which
+        # took 8 of the 9 s of deconflicting wall_gap with 32 vehicles)
+        r = req + CLEARING_BUFFER_M
+        close = cKDTree(other.evaluate(t)).sparse_distance_matrix(
+            loser_tree, r, output_type="ndarray")
+        close = close[close["v"] < r]
+        s, sp = close["i"].astype(np.int64), close["j"].astype(np.int64)
         m = s - sp
         m = m[(m >= 0) & (m < n_shift)]
         bad[m] = True
-        at_start = np.flatnonzero(B[:, 0])
+        at_start = s[sp == 0]
         if at_start.size:
-            bad[int(at_start[0]):] = True
+            bad[int(at_start.min()):] = True
     m0 = int(np.ceil(minimum_s / dt - 1e-9))
     free = np.flatnonzero(~bad[m0:])
     return float((m0 + free[0]) * dt) if free.size else MAX_CLEARING_DELAY_S
