@@ -137,3 +137,48 @@ def test_parallel_planning_gives_the_same_plan():
     one = strip(plan_document(plan_mission(mission, workers=1)))
     two = strip(plan_document(plan_mission(mission, workers=2)))
     assert one == two
+
+
+def _dense_clearing_delay(loser, others, required_m, dt_s, minimum_s):
+    """The definition of `clearing_delay`, on the dense sample-distance matrix."""
+    from scipy.spatial.distance import cdist
+
+    from planning_core.deconflict import CLEARING_BUFFER_M, MAX_CLEARING_DELAY_S
+
+    dt = max(dt_s, 0.1)
+    t_lo = min(loser.t0_s, *(o.t0_s for o in others))
+    t_hi = max(loser.end_time_s, *(o.end_time_s for o in others)) + MAX_CLEARING_DELAY_S
+    t = np.arange(t_lo, t_hi + dt, dt)
+    L = loser.evaluate(t)
+    n_shift = int(MAX_CLEARING_DELAY_S / dt) + 1
+    bad = np.zeros(n_shift, bool)
+    for other, req in zip(others, required_m, strict=True):
+        B = cdist(other.evaluate(t), L) < req + CLEARING_BUFFER_M
+        s, sp = np.nonzero(B)
+        m = s - sp
+        bad[m[(m >= 0) & (m < n_shift)]] = True
+        if B[:, 0].any():
+            bad[int(np.flatnonzero(B[:, 0])[0]):] = True
+    m0 = int(np.ceil(minimum_s / dt - 1e-9))
+    free = np.flatnonzero(~bad[m0:])
+    return float((m0 + free[0]) * dt) if free.size else MAX_CLEARING_DELAY_S
+
+
+def test_clearing_delay_equals_its_dense_definition():
+    from planning_core.trajectory import PiecewisePolynomial
+
+    mission = parse_mission(load_scenario("wall_gap", vehicles=6))
+    plans = plan_mission(replace(mission, planner=replace(mission.planner, max_rounds=0))
+                         ).vehicles
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        k = int(rng.integers(len(plans)))
+        ahead = [j for j in range(len(plans)) if j != k and rng.uniform() < 0.6] or [(k + 1) % 6]
+        others = [PiecewisePolynomial(plans[j].trajectory.durations_s,
+                                      plans[j].trajectory.coefficients,
+                                      plans[j].trajectory.t0_s + float(rng.uniform(0, 8)))
+                  for j in ahead]
+        req = [float(rng.uniform(0.5, 1.5)) for _ in ahead]
+        m0 = float(rng.uniform(0, 2))
+        assert clearing_delay(plans[k].trajectory, others, req, 0.05, m0) == \
+            _dense_clearing_delay(plans[k].trajectory, others, req, 0.05, m0)
