@@ -18,16 +18,7 @@ from planning_core.qp import (
     waypoints_to_control_points,
 )
 from planning_core.trajectory import PiecewisePolynomial
-
-
-def _box(lo, hi):
-    A = np.vstack((np.eye(3), -np.eye(3)))
-    return A, np.concatenate((np.asarray(hi, float), -np.asarray(lo, float)))
-
-
-START = np.array([0.0, 0.0, 0.0])
-GOAL = np.array([10.0, 0.0, 0.0])
-WIDE = [_box([-2, -5, -5], [6, 5, 5]), _box([4, -5, -5], [12, 5, 5])]
+from tests.planning_core.corridors import GOAL, L_BOXES, L_GOAL, L_START, START, WIDE, box
 
 
 def _quintic_waypoints(n, total):
@@ -88,9 +79,6 @@ def test_infeasible_for_its_fixed_time():
     assert mi.status == "infeasible" and not mi.success and mi.coefficients is None
 
 
-L_BOXES = [_box([0, 0, 0], [10, 2, 2]), _box([8, 0, 0], [10, 10, 2])]
-L_START = np.array([1.0, 1.0, 1.0])
-L_GOAL = np.array([9.0, 9.0, 1.0])
 
 
 def test_qp_passes_exact_certificate_on_l_corner():
@@ -122,7 +110,7 @@ def _zigzag(k):
     for j in range(k):
         x0 = 3.0 * j
         y0 = 0.0 if j % 2 == 0 else 1.5
-        boxes.append(_box([x0, y0, 0], [x0 + 4.0, y0 + 2.0, 2]))
+        boxes.append(box([x0, y0, 0], [x0 + 4.0, y0 + 2.0, 2]))
     return boxes
 
 

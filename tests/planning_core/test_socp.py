@@ -24,19 +24,7 @@ from planning_core.qp import inscribed_ball_polytope, solve_fixed_assignment_qp
 from planning_core.scenarios import load_scenario
 from planning_core.socp import solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
-
-
-def _box(lo, hi):
-    A = np.vstack((np.eye(3), -np.eye(3)))
-    return A, np.concatenate((np.asarray(hi, float), -np.asarray(lo, float)))
-
-
-START = np.array([0.0, 0.0, 0.0])
-GOAL = np.array([10.0, 0.0, 0.0])
-WIDE = [_box([-2, -5, -5], [6, 5, 5]), _box([4, -5, -5], [12, 5, 5])]
-L_BOXES = [_box([0, 0, 0], [10, 2, 2]), _box([8, 0, 0], [10, 10, 2])]
-L_START = np.array([1.0, 1.0, 1.0])
-L_GOAL = np.array([9.0, 9.0, 1.0])
+from tests.planning_core.corridors import GOAL, L_BOXES, L_GOAL, L_START, START, WIDE, box
 
 
 def _cert(res, polys, sigma, v_max, a_max):
@@ -64,15 +52,15 @@ def test_cones_admit_what_the_inscribed_polytope_refuses():
     # (92.3 % of the limit there)
     normals, h = inscribed_ball_polytope(32)
     goal = 12.0 * normals[int(np.argmin(h))]
-    box = [_box(np.minimum(goal, 0) - 1, np.maximum(goal, 0) + 1)]
+    room = [box(np.minimum(goal, 0) - 1, np.maximum(goal, 0) + 1)]
     T = uniform_durations(7.5, 8)
     sigma = np.zeros(8, dtype=np.int64)
-    socp = solve_fixed_assignment_socp(START, goal, box, sigma, T, 3.1, 10.0)
+    socp = solve_fixed_assignment_socp(START, goal, room, sigma, T, 3.1, 10.0)
     assert socp.success
     assert socp.jerk_cost == pytest.approx(720 * 144 / 7.5**5, rel=1e-6)  # the free optimum
-    cert = _cert(socp, box, sigma, 3.1, 10.0)
+    cert = _cert(socp, room, sigma, 3.1, 10.0)
     assert cert.feasible and cert.max_speed == pytest.approx(3.0, rel=1e-6)
-    qp = solve_fixed_assignment_qp(START, goal, box, sigma, T, 3.1, 10.0, None)
+    qp = solve_fixed_assignment_qp(START, goal, room, sigma, T, 3.1, 10.0, None)
     assert not qp.success or qp.jerk_cost > 1.01 * socp.jerk_cost  # the polytope bends it
 
 
@@ -110,7 +98,7 @@ def test_best_sequence_matches_enumeration():
 
 
 def test_meets_matrix_excludes_touching_boxes():
-    boxes = [_box([0, 0, 0], [1, 1, 1]), _box([1, 0, 0], [2, 1, 1]), _box([0.5, 0, 0], [3, 1, 1])]
+    boxes = [box([0, 0, 0], [1, 1, 1]), box([1, 0, 0], [2, 1, 1]), box([0.5, 0, 0], [3, 1, 1])]
     m = meets_matrix(boxes, 1e-4)
     assert m.tolist() == [[True, False, True], [False, True, True], [True, True, True]]
 
@@ -187,7 +175,7 @@ def test_random_box_chains_give_a_status_and_certified_plans_only(n_boxes, n_pie
     boxes, lo = [], np.zeros(3)
     for _ in range(n_boxes):  # each box overlaps the previous one
         size = rng.uniform(1.0, 4.0, 3)
-        boxes.append(_box(lo, lo + size))
+        boxes.append(box(lo, lo + size))
         lo = lo + size * rng.uniform(0.3, 0.8, 3) * np.array([1.0, 1.0, 0.0])
     start = -boxes[0][1][3:] + 0.3 * (boxes[0][1][:3] + boxes[0][1][3:])
     goal = boxes[-1][1][:3] - 0.3 * (boxes[-1][1][:3] + boxes[-1][1][3:])
