@@ -59,8 +59,7 @@ def main() -> None:
     mission = parse_mission(load_scenario("forest"))
     plan = plan_vehicle(mission.map, mission.vehicles[0], mission.planner)
     v = plan.vehicle
-    A, b = plan.corridor.halfspaces()
-    polys = [(A[p], b[p]) for p in range(len(A))]
+    polys = plan.corridor.halfspace_list()
     sto = plan.sto
     out: dict = {"scenario": "forest", "polytopes": len(polys),
                  "sto_pieces": int(sto.durations_s.size), "sto_jerk_cost": sto.jerk_cost,

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from planning_core.polytope import axis_bounds, unit_rows
+from planning_core.polytope import Polytopes, axis_bounds, unit_rows
 from planning_core.socp import SocpResult, solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
 
@@ -48,7 +48,6 @@ __all__ = [
     "search_assignment",
 ]
 
-Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
 SLACK_TOL_M = 1e-7
 
 

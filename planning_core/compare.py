@@ -38,11 +38,6 @@ def _violations(cert: TrajectoryCertificate | None) -> dict:
             "max_corridor_violation_m": cert.max_corridor_violation_m}
 
 
-def _polys(vp: VehiclePlan) -> list[tuple[np.ndarray, np.ndarray]]:
-    A, b = vp.corridor.halfspaces()
-    return [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]
-
-
 def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
                     miqp_time_limit_s: float = 10.0, include_miqp: bool = True,
                     trajectories: dict | None = None) -> list[dict]:
@@ -77,11 +72,12 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         })
     vp = plans["l2"]
     assert vp.problem is not None  # plan_vehicle always records its STO problem
+    polys = vp.corridor.halfspace_list()
     found = trajectories if trajectories is not None else {}
     found["plan"] = vp
     found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
     say("compare: sto-l2+socp ...")
-    socp = solve_fixed_assignment_socp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+    socp = solve_fixed_assignment_socp(vp.problem.start_m, vp.problem.goal_m, polys,
                                        vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
                                        vehicle.a_max)
     rows.append({
@@ -101,7 +97,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     qp_runtime = 0.0
     for factor in QP_TIME_FACTORS:
         durations = vp.sto.durations_s * factor
-        qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+        qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, polys,
                                        vp.segment_corridor, durations, vehicle.v_max,
                                        vehicle.a_max, vp.sto.waypoints_m, time_limit_s=0.5)
         qp_runtime += qp.runtime_s
@@ -121,7 +117,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):
             say(f"compare: {name} ({mission.planner.miqp_solver}, {miqp_time_limit_s:g} s "
                 "limit) ...")
-            res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, _polys(vp),
+            res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
                                    vp.sto.durations_s, vp.segment_corridor,
                                    vp.sto.coefficients, vehicle.v_max, vehicle.a_max,
                                    keep_sto_times=keep, time_limit_s=miqp_time_limit_s,

@@ -62,6 +62,12 @@ class Corridor:
         b = np.hstack((self.hi_m, -self.lo_m))
         return A, b
 
+    def halfspace_list(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The same boxes one by one: P × (A (6, 3), b (6,)), the form the solvers and the
+        certificate take."""
+        A, b = self.halfspaces()
+        return [(A[p], b[p]) for p in range(self.num_polytopes)]
+
 
 def summed_volume(occupied: np.ndarray) -> np.ndarray:
     """Summed-volume table S (nx+1, ny+1, nz+1) of occupied counts:

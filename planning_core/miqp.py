@@ -30,7 +30,6 @@ here (N = 16: 11.9 s against 6.0 s to optimality), so it is not offered.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import partial
 
@@ -46,8 +45,9 @@ from planning_core.assignment import (
 )
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.minco import minco_trajectory
-from planning_core.polytope import axis_bounds, unit_rows
+from planning_core.polytope import Polytopes, axis_bounds, unit_rows
 from planning_core.qp import (
+    CERT_TOL,
     SplineSpace,
     inscribed_ball_polytope,
     jerk_factor,
@@ -66,9 +66,7 @@ __all__ = [
     "uniform_durations",
 ]
 
-Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
 MIQP_TIGHTEN = 2e-5
-CERT_TOL = 1e-6
 
 
 def uniform_durations(total_time_s: float, n: int) -> np.ndarray:
@@ -199,7 +197,7 @@ def solve_miqp(
                                      threads=threads, incumbent=incumbent, dynamics=dynamics,
                                      n_facets=n_facets, gap_limit=gap_limit, verbose=verbose)
     start, goal, polys, n = prep.start_m, prep.goal_m, prep.polys, T.size
-    boxes, is_box, allowed, space = prep.boxes, prep.is_box, prep.allowed, prep.space
+    allowed, space = prep.allowed, prep.space
     offset, lo_s, hi_s = prep.offset, prep.lo_s, prep.hi_s
 
     m = Model("miqp")
@@ -232,16 +230,8 @@ def solve_miqp(
                         m.addCons(lhs <= float(b_s[h]))
                     else:
                         m.addCons(lhs <= float(b_s[h]) + float(big[h]) * (1 - z[i, p]))
-    cache: dict[tuple[int, int], bool] = {}
-    for i in range(n - 1):
-        for p in allowed[i]:
-            for q in allowed[i + 1]:
-                key = (min(p, q), max(p, q))
-                if key not in cache:
-                    cache[key] = p == q or _intersects(polys[p], polys[q], boxes[p], boxes[q],
-                                                       is_box[p] and is_box[q])
-                if not cache[key]:
-                    m.addCons(z[i, p] + z[i + 1, q] <= 1)
+    for i, p, q in prep.disjoint_successions():
+        m.addCons(z[i, p] + z[i + 1, q] <= 1)
     aux: list[tuple[Variable, np.ndarray]] = []  # (variable, row over x) for the incumbent
     for D, keep, limit in ((space.vel, space.vel_keep, v_max), (space.acc, space.acc_keep, a_max)):
         lim = limit * (1.0 - MIQP_TIGHTEN)
@@ -357,6 +347,24 @@ class PreparedMiqp:
     hi_s: np.ndarray
     space: SplineSpace
     allowed: list[list[int]]
+
+    def disjoint_successions(self) -> list[tuple[int, int, int]]:
+        """(i, p, q) for every allowed piece i in p followed by piece i+1 in q where p and q
+        do not intersect: consecutive pieces share a control point, so z_{i,p} + z_{i+1,q}
+        ≤ 1 is a valid cut (each pair of polytopes is tested once)."""
+        meets: dict[tuple[int, int], bool] = {}
+        out = []
+        for i in range(self.durations_s.size - 1):
+            for p in self.allowed[i]:
+                for q in self.allowed[i + 1]:
+                    key = (min(p, q), max(p, q))
+                    if key not in meets:
+                        meets[key] = p == q or _intersects(
+                            self.polys[p], self.polys[q], self.boxes[p], self.boxes[q],
+                            self.is_box[p] and self.is_box[q])
+                    if not meets[key]:
+                        out.append((i, p, q))
+        return out
 
 
 def _prepare(start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,

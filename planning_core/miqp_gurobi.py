@@ -20,7 +20,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from planning_core.miqp import MIQP_TIGHTEN, MiqpResult, PreparedMiqp, _finish, _intersects
+from planning_core.miqp import MIQP_TIGHTEN, MiqpResult, PreparedMiqp, _finish
 from planning_core.qp import inscribed_ball_polytope, waypoints_to_control_points
 
 __all__ = ["LICENCE_LIMIT_ERROR", "solve_prepared_gurobi"]
@@ -75,13 +75,8 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
                                           for a in np.flatnonzero(A[h]))
                         rhs = float(b_s[h]) + (0.0 if single else float(big[h])) * (1 - z[i, p])
                         m.addConstr(lhs <= rhs)
-        for i in range(n - 1):
-            for p in allowed[i]:
-                for q in allowed[i + 1]:
-                    if p != q and not _intersects(polys[p], polys[q], prep.boxes[p],
-                                                  prep.boxes[q],
-                                                  prep.is_box[p] and prep.is_box[q]):
-                        m.addConstr(z[i, p] + z[i + 1, q] <= 1)
+        for i, p, q in prep.disjoint_successions():
+            m.addConstr(z[i, p] + z[i + 1, q] <= 1)
         Nf, hf = inscribed_ball_polytope(n_facets)
         for D, keep, limit in ((space.vel, space.vel_keep, v_max),
                                (space.acc, space.acc_keep, a_max)):

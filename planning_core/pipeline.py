@@ -133,9 +133,8 @@ def _stretch(traj: PiecewisePolynomial, k: float) -> PiecewisePolynomial:
 
 def _certify(traj: PiecewisePolynomial, corridor: Corridor, sigma: np.ndarray,
              vehicle: VehicleSpec) -> TrajectoryCertificate:
-    A, b = corridor.halfspaces()
-    polys = [(A[p], b[p]) for p in range(corridor.num_polytopes)]
-    return certify_trajectory(traj, polys, sigma, vehicle.v_max, vehicle.a_max)
+    return certify_trajectory(traj, corridor.halfspace_list(), sigma, vehicle.v_max,
+                              vehicle.a_max)
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,8 +159,7 @@ def _refine_fixed_assignment(problem: StoProblem, corridor: Corridor, sigma: np.
 
     if free_waypoints is not None and not np.all(free_waypoints):
         return None  # frozen waypoints (deconfliction) are not the refinement's to move
-    A, b = corridor.halfspaces()
-    polys = [(A[p], b[p]) for p in range(corridor.num_polytopes)]
+    polys = corridor.halfspace_list()
     socp = solve_fixed_assignment_socp(problem.start_m, problem.goal_m, polys, sigma,
                                        sto.durations_s, vehicle.v_max, vehicle.a_max)
     found: QpResult = socp
@@ -297,8 +295,7 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0, solver: str = "sci
 
     assert vp.problem is not None  # set by plan_vehicle
     v = vp.vehicle
-    A, b = vp.corridor.halfspaces()
-    polys = [(A[p], b[p]) for p in range(vp.corridor.num_polytopes)]
+    polys = vp.corridor.halfspace_list()
     if times not in ("uniform", "sto"):
         raise ValueError(f"times: 'uniform' or 'sto', got {times!r}")
     attempts = [(1.0, False)] if times == "uniform" else []

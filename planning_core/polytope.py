@@ -15,6 +15,9 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from planning_core.errors import CorridorError
 
+#: a list of polytopes {x : A x ≤ b}, each (A (m, 3), b (m,)), metres
+Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
+
 
 @dataclass(frozen=True, eq=False)
 class Polytope:
@@ -86,8 +89,7 @@ class Polytope:
         return {"A": self.A.tolist(), "b": self.b.tolist()}
 
 
-def unit_rows(polytopes: Sequence[tuple[np.ndarray, np.ndarray]]
-              ) -> list[tuple[np.ndarray, np.ndarray]]:
+def unit_rows(polytopes: Polytopes) -> list[tuple[np.ndarray, np.ndarray]]:
     """The same polytopes (A, b) with every row of A scaled to unit norm (b with it)."""
     out = []
     for A, b in polytopes:

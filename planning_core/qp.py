@@ -28,7 +28,6 @@ above 1e-6 the constraints are tightened by it and the QP is re-solved (warm, no
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from math import comb
@@ -41,6 +40,7 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.minco import minco_trajectory
+from planning_core.polytope import Polytopes
 from planning_core.trajectory import PiecewisePolynomial, power_to_bernstein
 
 __all__ = [
@@ -54,7 +54,6 @@ __all__ = [
     "waypoints_to_control_points",
 ]
 
-Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
 #: absolute tightening of every inequality on top of the caller's margins (m, m/s, m/s²)
 TIGHTEN = 1e-6
 CERT_TOL = 1e-6

@@ -20,7 +20,6 @@ depend on T_i, which keeps the problem well conditioned when short and long piec
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -29,7 +28,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from planning_core.certify import certify_trajectory
+from planning_core.polytope import Polytopes
 from planning_core.qp import (
+    CERT_TOL,
     QpResult,
     coefficient_basis,
     finish_solution,
@@ -41,8 +42,6 @@ from planning_core.trajectory import PiecewisePolynomial
 
 __all__ = ["SocpResult", "solve_fixed_assignment_socp"]
 
-Polytopes = Sequence[tuple[np.ndarray, np.ndarray]]
-CERT_TOL = 1e-6
 
 _STATUS = {
     "Solved": "solved",

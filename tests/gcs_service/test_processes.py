@@ -127,21 +127,34 @@ def test_refuses_to_listen_beyond_loopback_without_token(tmp_path: Path, args: l
     assert "refusing to start" in r.stderr and "--allow-remote-without-token" in r.stderr
 
 
-@pytest.mark.slow
-def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
+def _serve_with_node(tmp_path: Path, node: str, serve_args: list[str],
+                     node_args: list[str]) -> tuple[subprocess.Popen, subprocess.Popen, str, Path]:
+    """`serve --remote-planners` (instance svc, 1 worker) and one `worker` node connected to
+    it; returns (serve, node, url, serve log) once the service has seen the node."""
     zport, port = free_port(), free_port()
     log = tmp_path / "serve.log"
     serve = _spawn(["serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
                     "--workers", "1", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
-                    "--instance", "svc", "--remote-planners", "--plan-timeout", "20"], log)
-    node = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
-                   "--instance", "nodeR"], tmp_path / "node.log")
+                    "--instance", "svc", "--remote-planners", *serve_args], log)
+    worker = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
+                     "--instance", node, *node_args], tmp_path / "node.log")
     url = f"http://127.0.0.1:{port}"
     try:
         wait_ready(url, 60)
         deadline = time.monotonic() + 60
         while '"remote planner joined"' not in log.read_text() and time.monotonic() < deadline:
             time.sleep(0.1)
+    except BaseException:
+        _stop(worker)
+        _stop(serve)
+        raise
+    return serve, worker, url, log
+
+
+@pytest.mark.slow
+def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
+    serve, node, url, log = _serve_with_node(tmp_path, "nodeR", ["--plan-timeout", "20"], [])
+    try:
         assert '"planner": "nodeR"' in log.read_text()
         with httpx.Client(base_url=url, timeout=10) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"slow-r{k}")).json()["id"]
@@ -175,20 +188,9 @@ def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_a_remote_planner_that_refuses_our_token_gets_no_more_missions(tmp_path: Path) -> None:
-    zport, port = free_port(), free_port()
-    log = tmp_path / "serve.log"
-    serve = _spawn(["serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
-                    "--workers", "1", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
-                    "--instance", "svc", "--remote-planners"], log)
-    node = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
-                   "--instance", "strict", "--api-token", "not-the-service-token"],
-                  tmp_path / "node.log")
-    url = f"http://127.0.0.1:{port}"
+    serve, node, url, log = _serve_with_node(tmp_path, "strict", [],
+                                             ["--api-token", "not-the-service-token"])
     try:
-        wait_ready(url, 60)
-        deadline = time.monotonic() + 60
-        while '"remote planner joined"' not in log.read_text() and time.monotonic() < deadline:
-            time.sleep(0.1)
         with httpx.Client(base_url=url, timeout=10) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"tok-{k}")).json()["id"]
                    for k in range(4)]

@@ -117,8 +117,7 @@ def test_search_moves_pieces_until_no_slack():
 def forest():
     mission = parse_mission(load_scenario("forest"))
     vp = plan_vehicle(mission.map, mission.vehicles[0], mission.planner)
-    A, b = vp.corridor.halfspaces()
-    return vp, [(A[p], b[p]) for p in range(len(A))]
+    return vp, vp.corridor.halfspace_list()
 
 
 def test_forest_socp_is_feasible_at_sto_times_and_within_ten_percent(forest):
