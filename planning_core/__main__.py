@@ -160,8 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mission")
     p.add_argument("-o", "--output", help="also write a plan file with every method's "
                    "trajectory under 'comparison' (for `report`: Figures 5.2-5.4)")
-    p.add_argument("--miqp-time-limit", type=float, default=10.0,
-                   help="limit of each MIQP row (assignment search + solver), seconds")
+    p.add_argument("--miqp-time-limit", type=float, default=None,
+                   help="outer wall-clock net of each MIQP row (assignment search + solver), "
+                   "seconds; the rows end on deterministic budgets first (default 120)")
     p.add_argument("--no-miqp", action="store_true", help="skip the MIQP rows")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("report", help="figures like the seed's Figures 5.1-5.12")

@@ -20,7 +20,10 @@ or a polytope gains a piece that another run loses, the pieces between shifting 
 equal durations this is the move that gives a box more time) — and keeps the best.
 
 It stops with a hard-feasible, certified curve once a σ needs no slack, or reports failure
-when no move helps, after its rounds, or at its time budget. Deterministic.
+when no move helps, after its rounds, or when its budget of SOCP solves (`max_solves`) is
+spent. Deterministic: the budget is a count, so the answer is a function of the input alone;
+the wall-clock `time_budget_s` is only an outer safety net, and when it is what stopped the
+search the result says so (`stop == "wall_clock"`).
 
 Measured on the forest at the seed's uniform times (31 pieces, 24 boxes): the alternation
 alone stalls with 0.83 m of slack at one corner; with the local search it finds a certified
@@ -57,6 +60,9 @@ class AssignmentSearch:
 
     success: `result` is a certified hard SOCP solution on `sigma`. sigma (N,) the last
     assignment tried; rounds: soft solves done; max_slack_m per round (metres); runtime_s.
+    solves: SOCP solves made (soft and hard); stop: why it ended — "found", "exhausted" (no
+    move helps, or the rounds are done), "solve_budget" (`max_solves` spent) or
+    "wall_clock" (the outer time net fired: the only machine-dependent ending).
     """
 
     success: bool
@@ -65,6 +71,8 @@ class AssignmentSearch:
     rounds: int
     max_slack_m: tuple[float, ...]
     runtime_s: float
+    solves: int = 0
+    stop: str = "exhausted"
 
 
 def resample_assignment(durations_from_s: np.ndarray, sigma_from: np.ndarray,
@@ -152,13 +160,33 @@ def _best_sequence(cost: np.ndarray, meets: np.ndarray, previous: np.ndarray) ->
     return seq
 
 
+class _Budget:
+    """Counts SOCP solves against `max_solves`; the wall clock is the outer net."""
+
+    def __init__(self, max_solves: int | None, time_budget_s: float) -> None:
+        self.max_solves, self.time_budget_s = max_solves, time_budget_s
+        self.t0 = time.perf_counter()
+        self.solves = 0
+
+    def spent(self) -> str | None:
+        """"solve_budget" or "wall_clock" once either is used up, else None."""
+        if self.max_solves is not None and self.solves >= self.max_solves:
+            return "solve_budget"
+        if time.perf_counter() - self.t0 > self.time_budget_s:
+            return "wall_clock"
+        return None
+
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self.t0
+
+
 def search_assignment(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, durations_s: np.ndarray,
     v_max: float, a_max: float, initial_sigma: np.ndarray, meets: np.ndarray, *,
     window: int | None = 3, max_rounds: int = 10,
     weights: Sequence[float] = (1.0, 10.0, 100.0, 1e3), max_moves: int = 12,
-    time_budget_s: float = float("inf"), accept_ratio: float = 0.5,
-    margin_m: float = 0.0, limit_margin: float = 0.0,
+    max_solves: int | None = 400, time_budget_s: float = float("inf"),
+    accept_ratio: float = 0.5, margin_m: float = 0.0, limit_margin: float = 0.0,
 ) -> AssignmentSearch:
     """Alternate soft SOCP and DP re-assignment from `initial_sigma` (N,) until no slack.
 
@@ -174,11 +202,13 @@ def search_assignment(
             best: a piece changes polytope, or a polytope gains a piece that another run
             loses, shifting the pieces between — the move that redistributes time).
         margin_m, limit_margin: passed to the SOCPs (the MIQP's tightening).
-        time_budget_s: stop (unsuccessfully) once this much wall time is spent.
+        max_solves: the search's budget, in SOCP solves (None: unbounded). Deterministic.
+        time_budget_s: outer wall-clock safety net; when it ends the search, `stop` says
+            "wall_clock".
         accept_ratio: a local-search step takes the first move that cuts the total slack to
             this fraction, else the best of all moves.
     """
-    t0 = time.perf_counter()
+    budget = _Budget(max_solves, time_budget_s)
     start = np.asarray(start_m, float)
     goal = np.asarray(goal_m, float)
     T = np.asarray(durations_s, float)
@@ -189,27 +219,44 @@ def search_assignment(
     for i, point in ((0, start), (n - 1, goal)):
         allowed[i] = [p for p in allowed[i]
                       if np.all(np.asarray(polytopes[p][0]) @ point <= polytopes[p][1] + 1e-9)]
+
+    def solve(sig: np.ndarray, weight: float | None) -> SocpResult:
+        budget.solves += 1
+        if weight is None:
+            return solve_fixed_assignment_socp(start, goal, polytopes, sig, T, v_max, a_max,
+                                               margin_m=margin_m, limit_margin=limit_margin)
+        return solve_fixed_assignment_socp(start, goal, polytopes, sig, T, v_max, a_max,
+                                           margin_m=margin_m, limit_margin=limit_margin,
+                                           soft_corridor_weight=weight, certify=False)
+
+    def soft_slack(sig: np.ndarray, weight: float) -> tuple[float, np.ndarray] | None:
+        """(Σ slack, slack (N,)) of the soft SOCP on σ, or None if it does not solve."""
+        soft = solve(sig, weight)
+        if not soft.success or soft.slack_m is None:
+            return None
+        return float(np.sum(soft.slack_m)), soft.slack_m
+
+    def done(success: bool, sig: np.ndarray, result: SocpResult | None,
+             stop: str) -> AssignmentSearch:
+        return AssignmentSearch(success, sig, result, len(history), tuple(history),
+                                budget.elapsed_s(), budget.solves, stop)
+
     sigma = ref.copy()
     history: list[float] = []
     for weight in weights:
         seen: set[bytes] = set()
         for _ in range(max_rounds):
-            if time.perf_counter() - t0 > time_budget_s:
-                break
+            if (why := budget.spent()) is not None:
+                return done(False, sigma, None, why)
             seen.add(sigma.tobytes())
-            soft = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
-                                               margin_m=margin_m, limit_margin=limit_margin,
-                                               soft_corridor_weight=weight, certify=False)
+            soft = solve(sigma, weight)
             if not soft.success or soft.coefficients is None or soft.slack_m is None:
                 break
             history.append(float(np.max(soft.slack_m)))
             if history[-1] <= SLACK_TOL_M:
-                hard = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max,
-                                                   a_max, margin_m=margin_m,
-                                                   limit_margin=limit_margin)
+                hard = solve(sigma, None)
                 if hard.success:
-                    return AssignmentSearch(True, sigma, hard, len(history), tuple(history),
-                                            time.perf_counter() - t0)
+                    return done(True, sigma, hard, "found")
             ctrl = PiecewisePolynomial(T, soft.coefficients).bezier_control_points()
             cost = _violations(ctrl, polytopes, allowed)
             new = _best_sequence(cost, meets, sigma)
@@ -217,26 +264,24 @@ def search_assignment(
                 break
             sigma = new
     # the alternation cycles: local search on σ near the pieces that still need slack
-    best = _soft_slack(start, goal, polytopes, sigma, T, v_max, a_max, margin_m, limit_margin,
-                       weights[-1])
+    if (why := budget.spent()) is not None:
+        return done(False, sigma, None, why)
+    best = soft_slack(sigma, weights[-1])
     for _ in range(max_moves):
         if best is None:
             break
         total, slack = best
         history.append(float(np.max(slack)))
         if history[-1] <= SLACK_TOL_M:
-            hard = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
-                                               margin_m=margin_m, limit_margin=limit_margin)
+            hard = solve(sigma, None)
             if hard.success:
-                return AssignmentSearch(True, sigma, hard, len(history), tuple(history),
-                                        time.perf_counter() - t0)
+                return done(True, sigma, hard, "found")
             break
         move = None
         for cand in _neighbours(sigma, np.flatnonzero(slack > SLACK_TOL_M), allowed, meets):
-            if time.perf_counter() - t0 > time_budget_s:
-                break
-            got = _soft_slack(start, goal, polytopes, cand, T, v_max, a_max, margin_m,
-                              limit_margin, weights[-1])
+            if (why := budget.spent()) is not None:
+                return done(False, sigma, None, why)
+            got = soft_slack(cand, weights[-1])
             if got is not None and got[0] < total - 1e-9 and (move is None or got[0] < move[1][0]):
                 move = (cand, got)
                 if got[0] <= accept_ratio * total:
@@ -244,20 +289,7 @@ def search_assignment(
         if move is None:
             break
         sigma, best = move
-    return AssignmentSearch(False, sigma, None, len(history), tuple(history),
-                            time.perf_counter() - t0)
-
-
-def _soft_slack(start: np.ndarray, goal: np.ndarray, polytopes: Polytopes, sigma: np.ndarray,
-                T: np.ndarray, v_max: float, a_max: float, margin_m: float, limit_margin: float,
-                weight: float) -> tuple[float, np.ndarray] | None:
-    """(Σ slack, slack (N,)) of the soft SOCP on σ, or None if it does not solve."""
-    soft = solve_fixed_assignment_socp(start, goal, polytopes, sigma, T, v_max, a_max,
-                                       margin_m=margin_m, limit_margin=limit_margin,
-                                       soft_corridor_weight=weight, certify=False)
-    if not soft.success or soft.slack_m is None:
-        return None
-    return float(np.sum(soft.slack_m)), soft.slack_m
+    return done(False, sigma, None, "exhausted")
 
 
 def _neighbours(sigma: np.ndarray, bad: np.ndarray, allowed: list[list[int]],

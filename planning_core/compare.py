@@ -39,14 +39,14 @@ def _violations(cert: TrajectoryCertificate | None) -> dict:
 
 
 def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
-                    miqp_time_limit_s: float = 10.0, include_miqp: bool = True,
+                    miqp_time_limit_s: float | None = None, include_miqp: bool = True,
                     trajectories: dict | None = None) -> list[dict]:
     """One row per method on the mission's first vehicle.
 
     `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
     one, and "plan" the STO-L2 VehiclePlan, for figures.
     """
-    from planning_core.miqp import miqp_from_sto
+    from planning_core.miqp import MIQP_WALL_CLOCK_S, miqp_from_sto
     from planning_core.qp import solve_fixed_assignment_qp
     from planning_core.socp import solve_fixed_assignment_socp
 
@@ -99,7 +99,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         durations = vp.sto.durations_s * factor
         qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, polys,
                                        vp.segment_corridor, durations, vehicle.v_max,
-                                       vehicle.a_max, vp.sto.waypoints_m, time_limit_s=0.5)
+                                       vehicle.a_max, vp.sto.waypoints_m)
         qp_runtime += qp.runtime_s
         if qp.success:
             break
@@ -114,13 +114,14 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         assert qp.coefficients is not None  # a successful QpResult carries its coefficients
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
+        limit_s = MIQP_WALL_CLOCK_S if miqp_time_limit_s is None else miqp_time_limit_s
         for name, keep in (("miqp", False), ("miqp-sto-times", True)):
-            say(f"compare: {name} ({mission.planner.miqp_solver}, {miqp_time_limit_s:g} s "
-                "limit) ...")
+            say(f"compare: {name} ({mission.planner.miqp_solver}, {limit_s:g} s "
+                "wall-clock net) ...")
             res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
                                    vp.sto.durations_s, vp.segment_corridor,
                                    vp.sto.coefficients, vehicle.v_max, vehicle.a_max,
-                                   keep_sto_times=keep, time_limit_s=miqp_time_limit_s,
+                                   keep_sto_times=keep, time_limit_s=limit_s,
                                    solver=mission.planner.miqp_solver)
             rows.append({
                 "method": name, "runtime_s": res.runtime_s,

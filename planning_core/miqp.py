@@ -67,6 +67,12 @@ __all__ = [
 ]
 
 MIQP_TIGHTEN = 2e-5
+# Deterministic budgets (the answer is a function of the input, not of the machine's load):
+MIQP_SEARCH_SOLVES = 400  # SOCP solves the incumbent's assignment search may make
+MIQP_NODE_LIMIT = 2000  # SCIP branch-and-bound nodes
+# The outer wall-clock net: only when it, not a budget, ends a solve does the result depend
+# on the machine — and its status says so ("time_limit", the search's stop "wall_clock").
+MIQP_WALL_CLOCK_S = 120.0
 
 
 def uniform_durations(total_time_s: float, n: int) -> np.ndarray:
@@ -89,7 +95,9 @@ def pieces_for_miqp(num_polytopes: int, per_polytope: float = 2.0, minimum: int 
 class MiqpResult:
     """Outcome of `solve_miqp`; the arrays are None when no solution was found.
 
-    status: "optimal", "time_limit" (an incumbent, with its gap), "time_limit_no_solution",
+    status: "optimal", "node_limit" (the node budget ended it: an incumbent, with its gap),
+    "node_limit_no_solution", "time_limit" / "time_limit_no_solution" (the outer wall-clock
+    net ended it: machine-dependent),
     "infeasible", "not_certified" (SCIP's solution fails the exact certificate) or SCIP's own
     status string. success: a plan came back and passes the exact certificate (tol 1e-6).
     gap: SCIP's relative primal-dual gap (inf without a solution); objective: SCIP's Σ t_i;
@@ -97,7 +105,8 @@ class MiqpResult:
     runtime_s wall time including model build (and, from `miqp_from_sto`, the incumbent
     search, heuristic_s alone); build_s the build alone; nodes B&B nodes. window: the ±window
     of polytopes around the reference σ the search was restricted to (None: every polytope),
-    so "optimal" and the gap are relative to that restriction.
+    so "optimal" and the gap are relative to that restriction. search_stop: how the
+    incumbent's assignment search ended (`AssignmentSearch.stop`; None when not run).
     """
 
     status: str
@@ -118,6 +127,7 @@ class MiqpResult:
     certificate: TrajectoryCertificate | None = None
     heuristic_s: float = 0.0
     window: int | None = None
+    search_stop: str | None = None
 
     def trajectory(self, t0_s: float = 0.0) -> PiecewisePolynomial | None:
         """The result as a trajectory starting at mission time `t0_s`."""
@@ -155,7 +165,8 @@ def _allowed(n: int, n_poly: int, polys: list, start: np.ndarray, goal: np.ndarr
 def solve_miqp(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, durations_s: np.ndarray,
     v_max: float, a_max: float, *, window: int | None = None,
-    reference_sigma: np.ndarray | None = None, time_limit_s: float = 10.0, threads: int = 1,
+    reference_sigma: np.ndarray | None = None, time_limit_s: float = MIQP_WALL_CLOCK_S,
+    node_limit: int | None = MIQP_NODE_LIMIT, threads: int = 1,
     incumbent: tuple[np.ndarray, np.ndarray] | None = None, dynamics: str = "soc",
     n_facets: int = 32, bounds_m: tuple[np.ndarray, np.ndarray] | None = None,
     gap_limit: float = 1e-4, verbose: bool = False, solver: str = "scip",
@@ -168,7 +179,8 @@ def solve_miqp(
         v_max, a_max: m/s, m/s².
         window: restrict piece i to polytopes |p − reference_sigma[i]| ≤ window (reference
             default: i·P/N); None allows every polytope.
-        time_limit_s: SCIP's limit (the build is not counted in it, but is in runtime_s).
+        time_limit_s: the outer wall-clock net (the build is not counted in it, but is in
+            runtime_s); node_limit: the deterministic budget, B&B nodes (None: unbounded).
         threads: SCIP's `parallel/maxnthreads`.
         incumbent: (waypoints (N-1, 3), sigma (N,)) a feasible start solution, e.g. the
             fixed-assignment SOCP's; SCIP then returns a plan no worse than it.
@@ -194,6 +206,7 @@ def solve_miqp(
         from planning_core.miqp_gurobi import solve_prepared_gurobi
 
         return solve_prepared_gurobi(prep, v_max, a_max, t0=t0, time_limit_s=time_limit_s,
+                                     node_limit=node_limit,
                                      threads=threads, incumbent=incumbent, dynamics=dynamics,
                                      n_facets=n_facets, gap_limit=gap_limit, verbose=verbose)
     start, goal, polys, n = prep.start_m, prep.goal_m, prep.polys, T.size
@@ -274,6 +287,8 @@ def solve_miqp(
         epi_rows.append(rows_i)
     m.setObjective(quicksum(epi), "minimize")
     m.setParam("limits/time", float(time_limit_s))
+    if node_limit is not None:
+        m.setParam("limits/nodes", int(node_limit))
     m.setParam("limits/gap", float(gap_limit))
     m.setParam("numerics/feastol", 1e-7)
     m.setParam("heuristics/nlpdiving/freq", -1)
@@ -311,8 +326,8 @@ def solve_miqp(
     gap = float(m.getGap()) if n_sols else float("inf")
     dual = float(m.getDualbound())
     if n_sols == 0:
-        status = {"timelimit": "time_limit_no_solution", "infeasible": "infeasible"}.get(
-            scip_status, scip_status)
+        status = {"timelimit": "time_limit_no_solution", "infeasible": "infeasible",
+                  "nodelimit": "node_limit_no_solution"}.get(scip_status, scip_status)
         return MiqpResult(status, False, False, gap, float("nan"), float("nan"), None, None,
                           None, time.perf_counter() - t0, nodes, T, build_s, dual, accepted)
     best = m.getBestSol()
@@ -323,8 +338,8 @@ def solve_miqp(
 
     sigma = np.array([max(allowed[i], key=partial(z_value, i)) for i in range(n)],
                      dtype=np.int64)
-    status = {"optimal": "optimal", "gaplimit": "optimal", "timelimit": "time_limit"}.get(
-        scip_status, scip_status)
+    status = {"optimal": "optimal", "gaplimit": "optimal", "timelimit": "time_limit",
+              "nodelimit": "node_limit"}.get(scip_status, scip_status)
     return _finish(prep, v_max, a_max, xv, sigma, status, gap, float(m.getSolObjVal(best)), t0,
                    nodes, build_s, dual, accepted)
 
@@ -409,7 +424,8 @@ def miqp_from_sto(
     sto_sigma: np.ndarray, sto_coefficients: np.ndarray, v_max: float, a_max: float, *,
     n_pieces: int | None = None, keep_sto_times: bool = False,
     window: int | str | None = "auto",
-    time_limit_s: float = 10.0, dynamics: str = "soc", threads: int = 1,
+    time_limit_s: float = MIQP_WALL_CLOCK_S, node_limit: int | None = MIQP_NODE_LIMIT,
+    search_solves: int | None = MIQP_SEARCH_SOLVES, dynamics: str = "soc", threads: int = 1,
     search: bool = True, solver: str = "scip",
 ) -> tuple[MiqpResult, SocpResult]:
     """The comparison's MIQP row: STO's total time, a seeded, time-limited SCIP run.
@@ -419,11 +435,13 @@ def miqp_from_sto(
     trajectory resampled at the new breakpoints. The incumbent: the fixed-assignment SOCP on
     that σ (the seed's exact cones, tightened to the MIQP's margins), or, when it is
     infeasible — as at uniform times, where equal pieces must fit boxes of very different
-    sizes — the assignment found by `search_assignment` (at most half the time limit).
+    sizes — the assignment found by `search_assignment` (at most `search_solves` SOCP solves).
     SCIP then searches σ within ±`window` of it ("auto": 1 with an incumbent — a local
     branching step that it can close —, 2 without; None: every polytope), never returning
-    worse than the incumbent. `time_limit_s` bounds the whole call (search + SCIP); runtime_s and
-    heuristic_s in the result include the search. `solver`: "scip" or "gurobi" (see
+    worse than the incumbent, within `node_limit` nodes. Both budgets are counts, so the
+    answer does not depend on the machine's speed; `time_limit_s` is the outer wall-clock net
+    over the whole call (search + SCIP), reported when it fires. runtime_s and heuristic_s in
+    the result include the search. `solver`: "scip" or "gurobi" (see
     `solve_miqp`). Returns (MIQP result, incumbent SOCP).
     """
     t0 = time.perf_counter()
@@ -438,11 +456,13 @@ def miqp_from_sto(
     margin = 2 * MIQP_TIGHTEN  # the incumbent must pass SCIP's tightened constraints
     seed = solve_fixed_assignment_socp(start_m, goal_m, polys, sigma, T, v_max, a_max,
                                        margin_m=margin, limit_margin=margin)
+    search_stop = None
     if not seed.success and search:
         found = search_assignment(start_m, goal_m, polys, T, v_max, a_max, sigma,
-                                  meets_matrix(polys, 2 * margin),
-                                  time_budget_s=0.5 * time_limit_s, margin_m=margin,
+                                  meets_matrix(polys, 2 * margin), max_solves=search_solves,
+                                  time_budget_s=time_limit_s, margin_m=margin,
                                   limit_margin=margin)
+        search_stop = found.stop
         if found.success and found.result is not None:
             sigma, seed = found.sigma, found.result
     incumbent: tuple[np.ndarray, np.ndarray] | None = None
@@ -456,6 +476,7 @@ def miqp_from_sto(
     heuristic_s = time.perf_counter() - t0
     result = solve_miqp(start_m, goal_m, polys, T, v_max, a_max, window=window,
                         reference_sigma=sigma, time_limit_s=max(1.0, time_limit_s - heuristic_s),
-                        threads=threads, incumbent=incumbent, dynamics=dynamics, solver=solver)
+                        node_limit=node_limit, threads=threads, incumbent=incumbent,
+                        dynamics=dynamics, solver=solver)
     return replace(result, runtime_s=time.perf_counter() - t0, heuristic_s=heuristic_s,
-                   window=window), seed
+                   window=window, search_stop=search_stop), seed

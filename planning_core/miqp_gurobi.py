@@ -30,7 +30,7 @@ LICENCE_LIMIT_ERROR = 10010
 
 
 def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0: float,
-                          time_limit_s: float, threads: int,
+                          time_limit_s: float, node_limit: int | None, threads: int,
                           incumbent: tuple[np.ndarray, np.ndarray] | None, dynamics: str,
                           n_facets: int, gap_limit: float, verbose: bool) -> MiqpResult:
     """Build and solve a `PreparedMiqp` on Gurobi; returns a `MiqpResult` (see `solve_miqp`)."""
@@ -90,6 +90,8 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
                     m.addConstr(sp.csr_matrix(Nf @ Dk.toarray()) @ x <= hf * lim)
         m.setObjective(x @ sp.csr_matrix(space.H) @ x, GRB.MINIMIZE)
         m.Params.TimeLimit = float(time_limit_s)
+        if node_limit is not None:
+            m.Params.NodeLimit = float(node_limit)
         m.Params.MIPGap = float(gap_limit)
         m.Params.FeasibilityTol = 1e-7
         m.Params.Threads = int(threads)
@@ -109,7 +111,8 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
     nodes = int(m.NodeCount)
     if m.SolCount == 0:
         status = {GRB.TIME_LIMIT: "time_limit_no_solution", GRB.INFEASIBLE: "infeasible",
-                  GRB.INF_OR_UNBD: "infeasible"}.get(m.Status, f"gurobi_status_{m.Status}")
+                  GRB.INF_OR_UNBD: "infeasible", GRB.NODE_LIMIT: "node_limit_no_solution"
+                  }.get(m.Status, f"gurobi_status_{m.Status}")
         out = failed(status, build_s)
         return MiqpResult(out.status, False, False, out.gap, out.objective, out.jerk_cost, None,
                           None, None, out.runtime_s, nodes, T, build_s, float(m.ObjBound))
@@ -117,7 +120,8 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
     z_value = {key: float(var.X) for key, var in z.items()}
     sigma = np.array([allowed[i][int(np.argmax([z_value[i, p] for p in allowed[i]]))]
                       for i in range(n)], dtype=np.int64)
-    status = {GRB.OPTIMAL: "optimal", GRB.TIME_LIMIT: "time_limit"}.get(
+    status = {GRB.OPTIMAL: "optimal", GRB.TIME_LIMIT: "time_limit",
+              GRB.NODE_LIMIT: "node_limit"}.get(
         m.Status, f"gurobi_status_{m.Status}")
     # Gurobi reports no flag for an accepted MIP start: incumbent_accepted stays None
     return _finish(prep, v_max, a_max, xv, sigma, status, float(m.MIPGap), float(m.ObjVal), t0,

@@ -284,15 +284,18 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
 MIQP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 
 
-def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0, solver: str = "scip",
+def miqp_vehicle(vp: VehiclePlan, time_limit_s: float | None = None, solver: str = "scip",
                  times: str = "uniform") -> VehiclePlan:
     """The seed's MIQP (§4.3) on an STO plan's corridor: with times "uniform", first with
     STO's total time spread uniformly (§4.1); if that gives no certified plan in the limit (or
     with times "sto" straight away), with STO's own allocation (stretched by the first factor
-    of MIQP_TIME_FACTORS that gives one). `time_limit_s` bounds each attempt; `solver`:
-    "scip" or "gurobi". Raises PlanningError if no attempt gives a certified plan."""
-    from planning_core.miqp import miqp_from_sto
+    of MIQP_TIME_FACTORS that gives one). Each attempt ends on deterministic budgets (search
+    solves, SCIP nodes); `time_limit_s` is each attempt's outer wall-clock net (default
+    `MIQP_WALL_CLOCK_S`), named in `repairs` when it fired; `solver`: "scip" or "gurobi".
+    Raises PlanningError if no attempt gives a certified plan."""
+    from planning_core.miqp import MIQP_WALL_CLOCK_S, miqp_from_sto
 
+    limit_s = MIQP_WALL_CLOCK_S if time_limit_s is None else time_limit_s
     assert vp.problem is not None  # set by plan_vehicle
     v = vp.vehicle
     polys = vp.corridor.halfspace_list()
@@ -306,11 +309,12 @@ def miqp_vehicle(vp: VehiclePlan, time_limit_s: float = 10.0, solver: str = "sci
         res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
                                vp.sto.durations_s * factor, vp.segment_corridor,
                                vp.sto.coefficients / factor ** np.arange(6), v.v_max, v.a_max,
-                               keep_sto_times=keep, time_limit_s=time_limit_s,
-                               solver=solver)
+                               keep_sto_times=keep, time_limit_s=limit_s, solver=solver)
         spent_s += res.runtime_s
         window = "" if res.window is None else f", window ±{res.window}"
-        tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}{window}: {res.status}")
+        net = ", search stopped by the wall clock" if res.search_stop == "wall_clock" else ""
+        tried.append(f"x{factor:g} {'STO times' if keep else 'uniform'}{window}: {res.status}"
+                     f"{net}")
         if res.success and res.coefficients is not None:
             traj = PiecewisePolynomial(res.durations_s, res.coefficients, v.t0_s)
             sigma = np.asarray(res.sigma, dtype=np.int64)

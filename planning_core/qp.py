@@ -395,7 +395,7 @@ def solve_fixed_assignment_qp(
     segment_corridor: np.ndarray, durations_s: np.ndarray, v_max: float, a_max: float,
     warm_waypoints: np.ndarray | None = None, *, margin_m: float = 0.0,
     limit_margin: float = 0.0, n_facets: int = 32, continuity: int = 4,
-    time_limit_s: float = 1.0, max_iter: int = 20000, eps: float = 1e-3,
+    time_limit_s: float = 10.0, max_iter: int = 20000, eps: float = 1e-3,
     tighten: float = 5e-3, certify: bool = True, max_retries: int = 3,
 ) -> QpResult:
     """Minimum-jerk pieces with σ and T fixed, hard corridor/speed/acceleration constraints.
@@ -411,7 +411,8 @@ def solve_fixed_assignment_qp(
         limit_margin: relative shrink of v_max and a_max (limits × (1 − limit_margin)).
         n_facets: facets of the inscribed polytope of the speed/acceleration balls (6, 32, 42).
         continuity: joint smoothness C^k, 4 = the MINCO space (default), 2 = more freedom.
-        time_limit_s, max_iter, eps: OSQP limits and eps_abs = eps_rel (per solve).
+        max_iter, eps: OSQP's budget and eps_abs = eps_rel (per solve); time_limit_s its outer
+            wall-clock net (a "time_limit" status says it fired: machine-dependent).
         tighten: every inequality is first tightened by this much (m, m/s, m/s²) so that an
             ADMM solution at tolerance `eps` (or a polished one) is exactly feasible; if the
             exact certificate still finds a violation, the tightening grows by twice that

@@ -97,7 +97,7 @@ def solve_fixed_assignment_socp(
     start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,
     segment_corridor: np.ndarray, durations_s: np.ndarray, v_max: float, a_max: float, *,
     margin_m: float = 0.0, limit_margin: float = 0.0, tighten: float = 1e-6,
-    soft_corridor_weight: float | None = None, time_limit_s: float = 2.0,
+    soft_corridor_weight: float | None = None, time_limit_s: float = 10.0,
     certify: bool = True, max_retries: int = 2,
 ) -> SocpResult:
     """Minimum-jerk pieces with σ and T fixed; exact cone limits on the control points.
@@ -111,7 +111,8 @@ def solve_fixed_assignment_socp(
             interior-point solution is exactly feasible; grown by twice the violation and
             re-solved (up to `max_retries`) when the certificate still finds one.
         soft_corridor_weight: None = hard corridor; else the L1 weight w (per metre of slack).
-        time_limit_s: Clarabel's limit per solve. certify: check the result exactly
+        time_limit_s: Clarabel's outer wall-clock net per solve (its iteration limit is the
+            budget; a "time_limit" status says the net fired). certify: check the result exactly
             (hard mode only; soft results are never certified).
     """
     t_start = time.perf_counter()

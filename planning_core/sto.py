@@ -24,8 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
-from scipy.optimize import minimize
 
+from planning_core.lbfgs import minimize_lbfgs
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
 
 PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
@@ -49,8 +49,8 @@ class StoParams:
     limit_margin: float = 0.03  # v_lim = (1 - margin) v_max, same for a
     tolerance: float = 1e-4  # sampled violation below which phases stop (m, m/s, m/s²)
     penalty: str = "l2"
-    ftol: float = 1e-6  # L-BFGS-B relative decrease that ends a phase
-    gtol: float = 1e-5  # L-BFGS-B projected-gradient norm that ends a phase
+    ftol: float = 1e-6  # L-BFGS relative decrease that ends a phase
+    gtol: float = 1e-5  # L-BFGS gradient ∞-norm that ends a phase
     memory: int = 10  # L-BFGS correction pairs
     time_integral: bool = False  # penalties as time integrals instead of per-piece means
     tau_scale: float = 1.0  # optimiser variable = tau_scale · τ (preconditioning)
@@ -325,13 +325,13 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     message = ""
     for phase in range(params.max_phases if x.size else 0):
         phases = phase + 1
-        res = minimize(fun, x, jac=True, method="L-BFGS-B",
-                       options={"maxiter": params.max_iterations_per_phase, "maxcor": params.memory,
-                                "ftol": params.ftol, "gtol": params.gtol})
+        res = minimize_lbfgs(fun, x, memory=params.memory,
+                             max_iterations=params.max_iterations_per_phase,
+                             ftol=params.ftol, gtol=params.gtol)
         x = res.x
-        iterations += int(res.nit)
-        message = str(res.message)
-        phase_log.append((int(res.nit), int(res.nfev), message))
+        iterations += res.nit
+        message = res.message
+        phase_log.append((res.nit, res.nfev, res.status))
         fun(x)  # leaves q, tau and viol at the accepted point
         if max(viol) <= params.tolerance:
             break

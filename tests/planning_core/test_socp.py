@@ -143,14 +143,16 @@ def test_forest_uniform_times_search_finds_a_certified_assignment(forest):
 
 
 @pytest.mark.slow
-def test_forest_miqp_seed_setup_is_certified_within_its_limit(forest):
+def test_forest_miqp_seed_setup_is_certified_within_its_budgets(forest):
     """Issue 3: SCIP on the seed's setup (STO's total time, uniform) returns a certified plan
-    no worse than its incumbent, with a gap, within the 10 s limit (plus the model build)."""
+    no worse than its incumbent, with a gap. Issue 13 item 7: it ends on its deterministic
+    budgets (search solves, SCIP nodes), never on the wall clock, on any machine or load."""
     vp, polys = forest
     v = vp.vehicle
     res, seed = miqp_from_sto(v.start_m, v.goal_m, polys, vp.sto.durations_s,
                               vp.segment_corridor, vp.sto.coefficients, v.v_max, v.a_max,
-                              time_limit_s=10.0)
+                              time_limit_s=600.0)
+    assert res.search_stop in (None, "found"), res.search_stop
     assert seed.success and res.incumbent_accepted
     assert res.success and res.status in ("optimal", "time_limit")
     assert res.certificate is not None and res.certificate.feasible
@@ -159,7 +161,6 @@ def test_forest_miqp_seed_setup_is_certified_within_its_limit(forest):
     assert np.isfinite(res.gap) and res.gap >= 0.0
     assert np.sum(res.durations_s) == pytest.approx(np.sum(vp.sto.durations_s))
     assert np.ptp(res.durations_s) < 1e-9  # uniform
-    assert res.runtime_s < 13.0
 
 
 STATUSES = {"solved", "solved_inaccurate", "infeasible", "max_iter", "time_limit",
@@ -191,7 +192,8 @@ def test_random_box_chains_give_a_status_and_certified_plans_only(n_boxes, n_pie
     else:
         assert res.coefficients is None
     found = search_assignment(start, goal, boxes, T, 2.0, 2.0, sigma, meets_matrix(boxes),
-                              time_budget_s=2.0)
+                              max_solves=60)
+    assert found.stop in ("found", "exhausted", "solve_budget") and found.solves <= 60
     if found.success:
         assert found.result is not None
         assert _cert(found.result, boxes, found.sigma, 2.0, 2.0).feasible
