@@ -22,6 +22,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from gcs_service.authority import flight_clearance
 from gcs_service.bus import ZenohBus
 from gcs_service.errors import ServiceError, to_service_error
 from gcs_service.jobs import WorkerPool
@@ -288,6 +289,7 @@ def create_app(settings: Settings) -> FastAPI:
     async def execute_mission(request: Request, mission_id: str) -> JSONResponse:
         """Start streaming the plan to the vehicles (needs an execution backend)."""
         backend, doc, plan = _backend(request, mission_id)
+        await flight_clearance(mission_id, doc, plan)  # 409 naming what fails; nothing armed
         await backend.execute(mission_id, doc, plan)
         return JSONResponse({"id": mission_id, "status": "executing"}, status_code=202)
 

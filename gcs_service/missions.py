@@ -15,6 +15,7 @@ import logging
 import time
 import uuid
 
+from gcs_service.authority import certify, describe
 from gcs_service.bus import ZenohBus
 from gcs_service.errors import ServiceError, error_body, to_service_error
 from gcs_service.jobs import WorkerPool
@@ -339,7 +340,24 @@ class MissionService:
             await self._announce(rec)
             return True
         if reply.ok:
-            summary = {**document_summary(reply.body), "planner_wall_s": time.monotonic() - t0}
+            try:
+                verdict = await certify(rec.document, reply.body)
+                summary = document_summary(reply.body)
+            except (ServiceError, KeyError, TypeError, ValueError) as exc:
+                await self._failed(mission_id, {"field": "plan", "message": "the plan from "
+                                                f"planner {instance} is unreadable ({exc})"})
+                return False
+            if not verdict.ok:
+                log.warning("remote plan failed re-certification", extra={"fields": {
+                    "mission_id": mission_id, "planner": instance,
+                    "reason": describe(verdict)}})
+                await self._failed(mission_id, {"field": "plan", "message": "the plan from "
+                                                f"planner {instance} failed re-certification: "
+                                                f"{describe(verdict)}"})
+                return False
+            summary = {**summary, "feasible": verdict.feasible,
+                       "conflict_free": verdict.conflict_free,
+                       "planner_wall_s": time.monotonic() - t0}
             await self._planned(mission_id, reply.body, summary, instance)
         else:
             await self._failed(mission_id, {"field": error.get("field"),

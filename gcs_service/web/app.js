@@ -177,8 +177,34 @@
     }
     const err = m.error;
     showError($("sel-error"), err ? {status: 0, field: err.field, message: err.message} : null);
-    $("execute-btn").disabled = !CAN_EXECUTE.has(m.status);
+    const why = executeBlocker(m, p);
+    $("execute-btn").disabled = why !== null;
+    $("execute-btn").title = why || "";
+    $("execute-why").textContent = why && CAN_EXECUTE.has(m.status) ? why : "";
+    $("execute-why").hidden = !(why && CAN_EXECUTE.has(m.status));
     $("abort-btn").disabled = m.status !== "executing";
+  }
+
+  // Why Execute is unavailable (null when it is available). The service re-certifies the plan
+  // anyway and answers 409 for one that fails; the page only says so before the click.
+  function executeBlocker(m, p) {
+    if (!CAN_EXECUTE.has(m.status)) return `mission is ${m.status}`;
+    if (!p) return "plan not loaded yet";
+    const cert = p.certificate || {};
+    const dec = p.deconfliction || {};
+    if (!cert.trajectories_feasible && !cert.feasible) {
+      const bad = (p.vehicles || []).filter((v) => !(v.certificate || {}).feasible)
+        .map((v) => v.id);
+      return "Execute unavailable: the plan is not certified (limits or corridor violated" +
+        (bad.length ? ` by ${bad.join(", ")}` : "") + ")";
+    }
+    if (!dec.conflict_free) {
+      const pairs = (dec.conflicts || []).map((c) => c.pair.join("–"));
+      return "Execute unavailable: the plan has conflicts" +
+        (pairs.length ? ` (${pairs.slice(0, 3).join(", ")}${pairs.length > 3 ? ", …" : ""})`
+          : "") + "; re-plan it with more deconfliction rounds";
+    }
+    return null;
   }
 
   async function refreshMissions() {
@@ -281,6 +307,11 @@
   async function executeSelected() {
     const id = state.selectedId;
     if (!id) return;
+    const m = state.missions.get(id);
+    const n = (state.plan && state.plan.vehicles || []).length;
+    const ok = window.confirm(`Launch mission "${(m && m.name) || id}"?\n\n` +
+      `${n} vehicle${n === 1 ? "" : "s"} will arm, take off and fly the certified plan.`);
+    if (!ok) return;
     showError($("action-error"), null);
     $("execute-btn").disabled = true;
     try {

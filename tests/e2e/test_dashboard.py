@@ -180,7 +180,26 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         expect(page.locator("#abort-btn")).to_be_disabled()
         page.screenshot(path=str(ARTIFACTS / "01-planned.png"), full_page=True)
 
+        # execute asks first: cancelling launches nothing; accepting launches the fleet
+        expect(page.locator("#execute-btn")).to_be_enabled()
+        expect(page.locator("#execute-why")).to_be_hidden()
+        launches: list[str] = []
+
+        def answer(accept: bool):
+            def handler(d: Dialog) -> None:
+                launches.append(d.message)
+                d.accept() if accept else d.dismiss()
+            return handler
+
+        page.once("dialog", answer(False))
+        page.click("#execute-btn")
+        page.wait_for_timeout(500)
+        assert len(launches) == 1 and "3 vehicles will arm" in launches[0]
+        assert httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()["status"] == \
+            "planned"
+        assert all(not v.state.armed for v in fleet.vehicles)
         # execute: the vehicles appear, move, and leave trails
+        page.once("dialog", answer(True))
         page.click("#execute-btn")
         expect(status).to_have_attribute("data-status", "executing")
         expect(page.locator("#vehicles tr")).to_have_count(3, timeout=60_000)

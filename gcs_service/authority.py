@@ -1,0 +1,55 @@
+"""Flight authority: nothing flies, and no plan from elsewhere is stored, uncertified.
+
+`flight_clearance` is the execution gate: before a mission's first command, its stored plan is
+re-certified from its trajectories alone (`planning_core.verify.verify_plan`: speed,
+acceleration, corridor, the corridor's freedom from obstacles, separation — exactly, at every
+instant); a plan that fails is refused with 409 naming what fails, and nothing is armed.
+
+`certify` does the same for a plan a remote planner node sent back, before it is stored
+(`missions.MissionService`): its verdict decides between `planned` (with the verdict's own
+feasible/conflict_free, not the document's claims) and `failed` (with the reasons).
+
+Both run the check in a thread: it builds the mission's occupancy grid (tens of ms).
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from gcs_service.errors import ServiceError
+from planning_core.errors import PlanningError
+from planning_core.mission import Mission, parse_mission
+from planning_core.verify import PlanVerdict, verify_plan
+
+MAX_REASONS = 5  # reasons quoted in one message (the rest are counted)
+
+
+def _mission(mission_doc: dict) -> Mission:
+    try:
+        return parse_mission(mission_doc, base_dir=None)
+    except PlanningError as exc:  # a stored document that no longer parses
+        raise ServiceError(409, f"the stored mission does not parse: {exc}", "document") \
+            from None
+
+
+def describe(verdict: PlanVerdict) -> str:
+    """The verdict's reasons in one line (at most MAX_REASONS, then a count)."""
+    head = "; ".join(verdict.reasons[:MAX_REASONS])
+    more = len(verdict.reasons) - MAX_REASONS
+    return head + (f"; and {more} more" if more > 0 else "")
+
+
+async def certify(mission_doc: dict, plan_doc: dict) -> PlanVerdict:
+    """Re-certify `plan_doc` against `mission_doc`, off the event loop."""
+    mission = _mission(mission_doc)
+    return await asyncio.to_thread(verify_plan, mission, plan_doc)
+
+
+async def flight_clearance(mission_id: str, mission_doc: dict, plan_doc: dict) -> PlanVerdict:
+    """The execution gate: the verdict if the plan may fly, else ServiceError(409)."""
+    verdict = await certify(mission_doc, plan_doc)
+    if not verdict.ok:
+        what = "violates its limits or corridor" if not verdict.feasible else "has conflicts"
+        raise ServiceError(409, f"mission {mission_id} is not certified to fly: the plan {what}: "
+                           f"{describe(verdict)}", "plan")
+    return verdict
