@@ -2,23 +2,28 @@
 
 `MavlinkExecution` implements `ExecutionBackend`. For `execute(mission)`, in a background task:
 
-1. open (or reuse) one link per vehicle endpoint; wait for heartbeat, position and EKF origin;
+1. open (or reuse) one link per vehicle endpoint (`VehicleLink.connect`: it asks the vehicle for
+   the telemetry it needs and waits for heartbeat, position and EKF origin, naming what is
+   missing);
 2. frames: mission ENU → each vehicle's local NED. With a mission ``origin`` the offset comes from
    it and the vehicle's GPS_GLOBAL_ORIGIN; **without one, the mission origin is taken to be the
    first vehicle's EKF origin** (its power-up home), and the others are placed relative to it by
-   their own origins. ``vehicle_offsets_ned_m[id]`` (settings) overrides both;
-3. per vehicle: ArduPilot → GUIDED (custom mode 4); arm; NAV_TAKEOFF to the start altitude; then
-   stream a hold setpoint at the plan's start; PX4 → after > 1 s of stream, DO_SET_MODE OFFBOARD
-   (main mode 6; a TEMPORARILY_REJECTED answer is retried while the stream goes on); wait until
-   the vehicle holds at its start;
+   their own origins, each with its firmware's projection (`Flavour.frame`).
+   ``vehicle_offsets_ned_m[id]`` (settings) overrides both;
+3. per vehicle, as its flavour (`gcs_service.links.flavours`) wants: the setpoint mode first if
+   it must come before arming (ArduPilot GUIDED); arm; NAV_TAKEOFF to the start altitude only
+   when landed; then stream a hold setpoint at the plan's start; if the setpoint mode needs a
+   stream first (PX4 OFFBOARD: > 1 s of stream; TEMPORARILY_REJECTED is retried while the stream
+   goes on), enter it now; wait until the vehicle holds at its start;
 4. one common start instant ``t0 = now + start_lead_s`` for every vehicle; the stream is paced on
    absolute deadlines ``t0 + k / rate`` of the scaled monotonic clock (late ticks are skipped,
    never burst; rate ≥ 2 Hz); mission time ``t = now - t0``;
-5. at the end (last trajectory end + ``settle_s``): hold (PX4 HOLD, ArduPilot LOITER) or land.
+5. at the end (last trajectory end + ``settle_s``): the flavour's pilotless hold at the goal
+   (PX4 Hold; ArduPilot GUIDED with a position target — never LOITER) or land.
 
 Watchdogs (any → abort): no heartbeat for ``heartbeat_timeout_s``; a vehicle farther than
 ``max_tracking_error_m`` from its setpoint during the plan; a refused or unacknowledged command.
-Abort = stop streaming, command a hold at the current position, then the hold mode, on *every*
+Abort = stop streaming and the flavour's pilotless hold at the current position on *every*
 vehicle of the mission; status ``aborted`` with the reason as the error (recorded in the event log,
 published on the live stream and Zenoh). Tracking error is measured from the vehicles'
 LOCAL_POSITION_NED, timestamped by their clocks, against the plan at that mission time.
@@ -38,6 +43,7 @@ import numpy as np
 
 from gcs_service.errors import ServiceError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
+from gcs_service.links.flavours import ON_GROUND
 from gcs_service.setpoints import (
     GeoPoint,
     Setpoint,
@@ -51,7 +57,7 @@ from gcs_service.vehicles import VehicleRegistry, VehicleState
 
 log = logging.getLogger("gcs_service.execution")
 TEMPORARILY_REJECTED = 1
-LANDED_IN_AIR = 2
+LinkFactory = Any  # (vehicle_id, link spec, clock, **kw) -> VehicleLink, like `make_link`
 
 
 @dataclass
@@ -155,8 +161,10 @@ class MavlinkExecution:
     """
 
     def __init__(self, config: ExecutionConfig, registry: VehicleRegistry | None = None, *,
-                 store: Any = None, hub: Any = None, bus: Any = None) -> None:
+                 store: Any = None, hub: Any = None, bus: Any = None,
+                 link_factory: LinkFactory = make_link) -> None:
         check_rate(config.rate_hz)
+        self.link_factory = link_factory
         self.config = config
         self.clock = Clock(config.time_scale)
         self.registry = registry if registry is not None else VehicleRegistry()
@@ -245,7 +253,7 @@ class MavlinkExecution:
     def _link(self, vehicle_id: str, spec: dict) -> VehicleLink:
         key = (str(spec["url"]), int(spec.get("system_id", 1)))
         if key not in self.links:
-            self.links[key] = make_link(vehicle_id, spec, self.clock,
+            self.links[key] = self.link_factory(vehicle_id, spec, self.clock,
                                         gcs_system_id=self.config.gcs_system_id,
                                         signing_secret=self.config.signing_secret)
         link = self.links[key]
@@ -312,12 +320,16 @@ class MavlinkExecution:
             p = frame.to_enu(t.position_ned_m) if frame else ned_to_enu(t.position_ned_m)
             enu = (float(p[0]), float(p[1]), float(p[2]))
         state = "connected" if link.connected() else ("lost" if t.heartbeat_s else "unknown")
-        self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu))
+        report = link.link_report()
+        self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu,
+                                          signing=report.get("signing"),
+                                          missing_streams=tuple(report["streams"]["missing"])))
         self._publish(f"vehicles/{vid}/telemetry", {
             "id": vid, "link_state": state, "heartbeat_age_s": t.heartbeat_age_s(now),
             "mode": t.mode, "armed": t.armed, "position_enu_m": list(enu) if enu else None,
             "position_ned_m": list(t.position_ned_m) if t.position_ned_m else None,
-            "velocity_ned_m_s": list(t.velocity_ned_m_s) if t.velocity_ned_m_s else None})
+            "velocity_ned_m_s": list(t.velocity_ned_m_s) if t.velocity_ned_m_s else None,
+            "landed_state": link.flavour.landed_state(t), "link": report})
 
     # ------------------------------------------------------------------ the flight
     async def _fly(self, run: MissionRun, mission_doc: dict) -> None:
@@ -363,42 +375,37 @@ class MavlinkExecution:
                            execution=run.summary())
 
     async def _abort_hold(self, v: VehicleRun) -> None:
-        """Hold where it is: a zero-velocity target at the current position, then hold mode."""
+        """Hold where it is, the flavour's pilotless way (`VehicleLink.hold`)."""
         v.streaming = False
         tel = v.link.telemetry
-        with contextlib.suppress(Exception):
-            if tel.position_ned_m is not None and v.frame is not None:
-                here = v.frame.to_enu(tel.position_ned_m)
-                sp = hold_setpoint(v.frame, here)
-                for _ in range(3):
-                    await v.link.send_setpoint(sp)
+        sp = None
+        if tel.position_ned_m is not None and v.frame is not None:
+            sp = hold_setpoint(v.frame, v.frame.to_enu(tel.position_ned_m))
+        if v.link.flavour.landed_state(tel) == ON_GROUND:
+            return  # nothing to hold on the ground
         try:
-            await asyncio.wait_for(v.link.set_mode("hold"), self.clock.to_wall(4.0))
+            await asyncio.wait_for(v.link.hold(sp), self.clock.to_wall(4.0))
         except Exception as exc:  # a lost vehicle cannot answer; its own failsafe takes over
             log.warning("%s: hold not confirmed: %s", v.id, exc)
 
     async def _end_hold(self, v: VehicleRun) -> None:
+        """After the plan: hold at the goal (pilotless) or land (``land_at_end``)."""
         v.streaming = False
         try:
-            await v.link.set_mode("land" if self.config.land_at_end else "hold")
+            if self.config.land_at_end:
+                await v.link.land()
+            else:
+                goal = v.last_sp.enu_m if v.last_sp is not None else None
+                sp = hold_setpoint(v.frame, goal) if goal is not None and v.frame else None
+                await v.link.hold(sp)
         except CommandRefusedError as exc:
             log.warning("%s: end-of-mission mode refused: %s", v.id, exc)
 
     async def _connect(self, v: VehicleRun) -> None:
-        link, tel = v.link, v.link.telemetry
-        await link.open()
-        deadline = self.clock.now() + self.config.connect_timeout_s
-        asked = False
-        while not (link.connected() and tel.position_ned_m is not None and tel.origin):
-            if self.clock.now() > deadline:
-                raise AbortError(f"{v.id}: no heartbeat/position/origin within "
-                                 f"{self.config.connect_timeout_s:.0f} s", f"vehicles.{v.id}")
-            if link.connected() and tel.origin is None and not asked and \
-                    hasattr(link, "request_message"):
-                asked = True
-                with contextlib.suppress(CommandRefusedError):
-                    await link.request_message(49)  # GPS_GLOBAL_ORIGIN
-            await self.clock.sleep(0.1)
+        try:
+            await v.link.connect(self.config.connect_timeout_s)
+        except LinkError as exc:
+            raise AbortError(str(exc), f"vehicles.{v.id}") from exc
 
     def _frames(self, run: MissionRun, mission_doc: dict) -> None:
         origin_doc = mission_doc.get("origin")
@@ -411,14 +418,13 @@ class MavlinkExecution:
                 v.frame = VehicleFrame(tuple(map(float, off)), origin)  # type: ignore[arg-type]
             else:
                 assert v.link.telemetry.origin is not None
-                v.frame = VehicleFrame.from_origins(origin, v.link.telemetry.origin)
+                v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
             assert v.sampler is not None
             v.sampler = SetpointSampler(v.sampler.trajectory, v.frame,
                                         self.config.yaw_mode)  # type: ignore[arg-type]
             self.frames[v.id] = v.frame
-            if hasattr(v.link, "global_setpoints"):
-                v.link.global_setpoints = self.config.global_setpoints and bool(origin_doc)
-                v.link.global_frame_origin = origin
+            v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
+                                        else None)
 
     async def _until(self, what: str, v: VehicleRun, pred: Any) -> None:
         deadline = self.clock.now() + self.config.step_timeout_s
@@ -436,32 +442,37 @@ class MavlinkExecution:
         alt_amsl = tel.origin.alt_m - float(start_ned[2])
         alt_rel = alt_amsl - (tel.home or tel.origin).alt_m
         v.hold_sp = hold_setpoint(frame, v.start_enu_m)
-        airborne = tel.landed_state == LANDED_IN_AIR
-        if link.autopilot == "ardupilot":
-            await link.set_mode("guided")
-            await self._until("GUIDED", v, lambda: tel.mode == "GUIDED")
+        fl = link.flavour
+        await self._until("a known landed state", v, lambda: fl.landed_state(tel) is not None)
+        on_ground = fl.can_take_off(tel)
+        if fl.setpoint_mode_before_arming:
+            await link.set_mode(fl.setpoint_mode)
+            await self._until(fl.setpoint_mode.upper(), v,
+                              lambda: fl.is_mode(tel.custom_mode, fl.setpoint_mode))
         if not tel.armed:
             await link.arm()
             await self._until("armed", v, lambda: bool(tel.armed))
-        if not airborne:
+        if on_ground:
             await link.takeoff(alt_amsl, alt_rel)
             await self._until("take-off altitude", v, lambda: tel.position_ned_m is not None
                               and tel.velocity_ned_m_s is not None
                               and tel.position_ned_m[2] < start_ned[2] + 0.3
                               and abs(tel.velocity_ned_m_s[2]) < 0.3)
         v.streaming = True
-        if link.autopilot == "px4":
+        if fl.needs_prestream:
             await self.clock.sleep(self.config.prestream_s)  # PX4: > 1 s of stream first
             for attempt in range(4):
                 try:
-                    await link.set_mode("offboard")
+                    await link.set_mode(fl.setpoint_mode)
                     break
                 except CommandRefusedError as exc:
                     if exc.result not in (TEMPORARILY_REJECTED, None) or attempt == 3:
                         raise
-                    log.info("%s: OFFBOARD not yet granted (%s); streaming on", v.id, exc)
+                    log.info("%s: %s not yet granted (%s); streaming on", v.id,
+                             fl.setpoint_mode, exc)
                     await self.clock.sleep(1.0)
-            await self._until("OFFBOARD", v, lambda: tel.mode == "OFFBOARD")
+            await self._until(fl.setpoint_mode.upper(), v,
+                              lambda: fl.is_mode(tel.custom_mode, fl.setpoint_mode))
 
         def at_start() -> bool:
             p, vel = tel.position_ned_m, tel.velocity_ned_m_s
@@ -503,7 +514,6 @@ class MavlinkExecution:
             t0 = run.t0_s
             if t0 is not None and now > t0 + run.t_end_s + self.config.settle_s:
                 return
-            sends = []
             for v in run.vehicles:
                 if not v.streaming or v.sampler is None:
                     continue
@@ -511,17 +521,11 @@ class MavlinkExecution:
                 if sp is None:
                     continue
                 v.last_sp = sp
-                nowait = getattr(v.link, "send_setpoint_nowait", None)
-                if nowait is not None:
-                    nowait(sp)
-                else:
-                    sends.append(v.link.send_setpoint(sp))
+                v.link.send_setpoint_nowait(sp)
                 if k % pub_every == 0:
                     self._publish(f"vehicles/{v.id}/setpoint", {"id": v.id, **sp.view()})
                 if t0 is not None:
                     self._track(run, v, t0)
-            if sends:
-                await asyncio.gather(*sends)
             k += 1
 
     def _track(self, run: MissionRun, v: VehicleRun, t0: float) -> None:

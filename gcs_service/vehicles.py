@@ -24,6 +24,11 @@ class VehicleState:
     mode: str | None = None
     armed: bool | None = None
     position_enu_m: tuple[float, float, float] | None = None
+    #: with a MAVLink signing key: incoming frames dropped for no or a wrong signature
+    #: ``{"unsigned_dropped": n, "bad_signature_dropped": m}``; None when the link is unsigned
+    signing: dict[str, int] | None = None
+    #: requested telemetry that has not come (or stopped), e.g. ("EXTENDED_SYS_STATE",)
+    missing_streams: tuple[str, ...] = ()
 
     def view(self, now_monotonic: float | None = None) -> dict:
         """The wire form, with the heartbeat age in seconds."""
@@ -32,6 +37,8 @@ class VehicleState:
         last = d.pop("last_heartbeat_monotonic")
         d["heartbeat_age_s"] = None if last is None else max(0.0, now - last)
         d["position_enu_m"] = list(self.position_enu_m) if self.position_enu_m else None
+        d["signing"] = dict(self.signing) if self.signing is not None else None
+        d["missing_streams"] = list(self.missing_streams)
         return d
 
 

@@ -11,17 +11,22 @@ from collections.abc import Mapping
 from typing import Any
 
 from gcs_service.links.base import Clock, CommandRefusedError, LinkError, Telemetry, VehicleLink
+from gcs_service.links.flavours import ArduPilotFlavour, Flavour, Px4Flavour, flavour_for
 
-__all__ = ["Clock", "CommandRefusedError", "LinkError", "Telemetry", "VehicleLink", "make_link"]
+__all__ = ["ArduPilotFlavour", "Clock", "CommandRefusedError", "Flavour", "LinkError",
+           "Px4Flavour", "Telemetry", "VehicleLink", "flavour_for", "make_link"]
 
 
 def make_link(vehicle_id: str, link: Mapping[str, Any], clock: Clock, *,
               gcs_system_id: int = 255, signing_secret: str | None = None,
-              accept_unsigned: bool = True) -> VehicleLink:
-    """A link for one mission vehicle's ``link`` object ``{"url", "system_id", "autopilot"}``."""
+              accept_unsigned: bool = False) -> VehicleLink:
+    """A link for one mission vehicle's ``link`` object ``{"url", "system_id", "autopilot"}``.
+
+    With a ``signing_secret``, incoming frames must carry a valid signature (unsigned ones only
+    with ``accept_unsigned``)."""
     url = str(link["url"])
     sysid = int(link.get("system_id", 1))
-    autopilot = str(link.get("autopilot", "px4"))
+    autopilot = flavour_for(str(link.get("autopilot", "px4")))
     if "://" in url:
         from gcs_service.links.mavsdk import MavsdkLink
         if signing_secret:

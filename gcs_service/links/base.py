@@ -1,4 +1,7 @@
-"""The `VehicleLink` interface, the scaled clock every timer uses, telemetry and mode tables.
+"""The `VehicleLink` interface, the scaled clock every timer uses, and the telemetry record.
+
+Mode numbers and names, hold/take-off/land semantics and frames are the flavour's
+(`gcs_service.links.flavours`).
 
 Clock: `Clock(time_scale)` runs ``time_scale`` times wall time (1.0 for real autopilots; the
 simulator's ``--time-scale`` for tests). Every duration in this package — heartbeat period, loss
@@ -13,31 +16,15 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from gcs_service.setpoints import GeoPoint, Setpoint
 
+if TYPE_CHECKING:
+    from gcs_service.links.flavours import Flavour
+
 HEARTBEAT_PERIOD_S = 1.0
 LOST_AFTER_S = 3.0
-
-PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-            7: "STABILIZED", 8: "RATTITUDE"}
-PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RTL", 6: "LAND"}
-COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
-                6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
-PX4_OFFBOARD_MAIN = 6
-PX4_AUTO_MAIN, PX4_HOLD_SUB, PX4_LAND_SUB = 4, 3, 6
-COPTER_GUIDED, COPTER_LOITER, COPTER_LAND = 4, 5, 9
-
-
-def mode_name(autopilot: str, custom_mode: int) -> str:
-    """Human name of a heartbeat ``custom_mode`` for the flavour ("px4" or "ardupilot")."""
-    if autopilot == "px4":
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        if main == PX4_AUTO_MAIN:
-            return PX4_AUTO.get(sub, f"AUTO.{sub}")
-        return PX4_MAIN.get(main, f"PX4_{main}_{sub}")
-    return COPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
 
 
 class Clock:
@@ -92,7 +79,13 @@ class Telemetry:
     position_s: float | None = None  # vehicle time of the position sample (time_boot_ms), s
     origin: GeoPoint | None = None  # EKF origin (GPS_GLOBAL_ORIGIN)
     home: GeoPoint | None = None
-    landed_state: int | None = None
+    landed_state: int | None = None  # EXTENDED_SYS_STATE (None until one came)
+    global_position: GeoPoint | None = None  # GLOBAL_POSITION_INT (AMSL)
+    relative_alt_m: float | None = None  # GLOBAL_POSITION_INT, above home
+    gps_fix_type: int | None = None  # GPS_RAW_INT
+    satellites: int | None = None
+    battery_remaining_pct: int | None = None  # SYS_STATUS (-1 = unknown)
+    sensors_health: int | None = None  # SYS_STATUS onboard_control_sensors_health bits
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     _offsets: deque[float] = field(default_factory=lambda: deque(maxlen=64))
 
@@ -109,23 +102,45 @@ class Telemetry:
         """Our clock time of a vehicle timestamp (min offset seen recently = least latency)."""
         return boot_s + (min(self._offsets) if self._offsets else math.nan)
 
+    def height_above_home_m(self) -> float | None:
+        """Height above home (m): GLOBAL_POSITION_INT's, else from the local position and the
+        origin/home altitudes; None if unknown."""
+        if self.relative_alt_m is not None:
+            return self.relative_alt_m
+        if self.position_ned_m is None or self.origin is None:
+            return None
+        return self.origin.alt_m - self.position_ned_m[2] - (self.home or self.origin).alt_m
+
+    def forget_vehicle_state(self) -> None:
+        """After a reboot: the EKF origin, home and landed state may have changed."""
+        self.origin = self.home = self.global_position = None
+        self.landed_state = None
+        self._offsets.clear()
+
 
 @runtime_checkable
 class VehicleLink(Protocol):
-    """One vehicle endpoint. Commands retry until acknowledged and raise `CommandRefusedError`.
+    """One vehicle endpoint: every method the execution calls. Commands retry until
+    acknowledged and raise `CommandRefusedError`; modes, hold and frames follow ``flavour``.
 
     Setpoints are in the vehicle's local NED (`gcs_service.setpoints.Setpoint`); the link may
-    send them as SET_POSITION_TARGET_LOCAL_NED or (``global_setpoints``) GLOBAL_INT.
+    send them as SET_POSITION_TARGET_LOCAL_NED or GLOBAL_INT (`use_global_setpoints`).
     """
 
     vehicle_id: str
-    autopilot: str  # "px4" or "ardupilot"
+    autopilot: str  # the flavour's name, "px4" or "ardupilot"
+    flavour: Flavour
     system_id: int
     telemetry: Telemetry
     clock: Clock
 
     async def open(self) -> None:
-        """Open the endpoint and start the GCS heartbeat."""
+        """Open the endpoint, start the GCS heartbeat and the telemetry requests."""
+        ...
+
+    async def connect(self, timeout_s: float) -> None:
+        """`open`, then wait (clock seconds) for a heartbeat and every required message
+        (LOCAL_POSITION_NED, GPS_GLOBAL_ORIGIN); `LinkError` naming what never came."""
         ...
 
     async def close(self) -> None:
@@ -136,18 +151,69 @@ class VehicleLink(Protocol):
         """True while a heartbeat was heard within the loss timeout (3 s)."""
         ...
 
+    def missing_streams(self) -> list[str]:
+        """Requested messages that have not come or stopped coming, with how they were asked."""
+        ...
+
+    def link_report(self) -> dict:
+        """Counters for the registry: frames, dropped frames (signatures), stream requests."""
+        ...
+
+    async def request_message(self, msg_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN)."""
+        ...
+
     async def arm(self) -> None:
         """Arm the motors."""
         ...
 
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
-        """NAV_TAKEOFF to the altitude (PX4 takes AMSL, ArduPilot above home)."""
+        """NAV_TAKEOFF to the altitude (param 7 as the flavour wants it)."""
         ...
 
     async def set_mode(self, mode: str) -> None:
-        """One of "offboard" (PX4), "guided" (ArduPilot), "hold", "land"."""
+        """A flavour mode key ("offboard", "hold", "guided", "brake", "land", "rtl", …)."""
+        ...
+
+    async def hold(self, sp: Setpoint | None) -> None:
+        """Hold position without a pilot at ``sp`` (None: where it is), the flavour's way."""
+        ...
+
+    async def land(self) -> None:
+        """Land where it is."""
         ...
 
     async def send_setpoint(self, sp: Setpoint) -> None:
-        """Send one position/velocity/acceleration target (does not wait for the network)."""
+        """Send one position/velocity/acceleration target."""
         ...
+
+    def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        """Queue one target without waiting (the streaming loop's path)."""
+        ...
+
+    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+        """Send setpoints as GLOBAL_INT from ``mission_origin`` (None: LOCAL_NED)."""
+        ...
+
+
+async def wait_ready(link: VehicleLink, keeper: object, timeout_s: float, url: str) -> None:
+    """Wait (clock seconds) for a heartbeat and the keeper's required messages; raise
+    `LinkError` naming each one that never came, e.g. "uav_1: no LOCAL_POSITION_NED within
+    30 s (requested at 30 Hz, SET_MESSAGE_INTERVAL accepted)"."""
+    from gcs_service.links.streams import StreamKeeper
+
+    assert isinstance(keeper, StreamKeeper)
+    deadline = link.clock.now() + timeout_s
+    while True:
+        if link.connected() and not keeper.missing(required_only=True):
+            return
+        if link.clock.now() > deadline:
+            break
+        await link.clock.sleep(0.05)
+    if link.telemetry.heartbeat_s is None:
+        raise LinkError(f"{link.vehicle_id}: no HEARTBEAT within {timeout_s:.0f} s on {url}")
+    if not link.connected():
+        raise LinkError(f"{link.vehicle_id}: heartbeat lost on {url}")
+    raise LinkError("; ".join(f"{link.vehicle_id}: no {s.name} within {timeout_s:.0f} s "
+                              f"({keeper.describe(s)})"
+                              for s in keeper.missing_requests(required_only=True)))

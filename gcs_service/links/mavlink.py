@@ -9,6 +9,12 @@ target system id spoke from and writes only there, so one link is one vehicle.
 pymavlink's encoder/decoder (``mavlink.MAVLink``) is used without its blocking socket wrapper:
 datagrams arrive through `asyncio.DatagramProtocol`, each is parsed on its own (a truncated or
 hostile frame cannot poison the next one), and any decoder exception is counted, not raised.
+
+Telemetry is asked for, not assumed (`streams.StreamKeeper`: SET_MESSAGE_INTERVAL per message,
+REQUEST_DATA_STREAM as the fallback, REQUEST_MESSAGE for the EKF origin; again after a reboot or
+a link loss). With a signing secret, incoming frames that are unsigned or wrongly signed are
+dropped before anything reads them (no heartbeat, position or ACK from them) and counted in
+``stats["unsigned_dropped"]`` / ``stats["bad_signature_dropped"]``.
 """
 
 from __future__ import annotations
@@ -27,22 +33,17 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil
 
 from gcs_service.links.base import (
-    COPTER_GUIDED,
-    COPTER_LAND,
-    COPTER_LOITER,
     HEARTBEAT_PERIOD_S,
     LOST_AFTER_S,
-    PX4_AUTO_MAIN,
-    PX4_HOLD_SUB,
-    PX4_LAND_SUB,
-    PX4_OFFBOARD_MAIN,
     Clock,
     CommandRefusedError,
     LinkError,
     Telemetry,
-    mode_name,
+    wait_ready,
 )
-from gcs_service.setpoints import GeoPoint, Setpoint, VehicleFrame
+from gcs_service.links.flavours import Flavour, flavour_for
+from gcs_service.links.streams import StreamKeeper
+from gcs_service.setpoints import GeoPoint, Setpoint
 
 mav = mavutil.mavlink
 log = logging.getLogger("gcs_service.links.mavlink")
@@ -90,23 +91,22 @@ class MavlinkLink:
         vehicle_id: the mission's vehicle id (for messages and the registry).
         url: ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``.
         system_id: the vehicle's MAVLink system id (its autopilot is component 1).
-        autopilot: "px4" or "ardupilot" (mode encodings).
+        autopilot: "px4" or "ardupilot", or a `Flavour` (modes, hold, take-off, frames).
         clock: the shared scaled clock.
         gcs_system_id: our system id (255 by default), component 190 (MAV_COMP_ID_MISSIONPLANNER).
         signing_secret: optional MAVLink 2 signing secret (`signing_key`); outgoing frames are
-            signed; unsigned incoming frames are accepted only if ``accept_unsigned``.
-        global_setpoints: send SET_POSITION_TARGET_GLOBAL_INT (needs the setpoint's frame to
-            have a mission origin, see `send_setpoint`).
+            signed; incoming frames must be signed with it (unsigned ones are accepted only
+            with ``accept_unsigned``, for a migration; wrongly signed ones never).
     """
 
-    def __init__(self, vehicle_id: str, url: str, system_id: int = 1, autopilot: str = "px4",
-                 clock: Clock | None = None, *, gcs_system_id: int = 255,
-                 signing_secret: str | None = None, accept_unsigned: bool = True,
-                 command_timeout_s: float = 0.5, command_attempts: int = 6) -> None:
-        if autopilot not in ("px4", "ardupilot"):
-            raise ValueError(f"autopilot must be px4 or ardupilot, not {autopilot!r}")
-        self.vehicle_id, self.url, self.system_id, self.autopilot = (vehicle_id, url, system_id,
-                                                                     autopilot)
+    def __init__(self, vehicle_id: str, url: str, system_id: int = 1,
+                 autopilot: str | Flavour = "px4", clock: Clock | None = None, *,
+                 gcs_system_id: int = 255, signing_secret: str | None = None,
+                 accept_unsigned: bool = False, command_timeout_s: float = 0.5,
+                 command_attempts: int = 6) -> None:
+        self.flavour = flavour_for(autopilot)
+        self.vehicle_id, self.url, self.system_id = vehicle_id, url, system_id
+        self.autopilot = self.flavour.name
         self.mode_, self.host, self.port = parse_udp_url(url)
         self.clock = clock or Clock()
         self.telemetry = Telemetry()
@@ -114,6 +114,7 @@ class MavlinkLink:
         self._enc = mav.MAVLink(None, srcSystem=gcs_system_id, srcComponent=190)
         self._dec = mav.MAVLink(None)
         self._dec.robust_parsing = True
+        self.signing = bool(signing_secret)
         if signing_secret:
             key = signing_key(signing_secret)
             for m in (self._enc, self._dec):
@@ -127,11 +128,15 @@ class MavlinkLink:
             else None
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._hb_task: asyncio.Task | None = None
+        self._keeper_task: asyncio.Task | None = None
         self._t0 = self.clock.now()
-        self.global_frame_origin: GeoPoint | None = None  # set by the caller for GLOBAL_INT
-        self.global_setpoints = False
+        self.global_frame_origin: GeoPoint | None = None  # `use_global_setpoints`
         self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
-                      "socket_errors": 0, "sent": 0, "foreign": 0}
+                      "socket_errors": 0, "sent": 0, "foreign": 0, "unsigned_dropped": 0,
+                      "bad_signature_dropped": 0}
+        self.keeper = StreamKeeper(vehicle_id, self.flavour.streams, self.clock.now,
+                                   self._keeper_command, self._request_data_stream,
+                                   on_reboot=self.telemetry.forget_vehicle_state)
 
     # ------------------------------------------------------------------ lifecycle
     async def open(self) -> None:
@@ -149,14 +154,23 @@ class MavlinkLink:
         except OSError as exc:
             raise LinkError(f"{self.vehicle_id}: cannot open {self.url}: {exc}") from exc
         self._hb_task = asyncio.create_task(self._heartbeat_loop(), name=f"hb-{self.vehicle_id}")
+        self._keeper_task = asyncio.create_task(self.keeper.run(),
+                                                name=f"streams-{self.vehicle_id}")
+
+    async def connect(self, timeout_s: float) -> None:
+        """`open`, then wait for a heartbeat, LOCAL_POSITION_NED and GPS_GLOBAL_ORIGIN;
+        `LinkError` naming each one that did not come within ``timeout_s`` (clock s)."""
+        await self.open()
+        await wait_ready(self, self.keeper, timeout_s, self.url)
 
     async def close(self) -> None:
-        """Stop the heartbeat and close the socket; idempotent."""
-        if self._hb_task is not None:
-            self._hb_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._hb_task
-            self._hb_task = None
+        """Stop the heartbeat and the stream keeper, close the socket; idempotent."""
+        for task in (self._hb_task, self._keeper_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+        self._hb_task = self._keeper_task = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None
@@ -168,6 +182,19 @@ class MavlinkLink:
         """True while an autopilot heartbeat was heard within the last 3 s (clock)."""
         age = self.telemetry.heartbeat_age_s(self.clock.now())
         return age is not None and age <= LOST_AFTER_S
+
+    def missing_streams(self) -> list[str]:
+        """Requested messages not (or no longer) arriving, with how they were asked for."""
+        return self.keeper.missing()
+
+    def link_report(self) -> dict:
+        """Frame counters, signature drops (None without signing) and the stream keeper's."""
+        st = self.stats
+        return {"frames": st["frames"], "bad_frames": st["bad_frames"],
+                "signing": {"unsigned_dropped": st["unsigned_dropped"],
+                            "bad_signature_dropped": st["bad_signature_dropped"]}
+                if self.signing else None,
+                "streams": self.keeper.report()}
 
     async def _heartbeat_loop(self) -> None:
         t_next = self.clock.now()
@@ -194,18 +221,22 @@ class MavlinkLink:
     def _boot_ms(self) -> int:
         return int((self.clock.now() - self._t0) * 1000) & 0xFFFFFFFF
 
+    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+        """Send setpoints as GLOBAL_INT (lat/lon from ``mission_origin`` with the flavour's
+        projection, AMSL altitude); None: LOCAL_NED."""
+        self.global_frame_origin = mission_origin
+
     async def send_setpoint(self, sp: Setpoint) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), or GLOBAL_INT when
-        ``global_setpoints`` and ``global_frame_origin`` are set (MAV_FRAME_GLOBAL_INT, AMSL)."""
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), or GLOBAL_INT after
+        `use_global_setpoints` (MAV_FRAME_GLOBAL_INT, AMSL)."""
         self.send_setpoint_nowait(sp)
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
         """`send_setpoint` without the coroutine (the streaming loop's fast path)."""
         yaw = 0.0 if math.isnan(sp.yaw_rad) else sp.yaw_rad
         (vn, ve, vd), (an, ae, ad) = sp.vel_ned_m_s, sp.acc_ned_m_s2
-        if self.global_setpoints and self.global_frame_origin is not None:
-            lat, lon, alt = VehicleFrame(mission_origin=self.global_frame_origin).to_global(
-                sp.enu_m)
+        if self.global_frame_origin is not None:
+            lat, lon, alt = self.flavour.global_int(sp, self.global_frame_origin)
             msg = self._enc.set_position_target_global_int_encode(
                 self._boot_ms(), self.system_id, 1, mav.MAV_FRAME_GLOBAL_INT, sp.type_mask,
                 lat, lon, alt, vn, ve, vd, an, ae, ad, yaw, 0.0)
@@ -216,7 +247,8 @@ class MavlinkLink:
                 x, y, z, vn, ve, vd, an, ae, ad, yaw, 0.0)
         self._send(msg)
 
-    async def command(self, command: int, *params: float, name: str = "") -> int:
+    async def command(self, command: int, *params: float, name: str = "",
+                      attempts: int | None = None) -> int:
         """COMMAND_LONG, resent (confirmation 0, 1, …) until a final COMMAND_ACK.
 
         Returns MAV_RESULT_ACCEPTED; raises `CommandRefusedError` on another result or no ACK.
@@ -224,7 +256,7 @@ class MavlinkLink:
         p = [*params, *([0.0] * (7 - len(params)))]
         label = name or str(command)
         loop = asyncio.get_running_loop()
-        for confirmation in range(self.command_attempts):
+        for confirmation in range(attempts or self.command_attempts):
             fut: asyncio.Future[int] = loop.create_future()
             self._acks[command] = fut
             self._send(self._enc.command_long_encode(self.system_id, 1, command,
@@ -245,6 +277,16 @@ class MavlinkLink:
             return result
         raise CommandRefusedError(self.vehicle_id, label, None)
 
+    async def _keeper_command(self, command: int, params: tuple[float, ...]) -> int | None:
+        try:
+            return await self.command(command, *params, name=f"command {command}", attempts=3)
+        except CommandRefusedError as exc:
+            return exc.result
+
+    def _request_data_stream(self, stream_id: int, rate_hz: float) -> None:
+        self._send(self._enc.request_data_stream_encode(self.system_id, 1, stream_id,
+                                                        max(1, round(rate_hz)), 1))
+
     async def request_message(self, msg_id: int) -> None:
         """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN, 242 HOME_POSITION)."""
         await self.command(mav.MAV_CMD_REQUEST_MESSAGE, float(msg_id), name=f"request {msg_id}")
@@ -254,25 +296,27 @@ class MavlinkLink:
         await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, name="arm")
 
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
-        """MAV_CMD_NAV_TAKEOFF; param7 AMSL for PX4, above home for ArduPilot."""
-        alt = alt_amsl_m if self.autopilot == "px4" else alt_rel_home_m
+        """MAV_CMD_NAV_TAKEOFF; param 7 as the flavour takes it (PX4 AMSL, ArduPilot above
+        home)."""
+        alt = self.flavour.takeoff_param7(alt_amsl_m, alt_rel_home_m)
         await self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt,
                            name="takeoff")
 
     async def set_mode(self, mode: str) -> None:
-        """DO_SET_MODE: PX4 offboard (main 6) / hold (4/3) / land (4/6); ArduPilot guided (4) /
-        hold = LOITER (5) / land (9)."""
-        flag = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.autopilot == "px4":
-            table = {"offboard": (PX4_OFFBOARD_MAIN, 0), "hold": (PX4_AUTO_MAIN, PX4_HOLD_SUB),
-                     "land": (PX4_AUTO_MAIN, PX4_LAND_SUB)}
-        else:
-            table = {"guided": (COPTER_GUIDED, 0), "hold": (COPTER_LOITER, 0),
-                     "land": (COPTER_LAND, 0)}
-        if mode not in table:
-            raise ValueError(f"{self.vehicle_id}: mode {mode!r} not available on {self.autopilot}")
-        main, sub = table[mode]
-        await self.command(mav.MAV_CMD_DO_SET_MODE, flag, main, sub, name=f"set mode {mode}")
+        """DO_SET_MODE with the flavour's encoding of the mode key (`Flavour.modes`)."""
+        try:
+            params = self.flavour.mode_params(mode)
+        except ValueError as exc:
+            raise ValueError(f"{self.vehicle_id}: {exc}") from None
+        await self.command(mav.MAV_CMD_DO_SET_MODE, *params, name=f"set mode {mode}")
+
+    async def hold(self, sp: Setpoint | None) -> None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
+        await self.flavour.hold(self, sp)
+
+    async def land(self) -> None:
+        """Land where it is (`Flavour.land`)."""
+        await self.flavour.land(self)
 
     def send_raw(self, data: bytes) -> None:
         """Write raw bytes to the vehicle (tests of hostile input)."""
@@ -296,6 +340,10 @@ class MavlinkLink:
             mtype = m.get_type()
             if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
                 self.stats["bad_frames"] += 1
+                if "signature" in str(getattr(m, "reason", "")):
+                    raw = bytes(getattr(m, "data", b"") or b"")
+                    signed = len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01
+                    self.stats["bad_signature_dropped" if signed else "unsigned_dropped"] += 1
                 continue
             if m.get_srcSystem() != self.system_id:
                 self.stats["foreign"] += 1
@@ -310,27 +358,39 @@ class MavlinkLink:
                 log.debug("%s: bad %s", self.vehicle_id, mtype, exc_info=True)
 
     def _handle(self, m: Any, mtype: str) -> None:
-        t = self.telemetry
+        t, k = self.telemetry, self.keeper
         now = self.clock.now()
         if mtype == "HEARTBEAT":
             if m.get_srcComponent() != 1 or m.autopilot == mav.MAV_AUTOPILOT_INVALID:
                 return
             t.heartbeat_s, t.heartbeat_wall = now, time.monotonic()
             t.custom_mode = int(m.custom_mode)
-            t.mode = mode_name(self.autopilot, t.custom_mode)
+            t.mode = self.flavour.mode_name(t.custom_mode)
             t.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        elif mtype == "LOCAL_POSITION_NED":
+            k.heartbeat()
+            return
+        boot_ms = getattr(m, "time_boot_ms", None)
+        k.seen(mtype, None if boot_ms is None else int(boot_ms))
+        if mtype == "LOCAL_POSITION_NED":
             vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
             if all(math.isfinite(v) and abs(v) < 1e6 for v in vals):
                 t.position_ned_m = (m.x, m.y, m.z)
                 t.velocity_ned_m_s = (m.vx, m.vy, m.vz)
                 t.note_position(m.time_boot_ms / 1000.0, now)
+        elif mtype == "GLOBAL_POSITION_INT":
+            t.global_position = GeoPoint(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+            t.relative_alt_m = m.relative_alt * 1e-3
         elif mtype == "GPS_GLOBAL_ORIGIN":
             t.origin = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         elif mtype == "HOME_POSITION":
             t.home = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         elif mtype == "EXTENDED_SYS_STATE":
             t.landed_state = int(m.landed_state)
+        elif mtype == "SYS_STATUS":
+            t.battery_remaining_pct = int(m.battery_remaining)
+            t.sensors_health = int(m.onboard_control_sensors_health)
+        elif mtype == "GPS_RAW_INT":
+            t.gps_fix_type, t.satellites = int(m.fix_type), int(m.satellites_visible)
         elif mtype == "COMMAND_ACK":
             fut = self._acks.get(int(m.command))
             if fut is not None and not fut.done():

@@ -4,11 +4,15 @@ URL: MAVSDK's own syntax with ``://`` — ``udpout://HOST:PORT`` (answer-mode ve
 pymavlink's udpout) or ``udpin://HOST:PORT`` (vehicles pushing to us, PX4 SITL style).
 
 Telemetry comes through the MavlinkDirect plugin (HEARTBEAT, LOCAL_POSITION_NED,
-GPS_GLOBAL_ORIGIN, HOME_POSITION, EXTENDED_SYS_STATE as JSON), so heartbeat age, mode and the
-vehicle timestamps are measured exactly as on the pymavlink link. Commands use the Action plugin,
-setpoints the Offboard plugin (which re-sends the last setpoint by itself at 20 Hz wall time);
-MAVSDK sends its own GCS heartbeat at 1 Hz with our system id (``Configuration.create_manual``).
-MAVSDK retries commands internally; its failures raise `CommandRefusedError`.
+GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN, HOME_POSITION, EXTENDED_SYS_STATE, SYS_STATUS, GPS_RAW_INT
+as JSON), so heartbeat age, mode and the vehicle timestamps are measured exactly as on the
+pymavlink link; it is asked for with the same `streams.StreamKeeper`, whose commands
+(SET_MESSAGE_INTERVAL, REQUEST_MESSAGE 49 for the EKF origin, which PX4 sends only once at boot)
+go out through ``MavlinkDirect.send_command`` (COMMAND_LONG, retried by MAVSDK until its ACK).
+Commands use the Action plugin, setpoints the Offboard plugin (which re-sends the last setpoint
+by itself at 20 Hz wall time); MAVSDK sends its own GCS heartbeat at 1 Hz with our system id
+(``Configuration.create_manual``). MAVSDK retries commands internally; its failures raise
+`CommandRefusedError`.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from mavsdk.asyncio import Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
 
 from gcs_service.links.base import (
@@ -33,8 +38,10 @@ from gcs_service.links.base import (
     CommandRefusedError,
     LinkError,
     Telemetry,
-    mode_name,
+    wait_ready,
 )
+from gcs_service.links.flavours import Flavour, flavour_for
+from gcs_service.links.streams import StreamKeeper
 from gcs_service.setpoints import GeoPoint, Setpoint
 
 log = logging.getLogger("gcs_service.links.mavsdk")
@@ -57,20 +64,22 @@ def _route_mavsdk_logs() -> None:
     _LOG_HOOKED = True
 
 
-_WATCHED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GPS_GLOBAL_ORIGIN", "HOME_POSITION",
-            "EXTENDED_SYS_STATE", "STATUSTEXT")
+_WATCHED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
+            "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS", "GPS_RAW_INT", "STATUSTEXT")
+MAV_CMD_DO_SET_MODE = 176
 
 
 class MavsdkLink:
     """A `VehicleLink` over MAVSDK (PX4 flavour; ArduPilot works for arm/takeoff/guided)."""
 
-    def __init__(self, vehicle_id: str, url: str, system_id: int = 1, autopilot: str = "px4",
-                 clock: Clock | None = None, *, gcs_system_id: int = 255,
-                 discover_timeout_s: float = 20.0) -> None:
+    def __init__(self, vehicle_id: str, url: str, system_id: int = 1,
+                 autopilot: str | Flavour = "px4", clock: Clock | None = None, *,
+                 gcs_system_id: int = 255, discover_timeout_s: float = 20.0) -> None:
         if "://" not in url:
             raise ValueError(f"link url {url!r}: MAVSDK urls look like udpout://HOST:PORT")
-        self.vehicle_id, self.url, self.system_id, self.autopilot = (vehicle_id, url, system_id,
-                                                                     autopilot)
+        self.flavour = flavour_for(autopilot)
+        self.vehicle_id, self.url, self.system_id = vehicle_id, url, system_id
+        self.autopilot = self.flavour.name
         self.clock = clock or Clock()
         self.telemetry = Telemetry()
         self.gcs_system_id = gcs_system_id
@@ -83,7 +92,12 @@ class MavsdkLink:
         self._tasks: list[asyncio.Task] = []
         self._offboard_active = False
         self._yaw_deg = 0.0
+        self._pending_sp: Setpoint | None = None
+        self._sp_task: asyncio.Task | None = None
         self.stats = {"sent": 0, "frames": 0, "errors": 0}
+        self.keeper = StreamKeeper(vehicle_id, self.flavour.streams, self.clock.now,
+                                   self._keeper_command, None,
+                                   on_reboot=self.telemetry.forget_vehicle_state)
 
     async def open(self) -> None:
         """Add the connection, wait for the autopilot, start the telemetry subscriptions."""
@@ -108,9 +122,53 @@ class MavsdkLink:
         for name in _WATCHED:
             self._tasks.append(asyncio.create_task(self._watch(name),
                                                    name=f"mavsdk-{self.vehicle_id}-{name}"))
+        self._tasks.append(asyncio.create_task(self.keeper.run(),
+                                               name=f"streams-{self.vehicle_id}"))
+
+    async def connect(self, timeout_s: float) -> None:
+        """`open`, then wait for a heartbeat, LOCAL_POSITION_NED and GPS_GLOBAL_ORIGIN;
+        `LinkError` naming each one that did not come within ``timeout_s`` (clock s)."""
+        await self.open()
+        await wait_ready(self, self.keeper, timeout_s, self.url)
+
+    def missing_streams(self) -> list[str]:
+        """Requested messages not (or no longer) arriving, with how they were asked for."""
+        return self.keeper.missing()
+
+    def link_report(self) -> dict:
+        """Frame counters and the stream keeper's (MAVSDK links are never signed)."""
+        return {"frames": self.stats["frames"], "bad_frames": self.stats["errors"],
+                "signing": None, "streams": self.keeper.report()}
+
+    async def command_long(self, command: int, *params: float) -> int | None:
+        """COMMAND_LONG through MavlinkDirect; the MAV_RESULT of its ACK, None without one."""
+        direct = self._need(self._direct)
+        p = [*params, *([0.0] * (7 - len(params)))]
+        fields = {"target_system": self.system_id, "target_component": 1, "command": command,
+                  "confirmation": 0, **{f"param{i + 1}": float(v) for i, v in enumerate(p)}}
+        msg = MavlinkMessage("COMMAND_LONG", self.gcs_system_id, 190, self.system_id, 1,
+                             json.dumps(fields))
+        try:
+            ack = await direct.send_command(msg)
+            return int(json.loads(ack.fields_json)["result"])
+        except (MavlinkDirectError, ValueError, KeyError, TypeError) as exc:
+            log.debug("%s: command %d: %s", self.vehicle_id, command, exc)
+            return None
+
+    async def _keeper_command(self, command: int, params: tuple[float, ...]) -> int | None:
+        return await self.command_long(command, *params)
+
+    async def request_message(self, msg_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE (512) through MavlinkDirect."""
+        result = await self.command_long(512, float(msg_id))
+        if result != 0:
+            raise CommandRefusedError(self.vehicle_id, f"request {msg_id}", result)
 
     async def close(self) -> None:
         """Cancel the subscriptions and destroy the plugins and the MAVSDK instance."""
+        if self._sp_task is not None:
+            self._tasks.append(self._sp_task)
+            self._sp_task = None
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -139,7 +197,11 @@ class MavsdkLink:
                 if msg.system_id != self.system_id:
                     continue
                 try:
-                    self._handle(name, msg.component_id, json.loads(msg.fields_json))
+                    fields = json.loads(msg.fields_json)
+                    if name not in ("HEARTBEAT", "STATUSTEXT"):
+                        boot = fields.get("time_boot_ms")
+                        self.keeper.seen(name, None if boot is None else int(boot))
+                    self._handle(name, msg.component_id, fields)
                     self.stats["frames"] += 1
                 except (ValueError, KeyError, TypeError):
                     self.stats["errors"] += 1
@@ -155,8 +217,9 @@ class MavsdkLink:
                 return
             t.heartbeat_s, t.heartbeat_wall = now, time.monotonic()
             t.custom_mode = int(f["custom_mode"])
-            t.mode = mode_name(self.autopilot, t.custom_mode)
+            t.mode = self.flavour.mode_name(t.custom_mode)
             t.armed = bool(int(f["base_mode"]) & ARMED_FLAG)
+            self.keeper.heartbeat()
         elif name == "LOCAL_POSITION_NED":
             vals = [float(f[k]) for k in ("x", "y", "z", "vx", "vy", "vz")]
             if all(math.isfinite(v) for v in vals):
@@ -172,6 +235,15 @@ class MavsdkLink:
                 t.origin = g
         elif name == "EXTENDED_SYS_STATE":
             t.landed_state = int(f["landed_state"])
+        elif name == "GLOBAL_POSITION_INT":
+            t.global_position = GeoPoint(float(f["lat"]) * 1e-7, float(f["lon"]) * 1e-7,
+                                         float(f["alt"]) * 1e-3)
+            t.relative_alt_m = float(f["relative_alt"]) * 1e-3
+        elif name == "SYS_STATUS":
+            t.battery_remaining_pct = int(f["battery_remaining"])
+            t.sensors_health = int(f["onboard_control_sensors_health"])
+        elif name == "GPS_RAW_INT":
+            t.gps_fix_type, t.satellites = int(f["fix_type"]), int(f["satellites_visible"])
         elif name == "STATUSTEXT":
             t.statustext.append(str(f.get("text", "")))
 
@@ -190,6 +262,20 @@ class MavsdkLink:
         """Action.arm()."""
         await self._call("arm", self._need(self._action).arm())
 
+    async def hold(self, sp: Setpoint | None) -> None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
+        await self.flavour.hold(self, sp)
+
+    async def land(self) -> None:
+        """Land where it is (`Flavour.land`)."""
+        await self.flavour.land(self)
+
+    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+        """MAVSDK's Offboard plugin sends LOCAL_NED only: GLOBAL_INT is not offered here."""
+        if mission_origin is not None:
+            log.warning("%s: GLOBAL_INT setpoints are not available on MAVSDK links; "
+                        "sending LOCAL_NED", self.vehicle_id)
+
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
         """Action.takeoff() to the autopilot's own take-off altitude (MIS_TAKEOFF_ALT).
 
@@ -200,9 +286,9 @@ class MavsdkLink:
         await self._call("takeoff", self._need(self._action).takeoff())
 
     async def set_mode(self, mode: str) -> None:
-        """offboard → Offboard.start(); hold → Offboard.stop() (→ Hold) or Action.hold();
-        land → Action.land()."""
-        if mode in ("offboard", "guided"):
+        """offboard/guided → Offboard.start(); hold → Offboard.stop() (→ Hold) and
+        Action.hold(); land → Action.land(); any other flavour mode → DO_SET_MODE."""
+        if mode == self.flavour.setpoint_mode:
             await self._call("offboard start", self._need(self._offboard).start())
             self._offboard_active = True
         elif mode == "hold":
@@ -215,7 +301,25 @@ class MavsdkLink:
             self._offboard_active = False
             await self._call("land", self._need(self._action).land())
         else:
-            raise ValueError(f"{self.vehicle_id}: unknown mode {mode!r}")
+            try:
+                params = self.flavour.mode_params(mode)
+            except ValueError as exc:
+                raise ValueError(f"{self.vehicle_id}: {exc}") from None
+            self._offboard_active = False
+            result = await self.command_long(MAV_CMD_DO_SET_MODE, *params)
+            if result != 0:
+                raise CommandRefusedError(self.vehicle_id, f"set mode {mode}", result)
+
+    def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        """Queue ``sp``; one send at a time, a newer setpoint replaces a queued one."""
+        self._pending_sp = sp
+        if self._sp_task is None or self._sp_task.done():
+            self._sp_task = asyncio.ensure_future(self._drain_setpoints())
+
+    async def _drain_setpoints(self) -> None:
+        while self._pending_sp is not None:
+            sp, self._pending_sp = self._pending_sp, None
+            await self.send_setpoint(sp)
 
     async def send_setpoint(self, sp: Setpoint) -> None:
         """Offboard.set_position_velocity_acceleration_ned (yaw in degrees; MAVSDK always

@@ -1,0 +1,290 @@
+"""Autopilot flavours on the ground-station side: what PX4 and ArduPilot Copter mean by a mode,
+a hold, a take-off, a landing, the landed state, the telemetry to ask for, and their frames.
+
+Every `VehicleLink` carries one flavour (``link.flavour``, from `flavour_for`); the execution asks
+it instead of comparing autopilot names. Mode numbers and names live here and nowhere else on the
+ground-station side.
+
+Holding without a pilot (the abort and end-of-mission hold, `Flavour.hold`):
+
+- **PX4**: a last position target at the hold point (OFFBOARD holds on it), then AUTO.LOITER
+  ("Hold", main 4 / sub 3), which keeps position and altitude without RC.
+- **ArduPilot Copter**: stay in (or enter) GUIDED and send a position target at the hold point;
+  position targets never time out in GUIDED. If GUIDED is refused, BRAKE. **Never LOITER**:
+  LOITER takes its climb rate from the throttle stick, which without RC sits at its minimum, so
+  the vehicle descends (~2.5 m/s) to the ground.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+from gcs_service.setpoints import GeoPoint, Setpoint, VehicleFrame
+from planning_core.geodesy import (
+    ARDUPILOT_EARTH_RADIUS_M,
+    EARTH_RADIUS_M,
+    geodetic_from_ned,
+    geodetic_from_ned_ap,
+    ned_from_geodetic,
+    ned_from_geodetic_ap,
+)
+
+if TYPE_CHECKING:
+    from gcs_service.links.base import Telemetry, VehicleLink
+
+log = logging.getLogger("gcs_service.links.flavours")
+
+# MAV_LANDED_STATE
+LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+# MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
+DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION = 2, 6
+
+
+@dataclass(frozen=True)
+class StreamRequest:
+    """One message the ground station needs from the vehicle.
+
+    ``rate_hz`` > 0: asked with MAV_CMD_SET_MESSAGE_INTERVAL (vehicle seconds), with
+    REQUEST_DATA_STREAM(``data_stream``) as the fallback when that is refused or unanswered;
+    ``rate_hz`` == 0: asked with MAV_CMD_REQUEST_MESSAGE (once, and again until it comes).
+    ``required``: connecting fails, naming the message, when it never arrives.
+    """
+
+    name: str
+    msg_id: int
+    rate_hz: float
+    required: bool = False
+    data_stream: int | None = None
+
+    def how(self) -> str:
+        """How it was asked for, for messages: "requested at 30 Hz" / "requested once"."""
+        return f"requested at {self.rate_hz:g} Hz" if self.rate_hz > 0 else \
+            "requested with REQUEST_MESSAGE"
+
+
+#: What execution and the dashboard read: local position (tracking, hold), global position,
+#: landed state, health, GPS, home, and the EKF origin (frames).
+STREAMS: tuple[StreamRequest, ...] = (
+    StreamRequest("LOCAL_POSITION_NED", 32, 30.0, True, DATA_STREAM_POSITION),
+    StreamRequest("GLOBAL_POSITION_INT", 33, 10.0, False, DATA_STREAM_POSITION),
+    StreamRequest("EXTENDED_SYS_STATE", 245, 2.0),
+    StreamRequest("SYS_STATUS", 1, 2.0, False, DATA_STREAM_EXTENDED_STATUS),
+    StreamRequest("GPS_RAW_INT", 24, 2.0, False, DATA_STREAM_EXTENDED_STATUS),
+    StreamRequest("HOME_POSITION", 242, 0.5),
+    StreamRequest("GPS_GLOBAL_ORIGIN", 49, 0.0, True),
+)
+
+
+class Flavour:
+    """What one autopilot family means by its modes and commands (see the module docstring)."""
+
+    name: ClassVar[str] = ""
+    mav_autopilot: ClassVar[int] = 0  # MAV_AUTOPILOT of its heartbeat
+    earth_radius_m: ClassVar[float] = EARTH_RADIUS_M
+    #: the mode that follows setpoints ("offboard" / "guided")
+    setpoint_mode: ClassVar[str] = ""
+    #: enter `setpoint_mode` before arming (ArduPilot) rather than after a setpoint stream (PX4)
+    setpoint_mode_before_arming: ClassVar[bool] = False
+    #: setpoints must stream before `setpoint_mode` is granted (PX4: > 1 s at > 2 Hz)
+    needs_prestream: ClassVar[bool] = False
+    #: mode key → DO_SET_MODE (base_mode, custom main, custom sub)
+    modes: ClassVar[dict[str, tuple[int, int]]] = {}
+    streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
+
+    def mode_name(self, custom_mode: int) -> str:
+        """Human name of a heartbeat ``custom_mode``."""
+        raise NotImplementedError
+
+    def mode_params(self, mode: str) -> tuple[float, float, float]:
+        """DO_SET_MODE params 1–3 for a mode key (e.g. "guided", "land")."""
+        if mode not in self.modes:
+            raise ValueError(f"mode {mode!r} not available on {self.name} "
+                             f"(one of {', '.join(sorted(self.modes))})")
+        main, sub = self.modes[mode]
+        return float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)
+
+    def custom_mode(self, mode: str) -> int:
+        """The heartbeat ``custom_mode`` of a mode key."""
+        raise NotImplementedError
+
+    def is_mode(self, custom_mode: int | None, mode: str) -> bool:
+        """True if the heartbeat's ``custom_mode`` is the mode key ``mode``."""
+        return custom_mode is not None and mode in self.modes and \
+            custom_mode == self.custom_mode(mode)
+
+    def takeoff_param7(self, alt_amsl_m: float, alt_rel_home_m: float) -> float:
+        """NAV_TAKEOFF param 7 for the target altitude."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ landed state
+    def landed_state(self, tel: Telemetry) -> int | None:
+        """MAV_LANDED_STATE: EXTENDED_SYS_STATE when the vehicle sends it, else inferred
+        (disarmed → on the ground; armed → from the height above home); None if unknown."""
+        if tel.landed_state not in (None, LANDED_UNDEFINED):
+            return tel.landed_state
+        if tel.armed is False:
+            return ON_GROUND  # a multicopter does not fly disarmed
+        height = tel.height_above_home_m()
+        if tel.armed and height is not None:
+            if height > 1.0:
+                return IN_AIR
+            vz = tel.velocity_ned_m_s[2] if tel.velocity_ned_m_s else math.inf
+            if height < 0.3 and abs(vz) < 0.2:
+                return ON_GROUND
+        return None
+
+    def can_take_off(self, tel: Telemetry) -> bool:
+        """NAV_TAKEOFF only from the ground (both refuse or misbehave otherwise)."""
+        return self.landed_state(tel) == ON_GROUND
+
+    # ------------------------------------------------------------------ frames
+    def ned_from_geodetic(self, point: GeoPoint, ref: GeoPoint) -> tuple[float, float]:
+        """(north_m, east_m) of ``point`` from ``ref`` with this firmware's projection."""
+        return ned_from_geodetic(point.lat_deg, point.lon_deg, ref.lat_deg, ref.lon_deg,
+                                 self.earth_radius_m)
+
+    def geodetic_from_ned(self, north_m: float, east_m: float,
+                          ref: GeoPoint) -> tuple[float, float]:
+        """(lat_deg, lon_deg) of a local offset from ``ref`` with this firmware's projection."""
+        return geodetic_from_ned(north_m, east_m, ref.lat_deg, ref.lon_deg, self.earth_radius_m)
+
+    def frame(self, mission_origin: GeoPoint, vehicle_origin: GeoPoint) -> VehicleFrame:
+        """Mission ENU → this vehicle's local NED, the offset computed as the firmware would."""
+        n, e = self.ned_from_geodetic(mission_origin, vehicle_origin)
+        return VehicleFrame((n, e, vehicle_origin.alt_m - mission_origin.alt_m), mission_origin)
+
+    def global_int(self, sp: Setpoint, mission_origin: GeoPoint) -> tuple[int, int, float]:
+        """A setpoint's mission-ENU position → (lat 1e-7 deg, lon 1e-7 deg, alt AMSL m), with
+        the projection the vehicle will invert."""
+        e, n, u = sp.enu_m
+        lat, lon = self.geodetic_from_ned(n, e, mission_origin)
+        return round(lat * 1e7), round(lon * 1e7), mission_origin.alt_m + u
+
+    # ------------------------------------------------------------------ pilot actions
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+        """Hold position without a pilot at ``sp`` (None: where it is)."""
+        raise NotImplementedError
+
+    async def land(self, link: VehicleLink) -> None:
+        """Land where it is (LAND)."""
+        await link.set_mode("land")
+
+    async def return_home(self, link: VehicleLink) -> None:
+        """The autopilot's own return to launch (RTL)."""
+        await link.set_mode("rtl")
+
+
+def _px4_custom_mode(main: int, sub: int) -> int:
+    return (main << 16) | (sub << 24)
+
+
+class Px4Flavour(Flavour):
+    """PX4 multicopter: ``custom_mode = main << 16 | sub << 24``; OFFBOARD follows setpoints."""
+
+    name = "px4"
+    mav_autopilot = 12
+    earth_radius_m = EARTH_RADIUS_M
+    setpoint_mode = "offboard"
+    needs_prestream = True
+    modes: ClassVar[dict[str, tuple[int, int]]] = {
+        "offboard": (6, 0), "hold": (4, 3), "land": (4, 6), "rtl": (4, 5), "takeoff": (4, 2),
+        "mission": (4, 4), "posctl": (3, 0)}
+    MAIN: ClassVar[dict[int, str]] = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO",
+                                      5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
+    AUTO: ClassVar[dict[int, str]] = {1: "READY", 2: "TAKEOFF", 3: "HOLD", 4: "MISSION",
+                                      5: "RTL", 6: "LAND"}
+
+    def mode_name(self, custom_mode: int) -> str:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        if main == 4:
+            return self.AUTO.get(sub, f"AUTO.{sub}")
+        return self.MAIN.get(main, f"PX4_{main}_{sub}")
+
+    def custom_mode(self, mode: str) -> int:
+        return _px4_custom_mode(*self.modes[mode])
+
+    def takeoff_param7(self, alt_amsl_m: float, alt_rel_home_m: float) -> float:
+        """PX4 takes the take-off altitude AMSL."""
+        return alt_amsl_m
+
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+        """A last target at ``sp`` (OFFBOARD holds on it), then Hold (AUTO.LOITER)."""
+        if sp is not None:
+            for _ in range(3):
+                await link.send_setpoint(sp)
+        await link.set_mode("hold")
+
+
+class ArduPilotFlavour(Flavour):
+    """ArduPilot Copter: ``custom_mode`` is the mode number; GUIDED follows setpoints."""
+
+    name = "ardupilot"
+    mav_autopilot = 3
+    earth_radius_m = ARDUPILOT_EARTH_RADIUS_M
+    setpoint_mode = "guided"
+    setpoint_mode_before_arming = True
+    NUMBERS: ClassVar[dict[int, str]] = {
+        0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+        7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
+        16: "POSHOLD", 17: "BRAKE", 18: "THROW", 20: "GUIDED_NOGPS", 21: "SMART_RTL"}
+    modes: ClassVar[dict[str, tuple[int, int]]] = {
+        "stabilize": (0, 0), "alt_hold": (2, 0), "auto": (3, 0), "guided": (4, 0),
+        "loiter": (5, 0), "rtl": (6, 0), "land": (9, 0), "poshold": (16, 0), "brake": (17, 0),
+        "smart_rtl": (21, 0)}
+
+    def mode_name(self, custom_mode: int) -> str:
+        return self.NUMBERS.get(custom_mode, f"MODE_{custom_mode}")
+
+    def custom_mode(self, mode: str) -> int:
+        return self.modes[mode][0]
+
+    def takeoff_param7(self, alt_amsl_m: float, alt_rel_home_m: float) -> float:
+        """ArduPilot takes the take-off altitude above home (GUIDED and armed, landed)."""
+        return alt_rel_home_m
+
+    def ned_from_geodetic(self, point: GeoPoint, ref: GeoPoint) -> tuple[float, float]:
+        return ned_from_geodetic_ap(point.lat_deg, point.lon_deg, ref.lat_deg, ref.lon_deg,
+                                    self.earth_radius_m)
+
+    def geodetic_from_ned(self, north_m: float, east_m: float,
+                          ref: GeoPoint) -> tuple[float, float]:
+        return geodetic_from_ned_ap(north_m, east_m, ref.lat_deg, ref.lon_deg,
+                                    self.earth_radius_m)
+
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+        """GUIDED with a position target at ``sp``; BRAKE if GUIDED is refused or there is no
+        target to give. Never LOITER (it descends without a pilot's throttle)."""
+        from gcs_service.links.base import CommandRefusedError
+
+        tel = link.telemetry
+        if sp is None:
+            await link.set_mode("brake")
+            return
+        if not self.is_mode(tel.custom_mode, "guided"):
+            try:
+                await link.set_mode("guided")
+            except CommandRefusedError as exc:
+                log.warning("%s: GUIDED refused for the hold (%s); BRAKE", link.vehicle_id, exc)
+                await link.set_mode("brake")
+                return
+        for _ in range(3):  # UDP may drop one; the last one received is the target
+            await link.send_setpoint(sp)
+            await asyncio.sleep(0.02)
+
+
+FLAVOURS: dict[str, type[Flavour]] = {"px4": Px4Flavour, "ardupilot": ArduPilotFlavour}
+
+
+def flavour_for(autopilot: str | Flavour) -> Flavour:
+    """The flavour object of a mission link's ``autopilot`` ("px4" or "ardupilot")."""
+    if isinstance(autopilot, Flavour):
+        return autopilot
+    try:
+        return FLAVOURS[autopilot]()
+    except KeyError:
+        raise ValueError(f"autopilot must be px4 or ardupilot, not {autopilot!r}") from None
