@@ -5,8 +5,11 @@ incoming datagrams (each datagram parsed on its own, bad CRC / garbage / truncat
 and counted), arming with the usual checks and auto-disarm, COMMAND_LONG / COMMAND_INT with a
 COMMAND_ACK for every command addressed to us (unknown ones get MAV_RESULT_UNSUPPORTED),
 SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520),
-SET_MODE, TIMESYNC, setpoints (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT with type_mask) and
-telemetry streams at rates in simulated time. The flavour subclass owns the modes.
+REQUEST_DATA_STREAM (66, for flavours with stream groups), SET_MODE, TIMESYNC, setpoints
+(SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT with type_mask) and telemetry streams at rates in
+simulated time. The flavour subclass owns the modes, its default stream rates (what the firmware
+sends unasked), the messages it announces once when its EKF origin is set, and its flat-earth
+projection (``ned_from_geodetic`` / ``geodetic_from_ned``).
 
 Frames: the local NED origin is the vehicle's power-up point (its EKF origin, reported in
 GPS_GLOBAL_ORIGIN); home (HOME_POSITION) is set there too and moved to the current position at
@@ -133,6 +136,13 @@ class Autopilot(TelemetryMixin):
     flavour = "base"
     autopilot_type = mav.MAV_AUTOPILOT_GENERIC
     deny_result = mav.MAV_RESULT_DENIED
+    #: messages sent once, when the EKF origin is set (then only at their rate or on request)
+    announce_on_origin: ClassVar[tuple[int, ...]] = ()
+    #: REQUEST_DATA_STREAM group → its messages (empty: the firmware ignores the request)
+    data_streams: ClassVar[dict[int, tuple[int, ...]]] = {}
+    #: this firmware's local ↔ geodetic projection (planning_core.geodesy)
+    ned_from_geodetic = staticmethod(ned_from_geodetic)
+    geodetic_from_ned = staticmethod(geodetic_from_ned)
     #: msgid → default interval (simulated s); None = only on request.
     default_intervals: ClassVar[dict[int, float | None]] = {
         mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -179,6 +189,7 @@ class Autopilot(TelemetryMixin):
                       "ignored_setpoints": 0, "local_setpoints": 0, "global_setpoints": 0,
                       "rejected_signature": 0}
         self.intervals = dict(self.default_intervals)
+        self._announced = False
         self._next_due = {m: now_s for m in self.intervals}
         self._emitters: dict[int, Callable[[], mav.MAVLink_message | None]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
@@ -258,7 +269,7 @@ class Autopilot(TelemetryMixin):
 
     def position_geodetic(self) -> Geodetic:
         n, e, d = (float(x) for x in self.dyn.pos_ned_m[self.i])
-        lat, lon = geodetic_from_ned(n, e, self.origin.lat_deg, self.origin.lon_deg)
+        lat, lon = self.geodetic_from_ned(n, e, self.origin.lat_deg, self.origin.lon_deg)
         return Geodetic(lat, lon, self.origin.alt_m - d)
 
     def snapshot(self) -> VehicleState:
@@ -333,6 +344,9 @@ class Autopilot(TelemetryMixin):
         elif mid == mav.MAVLINK_MSG_ID_SET_MODE:
             if m.target_system == self.sysid:
                 self.handle_set_mode(m)
+        elif mid == mav.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+            if m.target_system in (0, self.sysid) and m.target_component in (0, 1):
+                self.request_data_stream(m.req_stream_id, m.req_message_rate, m.start_stop)
         elif mid == mav.MAVLINK_MSG_ID_TIMESYNC and m.tc1 == 0:
             now_ns = int((self.now_s - self.boot_s) * 1e9)
             self._emit(self._enc.timesync_encode(now_ns, m.ts1))
@@ -407,6 +421,16 @@ class Autopilot(TelemetryMixin):
         self._next_due[msg_id] = self.now_s
         return mav.MAV_RESULT_ACCEPTED
 
+    def request_data_stream(self, stream_id: int, rate_hz: int, start: int) -> None:
+        """REQUEST_DATA_STREAM: every message of the group (0 = all groups) at ``rate_hz``
+        (stop with ``start`` 0 or rate 0); ignored by flavours without groups (PX4)."""
+        groups = list(self.data_streams) if stream_id == 0 else [stream_id]
+        for g in groups:
+            for msg_id in self.data_streams.get(g, ()):
+                on = bool(start) and rate_hz > 0
+                self.intervals[msg_id] = 1.0 / rate_hz if on else None
+                self._next_due[msg_id] = self.now_s
+
     def _cmd_request_message(self, p: tuple[float, ...]) -> int:
         if not (math.isfinite(p[0]) and 0 <= p[0] < 2**24) or int(p[0]) not in self._emitters:
             return mav.MAV_RESULT_UNSUPPORTED
@@ -442,7 +466,7 @@ class Autopilot(TelemetryMixin):
             if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
                 self.stats["ignored_setpoints"] += 1
                 return
-            pos[0], pos[1] = ned_from_geodetic(lat_deg, lon_deg, self.origin.lat_deg,
+            pos[0], pos[1] = self.ned_from_geodetic(lat_deg, lon_deg, self.origin.lat_deg,
                                                self.origin.lon_deg)
         else:
             pos[:2] = np.nan
@@ -491,7 +515,12 @@ class Autopilot(TelemetryMixin):
             elif not self.flown and pre is not None and now_s - self.armed_at_s >= pre:
                 self.disarm(reason="(no takeoff)")
         if not self._has_peer():
+            self._announced = self._announced or self.ekf_ready  # said to nobody
             return
+        if not self._announced and self.ekf_ready:
+            self._announced = True
+            for msg_id in self.announce_on_origin:
+                self._emit_now(msg_id)
         for msg_id, interval in self.intervals.items():
             if interval is None or now_s < self._next_due[msg_id]:
                 continue

@@ -6,13 +6,21 @@ PX4 (``custom_mode = main << 16 | sub << 24``): boots in HOLD (AUTO/LOITER, 4/3)
 ``offboard_loss_s`` → HOLD where it is. NAV_TAKEOFF (armed) → AUTO/TAKEOFF (4/2), climbing at
 1.5 m/s to param7 (AMSL; NaN = home + ``takeoff_alt_m``), then HOLD there. NAV_LAND or AUTO/LAND
 (4/6) descends at 0.7 m/s and auto-disarms. Manual modes need an RC and are refused.
+Telemetry as on PX4's API link: streamed by default, except GPS_GLOBAL_ORIGIN, which is sent once
+when the EKF origin is set and then only on REQUEST_MESSAGE(49). Projection: PX4's sphere.
 
 ArduPilot Copter (``custom_mode`` = mode number): boots in STABILIZE (0). GUIDED (4) follows
 setpoints; position targets never time out, velocity/acceleration-only ones after
 ``guided_timeout_s`` (the vehicle brakes). On the ground GUIDED ignores targets until NAV_TAKEOFF
 (param7 = altitude above home, GUIDED and armed required), which climbs at 2.5 m/s. Position-only
-targets fly at WPNAV speeds (5 m/s). LAND (9) descends at 0.5 m/s. LOITER/POSHOLD/BRAKE/ALT_HOLD
-hold position. Refusals are MAV_RESULT_FAILED.
+targets fly at WPNAV speeds (5 m/s). LAND (9) descends at 0.5 m/s. BRAKE holds position.
+LOITER/POSHOLD/ALT_HOLD take their climb rate from the pilot's throttle, which without RC sits at
+its minimum: in the air they descend at ``PILOT_SPEED_DN`` (2.5 m/s) until the vehicle lands
+(and then disarms). Refusals are MAV_RESULT_FAILED. Telemetry as ArduCopter's default stream
+rates (all 0): HEARTBEAT only, GPS_GLOBAL_ORIGIN and HOME_POSITION once when the origin is set;
+everything else only when asked (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM for the POSITION,
+EXTENDED_STATUS and EXTRA1 groups, REQUEST_MESSAGE); EXTENDED_SYS_STATE only through
+SET_MESSAGE_INTERVAL. Projection: ArduPilot's ``Location`` flat earth (6 378 137 m).
 """
 
 from __future__ import annotations
@@ -21,6 +29,8 @@ import math
 from typing import ClassVar
 
 import numpy as np
+
+from planning_core.geodesy import geodetic_from_ned_ap, ned_from_geodetic_ap
 
 from .autopilot import Autopilot, Setpoint, log, mav
 
@@ -102,6 +112,9 @@ class Px4Autopilot(_Flavour):
     flavour = "px4"
     autopilot_type = mav.MAV_AUTOPILOT_PX4
     deny_result = mav.MAV_RESULT_DENIED
+    default_intervals: ClassVar[dict[int, float | None]] = {
+        **Autopilot.default_intervals, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: None}
+    announce_on_origin: ClassVar[tuple[int, ...]] = (mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,)
     takeoff_speed_m_s = 1.5
     land_speed_m_s = 0.7
 
@@ -221,6 +234,20 @@ class ArduPilotAutopilot(_Flavour):
     flavour = "ardupilot"
     autopilot_type = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     deny_result = mav.MAV_RESULT_FAILED
+    default_intervals: ClassVar[dict[int, float | None]] = {
+        **dict.fromkeys(Autopilot.default_intervals), mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+    announce_on_origin: ClassVar[tuple[int, ...]] = (mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                                                     mav.MAVLINK_MSG_ID_HOME_POSITION)
+    data_streams: ClassVar[dict[int, tuple[int, ...]]] = {
+        mav.MAV_DATA_STREAM_EXTENDED_STATUS: (mav.MAVLINK_MSG_ID_SYS_STATUS,
+                                              mav.MAVLINK_MSG_ID_GPS_RAW_INT),
+        mav.MAV_DATA_STREAM_POSITION: (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                       mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+        mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE,)}
+    ned_from_geodetic = staticmethod(ned_from_geodetic_ap)
+    geodetic_from_ned = staticmethod(geodetic_from_ned_ap)
+    throttle_modes: ClassVar[set[int]] = {2, 5, 16}  # ALT_HOLD, LOITER, POSHOLD
+    pilot_speed_dn_m_s = 2.5  # PILOT_SPEED_DN 0 → PILOT_SPEED_UP (250 cm/s)
     takeoff_speed_m_s = 2.5
     land_speed_m_s = 0.5
     supported: ClassVar[set[int]] = {0, 2, 4, 5, 9, 16, 17}
@@ -269,7 +296,20 @@ class ArduPilotAutopilot(_Flavour):
         self.set_mode(main)
         self.hold()
         self._braked = False
+        if main in self.throttle_modes:
+            self.throttle_at_minimum()
         return mav.MAV_RESULT_ACCEPTED
+
+    def throttle_at_minimum(self) -> None:
+        """No RC: the throttle stick at its minimum asks for the full descent rate."""
+        if not self.armed or self.landed:
+            return
+        i, d = self.i, self.dyn
+        pos = d.pos_ned_m[i].copy()
+        pos[2] = math.nan
+        d.vel_max_down_m_s[i] = self.pilot_speed_dn_m_s
+        d.set_target(i, pos, np.array([0.0, 0.0, self.pilot_speed_dn_m_s]), None,
+                     float(d.yaw_rad[i]))
 
     def takeoff(self, alt_param: float) -> int:
         if (self.custom_mode != COPTER_GUIDED or not self.armed or not self.landed

@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
-from planning_core.geodesy import ned_from_geodetic
-
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from .autopilot import Geodetic
     from .dynamics import FleetDynamics
 
@@ -46,6 +46,7 @@ class TelemetryMixin:
     home: Geodetic
     armed: Any
     ekf_ready: Any
+    ned_from_geodetic: Callable[[float, float, float, float], tuple[float, float]]
 
     def mode_flags(self) -> int:
         raise NotImplementedError
@@ -115,7 +116,7 @@ class TelemetryMixin:
         if not self.ekf_ready:
             return None
         h, o = self.home, self.origin
-        n, e = ned_from_geodetic(h.lat_deg, h.lon_deg, o.lat_deg, o.lon_deg)
+        n, e = self.ned_from_geodetic(h.lat_deg, h.lon_deg, o.lat_deg, o.lon_deg)
         return self._enc.home_position_encode(
             round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_m * 1000),
             n, e, o.alt_m - h.alt_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,

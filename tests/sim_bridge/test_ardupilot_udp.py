@@ -1,4 +1,5 @@
-"""ArduPilot Copter flavour over real UDP: GUIDED → arm → NAV_TAKEOFF → targets → LAND."""
+"""ArduPilot Copter flavour over real UDP: streams asked for (it sends none unasked), GUIDED →
+arm → NAV_TAKEOFF → targets → LAND."""
 
 from __future__ import annotations
 
@@ -25,6 +26,13 @@ def test_guided_flight() -> None:
         try:
             hb = gcs.wait("HEARTBEAT")
             assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == 0
+            # Nothing but heartbeats until asked: LOCAL_POSITION_NED per message (30 Hz), the
+            # POSITION group (GLOBAL_POSITION_INT too) the old way.
+            assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                               mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / 30) == 0
+            with gcs._lock:
+                gcs.m.mav.request_data_stream_send(gcs.target, 1,
+                                                   mavlink.MAV_DATA_STREAM_POSITION, 10, 1)
             assert gcs.wait("GLOBAL_POSITION_INT") is not None  # EKF has a position
             assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == (
                 mavlink.MAV_RESULT_FAILED)  # not GUIDED / not armed
