@@ -72,6 +72,26 @@ def signing_key(secret: str) -> bytes:
     return hashlib.sha256(secret.encode()).digest()
 
 
+def _guard_replay_window(dec: mav.MAVLink) -> None:
+    """pymavlink records a frame's signing timestamp before checking its signature: one forged
+    frame with a future timestamp would make the genuine ground station's frames "replays". Put
+    the timestamp back when the check fails."""
+    check = dec.check_signature
+
+    def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        key = (msgbuf[-13], src_system, src_component)
+        before = dec.signing.stream_timestamps.get(key)
+        ok = bool(check(msgbuf, src_system, src_component))
+        if not ok:
+            if before is None:
+                dec.signing.stream_timestamps.pop(key, None)
+            else:
+                dec.signing.stream_timestamps[key] = before
+        return ok
+
+    dec.check_signature = checked  # type: ignore[method-assign]
+
+
 @dataclass(frozen=True)
 class AutopilotOptions:
     """Timing behaviour (simulated seconds) of the emulated autopilot."""
@@ -176,6 +196,7 @@ class Autopilot(TelemetryMixin):
             self._enc.signing.sign_outgoing = True
             accept = self.opt.accept_unsigned
             self._dec.signing.allow_unsigned_callback = lambda _m, _id: accept
+            _guard_replay_window(self._dec)
         self.boot_s = now_s
         self.now_s = now_s
         self.custom_mode = 0

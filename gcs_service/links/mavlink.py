@@ -73,6 +73,30 @@ def signing_key(secret: str) -> bytes:
     return hashlib.sha256(secret.encode()).digest()
 
 
+def guard_replay_window(dec: Any) -> None:
+    """Make a forged frame unable to move the replay window of a pymavlink decoder.
+
+    pymavlink's ``check_signature`` records a frame's signing timestamp for its stream *before*
+    it checks the signature, so one wrongly signed frame with a future timestamp would make every
+    genuine frame after it a "replay" — a stranger could blind the link. The timestamp is put back
+    when the check fails.
+    """
+    check = dec.check_signature
+
+    def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        key = (msgbuf[-13], src_system, src_component)
+        before = dec.signing.stream_timestamps.get(key)
+        ok = bool(check(msgbuf, src_system, src_component))
+        if not ok:
+            if before is None:
+                dec.signing.stream_timestamps.pop(key, None)
+            else:
+                dec.signing.stream_timestamps[key] = before
+        return ok
+
+    dec.check_signature = checked
+
+
 class _Proto(asyncio.DatagramProtocol):
     def __init__(self, link: MavlinkLink) -> None:
         self.link = link
@@ -123,6 +147,7 @@ class MavlinkLink:
                 m.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
             self._enc.signing.sign_outgoing = True
             self._dec.signing.allow_unsigned_callback = (lambda _m, _id: accept_unsigned)
+            guard_replay_window(self._dec)
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[str, int] | None = (self.host, self.port) if self.mode_ == "out" \
             else None
