@@ -68,10 +68,11 @@ def wait_until(pred, timeout_s: float, fleet: Fleet | None = None) -> None:
 
 
 def holding(fleet: Fleet, indices: list[int]) -> bool:
-    """Hold modes (PX4 HOLD, ArduPilot LOITER), armed, airborne, nearly still."""
+    """Pilotless holds (PX4 HOLD, ArduPilot GUIDED on a position target — never LOITER, which
+    descends without RC), armed, airborne, nearly still."""
     for i in indices:
         s = fleet.vehicles[i].state
-        mode_ok = s.custom_mode == PX4_HOLD if s.autopilot == "px4" else s.mode == "LOITER"
+        mode_ok = s.custom_mode == PX4_HOLD if s.autopilot == "px4" else s.mode == "GUIDED"
         if not (mode_ok and s.armed and s.in_air and np.linalg.norm(s.velocity_ned_m_s) < 0.3):
             return False
     return True
