@@ -1,0 +1,220 @@
+"""The pilot sequence on in-memory links (fast, no sockets): connect, take-off only from the
+ground, the setpoint mode each flavour wants, the plan, the pilotless hold at the end and on
+abort (ArduPilot: GUIDED with a target, never LOITER), land; plus the flavour objects."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from gcs_service.execution import ExecutionConfig, MavlinkExecution
+from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, flavour_for
+from gcs_service.links.flavours import IN_AIR, ON_GROUND
+from gcs_service.links.memory import MemoryLink
+from gcs_service.setpoints import GeoPoint, VehicleFrame, hold_setpoint
+from planning_core.trajectory import PiecewisePolynomial
+
+SCALE = 5.0
+ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+
+
+def line(a: tuple[float, float, float], b: tuple[float, float, float],
+         duration_s: float) -> dict:
+    """A rest-to-rest cubic from ``a`` to ``b`` (mission ENU), as the plan document has it."""
+    pa, d = np.array(a), np.subtract(b, a)
+    coef = np.stack([pa, 0 * d, 3 * d / duration_s**2, -2 * d / duration_s**3], axis=1)
+    return PiecewisePolynomial(np.array([duration_s]), coef[None]).to_json()
+
+
+MISSION = {"vehicles": [
+    {"id": "p", "link": {"url": "memory:p", "system_id": 1, "autopilot": "px4"}},
+    {"id": "a", "link": {"url": "memory:a", "system_id": 2, "autopilot": "ardupilot"}}]}
+PLAN = {"vehicles": [{"id": "p", "trajectory": line((0, 0, 2), (4, 0, 2), 4.0)},
+                     {"id": "a", "trajectory": line((0, 3, 2), (4, 3, 2), 4.0)}]}
+STARTS_NED = {"p": (0.0, 0.0, 0.0), "a": (3.0, 0.0, 0.0)}
+
+
+class Factory:
+    """`make_link` stand-in: one `MemoryLink` per vehicle, kept for inspection."""
+
+    def __init__(self, **kw: object) -> None:
+        self.links: dict[str, MemoryLink] = {}
+        self.kw = kw
+
+    def __call__(self, vehicle_id: str, spec: dict, clock: Clock, **_: object) -> MemoryLink:
+        link = MemoryLink(vehicle_id, spec["autopilot"], clock, system_id=spec["system_id"],
+                          start_ned_m=STARTS_NED[vehicle_id], rate_hz=25.0,
+                          **self.kw)  # type: ignore[arg-type]
+        self.links[vehicle_id] = link
+        return link
+
+
+def _execution(factory: Factory, **cfg: object) -> MavlinkExecution:
+    config = ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0, step_timeout_s=20.0,
+                             **cfg)  # type: ignore[arg-type]
+    return MavlinkExecution(config, link_factory=factory)
+
+
+async def _altitude_kept(link: MemoryLink, seconds: float) -> float:
+    """Largest altitude change (m) over ``seconds`` of vehicle time."""
+    z0 = link.pos[2]
+    worst = 0.0
+    t_end = link.clock.now() + seconds
+    while link.clock.now() < t_end:
+        await link.clock.sleep(0.1)
+        worst = max(worst, abs(link.pos[2] - z0))
+    return worst
+
+
+def test_pilot_sequence_and_end_hold() -> None:
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory)
+        try:
+            await ex.execute("m1", MISSION, PLAN)
+            run = await asyncio.wait_for(ex.wait("m1"), 60)
+            assert run.abort is None, run.abort and run.abort.message
+            p, a = factory.links["p"], factory.links["a"]
+            assert p.log[0] == "arm" and p.log[1] == "takeoff 490.0"  # PX4: AMSL
+            assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "set_mode hold"]
+            assert a.log[:3] == ["set_mode guided", "arm", "takeoff 2.0"]  # above home
+            assert a.log[-1] == "hold" and not any("loiter" in e for e in a.log)
+            assert p.mode == "HOLD" and a.mode == "GUIDED" and p.armed and a.armed
+            for link, goal in ((p, (0.0, 4.0, -2.0)), (a, (3.0, 4.0, -2.0))):
+                assert math.dist(link.pos, goal) < 0.05
+                assert await _altitude_kept(link, 5.0) < 0.05
+            rms = run.summary()["rms_tracking_error_m"]
+            assert all(e is not None and e < 0.3 for e in rms.values()), rms
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory)
+        try:
+            await ex.execute("m2", MISSION, PLAN)
+            r = ex.runs["m2"]
+            while r.t0_s is None or ex.clock.now() < r.t0_s + 1.5:
+                await asyncio.sleep(0.01)
+            await ex.abort("m2")
+            assert r.abort is not None and r.abort.message == "aborted by request"
+            p, a = factory.links["p"], factory.links["a"]
+            assert a.mode == "GUIDED" and not any("loiter" in e for e in a.log)
+            assert p.mode == "HOLD"
+            assert 0.3 < a.pos[1] < 3.7  # stopped mid-plan, where it was
+            here = a.pos.copy()
+            assert await _altitude_kept(a, 5.0) < 0.05 and math.dist(a.pos, here) < 0.3
+            # The same hold in LOITER would have put it on the ground: the rule matters.
+            await a.set_mode("loiter")
+            assert await _altitude_kept(a, 1.0) > 1.9  # down to the ground
+            for link in (p, a):
+                await link.land()
+            await p.clock.sleep(5.0)
+            assert p.pos[2] == a.pos[2] == 0.0 and not p.armed and not a.armed
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_no_takeoff_for_a_vehicle_already_in_the_air() -> None:
+    async def run() -> None:
+        factory = Factory(extended_sys_state=False)  # ArduPilot not asked: inferred state
+        ex = _execution(factory)
+        mission = {"vehicles": [MISSION["vehicles"][1]]}
+        plan = {"vehicles": [PLAN["vehicles"][1]]}
+        try:
+            ex._link("a", mission["vehicles"][0]["link"])
+            a = factory.links["a"]
+            a.armed, a.mode = True, "GUIDED"
+            a.pos = a.target = np.array([3.0, 0.0, -2.0])
+            await ex.execute("m3", mission, plan)
+            r = await asyncio.wait_for(ex.wait("m3"), 60)
+            assert r.abort is None, r.abort and r.abort.message
+            assert not any(e.startswith("takeoff") for e in a.log), a.log
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_heartbeat_loss_aborts_and_the_others_hold() -> None:
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory)
+        try:
+            await ex.execute("m4", MISSION, PLAN)
+            r = ex.runs["m4"]
+            while r.t0_s is None or ex.clock.now() < r.t0_s + 1.0:
+                await asyncio.sleep(0.01)
+            factory.links["p"].radio = False
+            await asyncio.wait_for(ex.wait("m4"), 30)
+            assert r.abort is not None and r.abort.field == "vehicles.p"
+            assert "heartbeat" in r.abort.message
+            a = factory.links["a"]
+            assert a.mode == "GUIDED" and a.log[-1] == "hold"
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+# ---------------------------------------------------------------------- the flavour objects
+def test_flavour_modes_and_takeoff_rules() -> None:
+    px4, ap = flavour_for("px4"), flavour_for("ardupilot")
+    assert isinstance(px4, Px4Flavour) and isinstance(ap, ArduPilotFlavour)
+    assert px4.mode_params("offboard") == (1.0, 6.0, 0.0)
+    assert px4.mode_params("hold") == (1.0, 4.0, 3.0)
+    assert px4.mode_name(4 << 16 | 3 << 24) == "HOLD" and px4.is_mode(6 << 16, "offboard")
+    assert ap.mode_params("guided") == (1.0, 4.0, 0.0) and ap.mode_params("brake")[1] == 17
+    assert ap.mode_name(5) == "LOITER" and ap.is_mode(4, "guided")
+    assert px4.takeoff_param7(490.0, 2.0) == 490.0 and ap.takeoff_param7(490.0, 2.0) == 2.0
+    assert ap.setpoint_mode == "guided" and ap.setpoint_mode_before_arming
+    assert px4.setpoint_mode == "offboard" and px4.needs_prestream
+    with pytest.raises(ValueError, match="not available on px4"):
+        px4.mode_params("guided")
+    with pytest.raises(ValueError, match="px4 or ardupilot"):
+        flavour_for("inav")
+    for f in (px4, ap):  # what execution and the dashboard read is asked for
+        names = {s.name for s in f.streams}
+        assert {"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE",
+                "SYS_STATUS", "GPS_RAW_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"} <= names
+
+
+def test_landed_state_reported_or_inferred() -> None:
+    f, t = flavour_for("ardupilot"), Telemetry()
+    assert f.landed_state(t) is None
+    t.armed = False
+    assert f.landed_state(t) == ON_GROUND and f.can_take_off(t)
+    t.armed, t.origin = True, ORIGIN
+    t.position_ned_m, t.velocity_ned_m_s = (0.0, 0.0, -3.0), (0.0, 0.0, 0.0)
+    assert f.landed_state(t) == IN_AIR and not f.can_take_off(t)
+    t.position_ned_m = (0.0, 0.0, -0.1)
+    assert f.landed_state(t) == ON_GROUND
+    t.landed_state = IN_AIR  # EXTENDED_SYS_STATE wins when the vehicle sends it
+    assert f.landed_state(t) == IN_AIR
+
+
+def test_each_flavour_projects_with_its_firmwares_earth() -> None:
+    mission = GeoPoint(ORIGIN.lat_deg + 0.001, ORIGIN.lon_deg + 0.002, 490.0)
+    px4 = flavour_for("px4").frame(mission, ORIGIN)
+    ap = flavour_for("ardupilot").frame(mission, ORIGIN)
+    assert px4.offset_ned_m[2] == ap.offset_ned_m[2] == -2.0
+    assert px4.offset_ned_m == pytest.approx(VehicleFrame.from_origins(mission, ORIGIN)
+                                             .offset_ned_m)
+    ratio = math.hypot(*ap.offset_ned_m[:2]) / math.hypot(*px4.offset_ned_m[:2])
+    assert ratio == pytest.approx(6_378_137 / 6_371_000, rel=2e-5)
+    # GLOBAL_INT targets round-trip through each vehicle's own projection.
+    for f in (flavour_for("px4"), flavour_for("ardupilot")):
+        sp = hold_setpoint(f.frame(mission, ORIGIN), (30.0, -40.0, 5.0))
+        lat, lon, alt = f.global_int(sp, mission)
+        n, e = f.ned_from_geodetic(GeoPoint(lat * 1e-7, lon * 1e-7, alt), ORIGIN)
+        assert abs(n - sp.pos_ned_m[0]) < 0.02 and abs(e - sp.pos_ned_m[1]) < 0.02
+        assert alt == pytest.approx(ORIGIN.alt_m - sp.pos_ned_m[2])
