@@ -89,7 +89,7 @@ def _guard_replay_window(dec: mav.MAVLink) -> None:
                 dec.signing.stream_timestamps[key] = before
         return ok
 
-    dec.check_signature = checked  # type: ignore[method-assign]
+    dec.check_signature = checked
 
 
 @dataclass(frozen=True)
