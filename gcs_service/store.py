@@ -7,6 +7,7 @@ crash never leaves a half-written record. The schema is created or migrated at o
 
 from __future__ import annotations
 
+import builtins
 import json
 import sqlite3
 import threading
@@ -50,6 +51,21 @@ _MIGRATIONS: tuple[str, ...] = (
         created_at REAL NOT NULL
     );
     CREATE INDEX events_mission ON events(mission_id, seq);
+    """,
+    """
+    CREATE TABLE reservations (
+        mission_id TEXT NOT NULL REFERENCES missions(id) ON DELETE CASCADE,
+        vehicle_id TEXT NOT NULL,
+        instance TEXT NOT NULL,
+        radius_m REAL NOT NULL,
+        margin_m REAL NOT NULL,
+        origin TEXT,
+        trajectory TEXT NOT NULL,
+        t_start REAL NOT NULL,
+        t_end REAL,
+        PRIMARY KEY (mission_id, vehicle_id)
+    );
+    CREATE INDEX reservations_end ON reservations(t_end);
     """,
 )
 SCHEMA_VERSION = len(_MIGRATIONS)
@@ -276,6 +292,53 @@ class Store:
                 f"SELECT {_COLUMNS} FROM missions WHERE status IN ('queued', 'planning') "
                 "ORDER BY created_at, rowid").fetchall()
         return [_record(r) for r in rows]
+
+    # ---------------------------------------------------------------- airspace reservations
+    _RES_COLUMNS = ("mission_id", "vehicle_id", "instance", "radius_m", "margin_m", "origin",
+                    "trajectory", "t_start", "t_end")
+
+    def put_reservations(self, mission_id: str, rows: builtins.list[dict]) -> None:
+        """Replace every reservation of `mission_id` with `rows` (dicts of `_RES_COLUMNS`;
+        `origin` and `trajectory` as JSON-able objects), in one transaction."""
+        with self._tx() as c:
+            c.execute("DELETE FROM reservations WHERE mission_id = ?", (mission_id,))
+            for r in rows:
+                c.execute("INSERT INTO reservations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", (
+                    mission_id, r["vehicle_id"], r["instance"], float(r["radius_m"]),
+                    float(r["margin_m"]), None if r["origin"] is None else _dumps(r["origin"]),
+                    _dumps(r["trajectory"]), float(r["t_start"]),
+                    None if r["t_end"] is None else float(r["t_end"])))
+
+    def reservations(self, active_at: float | None = None) -> builtins.list[dict]:
+        """Reservations (dicts of `_RES_COLUMNS`, JSON decoded), those still open at
+        `active_at` (t_end NULL or later) when given, oldest first."""
+        q = "SELECT " + ", ".join(self._RES_COLUMNS) + " FROM reservations"
+        args: tuple = ()
+        if active_at is not None:
+            q += " WHERE t_end IS NULL OR t_end > ?"
+            args = (float(active_at),)
+        with self._lock:
+            rows = self._conn.execute(q + " ORDER BY t_start, mission_id, vehicle_id",
+                                      args).fetchall()
+        out = []
+        for row in rows:
+            d = dict(zip(self._RES_COLUMNS, row, strict=True))
+            d["origin"] = None if d["origin"] is None else json.loads(d["origin"])
+            d["trajectory"] = json.loads(d["trajectory"])
+            out.append(d)
+        return out
+
+    def end_reservations(self, mission_id: str, t_end: float,
+                         vehicle_id: str | None = None) -> None:
+        """Close the open reservations of a mission (or of one of its vehicles) at `t_end`."""
+        q = "UPDATE reservations SET t_end = ? WHERE mission_id = ? AND " \
+            "(t_end IS NULL OR t_end > ?)"
+        args: tuple = (float(t_end), mission_id, float(t_end))
+        if vehicle_id is not None:
+            q += " AND vehicle_id = ?"
+            args += (vehicle_id,)
+        with self._tx() as c:
+            c.execute(q, args)
 
     def events(self, mission_id: str) -> list[dict]:
         """The mission's event log, oldest first."""

@@ -312,23 +312,24 @@ def _pad(c: np.ndarray, K: int) -> np.ndarray:
 
 
 def min_separation(
-    traj_a: PiecewisePolynomial, traj_b: PiecewisePolynomial, t_end_s: float | None = None
+    traj_a: PiecewisePolynomial, traj_b: PiecewisePolynomial, t_end_s: float | None = None,
+    t_start_s: float | None = None,
 ) -> tuple[float, float]:
     """Exact minimum distance ‖p_a(t) − p_b(t)‖ over the whole mission.
 
-    The window is [min(t0_a, t0_b), max(end_a, end_b)] — or [min t0, t_end_s] if `t_end_s` is
-    given — and includes each vehicle waiting at its start before its t0 and hovering at its goal
-    after its end (outside this window the distance is constant). Both breakpoint sets are
-    merged; on each sub-interval both trajectories are single polynomials and ‖Δp‖² (degree ≤ 2D)
-    is minimised exactly with `max_on_intervals`.
+    The window is [min(t0_a, t0_b), max(end_a, end_b)] — or from `t_start_s` / to `t_end_s`
+    where given — and includes each vehicle waiting at its start before its t0 and hovering at
+    its goal after its end (outside the default window the distance is constant). Both
+    breakpoint sets are merged; on each sub-interval both trajectories are single polynomials
+    and ‖Δp‖² (degree ≤ 2D) is minimised exactly with `max_on_intervals`.
 
     Returns:
         (distance_m, time_s): the minimum distance, metres, and a mission time attaining it.
     """
-    lo = min(traj_a.t0_s, traj_b.t0_s)
+    lo = min(traj_a.t0_s, traj_b.t0_s) if t_start_s is None else float(t_start_s)
     hi = max(traj_a.end_time_s, traj_b.end_time_s) if t_end_s is None else float(t_end_s)
-    if not np.isfinite(hi):
-        raise CertificateError("min_separation: t_end_s must be finite")
+    if not (np.isfinite(hi) and np.isfinite(lo)):
+        raise CertificateError("min_separation: t_start_s and t_end_s must be finite")
     if hi <= lo:
         d = traj_a.evaluate(np.asarray([hi]))[0] - traj_b.evaluate(np.asarray([hi]))[0]
         return float(np.linalg.norm(d)), float(hi)

@@ -1,0 +1,187 @@
+"""The airspace ledger: every flying vehicle's 4-D reservation, and the launch check against it.
+
+A reservation is one vehicle's certified trajectory placed on the ledger's clock, with its
+radius and its mission's safety margin: from the trajectory's first instant until ``t_end_s``
+(None = open: the vehicle holds the trajectory's last point until the reservation is ended,
+e.g. when it lands). Missions are placed in one service-wide frame by their geodetic
+``origin`` (flat-earth offset between origins, the same projection as the frames); missions
+without an origin are taken to share the service's local frame.
+
+A launch is granted only if every leg of the new mission keeps r_i + r_j + max(margins) from
+every active reservation at every instant, certified exactly (`min_separation` over the overlap
+of the two time spans, hovering included). `first_conflict` names the mission and vehicle in the
+way; `earliest_delay` finds the smallest delay (on a `step_s` grid, each candidate certified
+exactly) after which the mission is separated from everything reserved.
+
+Ledger clock: ``time.time() * time_scale`` seconds (vehicle seconds since the epoch; persists
+across restarts). Reservations live in the store (`Store.put_reservations`); a launch's check
+and its reservation happen under one lock, so two launches of this service cannot interleave.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_service.setpoints import GeoPoint
+from gcs_service.store import Store
+from planning_core.certify import min_separation
+from planning_core.geodesy import ned_from_geodetic
+from planning_core.trajectory import PiecewisePolynomial
+
+CERT_TOL = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Reservation:
+    """One vehicle's claim on the airspace; trajectory in its mission's ENU, times on the
+    ledger clock (s)."""
+
+    mission_id: str
+    vehicle_id: str
+    radius_m: float
+    margin_m: float
+    origin: GeoPoint | None
+    trajectory: PiecewisePolynomial
+    t_end_s: float | None = None
+    instance: str = ""
+
+    @property
+    def t_start_s(self) -> float:
+        return self.trajectory.t0_s
+
+    def shifted(self, dt_s: float) -> Reservation:
+        """The same claim `dt_s` later."""
+        tr = self.trajectory
+        return Reservation(self.mission_id, self.vehicle_id, self.radius_m, self.margin_m,
+                           self.origin, PiecewisePolynomial(tr.durations_s, tr.coefficients,
+                                                            tr.t0_s + dt_s),
+                           None if self.t_end_s is None else self.t_end_s + dt_s, self.instance)
+
+    def to_row(self) -> dict:
+        """The store's row (see `Store.put_reservations`)."""
+        o = self.origin
+        return {"vehicle_id": self.vehicle_id, "instance": self.instance,
+                "radius_m": self.radius_m, "margin_m": self.margin_m,
+                "origin": None if o is None else {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg,
+                                                  "alt_m": o.alt_m},
+                "trajectory": self.trajectory.to_json(), "t_start": self.t_start_s,
+                "t_end": self.t_end_s}
+
+    @classmethod
+    def from_row(cls, row: dict) -> Reservation:
+        o = row["origin"]
+        return cls(row["mission_id"], row["vehicle_id"], float(row["radius_m"]),
+                   float(row["margin_m"]), None if o is None else GeoPoint.from_json(o),
+                   PiecewisePolynomial.from_json(row["trajectory"]),
+                   None if row["t_end"] is None else float(row["t_end"]), row["instance"])
+
+
+def hover(point_m: Sequence[float], t_start_s: float) -> PiecewisePolynomial:
+    """A trajectory that holds `point_m` (3,) from `t_start_s` (one constant piece)."""
+    c = np.zeros((1, 3, 6))
+    c[0, :, 0] = point_m
+    return PiecewisePolynomial(np.array([1e-3]), c, t_start_s)
+
+
+def _offset_enu_m(frm: GeoPoint | None, to: GeoPoint | None) -> np.ndarray:
+    """Where `frm`'s ENU origin lies in `to`'s ENU frame (metres)."""
+    if frm is None or to is None:
+        return np.zeros(3)
+    n, e = ned_from_geodetic(frm.lat_deg, frm.lon_deg, to.lat_deg, to.lon_deg)
+    return np.array([e, n, frm.alt_m - to.alt_m])
+
+
+def separation(a: Reservation, b: Reservation) -> tuple[float, float] | None:
+    """Exact minimum distance (m) between two claims over the overlap of their spans, and
+    when; None if the spans do not overlap."""
+    lo = max(a.t_start_s, b.t_start_s)
+    ends = [t for t in (a.t_end_s, b.t_end_s) if t is not None]
+    hi = min(ends) if ends else max(a.trajectory.end_time_s, b.trajectory.end_time_s) + 1.0
+    hi = max(hi, max(a.trajectory.t0_s, b.trajectory.t0_s))  # an open claim is still there
+    if hi < lo or (ends and hi <= lo):
+        return None
+    off = _offset_enu_m(b.origin, a.origin)
+    tb = b.trajectory
+    c = np.array(tb.coefficients)
+    c[:, :, 0] += off
+    moved = PiecewisePolynomial(tb.durations_s, c, tb.t0_s)
+    if hi - lo < 1e-9:
+        t = np.array([lo])
+        return float(np.linalg.norm(a.trajectory.evaluate(t)[0] - moved.evaluate(t)[0])), lo
+    return min_separation(a.trajectory, moved, t_end_s=hi, t_start_s=lo)
+
+
+def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation]
+                   ) -> str | None:
+    """The first shortfall of separation between `candidate` and `active` claims (a message
+    naming both missions and vehicles), or None when every pair keeps its distance."""
+    for c in candidate:
+        for r in active:
+            if r.mission_id == c.mission_id:
+                continue
+            got = separation(r, c)
+            if got is None:
+                continue
+            d, t = got
+            need = r.radius_m + c.radius_m + max(r.margin_m, c.margin_m)
+            if d < need - CERT_TOL:
+                return (f"{c.vehicle_id} would come {d:.2f} m from vehicle {r.vehicle_id} of "
+                        f"mission {r.mission_id} (required {need:.2f} m) "
+                        f"{max(0.0, t - c.t_start_s):.1f} s after its launch")
+    return None
+
+
+def earliest_delay(candidate: Sequence[Reservation], active: Sequence[Reservation], *,
+                   step_s: float = 1.0, horizon_s: float = 1800.0) -> float | None:
+    """The smallest delay k·step_s ≤ horizon_s at which `candidate` is separated from every
+    active claim (each candidate delay certified exactly), or None."""
+    for k in range(math.floor(horizon_s / step_s) + 1):
+        dt = k * step_s
+        if first_conflict([c.shifted(dt) for c in candidate], active) is None:
+            return dt
+    return None
+
+
+class Airspace:
+    """The ledger over the store; `lock` serialises a launch's check and reservation."""
+
+    def __init__(self, store: Store, time_scale: float = 1.0, instance: str = "") -> None:
+        self.store = store
+        self.time_scale = float(time_scale)
+        self.instance = instance
+        self.lock = asyncio.Lock()
+
+    def now_s(self) -> float:
+        """The ledger clock, vehicle seconds since the epoch."""
+        return time.time() * self.time_scale
+
+    def active(self, now_s: float | None = None) -> list[Reservation]:
+        """Claims still open now."""
+        t = self.now_s() if now_s is None else now_s
+        return [Reservation.from_row(r) for r in self.store.reservations(active_at=t)]
+
+    def reserve(self, mission_id: str, claims: Sequence[Reservation]) -> None:
+        """Replace the mission's claims (one transaction)."""
+        self.store.put_reservations(mission_id, [c.to_row() for c in claims])
+
+    def end(self, mission_id: str, vehicle_id: str | None = None,
+            t_s: float | None = None) -> None:
+        """End the mission's (or one vehicle's) claims now or at `t_s`."""
+        self.store.end_reservations(mission_id, self.now_s() if t_s is None else t_s,
+                                    vehicle_id)
+
+    def hold(self, mission_id: str, vehicle_id: str, point_m: Sequence[float], radius_m: float,
+             margin_m: float, origin: GeoPoint | None) -> None:
+        """From now on the vehicle holds `point_m` (its mission ENU) until the claim ends."""
+        now = self.now_s()
+        rows = [r for r in self.store.reservations() if r["mission_id"] == mission_id
+                and r["vehicle_id"] != vehicle_id]
+        claim = Reservation(mission_id, vehicle_id, radius_m, margin_m, origin,
+                            hover(point_m, now), None, self.instance)
+        self.store.put_reservations(mission_id, [*rows, claim.to_row()])
