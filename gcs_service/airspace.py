@@ -82,7 +82,7 @@ class Reservation:
                    None if row["t_end"] is None else float(row["t_end"]), row["instance"])
 
 
-def hover(point_m: Sequence[float], t_start_s: float) -> PiecewisePolynomial:
+def hover(point_m: np.ndarray | Sequence[float], t_start_s: float) -> PiecewisePolynomial:
     """A trajectory that holds `point_m` (3,) from `t_start_s` (one constant piece)."""
     c = np.zeros((1, 3, 6))
     c[0, :, 0] = point_m
@@ -176,8 +176,8 @@ class Airspace:
         self.store.end_reservations(mission_id, self.now_s() if t_s is None else t_s,
                                     vehicle_id)
 
-    def hold(self, mission_id: str, vehicle_id: str, point_m: Sequence[float], radius_m: float,
-             margin_m: float, origin: GeoPoint | None) -> None:
+    def hold(self, mission_id: str, vehicle_id: str, point_m: np.ndarray | Sequence[float],
+             radius_m: float, margin_m: float, origin: GeoPoint | None) -> None:
         """From now on the vehicle holds `point_m` (its mission ENU) until the claim ends."""
         now = self.now_s()
         rows = [r for r in self.store.reservations() if r["mission_id"] == mission_id

@@ -29,11 +29,13 @@ from gcs_service.jobs import WorkerPool
 from gcs_service.missions import EventHub, MissionService, token_ok
 from gcs_service.schemas import (
     ErrorResponse,
+    ExecuteRequest,
     Health,
     MissionAccepted,
     MissionList,
     MissionStatusName,
     MissionView,
+    ReturnRequest,
     VehicleList,
     decode_json_object,
 )
@@ -159,6 +161,8 @@ def create_app(settings: Settings) -> FastAPI:
         try:
             pool.start()
             await service.start()
+            if app.state.execution is not None and hasattr(app.state.execution, "recover"):
+                await app.state.execution.recover()  # missions a dead service left flying
             if bus is not None:
                 await bus.open(on_plan=service.plan_query, on_submit=service.submit_zenoh)
                 await service.start_remote()
@@ -286,23 +290,48 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.post("/v1/missions/{mission_id}/execute", status_code=202, tags=["execution"],
               dependencies=auth, responses=_ERRORS)
-    async def execute_mission(request: Request, mission_id: str) -> JSONResponse:
-        """Start streaming the plan to the vehicles (needs an execution backend)."""
+    async def execute_mission(request: Request, mission_id: str,
+                              body: ExecuteRequest | None = None) -> JSONResponse:
+        """Fly the mission: the plan is re-certified, take-off and approach from where the
+        vehicles are are planned and certified, the flight is checked against and reserved in
+        the airspace ledger — or 409 naming what fails, with nothing armed."""
         backend, doc, plan = _backend(request, mission_id)
         await flight_clearance(mission_id, doc, plan)  # 409 naming what fails; nothing armed
-        await backend.execute(mission_id, doc, plan)
+        req = body or ExecuteRequest()
+        await backend.execute(mission_id, doc, plan, launch=req.launch, after=req.after)
         return JSONResponse({"id": mission_id, "status": "executing"}, status_code=202)
 
-    @app.post("/v1/missions/{mission_id}/abort", status_code=202, tags=["execution"],
-              dependencies=auth, responses=_ERRORS)
-    async def abort_mission(request: Request, mission_id: str) -> JSONResponse:
-        """Make every vehicle of the mission hold position now (needs an execution backend)."""
+    def _execution(request: Request, mission_id: str) -> ExecutionBackend:
         _get(request, mission_id)
         backend: ExecutionBackend | None = request.app.state.execution
         if backend is None:
             raise ServiceError(409, "no vehicle links configured for this mission: this service "
                                "runs without an execution backend", "vehicles")
-        await backend.abort(mission_id)
+        return backend
+
+    @app.post("/v1/missions/{mission_id}/land", status_code=202, tags=["execution"],
+              dependencies=auth, responses=_ERRORS)
+    async def land_mission(request: Request, mission_id: str) -> JSONResponse:
+        """Land every vehicle of a completed, aborted or interrupted mission where it is
+        (refused, naming the vehicle, where an obstacle is below it: use return)."""
+        await _execution(request, mission_id).land(mission_id)
+        return JSONResponse({"id": mission_id, "status": "landing"}, status_code=202)
+
+    @app.post("/v1/missions/{mission_id}/return", status_code=202, tags=["execution"],
+              dependencies=auth, responses=_ERRORS)
+    async def return_mission(request: Request, mission_id: str,
+                             body: ReturnRequest | None = None) -> JSONResponse:
+        """Fly every vehicle of a completed, aborted or interrupted mission back to its
+        take-off point on a planned, certified, reserved leg, then land it."""
+        req = body or ReturnRequest()
+        await _execution(request, mission_id).return_home(mission_id, launch=req.launch)
+        return JSONResponse({"id": mission_id, "status": "returning"}, status_code=202)
+
+    @app.post("/v1/missions/{mission_id}/abort", status_code=202, tags=["execution"],
+              dependencies=auth, responses=_ERRORS)
+    async def abort_mission(request: Request, mission_id: str) -> JSONResponse:
+        """Make every vehicle of the mission hold position now (needs an execution backend)."""
+        await _execution(request, mission_id).abort(mission_id)
         return JSONResponse({"id": mission_id, "status": "aborted"}, status_code=202)
 
     @app.get("/v1/vehicles", dependencies=read_auth, response_model=VehicleList, tags=["vehicles"])

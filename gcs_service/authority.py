@@ -15,13 +15,70 @@ Both run the check in a thread: it builds the mission's occupancy grid (tens of 
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Mapping
+
+import numpy as np
 
 from gcs_service.errors import ServiceError
 from planning_core.errors import PlanningError
+from planning_core.legs import (
+    FlightTimeline,
+    LegError,
+    certify_separation,
+    chain,
+    plan_flight,
+    plan_transfer,
+)
 from planning_core.mission import Mission, parse_mission
+from planning_core.trajectory import PiecewisePolynomial
 from planning_core.verify import PlanVerdict, verify_plan
 
 MAX_REASONS = 5  # reasons quoted in one message (the rest are counted)
+
+
+def parse_stored_mission(mission_doc: dict) -> Mission:
+    """A stored mission document as a `Mission` (ServiceError 409 if it no longer parses)."""
+    return _mission(mission_doc)
+
+
+def _leg_error(exc: LegError, what: str) -> ServiceError:
+    field = f"vehicles.{exc.vehicle}" if exc.vehicle else "vehicles"
+    return ServiceError(409, f"{what}: {exc}", field)
+
+
+async def plan_timeline(mission: Mission, plan_doc: dict, positions_m: Mapping[str, np.ndarray],
+                        max_approach_m: float, settle_s: float) -> FlightTimeline:
+    """The certified take-off, approach and mission of the fleet from `positions_m` (vehicle
+    id → (3,) mission ENU), off the event loop; ServiceError(409) naming the vehicle."""
+    trajs = {v["id"]: PiecewisePolynomial.from_json(v["trajectory"])
+             for v in plan_doc["vehicles"]}
+    try:
+        return await asyncio.to_thread(plan_flight, mission, trajs, positions_m,
+                                       max_distance_m=max_approach_m, settle_s=settle_s)
+    except LegError as exc:
+        raise _leg_error(exc, "cannot launch") from None
+
+
+async def plan_return(mission: Mission, positions_m: Mapping[str, np.ndarray],
+                      targets_m: Mapping[str, np.ndarray]) -> dict[str, PiecewisePolynomial]:
+    """Certified legs from `positions_m` back to `targets_m` (the take-off points), one per
+    vehicle from t = 0 (a vehicle already there holds), their separation certified."""
+    def work() -> dict[str, PiecewisePolynomial]:
+        transfer = plan_transfer(mission, positions_m, targets_m, "return")
+        out = {}
+        for v in mission.vehicles:
+            leg = transfer.legs.get(v.id)
+            if leg is None:  # already there: hold its point
+                c = np.zeros((1, 3, 6))
+                c[0, :, 0] = positions_m[v.id]
+                leg = PiecewisePolynomial(np.array([1e-3]), c, 0.0)
+            out[v.id] = chain([leg], 0.0)
+        certify_separation(mission, out)
+        return out
+    try:
+        return await asyncio.to_thread(work)
+    except LegError as exc:
+        raise _leg_error(exc, "cannot return") from None
 
 
 def _mission(mission_doc: dict) -> Mission:

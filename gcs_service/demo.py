@@ -10,7 +10,9 @@ the figures, and prints the CONTRACTS §3 summary as the last stdout line. Progr
 
 Each simulated vehicle powers up ``HOME_OFFSET_ENU_M`` from its start on the ground, so its
 LOCAL_NED origin differs from the mission origin and from the others' (the per-vehicle offset is
-exercised) and the pilot sequence really flies to the start.
+exercised). The whole sequence flies: take-off up each certified column, the planned approach to
+the starts, the mission, the planned return to the take-off points, landing; the summary adds the
+approach's and the return's tracking errors, and the separation is measured over all of it.
 """
 
 from __future__ import annotations
@@ -59,15 +61,21 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 Server = EmbeddedServer  # the name the tests and scripts import
 
 
-def homes_for(mission: dict) -> list[Geodetic]:
-    """Each vehicle's power-up home: on the ground, HOME_OFFSET_ENU_M from its start."""
+def homes_at(mission: dict, points_en_m: list[tuple[float, float]]) -> list[Geodetic]:
+    """Power-up homes on the ground at mission-ENU (east, north) points, metres."""
     o = mission["origin"]
     homes = []
-    for v in mission["vehicles"]:
-        e, n = v["start"][0] + HOME_OFFSET_ENU_M[0], v["start"][1] + HOME_OFFSET_ENU_M[1]
+    for e, n in points_en_m:
         lat, lon = geodetic_from_ned(n, e, o["lat_deg"], o["lon_deg"])
         homes.append(Geodetic(lat, lon, o["alt_m"]))
     return homes
+
+
+def homes_for(mission: dict) -> list[Geodetic]:
+    """Each vehicle's power-up home: on the ground, HOME_OFFSET_ENU_M from its start."""
+    return homes_at(mission, [(v["start"][0] + HOME_OFFSET_ENU_M[0],
+                               v["start"][1] + HOME_OFFSET_ENU_M[1])
+                              for v in mission["vehicles"]])
 
 
 def with_links(mission: dict, ports: list[int], clients: tuple[str, ...] = CLIENTS,
@@ -82,11 +90,14 @@ def with_links(mission: dict, ports: list[int], clients: tuple[str, ...] = CLIEN
 
 
 def make_fleet(mission: dict, time_scale: float, log_dir: Path,
-               flavours: tuple[str, ...] = FLAVOURS) -> Fleet:
-    """The simulated fleet for ``mission`` (ephemeral ports, flight logs in ``log_dir``)."""
-    n = len(mission["vehicles"])
-    return Fleet(n, 0, autopilot=list(flavours[:n]), time_scale=time_scale,
-                 homes=homes_for(mission), log_dir=log_dir,
+               flavours: tuple[str, ...] = FLAVOURS,
+               homes: list[Geodetic] | None = None) -> Fleet:
+    """The simulated fleet for ``mission`` (ephemeral ports, flight logs in ``log_dir``);
+    homes default to `homes_for` (next to each start)."""
+    homes = homes if homes is not None else homes_for(mission)
+    n = len(homes)
+    kinds = [flavours[i % len(flavours)] for i in range(n)]
+    return Fleet(n, 0, autopilot=kinds, time_scale=time_scale, homes=homes, log_dir=log_dir,
                  options=AutopilotOptions(ekf_init_s=0.5))
 
 
@@ -162,7 +173,7 @@ def run(time_scale: float = 1.0, out_dir: Path | None = None, workers: int = 1) 
             (out / "narrow_passage-plan.json").write_text(json.dumps(plan))
             progress(f"planned (feasible={plan['certificate']['feasible']}, conflict_free="
                      f"{plan['deconfliction']['conflict_free']}); executing")
-            c.post(f"/v1/missions/{mid}/execute").raise_for_status()
+            c.post(f"/v1/missions/{mid}/execute", json={"after": "return"}).raise_for_status()
             last = [0.0]
 
             def show(_: dict) -> None:
@@ -172,8 +183,8 @@ def run(time_scale: float = 1.0, out_dir: Path | None = None, workers: int = 1) 
                     progress("  " + "; ".join(
                         f"{v['id']} {v['mode']} "
                         f"{[round(x, 1) for x in v['position_enu_m'] or []]}" for v in vs))
-            body = wait_status(c, mid, ("completed", "aborted"), 600, show)
-        if body["status"] != "completed":
+            body = wait_status(c, mid, ("landed", "aborted"), 900, show)
+        if body["status"] != "landed":
             raise RuntimeError(f"execution {body['status']}: {body['error']}")
     finally:
         server.stop()
@@ -185,7 +196,8 @@ def run(time_scale: float = 1.0, out_dir: Path | None = None, workers: int = 1) 
     required = min(a + b + margin for a, b in itertools.combinations(radii, 2))
     for vid, rms in execution["rms_tracking_error_m"].items():
         progress(f"{vid}: RMS tracking error {rms:.3f} m over {execution['samples'][vid]} "
-                 "samples")
+                 f"samples (approach {execution['approach_rms_tracking_error_m'][vid]:.3f} m, "
+                 f"return {execution['return_rms_tracking_error_m'][vid]:.3f} m)")
     progress(f"minimum separation in flight {sep:.3f} m (required {required:.2f} m)")
     from planning_core.figures import write_report
     from planning_core.mission import parse_mission
@@ -195,7 +207,11 @@ def run(time_scale: float = 1.0, out_dir: Path | None = None, workers: int = 1) 
     return {"mission": mission["name"], "feasible": bool(plan["certificate"]["feasible"]),
             "conflict_free": bool(plan["deconfliction"]["conflict_free"]),
             "rms_tracking_error_m": execution["rms_tracking_error_m"],
-            "min_separation_in_flight_m": sep, "required_separation_m": required}
+            "approach_rms_tracking_error_m": execution["approach_rms_tracking_error_m"],
+            "return_rms_tracking_error_m": execution["return_rms_tracking_error_m"],
+            "approach_s": execution["approach_s"],
+            "min_separation_in_flight_m": sep, "required_separation_m": required,
+            "final_status": body["status"]}
 
 
 def main(argv: list[str] | None = None) -> int:

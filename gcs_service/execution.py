@@ -1,32 +1,34 @@
-"""Flying a plan: the pilot sequence, the synchronised setpoint stream and the watchdogs.
+"""Flying a certified mission: from where the fleet is, through the mission, to hold or home.
 
-`MavlinkExecution` implements `ExecutionBackend`. For `execute(mission)`, in a background task:
+`MavlinkExecution` implements `ExecutionBackend`. Everything a vehicle is told to do is a
+trajectory the service certified (`gcs_service.authority`, `planning_core.legs`) and reserved
+in the airspace ledger (`gcs_service.airspace`) before the first command:
 
-1. open (or reuse) one link per vehicle endpoint (`VehicleLink.connect`: it asks the vehicle for
-   the telemetry it needs and waits for heartbeat, position and EKF origin, naming what is
-   missing);
-2. frames: mission ENU → each vehicle's local NED. With a mission ``origin`` the offset comes from
-   it and the vehicle's GPS_GLOBAL_ORIGIN; **without one, the mission origin is taken to be the
-   first vehicle's EKF origin** (its power-up home), and the others are placed relative to it by
-   their own origins, each with its firmware's projection (`Flavour.frame`).
-   ``vehicle_offsets_ned_m[id]`` (settings) overrides both;
-3. per vehicle, as its flavour (`gcs_service.links.flavours`) wants: the setpoint mode first if
-   it must come before arming (ArduPilot GUIDED); arm; NAV_TAKEOFF to the start altitude only
-   when landed; then stream a hold setpoint at the plan's start; if the setpoint mode needs a
-   stream first (PX4 OFFBOARD: > 1 s of stream; TEMPORARILY_REJECTED is retried while the stream
-   goes on), enter it now; wait until the vehicle holds at its start;
-4. one common start instant ``t0 = now + start_lead_s`` for every vehicle; the stream is paced on
-   absolute deadlines ``t0 + k / rate`` of the scaled monotonic clock (late ticks are skipped,
-   never burst; rate ≥ 2 Hz); mission time ``t = now - t0``;
-5. at the end (last trajectory end + ``settle_s``): the flavour's pilotless hold at the goal
-   (PX4 Hold; ArduPilot GUIDED with a position target — never LOITER) or land.
+1. ``execute`` (answers only once the flight is certified and reserved, else 409 naming why,
+   with nothing armed): open one link per vehicle and wait for heartbeat, position and EKF
+   origin; frames (mission ENU → each vehicle's local NED: the mission ``origin`` and the
+   vehicle's GPS_GLOBAL_ORIGIN with its firmware's projection; without an origin, the first
+   vehicle's EKF origin; ``vehicle_offsets_ned_m`` overrides); the vehicles' positions; the
+   *timeline* — take-off columns, the approach planned and deconflicted from where the vehicles
+   are to the mission's starts, the mission — certified exactly; its claims checked against
+   every active reservation: refused (naming the other mission and vehicle) or, with
+   ``launch: "earliest"``, delayed to the earliest separated start; reserved.
+2. In the background: at the launch time each vehicle climbs its certified column to its
+   take-off point in the flavour's setpoint mode (`gcs_service.pilot`); at the reserved
+   instant ``t0`` one loop streams every vehicle's timeline on absolute deadlines
+   ``t0 + k / rate``; when the loop is late, the missed ticks are skipped (never burst) and
+   the whole fleet's timeline pauses by as much (``stream_paused_s``), so no setpoint ever
+   jumps ahead of a vehicle and makes it sprint to catch up.
+3. After the mission, ``after``: "hold" (pilotless hold at the goal, the spot stays reserved),
+   "land" (down its goal's column, which is checked first) or "return" (a planned, certified,
+   reserved leg back to the take-off points, then land). `land` and `return_home` can also be
+   called later, on a completed, aborted or interrupted mission.
 
 Watchdogs (any → abort): no heartbeat for ``heartbeat_timeout_s``; a vehicle farther than
-``max_tracking_error_m`` from its setpoint during the plan; a refused or unacknowledged command.
-Abort = stop streaming and the flavour's pilotless hold at the current position on *every*
-vehicle of the mission; status ``aborted`` with the reason as the error (recorded in the event log,
-published on the live stream and Zenoh). Tracking error is measured from the vehicles'
-LOCAL_POSITION_NED, timestamped by their clocks, against the plan at that mission time.
+``max_tracking_error_m`` from its setpoint; a refused or unacknowledged command. Abort = stop
+streaming and the flavour's pilotless hold where each vehicle is; its hold spot is reserved.
+`recover` (at start) takes back every mission a dead service left ``executing``: links
+reopened, every vehicle held where it is (spot reserved), the mission ``interrupted``.
 """
 
 from __future__ import annotations
@@ -34,19 +36,21 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from gcs_service import pilot
+from gcs_service.airspace import Airspace, Reservation, first_conflict
+from gcs_service.authority import parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
-from gcs_service.links.flavours import ON_GROUND
+from gcs_service.pilot import AbortError, PilotConfig, VehicleRun
 from gcs_service.setpoints import (
     GeoPoint,
-    Setpoint,
     SetpointSampler,
     VehicleFrame,
     check_rate,
@@ -54,10 +58,15 @@ from gcs_service.setpoints import (
     ned_to_enu,
 )
 from gcs_service.vehicles import VehicleRegistry, VehicleState
+from planning_core.legs import chain, column_clearance_m
+from planning_core.mission import Mission
+from planning_core.trajectory import PiecewisePolynomial
 
 log = logging.getLogger("gcs_service.execution")
-TEMPORARILY_REJECTED = 1
 LinkFactory = Any  # (vehicle_id, link spec, clock, **kw) -> VehicleLink, like `make_link`
+AFTER = ("hold", "land", "return")
+LAUNCH = ("now", "earliest")
+RESUMABLE = ("completed", "aborted", "interrupted")
 
 
 @dataclass
@@ -75,10 +84,16 @@ class ExecutionConfig:
     settle_s: float = 1.0
     connect_timeout_s: float = 30.0
     step_timeout_s: float = 40.0
+    land_timeout_s: float = 120.0
     land_at_end: bool = False
+    max_approach_m: float = 100.0
+    climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
+    earliest_step_s: float = 1.0
+    earliest_horizon_s: float = 1800.0
     yaw_mode: str = "none"
     global_setpoints: bool = False
     signing_secret: str | None = None
+    instance: str = ""
     vehicle_offsets_ned_m: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     telemetry_rate_hz: float = 5.0
     setpoint_publish_hz: float = 5.0
@@ -91,7 +106,8 @@ class ExecutionConfig:
                  "time_scale": "time_scale", "heartbeat_timeout_s": "heartbeat_timeout_s",
                  "max_tracking_error_m": "max_tracking_error_m", "land_at_end": "land_at_end",
                  "yaw_mode": "yaw_mode", "global_setpoints": "global_setpoints",
-                 "vehicle_offsets_ned_m": "vehicle_offsets_ned_m"}
+                 "vehicle_offsets_ned_m": "vehicle_offsets_ned_m", "instance": "instance",
+                 "max_approach_m": "max_approach_m"}
         for src, dst in names.items():
             if hasattr(s, src):
                 kw[dst] = getattr(s, src)
@@ -101,63 +117,83 @@ class ExecutionConfig:
                 else str(key)
         return cls(**kw)
 
-
-class AbortError(Exception):
-    """A watchdog or a refused command ends the mission; ``field`` names the vehicle."""
-
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.message, self.field = message, field
-
-
-@dataclass
-class VehicleRun:
-    """One vehicle of a running mission."""
-
-    id: str
-    link: VehicleLink
-    start_enu_m: np.ndarray
-    frame: VehicleFrame | None = None
-    sampler: SetpointSampler | None = None
-    hold_sp: Setpoint | None = None  # streamed before t0
-    streaming: bool = False
-    last_sp: Setpoint | None = None
-    last_pos_s: float | None = None
-    errors_m: list[float] = field(default_factory=list)
-    track: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, z
-
-    def rms_m(self) -> float | None:
-        """RMS of the position error against the plan (m), None before any sample."""
-        return math.sqrt(float(np.mean(np.square(self.errors_m)))) if self.errors_m else None
+    def pilot(self) -> PilotConfig:
+        return PilotConfig(self.start_tolerance_m, self.prestream_s, self.connect_timeout_s,
+                           self.step_timeout_s, self.land_timeout_s)
 
 
 @dataclass
 class MissionRun:
-    """A mission being flown."""
+    """A mission being flown (or holding, landing, returning).
+
+    t0_s: clock time of the current timeline's t = 0; t_end_s: its end (timeline s);
+    mission_offset_s: where the mission plan starts on it; phase names what the fleet does.
+    """
 
     mission_id: str
+    mission: Mission
     vehicles: list[VehicleRun]
+    after: str = "hold"
+    phase: str = "connecting"
     t0_s: float | None = None
     t_end_s: float = 0.0
+    mission_offset_s: float = 0.0
+    timeline_phase: str = "mission"  # "mission" (approach then mission) or "return"
+    trajectories: dict[str, PiecewisePolynomial] = field(default_factory=dict)
+    launch_delay_s: float = 0.0
+    paused_s: float = 0.0  # the stream's stalls, by which the timeline was paused (clock s)
+    min_separation_m: float | None = None
     task: asyncio.Task | None = None
     abort: AbortError | None = None
     done: bool = False
     started_wall: float = field(default_factory=time.time)
 
+    @property
+    def origin(self) -> GeoPoint | None:
+        o = self.mission.origin
+        return None if o is None else GeoPoint(o.lat_deg, o.lon_deg, o.alt_m)
+
     def summary(self) -> dict:
         """The execution block stored in the mission metrics."""
-        return {"rms_tracking_error_m": {v.id: v.rms_m() for v in self.vehicles},
-                "max_tracking_error_m": {v.id: max(v.errors_m, default=None)
-                                         for v in self.vehicles},
-                "samples": {v.id: len(v.errors_m) for v in self.vehicles},
-                "aborted": None if self.abort is None else self.abort.message}
+        def per(fn: Callable[[VehicleRun], Any]) -> dict:
+            return {v.id: fn(v) for v in self.vehicles}
+        out = {"rms_tracking_error_m": per(lambda v: v.rms_m("mission")),
+               "max_tracking_error_m": per(lambda v: max(v.errors_m["mission"], default=None)),
+               "samples": per(lambda v: len(v.errors_m["mission"])),
+               "approach_rms_tracking_error_m": per(lambda v: v.rms_m("approach")),
+               "return_rms_tracking_error_m": per(lambda v: v.rms_m("return")),
+               "launch_enu_m": per(lambda v: None if v.launch_enu_m is None
+                                   else [float(x) for x in v.launch_enu_m]),
+               "takeoff_enu_m": per(lambda v: None if v.takeoff_enu_m is None
+                                    else [float(x) for x in v.takeoff_enu_m]),
+               "launch_delay_s": self.launch_delay_s, "approach_s": self.mission_offset_s,
+               "stream_paused_s": self.paused_s,
+               "planned_min_separation_m": self.min_separation_m, "after": self.after,
+               "phase": self.phase,
+               "aborted": None if self.abort is None else self.abort.message}
+        return out
+
+
+def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_start_s: float,
+                   hover_from_s: float) -> list[Reservation]:
+    """The run's claims: each timeline starting at ledger time `t_start_s`, each vehicle
+    holding its first point from `hover_from_s`, and its last point after (open)."""
+    out = []
+    for v in run.vehicles:
+        tr = trajs[v.id]
+        placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, t_start_s)
+        out.append(Reservation(run.mission_id, v.id, v.spec.radius_m,
+                               run.mission.planner.safety_margin_m, run.origin,
+                               chain([placed], min(hover_from_s, t_start_s)), None))
+    return out
 
 
 class MavlinkExecution:
     """`ExecutionBackend` over MAVLink links (see the module docstring).
 
     ``store``/``hub``/``bus`` are the service's (status records, live stream, Zenoh); all three
-    are optional so the backend also runs stand-alone (tests, demo).
+    are optional so the backend also runs stand-alone (tests, demo). Without a store there is
+    no ledger (``airspace`` None): every launch is then granted on its own certificate.
     """
 
     def __init__(self, config: ExecutionConfig, registry: VehicleRegistry | None = None, *,
@@ -166,52 +202,54 @@ class MavlinkExecution:
         check_rate(config.rate_hz)
         self.link_factory = link_factory
         self.config = config
+        self.pilot_cfg = config.pilot()
         self.clock = Clock(config.time_scale)
         self.registry = registry if registry is not None else VehicleRegistry()
         self.store, self.hub, self.bus = store, hub, bus
+        self.airspace = Airspace(store, config.time_scale, config.instance) \
+            if store is not None else None
+        self._lock = asyncio.Lock()  # one launch at a time: its check and its reservation
         self.links: dict[tuple[str, int], VehicleLink] = {}
         self.current: dict[str, VehicleLink] = {}  # vehicle id → its link (the registry's)
         self._closing: set[asyncio.Future] = set()
-        self.frames: dict[str, VehicleFrame] = {}
         self.runs: dict[str, MissionRun] = {}
         self._telemetry_task: asyncio.Task | None = None
         self._pending: set[asyncio.Task] = set()
 
     # ------------------------------------------------------------------ ExecutionBackend
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict) -> None:
-        """Validate, mark the mission ``executing`` and start flying it in the background."""
+    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
+                      launch: str = "now", after: str | None = None) -> None:
+        """Certify and reserve the whole flight, mark it ``executing`` and fly it in the
+        background; ServiceError (409 naming the vehicle or the other mission) otherwise."""
+        after = after or ("land" if self.config.land_at_end else "hold")
+        if launch not in LAUNCH or after not in AFTER:
+            raise ServiceError(422, f"launch must be one of {LAUNCH} and after one of {AFTER}",
+                               "launch" if launch not in LAUNCH else "after")
         old = self.runs.get(mission_id)
         if old is not None and not old.done:
             raise ServiceError(409, f"mission {mission_id} is already executing", "status")
-        plan_by_id = {v["id"]: v for v in plan_doc.get("vehicles", [])}
-        busy = {id(v.link) for r in self.runs.values() if not r.done for v in r.vehicles}
-        vehicles: list[VehicleRun] = []
-        for i, mv in enumerate(mission_doc.get("vehicles", [])):
-            vid = mv["id"]
-            if not isinstance(mv.get("link"), dict):
-                raise ServiceError(409, f"vehicle {vid} has no link; add "
-                                   "{\"url\", \"system_id\", \"autopilot\"} to fly it",
-                                   f"vehicles[{i}].link")
-            if vid not in plan_by_id:
-                raise ServiceError(409, f"the plan has no trajectory for {vid}", f"vehicles[{i}]")
-            try:
-                link = self._link(vid, mv["link"])
-            except ValueError as exc:
-                raise ServiceError(422, str(exc), f"vehicles[{i}].link.url") from exc
-            if id(link) in busy:
-                raise ServiceError(409, f"vehicle {vid} is flying another mission",
-                                   f"vehicles[{i}]")
-            sampler = SetpointSampler.from_plan_vehicle(plan_by_id[vid], VehicleFrame(),
-                                                        self.config.yaw_mode)  # type: ignore
-            vehicles.append(VehicleRun(vid, link, sampler.start_enu_m, sampler=sampler))
-        if not vehicles:
-            raise ServiceError(409, "the mission has no vehicles to fly", "vehicles")
-        run = MissionRun(mission_id, vehicles)
-        run.t_end_s = max(v.sampler.end_time_s for v in vehicles if v.sampler)
+        mission = parse_stored_mission(mission_doc)
+        run = self._new_run(mission_id, mission, mission_doc, plan_doc, after)
         self.runs[mission_id] = run
         self._ensure_telemetry()
-        await self._status(mission_id, "executing")
-        run.task = asyncio.create_task(self._fly(run, mission_doc), name=f"fly-{mission_id}")
+        try:
+            await self._connect_all(run, mission_doc)
+            positions = self._positions(run)
+            timeline = await plan_timeline(mission, plan_doc, positions,
+                                           self.config.max_approach_m, self.config.settle_s)
+            for v in run.vehicles:
+                v.launch_enu_m = np.asarray(positions[v.id], float)
+                v.takeoff_enu_m = timeline.takeoff_m[v.id]
+            run.mission_offset_s, run.min_separation_m = (timeline.mission_offset_s,
+                                                          timeline.min_separation_m)
+            t0_clock = await self._reserve(run, timeline.trajectories, launch,
+                                           self.config.climb_budget_s)
+        except BaseException:
+            run.done = True
+            raise
+        self._install(run, timeline.trajectories, t0_clock, "mission")
+        await self._status(mission_id, "executing", execution=run.summary())
+        run.task = asyncio.create_task(self._fly(run), name=f"fly-{mission_id}")
 
     async def abort(self, mission_id: str) -> None:
         """Stop streaming and make every vehicle of the mission hold where it is."""
@@ -223,6 +261,62 @@ class MavlinkExecution:
             run.task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await asyncio.shield(run.task)
+
+    async def land(self, mission_id: str) -> None:
+        """Land every vehicle of a completed, aborted or interrupted mission where it is
+        (each column below it checked first); ``landing`` → ``landed``."""
+        run = await self._resume(mission_id)
+        for v in run.vehicles:
+            here = v.position_enu_m()
+            if here is None:
+                raise ServiceError(409, f"{v.id}: position unknown", f"vehicles.{v.id}")
+            ground = float(run.mission.map.bounds.min_m[2])
+            clear = column_clearance_m(run.mission.map, here[:2], ground, float(here[2]))
+            if clear < v.spec.radius_m:
+                raise ServiceError(409, f"{v.id}: an obstacle is {clear:.2f} m from the column "
+                                   "below it; it cannot land here — use return",
+                                   f"vehicles.{v.id}")
+        await self._status(mission_id, "landing")
+        run.task = asyncio.create_task(self._land_all(run), name=f"land-{mission_id}")
+
+    async def return_home(self, mission_id: str, *, launch: str = "now") -> None:
+        """Fly every vehicle back to its take-off point on a planned, certified, reserved leg,
+        then land it; ``returning`` → ``landed``."""
+        run = await self._resume(mission_id)
+        missing = [v.id for v in run.vehicles if v.takeoff_enu_m is None]
+        if missing:
+            raise ServiceError(409, f"{missing[0]}: its launch point is not known",
+                               f"vehicles.{missing[0]}")
+        positions = self._positions(run)
+        targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
+        trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+        t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
+        self._install(run, trajs, t0_clock, "return")
+        await self._status(mission_id, "returning")
+        run.task = asyncio.create_task(self._fly_return(run), name=f"return-{mission_id}")
+
+    async def recover(self) -> list[str]:
+        """At start: take back every mission found executing (a dead service's), hold every
+        vehicle where it is, mark the mission ``interrupted``. Returns their ids."""
+        if self.store is None:
+            return []
+        taken = []
+        for rec in self.store.list(limit=1000):
+            if rec.status not in ("executing", "returning", "landing"):
+                continue
+            taken.append(rec.id)
+            try:
+                run = await self._resume(rec.id, allow=(rec.status,))
+                await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+                run.phase = "holding"
+                why = f"the service restarted during the flight ({rec.status}); every " \
+                    "vehicle was told to hold where it is"
+            except (ServiceError, AbortError, LinkError) as exc:
+                why = f"the service restarted during the flight and could not reach the " \
+                    f"fleet: {getattr(exc, 'message', exc)}"
+            log.warning("mission %s interrupted: %s", rec.id, why)
+            await self._status(rec.id, "interrupted", error={"field": "status", "message": why})
+        return taken
 
     async def close(self) -> None:
         """Abort running missions, stop the telemetry feed, close every link."""
@@ -237,25 +331,308 @@ class MavlinkExecution:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._telemetry_task
         for link in self.links.values():
-            with contextlib.suppress(Exception):
-                await link.close()
+            await pilot.close_quietly(link)
         self.links.clear()
 
     async def wait(self, mission_id: str) -> MissionRun:
-        """Wait until the mission's flight task ends (completed or aborted)."""
+        """Wait until the mission's current task ends."""
         run = self.runs[mission_id]
         if run.task is not None:
             with contextlib.suppress(asyncio.CancelledError):
                 await asyncio.shield(run.task)
         return run
 
+    def _mode_lead_s(self) -> float:
+        """Time to (re-)enter the setpoint mode before a timeline: PX4's pre-stream and a
+        mode change or two (clock s)."""
+        return self.config.prestream_s + 4.0
+
+    # ------------------------------------------------------------------ building a run
+    def _new_run(self, mission_id: str, mission: Mission, mission_doc: dict,
+                 plan_doc: dict | None, after: str) -> MissionRun:
+        planned = {v["id"] for v in (plan_doc or {}).get("vehicles", [])}
+        busy = {id(v.link) for r in self.runs.values() if not r.done and r.mission_id !=
+                mission_id for v in r.vehicles}
+        vehicles = []
+        for i, (spec, mv) in enumerate(zip(mission.vehicles, mission_doc["vehicles"],
+                                           strict=True)):
+            if not isinstance(mv.get("link"), dict):
+                raise ServiceError(409, f"vehicle {spec.id} has no link; add "
+                                   "{\"url\", \"system_id\", \"autopilot\"} to fly it",
+                                   f"vehicles[{i}].link")
+            if plan_doc is not None and spec.id not in planned:
+                raise ServiceError(409, f"the plan has no trajectory for {spec.id}",
+                                   f"vehicles[{i}]")
+            try:
+                link = self._link(spec.id, mv["link"])
+            except ValueError as exc:
+                raise ServiceError(422, str(exc), f"vehicles[{i}].link.url") from exc
+            if id(link) in busy:
+                raise ServiceError(409, f"vehicle {spec.id} is flying another mission",
+                                   f"vehicles[{i}]")
+            vehicles.append(VehicleRun(spec.id, link, spec))
+        if not vehicles:
+            raise ServiceError(409, "the mission has no vehicles to fly", "vehicles")
+        return MissionRun(mission_id, mission, vehicles, after)
+
+    async def _resume(self, mission_id: str, allow: tuple[str, ...] = RESUMABLE) -> MissionRun:
+        """The run of a mission that is not flying now, with its links connected: the one in
+        memory, or one rebuilt from the store (after a restart)."""
+        rec = self.store.get(mission_id) if self.store is not None else None
+        run = self.runs.get(mission_id)
+        status = rec.status if rec is not None else ("completed" if run and run.done else None)
+        if run is not None and not run.done:
+            raise ServiceError(409, f"mission {mission_id} is {run.phase}: abort it first",
+                               "status")
+        if status not in allow:
+            raise ServiceError(409, f"mission {mission_id} is {status}, not one of {allow}",
+                               "status")
+        if run is None:
+            assert rec is not None
+            mission = parse_stored_mission(rec.document)
+            run = self._new_run(mission_id, mission, rec.document, None, "hold")
+            ex = (rec.summary or {}).get("execution") or {}
+            for v in run.vehicles:
+                for key, attr in (("launch_enu_m", "launch_enu_m"),
+                                  ("takeoff_enu_m", "takeoff_enu_m")):
+                    p = (ex.get(key) or {}).get(v.id)
+                    if p is not None:
+                        setattr(v, attr, np.asarray(p, float))
+            self.runs[mission_id] = run
+        run.done, run.abort, run.task = False, None, None
+        self._ensure_telemetry()
+        try:
+            await self._connect_all(run, rec.document if rec is not None else {})
+        except BaseException:
+            run.done = True
+            raise
+        return run
+
+    async def _connect_all(self, run: MissionRun, mission_doc: dict) -> None:
+        run.phase = "connecting"
+        try:
+            await asyncio.gather(*(pilot.connect(v, self.pilot_cfg) for v in run.vehicles))
+        except AbortError as exc:
+            raise ServiceError(409, f"cannot reach the fleet: {exc.message}", exc.field) \
+                from None
+        self._frames(run, mission_doc)
+
+    def _frames(self, run: MissionRun, mission_doc: dict) -> None:
+        origin_doc = mission_doc.get("origin")
+        first = run.vehicles[0].link.telemetry.origin
+        assert first is not None
+        origin = GeoPoint.from_json(origin_doc) if origin_doc else first
+        for v in run.vehicles:
+            off = self.config.vehicle_offsets_ned_m.get(v.id)
+            if off is not None:
+                v.frame = VehicleFrame((float(off[0]), float(off[1]), float(off[2])), origin)
+            else:
+                assert v.link.telemetry.origin is not None
+                v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
+            v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
+                                        else None)
+
+    def _positions(self, run: MissionRun) -> dict[str, np.ndarray]:
+        out = {}
+        for v in run.vehicles:
+            p = v.position_enu_m()
+            if p is None:
+                raise ServiceError(409, f"{v.id}: no position", f"vehicles.{v.id}")
+            out[v.id] = p
+        return out
+
+    async def _reserve(self, run: MissionRun, trajs: dict[str, PiecewisePolynomial],
+                       launch: str, climb_s: float) -> float:
+        """Check the run's claims (its timelines from now + lead + climb_s) against the
+        ledger, delay them (``earliest``) or refuse; reserve. Returns the clock time of the
+        timelines' t = 0."""
+        lead = self.config.start_lead_s + climb_s
+        if self.airspace is None:
+            return self.clock.now() + lead
+        async with self._lock:
+            now_l = self.airspace.now_s()
+            to_clock = self.clock.now() - now_l
+            others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
+
+            def claims(delay_s: float) -> list[Reservation]:
+                return _ledger_claims(run, trajs, now_l + lead + delay_s, now_l)
+
+            why = first_conflict(claims(0.0), others)
+            delay = 0.0
+            if why is not None:
+                if launch != "earliest":
+                    raise ServiceError(409, f"the airspace is reserved: {why}; retry later or "
+                                       "launch with \"launch\": \"earliest\"", "launch")
+                found = await asyncio.to_thread(_earliest, claims, others,
+                                                self.config.earliest_step_s,
+                                                self.config.earliest_horizon_s)
+                if found is None:
+                    raise ServiceError(409, f"the airspace stays reserved for the next "
+                                       f"{self.config.earliest_horizon_s:g} s: {why}", "launch")
+                delay = found
+            self.airspace.reserve(run.mission_id, claims(delay))
+            run.launch_delay_s = delay
+            return now_l + lead + delay + to_clock
+
+    def _install(self, run: MissionRun, trajs: dict[str, PiecewisePolynomial], t0_clock: float,
+                 phase: str) -> None:
+        for v in run.vehicles:
+            assert v.frame is not None
+            v.sampler = SetpointSampler(trajs[v.id], v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
+            v.last_pos_s = None
+        run.t0_s = t0_clock
+        run.t_end_s = max(t.end_time_s for t in trajs.values())
+        run.timeline_phase = phase
+        run.trajectories = dict(trajs)
+
+    # ------------------------------------------------------------------ flights
+    async def _fly(self, run: MissionRun) -> None:
+        async def body() -> None:
+            assert run.t0_s is not None
+            climb_at = run.t0_s - self.config.start_lead_s - self.config.climb_budget_s
+            if self.clock.now() < climb_at:
+                run.phase = "waiting to launch"
+                await self.clock.sleep_until(climb_at)
+            run.phase = "take-off"
+            await self._streaming(run, pilot.climb_to_takeoff_point,
+                                  f"take-off took longer than its reserved "
+                                  f"{self.config.climb_budget_s:g} s; holding at the take-off "
+                                  "points")
+            await self._after(run, run.after)
+        await self._guarded(run, body, "completed")
+
+    async def _fly_return(self, run: MissionRun) -> None:
+        async def body() -> None:
+            run.phase = "return"
+            await self._streaming(run, pilot.enter_setpoint_mode,
+                                  "the setpoint mode took longer than the return's lead")
+            await self._after(run, "land")
+        await self._guarded(run, body, "landed")
+
+    async def _land_all(self, run: MissionRun) -> None:
+        async def body() -> None:
+            await self._after(run, "land")
+        await self._guarded(run, body, "landed")
+
+    async def _streaming(self, run: MissionRun,
+                         step: Callable[[VehicleRun, PilotConfig], Any], late: str) -> None:
+        """Start the stream (the hold setpoint until t0), run `step` on every vehicle, check
+        it ended before t0 (else AbortError `late`), then stream the timeline to its end."""
+        streamer = asyncio.create_task(self._stream_timeline(run))
+        try:
+            await asyncio.gather(*(step(v, self.pilot_cfg) for v in run.vehicles))
+            await self._rebook(run, late)
+            await streamer
+        finally:
+            streamer.cancel()
+
+    async def _rebook(self, run: MissionRun, late: str) -> None:
+        """Every vehicle is ready: start the timeline `start_lead_s` from now if the ledger
+        allows it (re-reserved), else keep the booked start if it is still ahead, else the
+        earliest separated start (the vehicles hold meanwhile, which their claims cover)."""
+        assert run.t0_s is not None
+        lead = self.config.start_lead_s
+        if self.airspace is None:
+            run.t0_s = self.clock.now() + lead
+            return
+        async with self._lock:
+            now_l = self.airspace.now_s()
+            to_clock = self.clock.now() - now_l
+            others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
+
+            def claims(delay_s: float) -> list[Reservation]:
+                return _ledger_claims(run, run.trajectories, now_l + lead + delay_s, now_l)
+
+            if first_conflict(claims(0.0), others) is None:
+                delay: float | None = 0.0
+            elif run.t0_s > self.clock.now() + lead:
+                return  # the booked start still holds
+            else:
+                delay = await asyncio.to_thread(_earliest, claims, others,
+                                                self.config.earliest_step_s,
+                                                self.config.earliest_horizon_s)
+            if delay is None:
+                raise AbortError(f"{late}, and the airspace is reserved since")
+            self.airspace.reserve(run.mission_id, claims(delay))
+            run.t0_s = now_l + lead + delay + to_clock
+
+    async def _after(self, run: MissionRun, what: str) -> None:
+        if what == "return":
+            positions = self._positions(run)
+            targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
+            trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+            t0 = await self._reserve(run, trajs, "earliest", self._mode_lead_s())
+            self._install(run, trajs, t0, "return")
+            run.phase = "return"
+            await self._streaming(run, pilot.enter_setpoint_mode,
+                                  "the setpoint mode took longer than the return's lead")
+            what = "land"
+        if what == "land":
+            run.phase = "landing"
+            failed = await pilot.land_all(run.vehicles, self.pilot_cfg)
+            for v in run.vehicles:
+                if v.id not in failed and self.airspace is not None:
+                    self.airspace.end(run.mission_id, v.id)
+            if failed:
+                raise AbortError(f"landing not confirmed by {', '.join(failed)}",
+                                 f"vehicles.{failed[0]}")
+            run.phase = "landed"
+        else:
+            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.vehicles))
+            run.phase = "holding"
+
+    async def _guarded(self, run: MissionRun, body: Callable[[], Any], final: str) -> None:
+        """Run a flight body under the watchdog; any failure → every vehicle holds."""
+        watchdog = asyncio.create_task(self._watchdog(run))
+        try:
+            await body()
+            run.done = True
+            final_status = "landed" if run.phase == "landed" else final
+            await self._status(run.mission_id, final_status, execution=run.summary())
+        except (asyncio.CancelledError, AbortError, LinkError, TimeoutError) as exc:
+            if isinstance(exc, AbortError):
+                run.abort = exc
+            elif isinstance(exc, CommandRefusedError):
+                run.abort = AbortError(f"refused command: {exc}", f"vehicles.{exc.vehicle}")
+            elif isinstance(exc, LinkError | TimeoutError):
+                run.abort = AbortError(f"link failure: {exc or 'timeout'}")
+            run.abort = run.abort or AbortError("aborted")
+            await self._abort_all(run)
+        except Exception as exc:
+            log.exception("mission %s: execution failed", run.mission_id)
+            run.abort = AbortError(f"internal error: {exc}")
+            await self._abort_all(run)
+        finally:
+            watchdog.cancel()
+
+    async def _abort_all(self, run: MissionRun) -> None:
+        assert run.abort is not None
+        log.warning("mission %s aborted: %s", run.mission_id, run.abort.message)
+        await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+        run.done = True
+        run.phase = "holding"
+        await self._status(run.mission_id, "aborted",
+                           error={"field": run.abort.field, "message": run.abort.message},
+                           execution=run.summary())
+
+    async def _hold_and_reserve(self, run: MissionRun, v: VehicleRun) -> None:
+        """Hold where it is; from now on its claim is that spot (or none, on the ground)."""
+        here = await pilot.hold_here(v)
+        if self.airspace is None:
+            return
+        if here is None:
+            self.airspace.end(run.mission_id, v.id)
+        else:
+            self.airspace.hold(run.mission_id, v.id, here, v.spec.radius_m,
+                               run.mission.planner.safety_margin_m, run.origin)
+
     # ------------------------------------------------------------------ links and status
     def _link(self, vehicle_id: str, spec: dict) -> VehicleLink:
         key = (str(spec["url"]), int(spec.get("system_id", 1)))
         if key not in self.links:
             self.links[key] = self.link_factory(vehicle_id, spec, self.clock,
-                                        gcs_system_id=self.config.gcs_system_id,
-                                        signing_secret=self.config.signing_secret)
+                                                gcs_system_id=self.config.gcs_system_id,
+                                                signing_secret=self.config.signing_secret)
         link = self.links[key]
         link.vehicle_id = vehicle_id
         old = self.current.get(vehicle_id)
@@ -310,11 +687,18 @@ class MavlinkExecution:
             t_next = max(t_next + period, self.clock.now())
             await self.clock.sleep_until(t_next)
 
+    def _frame_of(self, vehicle_id: str) -> Any:
+        for run in self.runs.values():
+            for v in run.vehicles:
+                if v.id == vehicle_id and v.frame is not None:
+                    return v.frame
+        return None
+
     def _report(self, link: VehicleLink, now: float) -> None:
         t, vid = link.telemetry, link.vehicle_id
         if t.heartbeat_s is None and t.position_ned_m is None:
             return
-        frame = self.frames.get(vid)
+        frame = self._frame_of(vid)
         enu = None
         if t.position_ned_m is not None:
             p = frame.to_enu(t.position_ned_m) if frame else ned_to_enu(t.position_ned_m)
@@ -322,8 +706,7 @@ class MavlinkExecution:
         state = "connected" if link.connected() else ("lost" if t.heartbeat_s else "unknown")
         report = link.link_report()
         self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu,
-                                          signing=report.get("signing"),
-                                          missing_streams=tuple(report["streams"]["missing"])))
+                                          report))
         self._publish(f"vehicles/{vid}/telemetry", {
             "id": vid, "link_state": state, "heartbeat_age_s": t.heartbeat_age_s(now),
             "mode": t.mode, "armed": t.armed, "position_enu_m": list(enu) if enu else None,
@@ -331,156 +714,7 @@ class MavlinkExecution:
             "velocity_ned_m_s": list(t.velocity_ned_m_s) if t.velocity_ned_m_s else None,
             "landed_state": link.flavour.landed_state(t), "link": report})
 
-    # ------------------------------------------------------------------ the flight
-    async def _fly(self, run: MissionRun, mission_doc: dict) -> None:
-        streamer = watchdog = None
-        try:
-            await asyncio.gather(*(self._connect(v) for v in run.vehicles))
-            self._frames(run, mission_doc)
-            watchdog = asyncio.create_task(self._watchdog(run))
-            streamer = asyncio.create_task(self._stream(run))
-            await asyncio.gather(*(self._prepare(v) for v in run.vehicles))
-            run.t0_s = self.clock.now() + self.config.start_lead_s
-            log.info("mission %s: common start in %.1f s", run.mission_id,
-                     self.config.start_lead_s)
-            await streamer
-            watchdog.cancel()
-            await asyncio.gather(*(self._end_hold(v) for v in run.vehicles))
-            run.done = True
-            await self._status(run.mission_id, "completed", execution=run.summary())
-        except (asyncio.CancelledError, AbortError, LinkError, TimeoutError) as exc:
-            if isinstance(exc, AbortError):
-                run.abort = exc
-            elif isinstance(exc, CommandRefusedError):
-                run.abort = AbortError(f"refused command: {exc}", f"vehicles.{exc.vehicle}")
-            elif isinstance(exc, LinkError | TimeoutError):
-                run.abort = AbortError(f"link failure: {exc or 'timeout'}")
-            run.abort = run.abort or AbortError("aborted")
-            await self._abort_all(run, streamer, watchdog)
-        except Exception as exc:
-            log.exception("mission %s: execution failed", run.mission_id)
-            run.abort = AbortError(f"internal error: {exc}")
-            await self._abort_all(run, streamer, watchdog)
-
-    async def _abort_all(self, run: MissionRun, *tasks: asyncio.Task | None) -> None:
-        for t in tasks:
-            if t is not None:
-                t.cancel()
-        assert run.abort is not None
-        log.warning("mission %s aborted: %s", run.mission_id, run.abort.message)
-        await asyncio.gather(*(self._abort_hold(v) for v in run.vehicles))
-        run.done = True
-        await self._status(run.mission_id, "aborted",
-                           error={"field": run.abort.field, "message": run.abort.message},
-                           execution=run.summary())
-
-    async def _abort_hold(self, v: VehicleRun) -> None:
-        """Hold where it is, the flavour's pilotless way (`VehicleLink.hold`)."""
-        v.streaming = False
-        tel = v.link.telemetry
-        sp = None
-        if tel.position_ned_m is not None and v.frame is not None:
-            sp = hold_setpoint(v.frame, v.frame.to_enu(tel.position_ned_m))
-        if v.link.flavour.landed_state(tel) == ON_GROUND:
-            return  # nothing to hold on the ground
-        try:
-            await asyncio.wait_for(v.link.hold(sp), self.clock.to_wall(4.0))
-        except Exception as exc:  # a lost vehicle cannot answer; its own failsafe takes over
-            log.warning("%s: hold not confirmed: %s", v.id, exc)
-
-    async def _end_hold(self, v: VehicleRun) -> None:
-        """After the plan: hold at the goal (pilotless) or land (``land_at_end``)."""
-        v.streaming = False
-        try:
-            if self.config.land_at_end:
-                await v.link.land()
-            else:
-                goal = v.last_sp.enu_m if v.last_sp is not None else None
-                sp = hold_setpoint(v.frame, goal) if goal is not None and v.frame else None
-                await v.link.hold(sp)
-        except CommandRefusedError as exc:
-            log.warning("%s: end-of-mission mode refused: %s", v.id, exc)
-
-    async def _connect(self, v: VehicleRun) -> None:
-        try:
-            await v.link.connect(self.config.connect_timeout_s)
-        except LinkError as exc:
-            raise AbortError(str(exc), f"vehicles.{v.id}") from exc
-
-    def _frames(self, run: MissionRun, mission_doc: dict) -> None:
-        origin_doc = mission_doc.get("origin")
-        first = run.vehicles[0].link.telemetry.origin
-        assert first is not None
-        origin = GeoPoint.from_json(origin_doc) if origin_doc else first
-        for v in run.vehicles:
-            off = self.config.vehicle_offsets_ned_m.get(v.id)
-            if off is not None:
-                v.frame = VehicleFrame(tuple(map(float, off)), origin)  # type: ignore[arg-type]
-            else:
-                assert v.link.telemetry.origin is not None
-                v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
-            assert v.sampler is not None
-            v.sampler = SetpointSampler(v.sampler.trajectory, v.frame,
-                                        self.config.yaw_mode)  # type: ignore[arg-type]
-            self.frames[v.id] = v.frame
-            v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
-                                        else None)
-
-    async def _until(self, what: str, v: VehicleRun, pred: Any) -> None:
-        deadline = self.clock.now() + self.config.step_timeout_s
-        while not pred():
-            if self.clock.now() > deadline:
-                raise AbortError(f"{v.id}: {what} not reached within "
-                                 f"{self.config.step_timeout_s:.0f} s", f"vehicles.{v.id}")
-            await self.clock.sleep(0.05)
-
-    async def _prepare(self, v: VehicleRun) -> None:
-        """Arm, take off to the start altitude, go to the start and hold there."""
-        link, tel, frame = v.link, v.link.telemetry, v.frame
-        assert frame is not None and tel.origin is not None
-        start_ned = frame.to_ned(v.start_enu_m)
-        alt_amsl = tel.origin.alt_m - float(start_ned[2])
-        alt_rel = alt_amsl - (tel.home or tel.origin).alt_m
-        v.hold_sp = hold_setpoint(frame, v.start_enu_m)
-        fl = link.flavour
-        await self._until("a known landed state", v, lambda: fl.landed_state(tel) is not None)
-        on_ground = fl.can_take_off(tel)
-        if fl.setpoint_mode_before_arming:
-            await link.set_mode(fl.setpoint_mode)
-            await self._until(fl.setpoint_mode.upper(), v,
-                              lambda: fl.is_mode(tel.custom_mode, fl.setpoint_mode))
-        if not tel.armed:
-            await link.arm()
-            await self._until("armed", v, lambda: bool(tel.armed))
-        if on_ground:
-            await link.takeoff(alt_amsl, alt_rel)
-            await self._until("take-off altitude", v, lambda: tel.position_ned_m is not None
-                              and tel.velocity_ned_m_s is not None
-                              and tel.position_ned_m[2] < start_ned[2] + 0.3
-                              and abs(tel.velocity_ned_m_s[2]) < 0.3)
-        v.streaming = True
-        if fl.needs_prestream:
-            await self.clock.sleep(self.config.prestream_s)  # PX4: > 1 s of stream first
-            for attempt in range(4):
-                try:
-                    await link.set_mode(fl.setpoint_mode)
-                    break
-                except CommandRefusedError as exc:
-                    if exc.result not in (TEMPORARILY_REJECTED, None) or attempt == 3:
-                        raise
-                    log.info("%s: %s not yet granted (%s); streaming on", v.id,
-                             fl.setpoint_mode, exc)
-                    await self.clock.sleep(1.0)
-            await self._until(fl.setpoint_mode.upper(), v,
-                              lambda: fl.is_mode(tel.custom_mode, fl.setpoint_mode))
-
-        def at_start() -> bool:
-            p, vel = tel.position_ned_m, tel.velocity_ned_m_s
-            return (p is not None and vel is not None
-                    and float(np.linalg.norm(np.subtract(p, start_ned))) < self.config
-                    .start_tolerance_m and float(np.linalg.norm(vel)) < 0.3)
-        await self._until("start position", v, at_start)
-
+    # ------------------------------------------------------------------ streaming
     async def _watchdog(self, run: MissionRun) -> None:
         while True:
             now = self.clock.now()
@@ -499,32 +733,41 @@ class MavlinkExecution:
         if run.task is not None:
             run.task.cancel()
 
-    async def _stream(self, run: MissionRun) -> None:
-        """All vehicles, one loop, absolute deadlines; ends after the plan plus ``settle_s``."""
+    async def _stream_timeline(self, run: MissionRun) -> None:
+        """Stream every vehicle's timeline from ``run.t0_s`` until its end plus ``settle_s``
+        (the hold setpoint before), one loop, absolute deadlines."""
+        assert run.t0_s is not None
+        for v in run.vehicles:  # before t0 each streaming vehicle holds its timeline's start
+            if v.sampler is not None:
+                v.hold_sp = v.sampler.at(0.0)
         period = 1.0 / self.config.rate_hz
         pub_every = max(1, round(self.config.rate_hz / self.config.setpoint_publish_hz))
         base = self.clock.now()
         k = 0
         while True:
             await self.clock.sleep_until(base + k * period)
-            now = self.clock.now()
+            now, t0 = self.clock.now(), run.t0_s  # t0 may move until the fleet is ready
             late = int((now - base) / period) - k
             if late > 0:
                 k += late  # skip missed deadlines rather than burst
-            t0 = run.t0_s
-            if t0 is not None and now > t0 + run.t_end_s + self.config.settle_s:
+                if now > t0:  # and pause the timeline: no setpoint jumps ahead of a vehicle
+                    run.t0_s = t0 = t0 + late * period
+                    run.paused_s += late * period
+            if now > t0 + run.t_end_s + self.config.settle_s:
                 return
+            if run.timeline_phase == "mission" and now >= t0:
+                run.phase = "mission" if now - t0 >= run.mission_offset_s else "approach"
             for v in run.vehicles:
                 if not v.streaming or v.sampler is None:
                     continue
-                sp = v.hold_sp if t0 is None or now < t0 else v.sampler.at(now - t0)
+                sp = v.hold_sp if now < t0 else v.sampler.at(now - t0)
                 if sp is None:
                     continue
                 v.last_sp = sp
                 v.link.send_setpoint_nowait(sp)
                 if k % pub_every == 0:
                     self._publish(f"vehicles/{v.id}/setpoint", {"id": v.id, **sp.view()})
-                if t0 is not None:
+                if now >= t0:
                     self._track(run, v, t0)
             k += 1
 
@@ -539,9 +782,26 @@ class MavlinkExecution:
         pos = v.frame.to_enu(tel.position_ned_m)
         ref = v.sampler.trajectory.evaluate(t_m, 0)[0]
         err = float(np.linalg.norm(pos - ref))
-        v.errors_m.append(err)
+        if run.timeline_phase == "return":
+            phase = "return"
+        else:
+            phase = "mission" if t_m >= run.mission_offset_s else "approach"
+        v.errors_m[phase].append(err)
         v.track.append((t_m, float(pos[0]), float(pos[1]), float(pos[2])))
         if err > self.config.max_tracking_error_m:
             self._fail(run, AbortError(f"{v.id}: {err:.2f} m from its setpoint (limit "
                                        f"{self.config.max_tracking_error_m} m)",
                                        f"vehicles.{v.id}"))
+
+
+def _earliest(claims: Callable[[float], list[Reservation]], others: list[Reservation],
+              step_s: float, horizon_s: float) -> float | None:
+    k = 0
+    while k * step_s <= horizon_s:
+        if first_conflict(claims(k * step_s), others) is None:
+            return k * step_s
+        k += 1
+    return None
+
+
+__all__ = ["AbortError", "ExecutionConfig", "MavlinkExecution", "MissionRun", "hold_setpoint"]

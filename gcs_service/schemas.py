@@ -13,14 +13,15 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from gcs_service.errors import ServiceError
 from gcs_service.settings import Settings
 from planning_core.mission import Mission, parse_mission
 
 MissionStatusName = Literal[
-    "queued", "planning", "planned", "failed", "executing", "completed", "aborted"
+    "queued", "planning", "planned", "failed", "executing", "completed", "aborted",
+    "interrupted", "returning", "landing", "landed"
 ]
 ACTIVE_STATUSES = ("queued", "planning")
 
@@ -81,6 +82,27 @@ class VehicleList(BaseModel):
     """Every vehicle the service has a link to (empty until links are configured)."""
 
     vehicles: list[VehicleView]
+
+
+class ExecuteRequest(BaseModel):
+    """Optional body of `POST /v1/missions/{id}/execute`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    launch: Literal["now", "earliest"] = Field(
+        "now", description="now: refused (409) if the airspace is reserved; earliest: delayed "
+        "to the earliest start at which every leg is separated from every reservation")
+    after: Literal["hold", "land", "return"] | None = Field(
+        None, description="after the mission: hold at the goals (default), land there, or "
+        "return to the take-off points on a planned leg and land")
+
+
+class ReturnRequest(BaseModel):
+    """Optional body of `POST /v1/missions/{id}/return`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    launch: Literal["now", "earliest"] = "now"
 
 
 class Health(BaseModel):

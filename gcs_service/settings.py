@@ -92,6 +92,8 @@ class Settings(BaseSettings):
     heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle lost after this")
     max_tracking_error_m: float = Field(3.0, gt=0, description="abort beyond this distance")
     land_at_end: bool = False
+    max_approach_m: float = Field(100.0, gt=0, description="execute refuses a vehicle farther "
+                                  "than this from its start (m)")
     yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")
     global_setpoints: bool = Field(False, description="SET_POSITION_TARGET_GLOBAL_INT")
     mavlink_signing_key: SecretStr | None = None

@@ -69,14 +69,28 @@ class VehicleRegistry:
 class ExecutionBackend(Protocol):
     """Streams a planned mission to its vehicles. Implementations raise ServiceError to refuse.
 
-    `execute` returns once streaming has started (status `executing`); `abort` returns once every
-    vehicle was told to hold position.
+    `execute` returns once the whole flight is certified and reserved (status `executing`);
+    `abort` returns once every vehicle was told to hold position; `land` and `return_home`
+    once the leg is certified (and, for the return, reserved).
     """
 
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict) -> None:
-        """Start streaming the plan's setpoints to the mission's vehicles."""
+    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
+                      launch: str = "now", after: str | None = None) -> None:
+        """Certify take-off, approach and mission from where the vehicles are; fly them."""
         ...
 
     async def abort(self, mission_id: str) -> None:
         """Make every vehicle of the mission hold position now."""
+        ...
+
+    async def land(self, mission_id: str) -> None:
+        """Land every vehicle of a mission that is not flying, where it is."""
+        ...
+
+    async def return_home(self, mission_id: str, *, launch: str = "now") -> None:
+        """Fly every vehicle back to its take-off point on a certified leg, then land it."""
+        ...
+
+    async def recover(self) -> list[str]:
+        """At start: hold every vehicle of a mission left executing; mark it interrupted."""
         ...

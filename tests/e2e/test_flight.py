@@ -93,9 +93,13 @@ def test_fleet_flies_the_deconflicted_plan(server: Server, tmp_path: Path) -> No
             assert {v["id"] for v in vehicles} == {"uav_0", "uav_1", "uav_2"}
             assert all(v["link_state"] == "connected" for v in vehicles)
             assert holding(fleet, [0, 1, 2])
+            # told to land, they land where they hold and their airspace is released
+            assert c.post(f"/v1/missions/{mid}/land").status_code == 202
+            assert wait_status(c, mid, ("landed", "aborted"), 60)["status"] == "landed"
+            assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
         events = [e["data"]["status"] for e in c.get(f"/v1/missions/{mid}/events").json()
                   ["events"]]
-        assert events[-2:] == ["executing", "completed"]
+        assert events[-4:] == ["executing", "completed", "landing", "landed"]
     rms = body["metrics"]["execution"]["rms_tracking_error_m"]
     assert set(rms) == {"uav_0", "uav_1", "uav_2"}
     assert all(0 < e <= 0.3 for e in rms.values()), rms
@@ -105,7 +109,9 @@ def test_fleet_flies_the_deconflicted_plan(server: Server, tmp_path: Path) -> No
                    for a, b in itertools.combinations(mission["vehicles"], 2))
     assert sep >= required, (sep, required)
     for track, v in zip(tracks, mission["vehicles"], strict=True):  # everyone reached its goal
-        assert np.linalg.norm(track[-1, :3] - np.array(v["goal"])) < 0.3
+        goal = np.array(v["goal"])
+        assert np.min(np.linalg.norm(track[:, :3] - goal, axis=1)) < 0.3
+        assert np.linalg.norm(track[-1, :2] - goal[:2]) < 0.3 and track[-1, 2] < 0.1  # landed
 
 
 def test_abort_mid_flight_all_hold(server: Server, tmp_path: Path) -> None:
@@ -126,6 +132,8 @@ def test_abort_mid_flight_all_hold(server: Server, tmp_path: Path) -> None:
                 assert np.linalg.norm(np.subtract(fleet.vehicles[i].state.position_ned_m,
                                                   xs[i])) < 0.5
             assert c.post(f"/v1/missions/{mid}/abort").status_code == 409
+            assert c.post(f"/v1/missions/{mid}/land").status_code == 202
+            assert wait_status(c, mid, ("landed", "aborted"), 60)["status"] == "landed"
 
 
 def test_heartbeat_loss_aborts_and_the_others_hold(server: Server, tmp_path: Path) -> None:

@@ -29,9 +29,16 @@ def line(a: tuple[float, float, float], b: tuple[float, float, float],
     return PiecewisePolynomial(np.array([duration_s]), coef[None]).to_json()
 
 
-MISSION = {"vehicles": [
-    {"id": "p", "link": {"url": "memory:p", "system_id": 1, "autopilot": "px4"}},
-    {"id": "a", "link": {"url": "memory:a", "system_id": 2, "autopilot": "ardupilot"}}]}
+def _vehicle(vid: str, y: float, system_id: int, autopilot: str) -> dict:
+    return {"id": vid, "start": [0, y, 2], "goal": [4, y, 2], "radius_m": 0.3, "v_max": 2.0,
+            "a_max": 2.0, "link": {"url": f"memory:{vid}", "system_id": system_id,
+                                   "autopilot": autopilot}}
+
+
+MISSION = {"schema": "corridor-gcs/mission/v1", "name": "pilot",
+           "map": {"bounds": {"min": [-2, -2, 0], "max": [8, 6, 5]}, "resolution_m": 0.25,
+                   "obstacles": []},
+           "vehicles": [_vehicle("p", 0.0, 1, "px4"), _vehicle("a", 3.0, 2, "ardupilot")]}
 PLAN = {"vehicles": [{"id": "p", "trajectory": line((0, 0, 2), (4, 0, 2), 4.0)},
                      {"id": "a", "trajectory": line((0, 3, 2), (4, 3, 2), 4.0)}]}
 STARTS_NED = {"p": (0.0, 0.0, 0.0), "a": (3.0, 0.0, 0.0)}
@@ -128,7 +135,7 @@ def test_no_takeoff_for_a_vehicle_already_in_the_air() -> None:
     async def run() -> None:
         factory = Factory(extended_sys_state=False)  # ArduPilot not asked: inferred state
         ex = _execution(factory)
-        mission = {"vehicles": [MISSION["vehicles"][1]]}
+        mission = {**MISSION, "vehicles": [MISSION["vehicles"][1]]}
         plan = {"vehicles": [PLAN["vehicles"][1]]}
         try:
             ex._link("a", mission["vehicles"][0]["link"])
