@@ -103,7 +103,8 @@ class MemoryLink:
     def link_report(self) -> dict:
         """No frames, no signing, no stream requests."""
         return {"frames": 0, "bad_frames": 0, "signing": None,
-                "streams": {"missing": [], "requests": 0, "rounds": 0, "reboots": 0}}
+                "streams": {"missing": [], "asked": {}, "requests": 0, "rounds": 0,
+                            "reboots": 0}}
 
     # ------------------------------------------------------------------ commands
     def _refuse(self, what: str, result: int) -> None:

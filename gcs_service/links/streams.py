@@ -110,9 +110,10 @@ class StreamKeeper:
         return name in self.last_seen if s is None else not self.stale(s, self._now())
 
     def report(self) -> dict:
-        """For telemetry: what is missing, how often things were asked for, reboots seen."""
-        return {"missing": [s.name for s in self.missing_requests()], "requests": self.requests,
-                "rounds": self.rounds, "reboots": self.reboots}
+        """For telemetry: what is missing, how each message was asked for and answered, how
+        often, reboots seen."""
+        return {"missing": [s.name for s in self.missing_requests()], "asked": dict(self.method),
+                "requests": self.requests, "rounds": self.rounds, "reboots": self.reboots}
 
     # ------------------------------------------------------------------ asking
     async def request(self, s: StreamRequest) -> None:
