@@ -33,7 +33,8 @@ import httpx
 import numpy as np
 
 from gcs_service.embedded import EmbeddedServer
-from gcs_service.setpoints import GeoPoint, VehicleFrame
+from gcs_service.links.flavours import flavour_for
+from gcs_service.setpoints import GeoPoint
 from gcs_service.settings import Settings
 from planning_core.geodesy import geodetic_from_ned
 from planning_core.scenarios import load_scenario
@@ -94,13 +95,15 @@ def flight_separation(log_dir: Path, mission: dict) -> tuple[float, list[np.ndar
     """Minimum pairwise centre distance over the simulator's flight logs (m), mission ENU.
 
     Rows of all vehicles share the simulated time stamps; each vehicle's local NED is taken to
-    the mission frame through its logged origin. Returns (min distance, ENU tracks).
+    the mission frame through its logged origin, with its firmware's projection (as the ground
+    station placed it). Returns (min distance, ENU tracks).
     """
     meta = json.loads((log_dir / "fleet.json").read_text())
     origin = GeoPoint.from_json(mission["origin"])
     tracks = []
     for vm in meta["vehicles"]:
-        frame = VehicleFrame.from_origins(origin, GeoPoint.from_json(vm["origin"]))
+        frame = flavour_for(vm.get("autopilot", "px4")).frame(origin,
+                                                              GeoPoint.from_json(vm["origin"]))
         with (log_dir / vm["log"]).open() as f:
             rows = [(float(r["north_m"]), float(r["east_m"]), float(r["down_m"]),
                      int(r["armed"])) for r in csv.DictReader(f)]
