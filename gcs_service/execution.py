@@ -254,8 +254,8 @@ class MavlinkExecution:
         key = (str(spec["url"]), int(spec.get("system_id", 1)))
         if key not in self.links:
             self.links[key] = self.link_factory(vehicle_id, spec, self.clock,
-                                        gcs_system_id=self.config.gcs_system_id,
-                                        signing_secret=self.config.signing_secret)
+                                                gcs_system_id=self.config.gcs_system_id,
+                                                signing_secret=self.config.signing_secret)
         link = self.links[key]
         link.vehicle_id = vehicle_id
         old = self.current.get(vehicle_id)
