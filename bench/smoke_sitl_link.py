@@ -100,9 +100,12 @@ async def fly(firmware: str, client: str, port: int) -> dict:
         home = tel.home or tel.origin
         assert home is not None and tel.origin is not None
         await link.takeoff(home.alt_m + 3.0, 3.0)
-        while tel.height_above_home_m() is None or tel.height_above_home_m() < 2.3:
-            await asyncio.sleep(0.2)
-        await asyncio.sleep(4.0)
+        settled_since = None  # the climb is over: above 2.3 m and |vz| < 0.1 m/s for 2 s
+        while settled_since is None or time.monotonic() - settled_since < 2.0:
+            h, v = tel.height_above_home_m(), tel.velocity_ned_m_s
+            ok = h is not None and h > 2.3 and v is not None and abs(v[2]) < 0.1
+            settled_since = (settled_since or time.monotonic()) if ok else None
+            await asyncio.sleep(0.1)
         assert tel.position_ned_m is not None
         sp = hold_setpoint(VehicleFrame(), ned_to_enu(tel.position_ned_m))
         await link.hold(sp)
@@ -112,6 +115,7 @@ async def fly(firmware: str, client: str, port: int) -> dict:
             zs.append(tel.position_ned_m[2])
             await asyncio.sleep(0.1)
         out.update(hold_mode=tel.mode, hold_alt_drift_m=round(max(zs) - min(zs), 3),
+                   hold_down_m_each_s=[round(z, 2) for z in zs[::10]],
                    hold_height_m=round(-zs[-1] + tel.origin.alt_m - home.alt_m, 2),
                    landed_state_in_air=tel.landed_state)
         await link.land()
