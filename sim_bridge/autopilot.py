@@ -18,11 +18,9 @@ each arming, as PX4 and ArduPilot do. All times are simulated seconds (``now_s``
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -35,6 +33,7 @@ from pymavlink.dialects.v20 import common as mav
 from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
 
 from .dynamics import FleetDynamics
+from .signing import setup_signing, signing_key  # noqa: F401 (signing_key re-exported)
 from .telemetry import TelemetryMixin
 
 log = logging.getLogger("sim_bridge")
@@ -55,41 +54,6 @@ class Geodetic:
     lat_deg: float
     lon_deg: float
     alt_m: float
-
-
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink 2 signing timestamp epoch
-
-
-def signing_key(secret: str) -> bytes:
-    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed
-    (the ground station derives it the same way; a test checks that they agree)."""
-    try:
-        raw = bytes.fromhex(secret)
-        if len(raw) == 32:
-            return raw
-    except ValueError:
-        pass
-    return hashlib.sha256(secret.encode()).digest()
-
-
-def _guard_replay_window(dec: mav.MAVLink) -> None:
-    """pymavlink records a frame's signing timestamp before checking its signature: one forged
-    frame with a future timestamp would make the genuine ground station's frames "replays". Put
-    the timestamp back when the check fails."""
-    check = dec.check_signature
-
-    def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        key = (msgbuf[-13], src_system, src_component)
-        before = dec.signing.stream_timestamps.get(key)
-        ok = bool(check(msgbuf, src_system, src_component))
-        if not ok:
-            if before is None:
-                dec.signing.stream_timestamps.pop(key, None)
-            else:
-                dec.signing.stream_timestamps[key] = before
-        return ok
-
-    dec.check_signature = checked
 
 
 @dataclass(frozen=True)
@@ -189,14 +153,8 @@ class Autopilot(TelemetryMixin):
         if self.opt.signing_key is not None:
             if len(self.opt.signing_key) != 32:
                 raise ValueError("signing_key: MAVLink 2 signing needs a 32-byte key")
-            for m in (self._enc, self._dec):
-                m.signing.secret_key = self.opt.signing_key
-                m.signing.link_id = sysid & 0xFF
-                m.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-            self._enc.signing.sign_outgoing = True
-            accept = self.opt.accept_unsigned
-            self._dec.signing.allow_unsigned_callback = lambda _m, _id: accept
-            _guard_replay_window(self._dec)
+            setup_signing(self._enc, self._dec, self.opt.signing_key, sysid & 0xFF,
+                          self.opt.accept_unsigned)
         self.boot_s = now_s
         self.now_s = now_s
         self.custom_mode = 0
