@@ -137,3 +137,24 @@ def test_time_boot_going_backwards_is_a_reboot() -> None:
 
     with Fleet(1, 0, autopilot="px4", time_scale=SCALE, options=OPTS) as fleet:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
+
+
+def test_mavsdk_link_asks_px4_for_the_origin_it_sent_before_we_listened() -> None:
+    pytest.importorskip("mavsdk.asyncio")
+    from gcs_service.links.mavsdk import MavsdkLink
+
+    async def run(fleet: Fleet) -> None:
+        while fleet.sim_time_s < 2.0:  # the EKF origin was set (and announced) at 0.5 s
+            await asyncio.sleep(0.05)
+        link = MavsdkLink("uav_0", f"udpout://127.0.0.1:{fleet.ports[0]}", 1, "px4",
+                          Clock(SCALE))
+        try:
+            await link.connect(20.0)
+            assert link.telemetry.origin is not None
+            assert link.keeper.method["GPS_GLOBAL_ORIGIN"] == "REQUEST_MESSAGE accepted"
+            assert link.link_report()["signing"] is None
+        finally:
+            await link.close()
+
+    with Fleet(1, 0, autopilot="px4", time_scale=SCALE, options=OPTS) as fleet:
+        asyncio.run(asyncio.wait_for(run(fleet), 60))
