@@ -183,6 +183,11 @@ class VehicleLink(Protocol):
         """Land where it is."""
         ...
 
+    async def return_home(self) -> None:
+        """The autopilot's own return to launch (RTL); the service's planned return leg is the
+        execution's, this is the firmware's fallback."""
+        ...
+
     async def send_setpoint(self, sp: Setpoint) -> None:
         """Send one position/velocity/acceleration target."""
         ...

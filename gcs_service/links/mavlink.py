@@ -343,6 +343,10 @@ class MavlinkLink:
         """Land where it is (`Flavour.land`)."""
         await self.flavour.land(self)
 
+    async def return_home(self) -> None:
+        """The firmware's return to launch (`Flavour.return_home`, RTL)."""
+        await self.flavour.return_home(self)
+
     def send_raw(self, data: bytes) -> None:
         """Write raw bytes to the vehicle (tests of hostile input)."""
         if self._transport is not None and self._peer is not None:

@@ -270,6 +270,11 @@ class MavsdkLink:
         """Land where it is (`Flavour.land`)."""
         await self.flavour.land(self)
 
+    async def return_home(self) -> None:
+        """Action.return_to_launch()."""
+        self._offboard_active = False
+        await self._call("return to launch", self._need(self._action).return_to_launch())
+
     def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
         """MAVSDK's Offboard plugin sends LOCAL_NED only: GLOBAL_INT is not offered here."""
         if mission_origin is not None:

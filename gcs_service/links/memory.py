@@ -12,6 +12,7 @@ Rules kept (both as the real firmware, see `gcs_service.links.flavours`):
 - ArduPilot: boots in STABILIZE; NAV_TAKEOFF only in GUIDED, armed and landed, param 7 above
   home; GUIDED follows position targets (forever); BRAKE holds; **LOITER, POSHOLD and ALT_HOLD
   descend at 2.5 m/s** (no RC throttle) and land; LAND descends and disarms.
+- Both: RTL flies back over the point where it was armed, then lands.
 
 ``log`` records every command and mode change, e.g. ``["set_mode guided", "arm", "takeoff
 3.0", ...]``; ``setpoints`` counts targets received.
@@ -54,6 +55,7 @@ class MemoryLink:
         self.pos = np.array(start_ned_m, dtype=float)
         self.vel = np.zeros(3)
         self.target = self.pos.copy()
+        self.launch_ned_m = self.pos.copy()  # where it was armed: RTL comes back here
         self.descend_m_s: float | None = None
         self.armed = False
         self.mode = "HOLD" if self.flavour.name == "px4" else "STABILIZE"
@@ -121,6 +123,7 @@ class MemoryLink:
         if self.mode in ("LAND", "BRAKE"):
             self._refuse("arm", DENIED if self.flavour.name == "px4" else FAILED)
         self.armed = True
+        self.launch_ned_m = self.pos.copy()
         self.telemetry.home = GeoPoint(self.origin.lat_deg, self.origin.lon_deg,
                                        self.origin.alt_m - float(self.pos[2]))
 
@@ -158,6 +161,8 @@ class MemoryLink:
             self.descend_m_s = 2.5
         elif name == "OFFBOARD" and self._last_sp is not None:
             self.target = np.array(self._last_sp.pos_ned_m)
+        elif name == "RTL":
+            self.target = np.array([*self.launch_ned_m[:2], self.pos[2]])
 
     async def hold(self, sp: Setpoint | None) -> None:
         """The flavour's pilotless hold."""
@@ -167,6 +172,10 @@ class MemoryLink:
     async def land(self) -> None:
         """The flavour's landing."""
         await self.flavour.land(self)
+
+    async def return_home(self) -> None:
+        """The firmware's return to launch (`Flavour.return_home`, RTL)."""
+        await self.flavour.return_home(self)
 
     async def send_setpoint(self, sp: Setpoint) -> None:
         """Receive one target (followed in OFFBOARD / airborne GUIDED)."""
@@ -232,6 +241,8 @@ class MemoryLink:
             self.pos = self.pos + move
             if self.mode == "TAKEOFF" and dist < 0.05:
                 self.mode = "HOLD"
+            elif self.mode == "RTL" and dist < 0.05:
+                self.descend_m_s = 0.7 if self.flavour.name == "px4" else 0.5  # then lands
         self._report(now)
 
     def _report(self, now: float) -> None:

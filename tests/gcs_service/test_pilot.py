@@ -88,6 +88,12 @@ def test_pilot_sequence_and_end_hold() -> None:
                 assert await _altitude_kept(link, 5.0) < 0.05
             rms = run.summary()["rms_tracking_error_m"]
             assert all(e is not None and e < 0.3 for e in rms.values()), rms
+            for link in (p, a):  # the firmware's own return: back over the launch point, land
+                await link.return_home()
+            await p.clock.sleep(8.0)
+            for link, launch in ((p, STARTS_NED["p"]), (a, STARTS_NED["a"])):
+                assert math.dist(link.pos, launch) < 0.05 and not link.armed
+            assert p.log[-1] == "set_mode rtl" and a.log[-1] == "set_mode rtl"
         finally:
             await ex.close()
 
