@@ -706,7 +706,8 @@ class MavlinkExecution:
         state = "connected" if link.connected() else ("lost" if t.heartbeat_s else "unknown")
         report = link.link_report()
         self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu,
-                                          report))
+                                          signing=report.get("signing"),
+                                          missing_streams=tuple(report["streams"]["missing"])))
         self._publish(f"vehicles/{vid}/telemetry", {
             "id": vid, "link_state": state, "heartbeat_age_s": t.heartbeat_age_s(now),
             "mode": t.mode, "armed": t.armed, "position_enu_m": list(enu) if enu else None,

@@ -76,6 +76,11 @@ class VehicleView(BaseModel):
     mode: str | None = None
     armed: bool | None = None
     position_enu_m: list[float] | None = None
+    signing: dict[str, int] | None = Field(
+        None, description="with a MAVLink signing key: incoming frames dropped, "
+        "{unsigned_dropped, bad_signature_dropped}")
+    missing_streams: list[str] = Field(
+        default_factory=list, description="requested telemetry that has not come (or stopped)")
 
 
 class VehicleList(BaseModel):
