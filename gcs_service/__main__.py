@@ -34,7 +34,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, help="planner processes (default: one per core)")
     p.add_argument("--plan-timeout", dest="plan_timeout_s", type=float,
                    help="seconds allowed for one plan")
-    p.add_argument("--api-token", help="require this token (Bearer / Zenoh attachment)")
+    p.add_argument("--api-token", help="deprecated: visible to every user in `ps`; use "
+                   "GCS_API_TOKEN or --api-token-file")
+    p.add_argument("--api-token-file", metavar="FILE",
+                   help="read the API token (Bearer / Zenoh attachment) from FILE's first line")
+    p.add_argument("--planner-token-file", metavar="FILE",
+                   help="read the planner credential (GCS_PLANNER_TOKEN) from FILE's first line")
     p.add_argument("--allow-remote-without-token", action="store_true", default=None,
                    help="allow binding beyond loopback with no token (unsafe)")
     p.add_argument("--log-level", help="debug, info, warning, error")
@@ -54,7 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remote-planners", action="store_true", default=None,
                    help="also plan stored missions on the planner nodes seen over Zenoh")
     p.add_argument("--protect-reads", action="store_true", default=None,
-                   help="GET /v1/* need the API token too")
+                   help="GET /v1/* and the Zenoh publications need the API token too")
+    p.add_argument("--allowed-host", dest="allowed_hosts", action="append", metavar="NAME",
+                   help="a Host header name to answer to (repeatable; default: loopback names, "
+                   "the bind address and this machine's name)")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
     _common(p)
@@ -68,6 +76,7 @@ def _settings(args: argparse.Namespace) -> Settings | None:
 
     keys = ("host", "port", "data_dir", "zenoh_enabled", "zenoh_listen", "zenoh_connect",
             "zenoh_prefix", "instance", "workers", "plan_timeout_s", "api_token",
+            "api_token_file", "planner_token_file", "allowed_hosts",
             "allow_remote_without_token", "log_level", "remote_planners", "protect_reads")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
     if args.command == "worker" and "zenoh_listen" not in overrides \
@@ -78,7 +87,9 @@ def _settings(args: argparse.Namespace) -> Settings | None:
     except ValidationError as exc:
         first = exc.errors()[0]
         field = ".".join(str(p) for p in first["loc"])
-        print(f"error: setting {field}: {first['msg']}", file=sys.stderr)
+        where = f"setting {field}: " if field else "settings: "
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        print(f"error: {where}{msg}", file=sys.stderr)
         return None
 
 
@@ -137,12 +148,21 @@ def main(argv: list[str] | None = None) -> int:
     from gcs_service.logs import configure_logging
 
     configure_logging(settings.log_level)
-    problem = settings.exposure_problem()
+    if getattr(args, "api_token", None) is not None:
+        log.warning("--api-token on the command line is deprecated: every user of this machine "
+                    "sees it in `ps`; use GCS_API_TOKEN or --api-token-file")
+    problem = settings.exposure_problem(role=args.command)
     if problem:
         log.error(problem)
         print(f"error: {problem}", file=sys.stderr)
         return 2
     if args.command == "serve":
+        from gcs_service.store import DB_FILE, check_database_file
+
+        problem = check_database_file(settings.data_dir / DB_FILE)
+        if problem:
+            print(f"error: refusing to start: {problem}", file=sys.stderr)
+            return 2
         return cmd_serve(settings)
     asyncio.run(_planner_node(settings))
     return 0

@@ -17,16 +17,20 @@ from typing import Annotated
 
 from fastapi import Depends, FastAPI, Header, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gcs_service.bus import ZenohBus
 from gcs_service.errors import ServiceError, to_service_error
+from gcs_service.guard import RequestGuard, json_media_type
 from gcs_service.jobs import WorkerPool
+from gcs_service.logs import install_redaction
+from gcs_service.mission_schema import mission_json_schema
 from gcs_service.missions import EventHub, MissionService, token_ok
 from gcs_service.schemas import (
+    UNDELETABLE_STATUSES,
     ErrorResponse,
     Health,
     MissionAccepted,
@@ -44,17 +48,15 @@ log = logging.getLogger("gcs_service.app")
 WEB_DIR = Path(__file__).parent / "web"  # the dashboard (index.html, app.js, style.css)
 
 _bearer = HTTPBearer(auto_error=False, description="the API token (setting api_token)")
-_ERRORS = {code: {"model": ErrorResponse} for code in (400, 401, 404, 409, 413, 415, 422)}
-_MISSION_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {"application/json": {"schema": {
-            "type": "object",
-            "description": "a mission document `corridor-gcs/mission/v1` (CONTRACTS.md §1)",
-            "required": ["schema", "map", "vehicles"],
-        }}},
-    }
-}
+_ERRORS = {code: {"model": ErrorResponse}
+           for code in (400, 401, 403, 404, 409, 413, 415, 421, 422)}
+_SUBMIT_ERRORS = {**_ERRORS, 503: {"model": ErrorResponse}}
+
+
+def _mission_body(settings: Settings) -> dict:
+    """The OpenAPI request body of POST /v1/missions: the mission's own JSON Schema."""
+    return {"requestBody": {"required": True, "content": {"application/json": {
+        "schema": mission_json_schema(settings.max_vehicles, settings.max_obstacles)}}}}
 
 
 def _state(request: Request) -> MissionService:
@@ -70,26 +72,36 @@ def _require_token(request: Request,
 
 
 def _require_read_token(request: Request,
-                        creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-                        access_token: Annotated[str | None, Query(
-                            description="the token, for clients that cannot send a header "
-                            "(EventSource); only with protect_reads")] = None) -> None:
-    """With `protect_reads`, reads need the token too: the Bearer header or `?access_token=`."""
+                        creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+                        ) -> None:
+    """With `protect_reads`, reads need the token too (the Bearer header)."""
     settings: Settings = request.app.state.settings
-    if not settings.protect_reads:
-        return
-    supplied = creds.credentials if creds else access_token
-    if not token_ok(settings.token, supplied):
+    if settings.protect_reads and not token_ok(settings.token,
+                                               creds.credentials if creds else None):
         raise ServiceError(401, "missing or wrong API token; send 'Authorization: Bearer "
-                           "<token>' (or ?access_token= on the stream)", "Authorization")
+                           "<token>'", "Authorization")
+
+
+def _require_stream_token(request: Request,
+                          creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+                          access_token: Annotated[str | None, Query(
+                              description="the token, for EventSource, which cannot send a "
+                              "header; only with protect_reads (kept out of the logs)")] = None
+                          ) -> None:
+    """The stream's read check: the Bearer header, or `?access_token=` (EventSource only)."""
+    settings: Settings = request.app.state.settings
+    supplied = creds.credentials if creds else access_token
+    if settings.protect_reads and not token_ok(settings.token, supplied):
+        raise ServiceError(401, "missing or wrong API token; send 'Authorization: Bearer "
+                           "<token>' or ?access_token=", "Authorization")
 
 
 async def _read_body(request: Request, limit: int) -> bytes:
     """The request body, refusing more than `limit` bytes (413) before reading them all."""
-    ctype = request.headers.get("content-type", "application/json")
-    if "json" not in ctype.lower():
-        raise ServiceError(415, f"content type {ctype!r} is not JSON; send application/json",
-                           "Content-Type")
+    ctype = request.headers.get("content-type")
+    if ctype is None or not json_media_type(ctype):
+        raise ServiceError(415, f"content type {ctype!r} is not JSON; send application/json "
+                           "(or application/*+json)", "Content-Type")
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise ServiceError(413, f"body of {declared} bytes exceeds the limit of {limit} bytes "
@@ -106,9 +118,11 @@ async def _read_body(request: Request, limit: int) -> bytes:
 
 
 def _install_error_handlers(app: FastAPI) -> None:
-    def respond(err: ServiceError) -> JSONResponse:
-        headers = {"WWW-Authenticate": "Bearer"} if err.status == 401 else None
-        return JSONResponse(err.body(), status_code=err.status, headers=headers)
+    def respond(err: ServiceError, headers: dict[str, str] | None = None) -> JSONResponse:
+        headers = dict(headers or {})
+        if err.status == 401:
+            headers["WWW-Authenticate"] = "Bearer"
+        return JSONResponse(err.body(), status_code=err.status, headers=headers or None)
 
     @app.exception_handler(ServiceError)
     async def _service_error(_: Request, exc: ServiceError) -> JSONResponse:
@@ -123,7 +137,8 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
-        return respond(ServiceError(exc.status_code, str(exc.detail)))
+        # keeps the headers Starlette set, e.g. `Allow` on a 405
+        return respond(ServiceError(exc.status_code, str(exc.detail)), exc.headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
@@ -182,11 +197,14 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Ground-station planning service: submit missions, get certified "
                   "plans. Errors are `{\"error\": {\"field\", \"message\"}}`.")
     app.state.settings = settings
+    app.add_middleware(RequestGuard, host_names=settings.host_names())
+    install_redaction()
     app.state.vehicles = VehicleRegistry()
     app.state.execution = None  # an ExecutionBackend, installed by the MAVLink layer
     _install_error_handlers(app)
     auth = [Depends(_require_token)]
     read_auth = [Depends(_require_read_token)]
+    stream_auth = [Depends(_require_stream_token)]
 
     @app.get("/healthz", response_model=Health, tags=["health"])
     async def healthz() -> Health:
@@ -208,7 +226,8 @@ def create_app(settings: Settings) -> FastAPI:
         return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
 
     @app.post("/v1/missions", status_code=202, response_model=MissionAccepted, tags=["missions"],
-              dependencies=auth, responses=_ERRORS, openapi_extra=_MISSION_BODY)
+              dependencies=auth, responses=_SUBMIT_ERRORS,
+              openapi_extra=_mission_body(settings))
     async def submit_mission(
         request: Request,
         idempotency_key: Annotated[str | None, Header(max_length=200)] = None,
@@ -219,7 +238,11 @@ def create_app(settings: Settings) -> FastAPI:
         is a 422 on the field `Idempotency-Key`.
         """
         raw = await _read_body(request, settings.max_body_bytes)
-        doc = decode_json_object(raw)
+        service = _state(request)
+        if service.queue_depth >= settings.max_queued_missions:
+            raise ServiceError(503, f"{service.queue_depth} missions are waiting to be planned "
+                               "(setting max_queued_missions); try again later", "body")
+        doc = await asyncio.to_thread(decode_json_object, raw)
         rec, created = await _state(request).submit(doc, idempotency_key, "http")
         headers = {"Location": f"/v1/missions/{rec.id}"}
         if not created:
@@ -258,6 +281,25 @@ def create_app(settings: Settings) -> FastAPI:
             raise ServiceError(409, f"mission {mission_id} has no plan (status {rec.status}{why})",
                                "status")
         return JSONResponse(plan)
+
+    @app.delete("/v1/missions/{mission_id}", status_code=204, dependencies=auth,
+                tags=["missions"], responses=_ERRORS)
+    async def delete_mission(request: Request, mission_id: str) -> Response:
+        """Remove a mission, its plan and its events; 409 while it is planning or executing."""
+        rec = _get(request, mission_id)
+        if rec.status in UNDELETABLE_STATUSES:
+            raise ServiceError(409, f"mission {mission_id} is {rec.status}; it can be deleted "
+                               "once it is planned, failed, completed or aborted", "status")
+        if _state(request).store.delete(mission_id):
+            request.app.state.hub.publish({"type": "deleted", "data": {"id": mission_id}})
+            log.info("mission deleted", extra={"fields": {"mission_id": mission_id}})
+        return Response(status_code=204)
+
+    @app.get("/v1/schema/mission", tags=["missions"], dependencies=read_auth,
+             responses=_ERRORS)
+    async def get_mission_schema() -> JSONResponse:
+        """The mission document's JSON Schema (`corridor-gcs/mission/v1`)."""
+        return JSONResponse(mission_json_schema(settings.max_vehicles, settings.max_obstacles))
 
     @app.get("/v1/missions/{mission_id}/document",
              dependencies=read_auth, tags=["missions"], responses=_ERRORS)
@@ -303,13 +345,14 @@ def create_app(settings: Settings) -> FastAPI:
         await backend.abort(mission_id)
         return JSONResponse({"id": mission_id, "status": "aborted"}, status_code=202)
 
-    @app.get("/v1/vehicles", dependencies=read_auth, response_model=VehicleList, tags=["vehicles"])
+    @app.get("/v1/vehicles", dependencies=read_auth, response_model=VehicleList, tags=["vehicles"],
+             responses=_ERRORS)
     async def list_vehicles(request: Request) -> VehicleList:
         """Every vehicle with a link: link state, heartbeat age, mode, armed, position (ENU)."""
         return VehicleList(vehicles=request.app.state.vehicles.views())
 
-    @app.get("/v1/stream", dependencies=read_auth, tags=["stream"],
-             responses={200: {"content": {"text/event-stream": {}}}})
+    @app.get("/v1/stream", dependencies=stream_auth, tags=["stream"],
+             responses={**_ERRORS, 200: {"content": {"text/event-stream": {}}}})
     async def stream(request: Request, mission_id: str | None = None,
                      last_event_id: str | None = None) -> StreamingResponse:
         """Server-sent events: `mission` (status objects) and `vehicle` (telemetry) events,

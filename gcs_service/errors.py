@@ -42,9 +42,15 @@ class ErrorInfo:
         return {"field": self.field, "message": self.message}
 
 
+def printable(text: str) -> str:
+    """`text` with anything UTF-8 cannot carry (a lone surrogate) written as a backslash escape."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def error_body(field: str | None, message: str) -> dict:
-    """The one error shape of the service."""
-    return {"error": {"field": field, "message": message}}
+    """The one error shape of the service (always encodable, whatever the user sent)."""
+    return {"error": {"field": None if field is None else printable(field),
+                      "message": printable(message)}}
 
 
 def planning_error_info(exc: BaseException) -> ErrorInfo:

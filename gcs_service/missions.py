@@ -29,7 +29,8 @@ def token_ok(expected: str | None, supplied: str | None) -> bool:
     """Constant-time token check; True when auth is off."""
     if expected is None:
         return True
-    return supplied is not None and hmac.compare_digest(expected.encode(), supplied.encode())
+    return supplied is not None and hmac.compare_digest(
+        expected.encode(), supplied.encode("utf-8", "surrogatepass"))
 
 
 async def plan_query(settings: Settings, pool: WorkerPool, payload: bytes,
@@ -195,7 +196,8 @@ class MissionService:
         Raises ServiceError (422 naming the field) for bad input, and 422 on the field
         `Idempotency-Key` when the key was used before with a different body.
         """
-        valid = validate_mission_document(doc, self.settings)
+        # off the event loop: a large mission takes a while to parse and check
+        valid = await asyncio.to_thread(validate_mission_document, doc, self.settings)
         rec, created = self.store.create_mission(valid.mission.name, valid.document,
                                                  valid.digest, source, idempotency_key,
                                                  self.settings.idempotency_ttl_s)

@@ -23,6 +23,11 @@ MissionStatusName = Literal[
     "queued", "planning", "planned", "failed", "executing", "completed", "aborted"
 ]
 ACTIVE_STATUSES = ("queued", "planning")
+#: statuses in which DELETE /v1/missions/{id} is refused (409)
+UNDELETABLE_STATUSES = ("planning", "executing")
+#: integers longer than this (digits) are refused at decoding, naming their field; Python's own
+#: limit (4300 digits) would raise a bare ValueError, and anything past ~308 digits is no float
+MAX_INT_DIGITS = 300
 
 
 class ErrorDetail(BaseModel):
@@ -112,8 +117,58 @@ def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict:
     return out
 
 
+class _HugeInt:
+    """Stands in for an integer literal of more than MAX_INT_DIGITS digits until it is named."""
+
+    def __init__(self, text: str) -> None:
+        self.digits = len(text.lstrip("-"))
+
+
+def _parse_int(text: str) -> int | _HugeInt:
+    return _HugeInt(text) if len(text) > MAX_INT_DIGITS + 1 else int(text)
+
+
+def is_unicode(text: str) -> bool:
+    """False for a str holding a lone surrogate (JSON's "\\ud800"), which UTF-8 cannot carry."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else key
+
+
+def find_bad_value(obj: Any, root: str = "body") -> tuple[str, str] | None:
+    """The first (field, reason) in a decoded document that cannot be stored and served: a
+    string or key with a lone surrogate, or an integer beyond MAX_INT_DIGITS digits."""
+    stack: list[tuple[Any, str]] = [(obj, "")]
+    while stack:
+        node, path = stack.pop()
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if not is_unicode(k):
+                    return (path or root, f"a key ({k.encode('utf-8', 'backslashreplace')!r}) "
+                            "holds a lone surrogate (\\ud800-\\udfff); it is not valid Unicode")
+                stack.append((v, _join(path, k)))
+        elif isinstance(node, list):
+            stack.extend((v, _join(path, i)) for i, v in enumerate(node))
+        elif isinstance(node, str) and not is_unicode(node):
+            return (path or root, "holds a lone surrogate (\\ud800-\\udfff); it is not valid "
+                    "Unicode text")
+        elif isinstance(node, _HugeInt):
+            return (path or root, f"an integer of {node.digits} digits is out of range (at most "
+                    f"{MAX_INT_DIGITS} digits)")
+    return None
+
+
 def decode_json_object(raw: bytes, what: str = "body") -> dict:
-    """Decode UTF-8 JSON holding an object; malformed input raises ServiceError(400).
+    """Decode UTF-8 JSON holding an object; malformed input raises ServiceError(400), a value
+    that cannot be stored (lone surrogate, a huge integer) ServiceError(422) naming its field.
 
     NaN and Infinity tokens decode to floats so that validation can name the field they sit in.
     """
@@ -125,12 +180,15 @@ def decode_json_object(raw: bytes, what: str = "body") -> dict:
     if not text.strip():
         raise ServiceError(400, "empty; expected a JSON object (a mission document)", what)
     try:
-        doc = json.loads(text, object_pairs_hook=_no_duplicate_keys)
+        doc = json.loads(text, object_pairs_hook=_no_duplicate_keys, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
         raise ServiceError(400, f"malformed JSON: {exc.msg} at line {exc.lineno} column "
                            f"{exc.colno}", what) from None
     except RecursionError:
         raise ServiceError(400, "malformed JSON: nested too deeply", what) from None
+    bad = find_bad_value(doc, what)
+    if bad is not None:
+        raise ServiceError(422, bad[1], bad[0])
     if not isinstance(doc, dict):
         raise ServiceError(422, f"expected a JSON object, got {type(doc).__name__}", what)
     return doc
@@ -182,6 +240,10 @@ def validate_mission_document(doc: dict, settings: Settings) -> ValidatedMission
         mission = parse_mission(doc, base_dir=None)
     except PlanningError as exc:
         raise to_service_error(exc) from None
+    for k, v in enumerate(mission.vehicles):
+        if v.link is not None and not 1 <= v.link.system_id <= 255:
+            raise ServiceError(422, f"must be a MAVLink system id, 1 to 255; got "
+                               f"{v.link.system_id}", f"vehicles[{k}].link.system_id")
     voxels = voxel_count(mission)
     if voxels > settings.max_voxels:
         raise ServiceError(422, f"map.bounds at map.resolution_m = {mission.map.resolution_m:g} "

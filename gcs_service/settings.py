@@ -13,7 +13,7 @@ import re
 import socket
 from pathlib import Path
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[^\]]+\]|[^:/]+):(\d+)$")
@@ -40,6 +40,19 @@ def endpoint_host(endpoint: str) -> str | None:
     """The host part of a Zenoh locator such as `tcp/127.0.0.1:7447`, or None if unparseable."""
     m = _ENDPOINT_RE.match(endpoint)
     return m.group(2) if m else None
+
+
+def read_secret_file(path: Path, what: str) -> str:
+    """The first line of a secret file, stripped; ValueError naming `what` when unusable."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what}: cannot read {path}: {exc}") from None
+    lines = text.splitlines()
+    secret = lines[0].strip() if lines else ""
+    if not secret:
+        raise ValueError(f"{what}: {path} is empty")
+    return secret
 
 
 class Settings(BaseSettings):
@@ -69,11 +82,30 @@ class Settings(BaseSettings):
         False, description="also send stored missions to the planner nodes seen over Zenoh")
 
     api_token: SecretStr | None = None
+    api_token_file: Path | None = Field(
+        None, description="read api_token from this file (first line), instead of the "
+        "command line, where `ps` shows it")
+    planner_token: SecretStr | None = Field(
+        None, description="the planner credential: remote planner nodes authenticate with it "
+        "(Zenoh user 'planner'); never the API token")
+    planner_token_file: Path | None = Field(None, description="read planner_token from a file")
     protect_reads: bool = Field(
         False, description="GET /v1/* need the token too (the stream also takes ?access_token=)")
     allow_remote_without_token: bool = False
+    allowed_hosts: list[str] = Field(
+        default_factory=list, description="Host header names accepted (DNS rebinding guard); "
+        "empty: loopback names, the bind address and this machine's name; '*': any")
 
     max_body_bytes: int = Field(1_000_000, gt=0)
+    max_queued_missions: int = Field(10_000, gt=0, description="queued missions before "
+                                     "submissions are refused (503)")
+    zenoh_max_inflight: int = Field(4, gt=0, description="Zenoh submissions and plan queries "
+                                    "being read and validated at once; more are refused")
+    max_plan_queries: int = Field(16, gt=0, description="gcs/plan queries waiting or planning "
+                                  "at once; more are refused")
+    plan_query_timeout_s: float = Field(
+        60.0, gt=0, description="deadline of a gcs/plan query (a client's attachment "
+        "`timeout_s` shortens it): past it the query is dropped, its plan stopped")
     max_vehicles: int = Field(16, gt=0)
     max_voxels: int = Field(20_000_000, gt=0)
     max_obstacles: int = Field(10_000, gt=0)
@@ -112,6 +144,26 @@ class Settings(BaseSettings):
             raise ValueError("must contain only letters, digits, '_' and '-'")
         return v
 
+    @model_validator(mode="after")
+    def _read_token_files(self) -> Settings:
+        for name in ("api_token", "planner_token"):
+            path = getattr(self, f"{name}_file")
+            if path is None:
+                continue
+            if getattr(self, name) is not None:
+                raise ValueError(f"{name} and {name}_file are both set; choose one")
+            setattr(self, name, SecretStr(read_secret_file(path, f"{name}_file")))
+        for name in ("api_token", "planner_token"):
+            value = getattr(self, name)
+            if value is not None and not re.fullmatch(r"[!-~]{8,}", value.get_secret_value()):
+                raise ValueError(f"{name} must be at least 8 printable ASCII characters, "
+                                 "without spaces")
+        if self.planner_token is not None and self.api_token is not None and \
+                self.planner_token.get_secret_value() == self.api_token.get_secret_value():
+            raise ValueError("planner_token must differ from api_token: a planner node must "
+                             "never hold the API token")
+        return self
+
     @field_validator("zenoh_listen", "zenoh_connect")
     @classmethod
     def _check_endpoints(cls, v: list[str]) -> list[str]:
@@ -135,20 +187,64 @@ class Settings(BaseSettings):
         """The API token in clear, or None when auth is off."""
         return self.api_token.get_secret_value() if self.api_token else None
 
-    def exposure_problem(self) -> str | None:
+    @property
+    def planner_secret(self) -> str | None:
+        """The planner credential in clear, or None."""
+        return self.planner_token.get_secret_value() if self.planner_token else None
+
+    @property
+    def zenoh_auth(self) -> bool:
+        """True when the service's Zenoh listener admits only authenticated peers (user
+        `client` with the API token, `planner` with the planner token): with protect_reads
+        (publications are reads) or remote_planners (planners must prove who they are)."""
+        return self.zenoh_enabled and (self.protect_reads or self.remote_planners)
+
+    def host_names(self) -> list[str]:
+        """Host header names the HTTP API answers to (see `allowed_hosts`)."""
+        if self.allowed_hosts:
+            return [h.lower() for h in self.allowed_hosts]
+        names = ["localhost", "127.0.0.1", "::1", socket.gethostname().lower()]
+        h = self.host.strip("[]").lower()
+        if h not in ("0.0.0.0", "::", ""):
+            names.append(h)
+        return names
+
+    def exposure_problem(self, role: str = "serve") -> str | None:
         """Why this configuration must not start (reachable beyond loopback without a token,
-        or reads to protect without a token to protect them with)."""
+        or reads to protect without a token to protect them with). A planner node (`role`
+        worker) with a planner token authenticates with it and counts as protected."""
+        if role == "worker":
+            if self.planner_token or self.token or self.allow_remote_without_token:
+                return None
+            exposed = [e for e in self.zenoh_listen + self.zenoh_connect
+                       if not is_loopback_host(endpoint_host(e) or "")]
+            if not exposed:
+                return None
+            return (f"refusing to start: Zenoh {', '.join(exposed)} is beyond loopback and no "
+                    "planner token is set; set GCS_PLANNER_TOKEN or --planner-token-file")
         if self.protect_reads and not self.token:
             return ("refusing to start: protect_reads (GCS_PROTECT_READS) needs an API token; "
-                    "set --api-token (GCS_API_TOKEN)")
+                    "set GCS_API_TOKEN or --api-token-file")
+        if self.zenoh_enabled and self.remote_planners and not (self.token and
+                                                                self.planner_token):
+            return ("refusing to start: remote_planners needs an API token and a planner "
+                    "token (GCS_PLANNER_TOKEN or --planner-token-file): planner nodes prove "
+                    "who they are with the planner token, never with the API token")
+        if self.zenoh_auth and self.zenoh_connect:
+            return ("refusing to start: with protect_reads or remote_planners the service "
+                    "authenticates the Zenoh peers that connect to its own listener, but peers "
+                    f"behind {', '.join(self.zenoh_connect)} would not be; drop "
+                    "--zenoh-connect and let clients and planners connect to --zenoh-listen")
         if self.token or self.allow_remote_without_token:
             return None
         exposed = [] if is_loopback_host(self.host) else [f"HTTP host {self.host}"]
         if self.zenoh_enabled:
             exposed += [f"Zenoh listen {e}" for e in self.zenoh_listen
                         if not is_loopback_host(endpoint_host(e) or "")]
+            exposed += [f"Zenoh connect {e}" for e in self.zenoh_connect
+                        if not is_loopback_host(endpoint_host(e) or "")]
         if not exposed:
             return None
         return (f"refusing to start: {', '.join(exposed)} is reachable beyond loopback and no API "
-                "token is set; set --api-token (GCS_API_TOKEN) or pass "
+                "token is set; set GCS_API_TOKEN (or --api-token-file) or pass "
                 "--allow-remote-without-token")

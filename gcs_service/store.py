@@ -8,6 +8,8 @@ crash never leaves a half-written record. The schema is created or migrated at o
 from __future__ import annotations
 
 import json
+import logging
+import re
 import sqlite3
 import threading
 import time
@@ -17,7 +19,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+log = logging.getLogger("gcs_service.store")
+
 DB_FILE = "gcs.sqlite3"
+_SQLITE_HEADER = b"SQLite format 3\x00"
+# a JSON escape of a UTF-16 surrogate: only then can a stored string hold a lone one
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F]")
 
 # Migration k brings the schema from version k to k + 1. Append, never edit.
 _MIGRATIONS: tuple[str, ...] = (
@@ -89,13 +96,95 @@ _COLUMNS = ("id, name, status, source, document, digest, idempotency_key, create
             "updated_at, attempts, error, summary")
 
 
+class _UnreadableError(Exception):
+    """A stored JSON column that does not decode."""
+
+
+def _scrub(obj: object) -> object:
+    """`obj` with every lone surrogate in its strings replaced by U+FFFD."""
+    if isinstance(obj, str):
+        return obj.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
+    if isinstance(obj, list):
+        return [_scrub(v) for v in obj]
+    if isinstance(obj, dict):
+        return {_scrub(k): _scrub(v) for k, v in obj.items()}
+    return obj
+
+
+def _loads(text: str | None) -> object:
+    """Decode a stored JSON column so that it can always be served again: lone surrogates
+    (stored before intake refused them) become U+FFFD; undecodable text raises _UnreadableError."""
+    if text is None:
+        return None
+    try:
+        obj = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise _UnreadableError(str(exc)) from None
+    return _scrub(obj) if _SURROGATE_ESCAPE.search(text) else obj
+
+
 def _record(row: tuple) -> MissionRecord:
+    problems: list[str] = []
+
+    def column(k: int, name: str, default: object) -> object:
+        try:
+            value = _loads(row[k]) if row[k] else None
+        except _UnreadableError as exc:
+            problems.append(f"{name} ({exc})")
+            return default
+        return value if value is not None else default
+
+    document = column(4, "document", {})
+    error = column(10, "error", None)
+    summary = column(11, "summary", None)
+    if problems:
+        log.warning("unreadable stored columns", extra={"fields": {
+            "mission_id": row[0], "columns": problems}})
+        error = {"field": "document", "message": "this stored record is damaged: "
+                 f"{', '.join(problems)} could not be read; delete the mission"}
     return MissionRecord(
-        id=row[0], name=row[1], status=row[2], source=row[3], document=json.loads(row[4]),
+        id=row[0], name=row[1], status=row[2], source=row[3],
+        document=document if isinstance(document, dict) else {},
         digest=row[5], idempotency_key=row[6], created_at=row[7], updated_at=row[8],
-        attempts=row[9], error=json.loads(row[10]) if row[10] else None,
-        summary=json.loads(row[11]) if row[11] else None,
+        attempts=row[9], error=error if isinstance(error, dict) else None,
+        summary=summary if isinstance(summary, dict) else None,
     )
+
+
+def check_database_file(path: Path) -> str | None:
+    """Why the file at `path` is no database of ours to open (None: absent, or it looks sound).
+
+    A zero-length file, a file without SQLite's header, a database that fails
+    `PRAGMA quick_check` (a bad page, a truncated file) or one without our schema table.
+    """
+    if not path.exists():
+        return None
+    size = path.stat().st_size
+    if size == 0:
+        return (f"database {path} is an empty file (0 bytes), not a corridor-gcs database; "
+                "move it away to start with a new one")
+    with path.open("rb") as f:
+        head = f.read(len(_SQLITE_HEADER))
+    if head != _SQLITE_HEADER:
+        return f"database {path} is not an SQLite database (its header is {head[:16]!r})"
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=10.0)
+        try:
+            rows = conn.execute("PRAGMA quick_check").fetchall()
+            tables = {r[0] for r in conn.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        return f"database {path} is damaged: {exc}"
+    if rows != [("ok",)]:
+        first = str(rows[0][0]).splitlines()[0] if rows else "no answer"
+        return (f"database {path} is damaged (PRAGMA quick_check: {first}; {len(rows)} "
+                "problem(s)); restore it from a backup or move it away")
+    if tables and "schema_version" not in tables:
+        return (f"database {path} is an SQLite database of something else (tables "
+                f"{', '.join(sorted(tables)[:5])}), not corridor-gcs's")
+    return None
 
 
 def _dumps(obj: object) -> str:
@@ -115,9 +204,14 @@ class Store:
         """Open (creating if needed) `data_dir/gcs.sqlite3`, in WAL mode, migrated."""
         data_dir.mkdir(parents=True, exist_ok=True)
         path = data_dir / DB_FILE
+        problem = check_database_file(path)
+        if problem:
+            raise StoreError(problem)
         try:
             conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False,
                                    timeout=10.0)
+            # a damaged TEXT column (not UTF-8) reads as replacement characters, not an error
+            conn.text_factory = lambda b: b.decode("utf-8", "replace")
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
             conn.execute("PRAGMA foreign_keys=ON")
@@ -251,11 +345,27 @@ class Store:
         return _record(row) if row else None
 
     def plan(self, mission_id: str) -> dict | None:
-        """The stored plan document, or None."""
+        """The stored plan document, or None (also when the stored one is damaged)."""
         with self._lock:
             row = self._conn.execute("SELECT document FROM plans WHERE mission_id = ?",
                                      (mission_id,)).fetchone()
-        return json.loads(row[0]) if row else None
+        if not row:
+            return None
+        try:
+            plan = _loads(row[0])
+        except _UnreadableError as exc:
+            log.warning("unreadable stored plan", extra={"fields": {
+                "mission_id": mission_id, "reason": str(exc)}})
+            return None
+        return plan if isinstance(plan, dict) else None
+
+    def delete(self, mission_id: str) -> bool:
+        """Remove a mission with its plan and events (one transaction); False if unknown."""
+        with self._tx() as c:
+            c.execute("DELETE FROM events WHERE mission_id = ?", (mission_id,))
+            c.execute("DELETE FROM plans WHERE mission_id = ?", (mission_id,))
+            gone = c.execute("DELETE FROM missions WHERE id = ?", (mission_id,)).rowcount
+        return gone > 0
 
     def list(self, limit: int = 100, status: str | None = None) -> list[MissionRecord]:
         """Missions, newest first."""
@@ -283,5 +393,11 @@ class Store:
             rows = self._conn.execute(
                 "SELECT seq, kind, data, created_at FROM events WHERE mission_id = ? "
                 "ORDER BY seq", (mission_id,)).fetchall()
-        return [{"seq": s, "kind": k, "data": json.loads(d), "created_at": t}
-                for s, k, d, t in rows]
+        out = []
+        for seq, kind, data, t in rows:
+            try:
+                value = _loads(data)
+            except _UnreadableError:
+                value = {"unreadable": True}
+            out.append({"seq": seq, "kind": kind, "data": value, "created_at": t})
+        return out

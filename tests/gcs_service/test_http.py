@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import uuid
 
@@ -234,7 +235,7 @@ def test_protect_reads_guards_every_read_but_health(tmp_path) -> None:
             assert wait_status(authed, mid)["status"] == "planned"
             reads = ["/v1/missions", f"/v1/missions/{mid}", f"/v1/missions/{mid}/plan",
                      f"/v1/missions/{mid}/document", f"/v1/missions/{mid}/events",
-                     "/v1/vehicles"]
+                     "/v1/vehicles", "/v1/schema/mission"]
             for path in reads:
                 r = anon.get(path)
                 assert r.status_code == 401, path
@@ -242,11 +243,26 @@ def test_protect_reads_guards_every_read_but_health(tmp_path) -> None:
                 assert anon.get(path, headers={"Authorization": "Bearer wrong"}).status_code \
                     == 401
                 assert authed.get(path).status_code == 200, path
-                assert anon.get(path, params={"access_token": TOKEN}).status_code == 200
+                # the query form is for EventSource only: the stream
+                assert anon.get(path, params={"access_token": TOKEN}).status_code == 401
             assert anon.get("/v1/stream").status_code == 401
-            with anon.stream("GET", "/v1/stream", params={"access_token": TOKEN}) as resp:
-                assert resp.status_code == 200
-                assert next(resp.iter_lines()).startswith(": connected ")
+            lines: list[str] = []
+            handler = logging.Handler()
+            handler.emit = lambda record: lines.append(record.getMessage())  # type: ignore
+            access = logging.getLogger("uvicorn.access")
+            access.addHandler(handler)
+            level = access.level
+            access.setLevel(logging.INFO)
+            try:
+                with anon.stream("GET", "/v1/stream", params={"access_token": TOKEN}) as resp:
+                    assert resp.status_code == 200
+                    assert next(resp.iter_lines()).startswith(": connected ")
+            finally:
+                access.removeHandler(handler)
+                access.setLevel(level)
+            logged = [line for line in lines if "/v1/stream" in line]
+            assert logged and all(TOKEN not in line for line in lines), lines
+            assert "access_token=***" in logged[0]
             for open_path in ("/healthz", "/readyz", "/"):
                 assert anon.get(open_path).status_code == 200, open_path
     finally:
