@@ -26,6 +26,7 @@ import contextlib
 import itertools
 import json
 import logging
+import re
 import threading
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -60,9 +61,24 @@ def parse_attachment(raw: bytes | None) -> dict:
         obj = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
         return {"token": raw.decode("utf-8", "replace")}
-    if isinstance(obj, dict):
-        return {k: v for k, v in obj.items() if isinstance(v, str)}
-    return {"token": raw.decode("utf-8", "replace")}
+    if not isinstance(obj, dict):
+        return {"token": raw.decode("utf-8", "replace")}
+    out = {k: v for k, v in obj.items() if isinstance(v, str) and _is_text(v)}
+    if "request_id" in out and not _REQUEST_ID.fullmatch(out["request_id"]):
+        del out["request_id"]  # it names a key expression: letters, digits, '_' and '-' only
+    return out
+
+
+_REQUEST_ID = re.compile(r"[A-Za-z0-9_-]{1,128}")
+
+
+def _is_text(value: str) -> bool:
+    """False for a string with a lone surrogate (it could not be stored or sent back)."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _json_bytes(obj: Any) -> bytes:

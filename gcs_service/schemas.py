@@ -125,7 +125,7 @@ class _HugeInt:
 
 
 def _parse_int(text: str) -> int | _HugeInt:
-    return _HugeInt(text) if len(text) > MAX_INT_DIGITS + 1 else int(text)
+    return _HugeInt(text) if len(text.lstrip("-")) > MAX_INT_DIGITS else int(text)
 
 
 def is_unicode(text: str) -> bool:
