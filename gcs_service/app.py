@@ -21,6 +21,7 @@ from fastapi.responses import FileResponse, JSONResponse, Response, StreamingRes
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from gcs_service.bus import ZenohBus
 from gcs_service.errors import ServiceError, to_service_error
@@ -117,6 +118,16 @@ async def _read_body(request: Request, limit: int) -> bytes:
     return b"".join(chunks)
 
 
+def _allowed_methods(request: Request) -> list[str]:
+    """The methods that the routes matching this request's path answer."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches({**request.scope, "method": "GET"})
+        if match != Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    return sorted(methods | ({"HEAD"} if "GET" in methods else set()))
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     def respond(err: ServiceError, headers: dict[str, str] | None = None) -> JSONResponse:
         headers = dict(headers or {})
@@ -136,9 +147,11 @@ def _install_error_handlers(app: FastAPI) -> None:
                                     ".".join(loc) or None))
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
-        # keeps the headers Starlette set, e.g. `Allow` on a 405
-        return respond(ServiceError(exc.status_code, str(exc.detail)), exc.headers)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:  # every method of the path, not only the first route's
+            headers["Allow"] = ", ".join(_allowed_methods(request))
+        return respond(ServiceError(exc.status_code, str(exc.detail)), headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
