@@ -107,13 +107,13 @@ def cmd_serve(settings: Settings) -> int:
 
 
 async def _planner_node(settings: Settings) -> None:
-    from gcs_service.bus import ZenohBus
+    from gcs_service.bus import ZenohBus, bus_limits
     from gcs_service.jobs import WorkerPool
     from gcs_service.missions import plan_query
 
     pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
     bus = ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
-                   settings.zenoh_connect)
+                   settings.zenoh_connect, **bus_limits(settings))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

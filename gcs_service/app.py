@@ -23,7 +23,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from gcs_service.bus import ZenohBus
+from gcs_service.bus import ZenohBus, bus_limits
 from gcs_service.errors import ServiceError, to_service_error
 from gcs_service.guard import RequestGuard, json_media_type
 from gcs_service.jobs import WorkerPool
@@ -173,7 +173,8 @@ def create_app(settings: Settings) -> FastAPI:
         pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
         hub = EventHub(replay=settings.sse_replay_events)
         bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
-                        settings.zenoh_connect) if settings.zenoh_enabled else None)
+                        settings.zenoh_connect, **bus_limits(settings))
+               if settings.zenoh_enabled else None)
         service = MissionService(settings, store, pool, bus, hub)
         registry: VehicleRegistry = app.state.vehicles
         registry.listeners.append(lambda s: hub.publish({"type": "vehicle", "data": s.view()}))

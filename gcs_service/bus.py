@@ -28,14 +28,18 @@ import json
 import logging
 import re
 import threading
+import uuid
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from gcs_service.errors import error_body
+
+if TYPE_CHECKING:
+    from gcs_service.settings import Settings
 
 log = logging.getLogger("gcs_service.bus")
 
@@ -64,6 +68,9 @@ def parse_attachment(raw: bytes | None) -> dict:
     if not isinstance(obj, dict):
         return {"token": raw.decode("utf-8", "replace")}
     out = {k: v for k, v in obj.items() if isinstance(v, str) and _is_text(v)}
+    timeout = obj.get("timeout_s")
+    if isinstance(timeout, int | float) and not isinstance(timeout, bool):
+        out["timeout_s"] = str(timeout)
     if "request_id" in out and not _REQUEST_ID.fullmatch(out["request_id"]):
         del out["request_id"]  # it names a key expression: letters, digits, '_' and '-' only
     return out
@@ -81,6 +88,13 @@ def _is_text(value: str) -> bool:
     return True
 
 
+def bus_limits(settings: Settings) -> dict[str, int]:
+    """ZenohBus's intake bounds from the settings (payload size, submissions, queries)."""
+    return {"max_payload_bytes": settings.max_body_bytes,
+            "max_submissions": settings.zenoh_max_inflight,
+            "max_queries": settings.max_plan_queries}
+
+
 def _json_bytes(obj: Any) -> bytes:
     return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
 
@@ -92,8 +106,15 @@ def _bytes_of(zb: zenoh.ZBytes | None) -> bytes:
 class ZenohBus:
     """One Zenoh session with the service's (or a planner worker's) declarations."""
 
-    def __init__(self, prefix: str, instance: str, listen: list[str], connect: list[str]) -> None:
+    def __init__(self, prefix: str, instance: str, listen: list[str], connect: list[str], *,
+                 max_payload_bytes: int | None = None, max_submissions: int | None = None,
+                 max_queries: int | None = None) -> None:
         self.prefix = prefix
+        # intake bounds, checked on the Zenoh thread before a payload is copied
+        self._max_payload = max_payload_bytes
+        self._limits = {"submit": max_submissions, "query": max_queries}
+        self._inflight = {"submit": 0, "query": 0}
+        self._inflight_lock = threading.Lock()
         self.instance = instance
         self._listen = listen
         self._connect = connect
@@ -206,16 +227,58 @@ class ZenohBus:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
+    def _refusal(self, kind: str, payload: zenoh.ZBytes | None) -> dict | None:
+        """An error body when this submission or query must be refused before it is read (too
+        large, or too many in flight); otherwise None, and one more is counted in flight."""
+        size = len(payload) if payload is not None else 0
+        if self._max_payload is not None and size > self._max_payload:
+            return error_body("payload", f"payload of {size} bytes exceeds the limit of "
+                              f"{self._max_payload} bytes (setting max_body_bytes)")
+        limit = self._limits[kind]
+        with self._inflight_lock:
+            if limit is not None and self._inflight[kind] >= limit:
+                setting = "zenoh_max_inflight" if kind == "submit" else "max_plan_queries"
+                return error_body(None, f"busy: {limit} {kind}s are in flight (setting "
+                                  f"{setting}); try again later")
+            self._inflight[kind] += 1
+        return None
+
+    def _done(self, kind: str) -> None:
+        with self._inflight_lock:
+            self._inflight[kind] -= 1
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._hand_off(self._handle_submit, _bytes_of(sample.payload),
-                       parse_attachment(_bytes_of(sample.attachment)))
+        att = parse_attachment(_bytes_of(sample.attachment))
+        refusal = self._refusal("submit", sample.payload)
+        if refusal is not None:
+            self._hand_off(self._reject_submit, att, refusal)
+        elif not self._hand_off(self._handle_submit, _bytes_of(sample.payload), att):
+            self._done("submit")
 
     def _on_query(self, query: zenoh.Query) -> None:
+        refusal = self._refusal("query", query.payload)
+        if refusal is not None:
+            self._io.submit(self._reply_sync, query, False, refusal)
+            return
         payload, att = _bytes_of(query.payload), parse_attachment(_bytes_of(query.attachment))
         if not self._hand_off(self._handle_query, query, payload, att):
+            self._done("query")
             self._reply_sync(query, False, error_body(None, "service is shutting down"))
 
+    @property
+    def in_flight(self) -> dict[str, int]:
+        """Submissions and queries being handled now."""
+        with self._inflight_lock:
+            return dict(self._inflight)
+
     # ------------------------------------------------------------ handlers (event loop)
+
+    async def _reject_submit(self, attachment: dict, body: dict) -> None:
+        request_id = attachment.get("request_id") or uuid.uuid4().hex
+        log.info("zenoh submission refused unread", extra={"fields": {
+            "request_id": request_id, "reason": body["error"]["message"]}})
+        await self.publish_ack(request_id, {"request_id": request_id, "status": "rejected",
+                                            **body})
 
     async def _handle_submit(self, payload: bytes, attachment: dict) -> None:
         assert self._on_submit is not None
@@ -223,6 +286,8 @@ class ZenohBus:
             await self._on_submit(payload, attachment)
         except Exception:
             log.exception("zenoh submission handler failed")
+        finally:
+            self._done("submit")
 
     async def _handle_query(self, query: zenoh.Query, payload: bytes, attachment: dict) -> None:
         assert self._on_plan is not None and self._loop is not None
@@ -231,6 +296,8 @@ class ZenohBus:
         except Exception:
             log.exception("zenoh plan query handler failed")
             ok, body = False, error_body(None, "internal error; see the service log")
+        finally:
+            self._done("query")
         await self._loop.run_in_executor(self._io, self._reply_sync, query, ok, body)
 
     def _reply_sync(self, query: zenoh.Query, ok: bool, body: dict) -> None:
@@ -296,7 +363,8 @@ def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: di
                 token: str | None, timeout_s: float) -> PlanReply | None:
     """One blocking query on `prefix/planners/{instance}/plan`: its first reply, or None when
     there is none within `timeout_s`. An ok reply names the instance that answered."""
-    attachment = _json_bytes({"token": token}) if token else None
+    # the deadline travels with the query: the planner drops it when we stop waiting
+    attachment = _json_bytes({"timeout_s": timeout_s, **({"token": token} if token else {})})
     replies = session.get(f"{prefix}/planners/{instance}/plan", payload=_json_bytes(document),
                           attachment=attachment, timeout=timeout_s,
                           congestion_control=zenoh.CongestionControl.BLOCK)

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import heapq
 import importlib
+import itertools
 import logging
 import multiprocessing
 import os
@@ -146,6 +148,42 @@ class _Worker:
     warm_s: float | None = None
 
 
+#: WorkerPool.run priorities: stored missions go before plan queries
+PRIORITY_MISSION = 0
+PRIORITY_QUERY = 1
+
+
+class _IdleWorkers:
+    """Idle workers handed out by priority (lower first), then in order of asking."""
+
+    def __init__(self) -> None:
+        self._free: list[_Worker] = []
+        self._waiters: list[tuple[int, int, asyncio.Future]] = []
+        self._seq = itertools.count()
+
+    def put(self, worker: _Worker) -> None:
+        """A worker is idle: give it to the first waiter by priority, else keep it."""
+        while self._waiters:
+            _, _, fut = heapq.heappop(self._waiters)
+            if not fut.done():
+                fut.set_result(worker)
+                return
+        self._free.append(worker)
+
+    async def get(self, priority: int) -> _Worker:
+        """Wait for an idle worker; a cancelled wait hands a worker it got to the next one."""
+        if self._free:
+            return self._free.pop(0)
+        fut: asyncio.Future = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._waiters, (priority, next(self._seq), fut))
+        try:
+            return await fut
+        except asyncio.CancelledError:
+            if fut.done() and not fut.cancelled():
+                self.put(fut.result())
+            raise
+
+
 @dataclass(frozen=True)
 class JobResult:
     """Outcome of one plan: `result` ({"plan", "summary"}) or `error`; seconds on the worker."""
@@ -178,7 +216,7 @@ class WorkerPool:
         self._warmup = warmup
         self._warmup_timeout_s = warmup_timeout_s
         self._ctx = multiprocessing.get_context("spawn")
-        self._idle: asyncio.Queue[_Worker] = asyncio.Queue()
+        self._idle = _IdleWorkers()
         self._workers: set[_Worker] = set()
         self._tasks: set[asyncio.Task] = set()
         self._counter = 0
@@ -243,7 +281,7 @@ class WorkerPool:
         self._ready_count += 1
         if self._ready_count >= self.size:
             self._initial_ready.set()
-        self._idle.put_nowait(worker)
+        self._idle.put(worker)
 
     async def _receive(self, worker: _Worker, timeout_s: float) -> Any:
         """The next message from the worker; raises _WorkerDiedError or TimeoutError."""
@@ -301,10 +339,22 @@ class WorkerPool:
 
     # ------------------------------------------------------------------ jobs
 
-    async def run(self, document: dict, timeout_s: float) -> JobResult:
-        """Plan `document` on an idle worker within `timeout_s` of worker time."""
+    async def run(self, document: dict, timeout_s: float, priority: int = PRIORITY_MISSION,
+                  deadline: float | None = None) -> JobResult:
+        """Plan `document` on an idle worker within `timeout_s` of worker time.
+
+        Idle workers go to the lowest `priority` first. With a `deadline` (time.monotonic()),
+        the job waits for a worker and plans only until then: past it, it fails and its worker
+        is stopped and replaced.
+        """
         while True:
-            worker = await self._idle.get()
+            try:
+                worker = await asyncio.wait_for(
+                    self._idle.get(priority),
+                    None if deadline is None else max(0.0, deadline - time.monotonic()))
+            except TimeoutError:
+                return JobResult(False, error=ErrorInfo(None, (
+                    "the deadline passed before a planner worker was free")))
             if worker.process.is_alive():
                 break
             log.warning("planner worker found dead while idle; replacing it",
@@ -316,6 +366,12 @@ class WorkerPool:
         job_id = self._jobs
         self.stats.jobs += 1
         t0 = time.perf_counter()
+        if deadline is not None:
+            timeout_s = min(timeout_s, deadline - time.monotonic())
+            if timeout_s <= 0:
+                self._idle.put(worker)
+                return JobResult(False, error=ErrorInfo(None, "the deadline passed before "
+                                                        "planning began"), worker=worker.number)
         try:
             worker.conn.send((job_id, document))
             msg = await self._receive(worker, timeout_s)
@@ -344,7 +400,7 @@ class WorkerPool:
             await self._retire(worker)
             self._spawn()
             raise
-        self._idle.put_nowait(worker)
+        self._idle.put(worker)
         _, kind, payload, elapsed = msg[:4]
         if kind == "ok":
             return JobResult(True, result=payload, elapsed_s=elapsed, worker=worker.number)

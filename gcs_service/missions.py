@@ -17,7 +17,7 @@ import uuid
 
 from gcs_service.bus import ZenohBus
 from gcs_service.errors import ServiceError, error_body, to_service_error
-from gcs_service.jobs import WorkerPool
+from gcs_service.jobs import PRIORITY_QUERY, WorkerPool
 from gcs_service.schemas import ACTIVE_STATUSES, decode_json_object, validate_mission_document
 from gcs_service.settings import Settings
 from gcs_service.store import MissionRecord, Store
@@ -33,21 +33,36 @@ def token_ok(expected: str | None, supplied: str | None) -> bool:
         expected.encode(), supplied.encode("utf-8", "surrogatepass"))
 
 
+def query_deadline(settings: Settings, attachment: dict) -> float:
+    """When a plan query is dropped (time.monotonic()): after the querier's own `timeout_s`
+    (attachment; at most plan_timeout_s), else after plan_query_timeout_s."""
+    try:
+        wait = float(attachment["timeout_s"])
+    except (KeyError, ValueError):
+        wait = settings.plan_query_timeout_s
+    if not wait > 0:  # also NaN
+        wait = settings.plan_query_timeout_s
+    return time.monotonic() + min(wait, settings.plan_timeout_s)
+
+
 async def plan_query(settings: Settings, pool: WorkerPool, payload: bytes,
-                     attachment: dict) -> tuple[bool, dict]:
+                     attachment: dict, deadline: float | None = None) -> tuple[bool, dict]:
     """Answer a plan query: (True, plan document) or (False, `{"error": ...}`); never raises.
 
     Stateless (nothing is stored), so any number of planner processes can answer `p/plan`.
+    The payload is read and checked off the event loop; the plan waits for a worker behind
+    stored missions and is dropped at the query's deadline (`query_deadline`).
     """
+    deadline = query_deadline(settings, attachment) if deadline is None else deadline
     try:
         if not token_ok(settings.token, attachment.get("token")):
             raise ServiceError(401, "missing or wrong API token (attachment field 'token')",
                                "attachment.token")
-        doc = decode_json_object(payload, "payload")
-        validate_mission_document(doc, settings)
+        doc = await asyncio.to_thread(decode_json_object, payload, "payload")
+        await asyncio.to_thread(validate_mission_document, doc, settings)
     except ServiceError as exc:
         return False, exc.body()
-    res = await pool.run(doc, settings.plan_timeout_s)
+    res = await pool.run(doc, settings.plan_timeout_s, PRIORITY_QUERY, deadline)
     if res.ok and res.result is not None:
         return True, res.result["plan"]
     assert res.error is not None
@@ -135,6 +150,8 @@ class MissionService:
         self._dispatchers: list[asyncio.Task] = []
         self._remote_alive: set[str] = set()
         self._remote: dict[str, asyncio.Task] = {}
+        # plan queries use at most all workers but one: stored missions always find one
+        self._query_slots = asyncio.Semaphore(max(1, pool.size - 1))
 
     async def start(self) -> None:
         """Re-queue unfinished missions, then start one dispatcher per worker."""
@@ -220,7 +237,10 @@ class MissionService:
             if not token_ok(self.settings.token, attachment.get("token")):
                 raise ServiceError(401, "missing or wrong API token (attachment field 'token')",
                                    "attachment.token")
-            doc = decode_json_object(payload, "payload")
+            if self.queue_depth >= self.settings.max_queued_missions:
+                raise ServiceError(503, f"{self.queue_depth} missions are waiting to be planned "
+                                   "(setting max_queued_missions); try again later")
+            doc = await asyncio.to_thread(decode_json_object, payload, "payload")
             rec, _ = await self.submit(doc, attachment.get("idempotency_key"), "zenoh")
             ack = {"request_id": request_id, "id": rec.id, "status": rec.status}
         except Exception as exc:
@@ -234,8 +254,20 @@ class MissionService:
             await self.bus.publish_ack(request_id, ack)
 
     async def plan_query(self, payload: bytes, attachment: dict) -> tuple[bool, dict]:
-        """A get on `p/plan`: plan without storing; (True, plan document) or (False, error)."""
-        return await plan_query(self.settings, self.pool, payload, attachment)
+        """A get on `p/plan`: plan without storing; (True, plan document) or (False, error).
+
+        Queries leave one worker to stored missions and are dropped at their deadline."""
+        deadline = query_deadline(self.settings, attachment)
+        try:
+            await asyncio.wait_for(self._query_slots.acquire(),
+                                   max(0.0, deadline - time.monotonic()))
+        except TimeoutError:
+            return False, error_body(None, "the query's deadline passed while other plan "
+                                     "queries held the workers")
+        try:
+            return await plan_query(self.settings, self.pool, payload, attachment, deadline)
+        finally:
+            self._query_slots.release()
 
     # ------------------------------------------------------------------ planning
 
