@@ -59,9 +59,11 @@ def test_settings_from_environment_and_exposure(monkeypatch: pytest.MonkeyPatch)
     monkeypatch.setenv("GCS_ZENOH_CONNECT", '["tcp/zenohd:7447"]')
     s = Settings()
     assert s.port == 9001 and s.zenoh_connect == ["tcp/zenohd:7447"]
-    assert s.exposure_problem() is None
+    # connected to a router beyond loopback, the service is reachable through it
+    assert "Zenoh connect tcp/zenohd:7447" in (s.exposure_problem() or "")
+    assert Settings(zenoh_connect=["tcp/127.0.0.1:7447"]).exposure_problem() is None
     assert "0.0.0.0" in (Settings(host="0.0.0.0").exposure_problem() or "")
-    assert Settings(host="0.0.0.0", api_token="t").exposure_problem() is None
+    assert Settings(host="0.0.0.0", api_token="token-123").exposure_problem() is None
     assert Settings(host="0.0.0.0", allow_remote_without_token=True).exposure_problem() is None
     assert is_loopback_host("127.0.0.2") and is_loopback_host("::1")
     assert not is_loopback_host("10.0.0.1")
@@ -128,8 +130,12 @@ def test_idempotency_keys_expire_after_their_ttl(tmp_path: Path, monkeypatch) ->
 def test_protect_reads_needs_a_token(tmp_path: Path) -> None:
     bare = Settings(data_dir=tmp_path, protect_reads=True)
     problem = bare.exposure_problem()
-    assert problem is not None and "protect_reads" in problem and "--api-token" in problem
-    assert Settings(data_dir=tmp_path, protect_reads=True, api_token="t").exposure_problem() is None
+    assert problem is not None and "protect_reads" in problem and "--api-token-file" in problem
+    assert Settings(data_dir=tmp_path, protect_reads=True,
+                    api_token="token-123").exposure_problem() is None
+    for short in ("t", "has space 123", "x" * 7):
+        with pytest.raises(ValueError, match="at least 8 printable"):
+            Settings(api_token=short)
 
 
 def _report_env(queue) -> None:  # runs in a spawned process
