@@ -110,10 +110,12 @@ async def _planner_node(settings: Settings) -> None:
     from gcs_service.bus import ZenohBus, bus_limits
     from gcs_service.jobs import WorkerPool
     from gcs_service.missions import plan_query
+    from gcs_service.zenoh_auth import planner_auth
 
     pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
     bus = ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
-                   settings.zenoh_connect, **bus_limits(settings))
+                   settings.zenoh_connect, **bus_limits(settings),
+                   auth=planner_auth(settings))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

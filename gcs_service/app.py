@@ -44,6 +44,7 @@ from gcs_service.schemas import (
 from gcs_service.settings import Settings
 from gcs_service.store import MissionRecord, Store
 from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
+from gcs_service.zenoh_auth import service_auth
 
 log = logging.getLogger("gcs_service.app")
 WEB_DIR = Path(__file__).parent / "web"  # the dashboard (index.html, app.js, style.css)
@@ -173,7 +174,8 @@ def create_app(settings: Settings) -> FastAPI:
         pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
         hub = EventHub(replay=settings.sse_replay_events)
         bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
-                        settings.zenoh_connect, **bus_limits(settings))
+                        settings.zenoh_connect, **bus_limits(settings),
+                        auth=service_auth(settings))
                if settings.zenoh_enabled else None)
         service = MissionService(settings, store, pool, bus, hub)
         registry: VehicleRegistry = app.state.vehicles

@@ -37,6 +37,9 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from gcs_service.errors import error_body
+from gcs_service.zenoh_auth import ZenohAuth, make_config, open_session
+
+__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config"]
 
 if TYPE_CHECKING:
     from gcs_service.settings import Settings
@@ -45,16 +48,6 @@ log = logging.getLogger("gcs_service.bus")
 
 SubmitHandler = Callable[[bytes, dict], Awaitable[None]]
 PlanHandler = Callable[[bytes, dict], Awaitable[tuple[bool, dict]]]
-
-
-def make_config(listen: list[str], connect: list[str]) -> zenoh.Config:
-    """Peer mode, multicast scouting off, explicit endpoints."""
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(connect))
-    return c
 
 
 def parse_attachment(raw: bytes | None) -> dict:
@@ -108,8 +101,9 @@ class ZenohBus:
 
     def __init__(self, prefix: str, instance: str, listen: list[str], connect: list[str], *,
                  max_payload_bytes: int | None = None, max_submissions: int | None = None,
-                 max_queries: int | None = None) -> None:
+                 max_queries: int | None = None, auth: ZenohAuth | None = None) -> None:
         self.prefix = prefix
+        self._auth = auth
         # intake bounds, checked on the Zenoh thread before a payload is copied
         self._max_payload = max_payload_bytes
         self._limits = {"submit": max_submissions, "query": max_queries}
@@ -144,7 +138,7 @@ class ZenohBus:
             "instance": self.instance, "role": role}})
 
     def _open_sync(self, role: str) -> None:
-        s = zenoh.open(make_config(self._listen, self._connect))
+        s = open_session(self._listen, self._connect, self._auth)
         self._session = s
         p = self.prefix
         self._decls.append(s.declare_queryable(f"{p}/plan", self._on_query, complete=True))
@@ -386,9 +380,11 @@ class PlannerClient:
     """
 
     def __init__(self, prefix: str = "gcs", connect: list[str] | None = None,
-                 listen: list[str] | None = None) -> None:
+                 listen: list[str] | None = None, user: str | None = None,
+                 password: str | None = None) -> None:
         self.prefix = prefix
-        self._session = zenoh.open(make_config(listen or [], connect or []))
+        auth = ZenohAuth(user=user, password=password) if user and password else None
+        self._session = zenoh.open(make_config(listen or [], connect or [], auth))
         self._planners: set[str] = set()
         self._lock = threading.Lock()
         self._rr = itertools.count()

@@ -359,7 +359,8 @@ class MissionService:
         if rec is None:
             return False
         t0 = time.monotonic()
-        reply = await self.bus.plan_on(instance, rec.document, self.settings.token,
+        # never the API token: a planner proves itself with its own credential (zenoh_auth)
+        reply = await self.bus.plan_on(instance, rec.document, None,
                                        self.settings.plan_timeout_s)
         error = (reply.body.get("error") or {}) if reply is not None and not reply.ok else {}
         if reply is None or error.get("field") == "attachment.token" or \

@@ -22,17 +22,25 @@ from tests.gcs_service.conftest import FAULTY, free_port, small_mission, wait_st
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
+API_TOKEN, PLANNER_TOKEN = "service-api-token-1", "planner-token-2"
+SERVE_ENV = {"GCS_API_TOKEN": API_TOKEN, "GCS_PLANNER_TOKEN": PLANNER_TOKEN}
+NODE_ENV = {"GCS_PLANNER_TOKEN": PLANNER_TOKEN}
+AUTH = {"Authorization": f"Bearer {API_TOKEN}"}
+
+
+def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("GCS_API_TOKEN",
+                                                             "GCS_PLANNER_TOKEN")}
+    env.update(extra or {})
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env["GCS_PLANNER_FUNCTION"] = FAULTY
     return env
 
 
-def _spawn(args: list[str], log: Path) -> subprocess.Popen:
+def _spawn(args: list[str], log: Path, env: dict[str, str] | None = None) -> subprocess.Popen:
     with log.open("ab") as f:
         return subprocess.Popen([sys.executable, "-m", "gcs_service", *args], cwd=ROOT,
-                                env=_env(), stdout=subprocess.DEVNULL, stderr=f)
+                                env=_env(env), stdout=subprocess.DEVNULL, stderr=f)
 
 
 def _serve(data: Path, log: Path) -> tuple[subprocess.Popen, str]:
@@ -127,17 +135,20 @@ def test_refuses_to_listen_beyond_loopback_without_token(tmp_path: Path, args: l
     assert "refusing to start" in r.stderr and "--allow-remote-without-token" in r.stderr
 
 
-def _serve_with_node(tmp_path: Path, node: str, serve_args: list[str],
-                     node_args: list[str]) -> tuple[subprocess.Popen, subprocess.Popen, str, Path]:
-    """`serve --remote-planners` (instance svc, 1 worker) and one `worker` node connected to
-    it; returns (serve, node, url, serve log) once the service has seen the node."""
+def _serve_with_node(tmp_path: Path, node: str, serve_args: list[str], node_args: list[str],
+                     node_env: dict[str, str] | None = None
+                     ) -> tuple[subprocess.Popen, subprocess.Popen, str, Path]:
+    """`serve --remote-planners` (instance svc, 1 worker, API and planner tokens) and one
+    `worker` node connected to it (with the planner token unless `node_env` says otherwise);
+    returns (serve, node, url, serve log) once the service has seen the node."""
     zport, port = free_port(), free_port()
     log = tmp_path / "serve.log"
     serve = _spawn(["serve", "--port", str(port), "--data-dir", str(tmp_path / "data"),
                     "--workers", "1", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
-                    "--instance", "svc", "--remote-planners", *serve_args], log)
+                    "--instance", "svc", "--remote-planners", *serve_args], log, SERVE_ENV)
     worker = _spawn(["worker", "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--workers", "1",
-                     "--instance", node, *node_args], tmp_path / "node.log")
+                     "--instance", node, *node_args], tmp_path / "node.log",
+                    NODE_ENV if node_env is None else node_env)
     url = f"http://127.0.0.1:{port}"
     try:
         wait_ready(url, 60)
@@ -156,7 +167,7 @@ def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
     serve, node, url, log = _serve_with_node(tmp_path, "nodeR", ["--plan-timeout", "20"], [])
     try:
         assert '"planner": "nodeR"' in log.read_text()
-        with httpx.Client(base_url=url, timeout=10) as c:
+        with httpx.Client(base_url=url, timeout=10, headers=AUTH) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"slow-r{k}")).json()["id"]
                    for k in range(6)]
             final = [wait_status(c, mid, timeout_s=60) for mid in ids]
@@ -187,11 +198,13 @@ def test_serve_hands_stored_missions_to_remote_planners(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_a_remote_planner_that_refuses_our_token_gets_no_more_missions(tmp_path: Path) -> None:
-    serve, node, url, log = _serve_with_node(tmp_path, "strict", [],
-                                             ["--api-token", "not-the-service-token"])
+def test_a_remote_planner_that_wants_an_api_token_gets_none_and_no_more_missions(
+        tmp_path: Path) -> None:
+    # the node asks for an API token (even the right one): the service never sends it one
+    serve, node, url, log = _serve_with_node(tmp_path, "strict", [], [],
+                                             {**NODE_ENV, "GCS_API_TOKEN": API_TOKEN})
     try:
-        with httpx.Client(base_url=url, timeout=10) as c:
+        with httpx.Client(base_url=url, timeout=10, headers=AUTH) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"tok-{k}")).json()["id"]
                    for k in range(4)]
             final = [wait_status(c, mid, timeout_s=60) for mid in ids]
@@ -203,4 +216,68 @@ def test_a_remote_planner_that_refuses_our_token_gets_no_more_missions(tmp_path:
         assert "wrong API token" in refusals[0] and '"planner": "strict"' in refusals[0]
     finally:
         _stop(node)
+        _stop(serve)
+
+
+def _wait_for(path: Path, text: str, timeout_s: float = 60) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{text!r} not in {path} after {timeout_s} s")
+
+
+@pytest.mark.slow
+def test_rogue_planner_nodes_get_no_mission_and_no_token(tmp_path: Path) -> None:
+    import json
+
+    import zenoh
+
+    from gcs_service.bus import make_config
+    from gcs_service.zenoh_auth import CLIENT_USER, ZenohAuth
+
+    serve, good, url, log = _serve_with_node(tmp_path, "good", [], [])
+    endpoint = serve.args[serve.args.index("--zenoh-listen") + 1]
+    rogues = {"rogue-anon": {}, "rogue-wrong": {"GCS_PLANNER_TOKEN": "not-the-planner-token"},
+              "rogue-api": {"GCS_PLANNER_TOKEN": API_TOKEN}}  # the API token is no planner's
+    procs = [_spawn(["worker", "--zenoh-connect", endpoint, "--workers", "1", "--instance",
+                     name], tmp_path / f"{name}.log", {**env, "GCS_WARMUP": "false"})
+             for name, env in rogues.items()]
+    asked: list[str] = []
+    # a client that knows the API token and poses as a planner: access control stops it
+    client = zenoh.open(make_config([], [endpoint], ZenohAuth(CLIENT_USER, API_TOKEN)))
+    decls = [client.liveliness().declare_token("gcs/alive/planner/rogue-client"),
+             client.declare_queryable("gcs/planners/rogue-client/plan",
+                                      lambda q: (asked.append(q.attachment.to_string()
+                                                              if q.attachment else ""),
+                                                 q.drop()))]
+    seen_by_client: list[str] = []
+    decls.append(client.declare_subscriber("gcs/missions/**",
+                                           lambda s: seen_by_client.append(str(s.key_expr))))
+    try:
+        for name in rogues:
+            _wait_for(tmp_path / f"{name}.log", '"planner node ready"')
+        time.sleep(2.0)  # liveliness would have reached the service by now
+        with httpx.Client(base_url=url, timeout=10, headers=AUTH) as c:
+            ids = [c.post("/v1/missions", json=small_mission(f"slow-g{k}")).json()["id"]
+                   for k in range(6)]
+            final = [wait_status(c, mid, timeout_s=90) for mid in ids]
+        assert [f["status"] for f in final] == ["planned"] * 6, final
+        by = collections.Counter(f["metrics"]["planned_by"] for f in final)
+        assert set(by) <= {"good", "svc/worker-1"} and by["good"] >= 1, by
+        text = log.read_text()
+        joined = [json.loads(line)["planner"] for line in text.splitlines()
+                  if '"remote planner joined"' in line]
+        assert joined == ["good"], joined
+        assert asked == [], asked  # the posing client got no mission, hence no token
+        assert seen_by_client, "an authenticated client reads the publications"
+        assert API_TOKEN not in (tmp_path / "node.log").read_text()
+    finally:
+        for d in decls:
+            d.undeclare()
+        client.close()
+        for p in procs:
+            _stop(p)
+        _stop(good)
         _stop(serve)

@@ -1,0 +1,117 @@
+"""Who may join the service's Zenoh network: Zenoh's own user-password authentication and
+access control (eclipse-zenoh 1.x `transport/auth/usrpwd` and `access_control`).
+
+With `protect_reads` or `remote_planners` (`Settings.zenoh_auth`), the service's listener admits
+only peers that authenticate:
+
+- user `client`, password the API token: may submit, query `p/plan` and read the publications;
+  may not pose as a planner or the service (no planner/service liveliness tokens, no
+  queryables on `p/plan` or `p/planners/**`, no puts on the service's publication keys);
+- user `planner`, password the planner token: may declare planner liveliness tokens and
+  queryables and reply; may not read mission publications or submit.
+
+An anonymous peer (or a wrong password) cannot connect at all, so it receives nothing. A planner
+node connects with user `planner`; the service never sends it the API token. The dictionary
+file Zenoh reads is written to a private temporary folder and deleted once the session is open.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from gcs_service.settings import Settings
+
+CLIENT_USER = "client"
+PLANNER_USER = "planner"
+
+
+@dataclass(frozen=True)
+class ZenohAuth:
+    """Credentials this session presents (`user`, `password`) and, on a listening service,
+    the accepted ones (`accepted`: user → password) and its access-control rules."""
+
+    user: str | None = None
+    password: str | None = None
+    accepted: dict[str, str] | None = None
+    acl: dict | None = None
+
+
+def _acl(prefix: str) -> dict:
+    p = prefix
+    service_keys = [f"{p}/missions/*/status", f"{p}/missions/*/plan", f"{p}/missions/ack/**",
+                    f"{p}/vehicles/**"]
+    rules = [
+        {"id": "not-a-planner", "permission": "deny", "flows": ["ingress"],
+         "messages": ["liveliness_token", "declare_queryable"],
+         "key_exprs": [f"{p}/alive/**", f"{p}/plan", f"{p}/planners/**"]},
+        {"id": "not-the-service", "permission": "deny", "flows": ["ingress"],
+         "messages": ["put", "delete"], "key_exprs": service_keys},
+        {"id": "no-mission-reads", "permission": "deny", "flows": ["ingress", "egress"],
+         "messages": ["declare_subscriber", "put", "delete"],
+         "key_exprs": [f"{p}/missions/**", f"{p}/vehicles/**"]},
+    ]
+    return {"enabled": True, "default_permission": "allow", "rules": rules,
+            "subjects": [{"id": "clients", "usernames": [CLIENT_USER]},
+                         {"id": "planners", "usernames": [PLANNER_USER]}],
+            "policies": [{"rules": ["not-a-planner", "not-the-service"],
+                          "subjects": ["clients"]},
+                         {"rules": ["not-the-service", "no-mission-reads"],
+                          "subjects": ["planners"]}]}
+
+
+def service_auth(settings: Settings) -> ZenohAuth | None:
+    """The service's listener side: who is admitted, and what each may do (None: open)."""
+    if not settings.zenoh_auth or settings.token is None:
+        return None
+    accepted = {CLIENT_USER: settings.token}
+    if settings.planner_secret:
+        accepted[PLANNER_USER] = settings.planner_secret
+    return ZenohAuth(accepted=accepted, acl=_acl(settings.zenoh_prefix))
+
+
+def planner_auth(settings: Settings) -> ZenohAuth | None:
+    """A planner node: it authenticates as `planner` with the planner token (None: anonymous)."""
+    if settings.planner_secret is None:
+        return None
+    return ZenohAuth(user=PLANNER_USER, password=settings.planner_secret)
+
+
+def make_config(listen: list[str], connect: list[str], auth: ZenohAuth | None = None,
+                dictionary_file: Path | None = None) -> zenoh.Config:
+    """Peer mode, multicast scouting off, explicit endpoints, and the credentials of `auth`."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if auth is None:
+        return c
+    usrpwd: dict[str, str] = {}
+    if auth.user is not None and auth.password is not None:
+        usrpwd = {"user": auth.user, "password": auth.password}
+    if dictionary_file is not None:
+        usrpwd["dictionary_file"] = str(dictionary_file)
+    if usrpwd:
+        c.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    if auth.acl is not None:
+        c.insert_json5("access_control", json.dumps(auth.acl))
+    return c
+
+
+def open_session(listen: list[str], connect: list[str],
+                 auth: ZenohAuth | None = None) -> zenoh.Session:
+    """zenoh.open with `auth`; the accepted credentials live on disk only while it opens."""
+    if auth is None or not auth.accepted:
+        return zenoh.open(make_config(listen, connect, auth))
+    with tempfile.TemporaryDirectory(prefix="gcs-zenoh-") as tmp:
+        path = Path(tmp) / "credentials.txt"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.writelines(f"{user}:{password}\n" for user, password in auth.accepted.items())
+        return zenoh.open(make_config(listen, connect, auth, path))
