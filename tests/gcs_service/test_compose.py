@@ -5,6 +5,7 @@ setting, the database volume must be where the service keeps its data, and every
 healthcheck.
 """
 
+import os
 from pathlib import Path
 
 import pytest
@@ -28,8 +29,7 @@ def _python_module_args(command: list[str], module: str) -> list[str]:
 
 def test_services_and_healthchecks(compose):
     services = compose["services"]
-    assert set(services) >= {"zenohd", "gcs", "planner", "fleet"}
-    assert services["zenohd"]["image"].startswith("eclipse/zenoh")
+    assert set(services) >= {"gcs", "planner", "fleet"}
     for name, svc in services.items():
         assert "test" in svc.get("healthcheck", {}), f"{name} has no healthcheck"
     for name in ("gcs", "planner", "fleet"):
@@ -44,12 +44,38 @@ def test_gcs_command_parses_and_keeps_its_database_on_the_volume(compose):
     data_dir = argv[argv.index("--data-dir") + 1]
     mounts = {v.split(":")[1]: v.split(":")[0] for v in gcs["volumes"]}
     assert data_dir in mounts and mounts[data_dir] in compose["volumes"]
-    connect = argv[argv.index("--zenoh-connect") + 1]
-    assert connect.startswith("tcp/zenohd:")
-    assert "7447:7447" in " ".join(compose["services"]["zenohd"]["ports"])
-    # bound beyond loopback, the service needs a token: compose must insist on one
-    assert "0.0.0.0" in argv and "GCS_API_TOKEN" in gcs["environment"]
-    assert ":?" in gcs["environment"]["GCS_API_TOKEN"]
+    listen = argv[argv.index("--zenoh-listen") + 1]
+    assert listen == "tcp/0.0.0.0:7447" and "--zenoh-connect" not in argv
+    assert "127.0.0.1:7447:7447" in gcs["ports"]
+    # bound beyond loopback with remote planners, the service needs both tokens: compose must
+    # insist on them, and the configuration must pass the service's own exposure rule
+    assert "0.0.0.0" in argv
+    for var in ("GCS_API_TOKEN", "GCS_PLANNER_TOKEN"):
+        assert ":?" in gcs["environment"][var]
+    settings = _compose_settings(gcs, {"GCS_API_TOKEN": "api-token-123",
+                                       "GCS_PLANNER_TOKEN": "planner-token-456"})
+    assert settings.zenoh_auth and settings.exposure_problem() is None
+
+
+def _compose_settings(svc: dict, secrets: dict[str, str]) -> Settings:
+    """The settings a compose service would start with (secrets filled in)."""
+    from gcs_service.__main__ import _settings
+
+    env = {k: secrets.get(k, v) for k, v in svc["environment"].items()}
+    env = {k: v.split(":-", 1)[1].rstrip("}") if v.startswith("${") and ":-" in v else v
+           for k, v in env.items()}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        settings = _settings(build_parser().parse_args(svc["command"][3:]))
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    assert settings is not None
+    return settings
 
 
 def test_environment_names_are_settings(compose):
@@ -63,7 +89,12 @@ def test_environment_names_are_settings(compose):
 def test_planner_and_fleet_commands_parse(compose):
     planner = compose["services"]["planner"]["command"]
     args = build_parser().parse_args(_python_module_args(planner, "gcs_service"))
-    assert args.command == "worker"
+    assert args.command == "worker" and args.zenoh_connect == ["tcp/gcs:7447"]
+    env = compose["services"]["planner"]["environment"]
+    assert "GCS_API_TOKEN" not in env and ":?" in env["GCS_PLANNER_TOKEN"]
+    node = _compose_settings(compose["services"]["planner"],
+                             {"GCS_PLANNER_TOKEN": "planner-token-456"})
+    assert node.exposure_problem(role="worker") is None
     from sim_bridge.__main__ import _parser
 
     fleet = compose["services"]["fleet"]["command"]
