@@ -213,7 +213,8 @@ def create_app(settings: Settings) -> FastAPI:
                   description="Ground-station planning service: submit missions, get certified "
                   "plans. Errors are `{\"error\": {\"field\", \"message\"}}`.")
     app.state.settings = settings
-    app.add_middleware(RequestGuard, host_names=settings.host_names())
+    app.add_middleware(RequestGuard, host_names=settings.host_names(),
+                       ip_literals=not settings.allowed_hosts)
     install_redaction()
     app.state.vehicles = VehicleRegistry()
     app.state.execution = None  # an ExecutionBackend, installed by the MAVLink layer

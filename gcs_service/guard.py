@@ -1,8 +1,9 @@
 """Request guards in front of every route (ASGI middleware): Host, Origin and body media type.
 
 - Host: only the configured names (`Settings.host_names`: loopback names, the bind address and
-  this machine's name by default) are answered, so a DNS-rebinding page that points its own name
-  at 127.0.0.1 gets 421 instead of the API.
+  this machine's name by default, and any IP address unless `allowed_hosts` is set) are
+  answered, so a DNS-rebinding page that points its own name at 127.0.0.1 gets 421 instead of
+  the API.
 - Origin / Sec-Fetch-Site: a mutating request (POST, PUT, PATCH, DELETE) sent by a browser from
   another site is refused (403), whatever its body: a cross-site form or `fetch` without a
   preflight cannot execute, abort or submit.
@@ -14,6 +15,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 from collections.abc import Awaitable, Callable, MutableMapping
@@ -48,10 +50,24 @@ def host_name(host_header: str) -> str:
 class RequestGuard:
     """Refuses requests for other hosts, cross-site mutations and non-JSON bodies."""
 
-    def __init__(self, app: ASGIApp, host_names: list[str]) -> None:
+    def __init__(self, app: ASGIApp, host_names: list[str], ip_literals: bool = True) -> None:
         self.app = app
         self.any_host = "*" in host_names
         self.names = {host_name(n) if n.startswith("[") else n.lower() for n in host_names}
+        # a rebinding page always sends its own *name*; an address typed by the operator
+        # (http://192.168.1.5:8080/) is no such attack, so addresses pass unless names are set
+        self.ip_literals = ip_literals
+
+    def _known(self, host: str) -> bool:
+        if self.any_host or host in self.names:
+            return True
+        if not self.ip_literals:
+            return False
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            return False
+        return True
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -71,7 +87,7 @@ class RequestGuard:
 
     def _problem(self, method: str, headers: dict[str, str]) -> tuple[int, str, str] | None:
         host = host_name(headers.get("host", ""))
-        if not self.any_host and host not in self.names:
+        if not self._known(host):
             return (421, "Host", f"this service does not answer to the host name {host!r} "
                     "(setting allowed_hosts)")
         if method not in _MUTATING:
@@ -80,7 +96,7 @@ class RequestGuard:
             return (403, "Origin", "cross-site requests may not change anything here")
         origin = headers.get("origin")
         if origin is not None and origin != "null" and not self.any_host:
-            if host_name(urlsplit(origin).netloc) not in self.names:
+            if not self._known(host_name(urlsplit(origin).netloc)):
                 return (403, "Origin", f"requests from the web origin {origin!r} may not change "
                         "anything here")
         elif origin == "null":

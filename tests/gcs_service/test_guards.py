@@ -15,13 +15,13 @@ import pytest
 from gcs_service.mission_schema import mission_json_schema
 from gcs_service.settings import Settings
 from gcs_service.store import DB_FILE, Store
-from tests.gcs_service.conftest import AUTH, TOKEN, ServerThread, small_mission
+from tests.gcs_service.conftest import AUTH, TOKEN, ServerThread, make_settings, small_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("host", ["attacker.example", "attacker.example:8080", "127.0.0.2",
-                                  "localhost.attacker.example", ""])
+@pytest.mark.parametrize("host", ["attacker.example", "attacker.example:8080",
+                                  "localhost.attacker.example", "127.0.0.1.nip.io", ""])
 def test_foreign_host_names_get_421(server: ServerThread, host: str) -> None:
     for method, path in (("GET", "/healthz"), ("GET", "/v1/missions"),
                          ("POST", "/v1/missions")):
@@ -31,7 +31,8 @@ def test_foreign_host_names_get_421(server: ServerThread, host: str) -> None:
         assert r.json()["error"]["field"] == "Host"
 
 
-@pytest.mark.parametrize("host", ["127.0.0.1", "localhost", "LOCALHOST", "[::1]"])
+@pytest.mark.parametrize("host", ["127.0.0.1", "localhost", "LOCALHOST", "[::1]",
+                                  "127.0.0.2", "192.168.1.5"])  # addresses are no rebinding
 def test_loopback_host_names_are_answered(server: ServerThread, host: str) -> None:
     r = httpx.get(f"{server.url}/healthz", headers={"Host": f"{host}:{server.settings.port}"})
     assert r.status_code == 200, r.text
@@ -42,6 +43,18 @@ def test_host_names_setting() -> None:
     assert "0.0.0.0" not in s.host_names() and "localhost" in s.host_names()
     assert Settings(host="10.1.2.3", api_token=TOKEN).host_names()[-1] == "10.1.2.3"
     assert Settings(allowed_hosts=["GCS.example"]).host_names() == ["gcs.example"]
+
+
+def test_with_allowed_hosts_only_those_names_are_answered(tmp_path: Path) -> None:
+    srv = ServerThread(make_settings(tmp_path, workers=1, warmup=False, zenoh_enabled=False,
+                                     allowed_hosts=["gcs.example", "127.0.0.1"])).start()
+    try:
+        for host, code in (("gcs.example:80", 200), ("127.0.0.1", 200), ("localhost", 421),
+                           ("192.168.1.5", 421)):
+            r = httpx.get(f"{srv.url}/healthz", headers={"Host": host})
+            assert r.status_code == code, (host, r.text)
+    finally:
+        srv.stop()
 
 
 @pytest.mark.parametrize("ctype", [
