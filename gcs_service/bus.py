@@ -357,8 +357,10 @@ def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: di
                 token: str | None, timeout_s: float) -> PlanReply | None:
     """One blocking query on `prefix/planners/{instance}/plan`: its first reply, or None when
     there is none within `timeout_s`. An ok reply names the instance that answered."""
-    # the deadline travels with the query: the planner drops it when we stop waiting
-    attachment = _json_bytes({"timeout_s": timeout_s, **({"token": token} if token else {})})
+    # the deadline travels with the query: the planner drops it once we have stopped waiting
+    # (a second later, so that its "deadline passed" reply is never what we read)
+    attachment = _json_bytes({"timeout_s": timeout_s + 1.0,
+                              **({"token": token} if token else {})})
     replies = session.get(f"{prefix}/planners/{instance}/plan", payload=_json_bytes(document),
                           attachment=attachment, timeout=timeout_s,
                           congestion_control=zenoh.CongestionControl.BLOCK)
