@@ -366,6 +366,7 @@ class WorkerPool:
         job_id = self._jobs
         self.stats.jobs += 1
         t0 = time.perf_counter()
+        limit_s = timeout_s
         if deadline is not None:
             timeout_s = min(timeout_s, deadline - time.monotonic())
             if timeout_s <= 0:
@@ -381,9 +382,10 @@ class WorkerPool:
                 "worker": worker.number, "timeout_s": timeout_s}})
             await self._retire(worker)
             self._spawn()
+            why = (f"the time limit of {timeout_s:g} s (setting plan_timeout_s)"
+                   if timeout_s >= limit_s else "the query's deadline")
             return JobResult(False, error=ErrorInfo(None, (
-                f"planning exceeded the time limit of {timeout_s:g} s (setting plan_timeout_s); "
-                "the planner worker was stopped and replaced")),
+                f"planning exceeded {why}; the planner worker was stopped and replaced")),
                 elapsed_s=time.perf_counter() - t0, worker=worker.number)
         except (_WorkerDiedError, OSError):
             await asyncio.to_thread(worker.process.join, 2.0)  # reap it to learn the exit code
