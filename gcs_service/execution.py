@@ -213,6 +213,7 @@ class MavlinkExecution:
         self.current: dict[str, VehicleLink] = {}  # vehicle id → its link (the registry's)
         self._closing: set[asyncio.Future] = set()
         self.runs: dict[str, MissionRun] = {}
+        self.frames: dict[str, VehicleFrame] = {}  # vehicle id → the frame it was last flown in
         self._telemetry_task: asyncio.Task | None = None
         self._pending: set[asyncio.Task] = set()
 
@@ -429,6 +430,7 @@ class MavlinkExecution:
             else:
                 assert v.link.telemetry.origin is not None
                 v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
+            self.frames[v.id] = v.frame  # the registry shows positions in the newest frame
             v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
                                         else None)
 
@@ -687,18 +689,11 @@ class MavlinkExecution:
             t_next = max(t_next + period, self.clock.now())
             await self.clock.sleep_until(t_next)
 
-    def _frame_of(self, vehicle_id: str) -> Any:
-        for run in self.runs.values():
-            for v in run.vehicles:
-                if v.id == vehicle_id and v.frame is not None:
-                    return v.frame
-        return None
-
     def _report(self, link: VehicleLink, now: float) -> None:
         t, vid = link.telemetry, link.vehicle_id
         if t.heartbeat_s is None and t.position_ned_m is None:
             return
-        frame = self._frame_of(vid)
+        frame = self.frames.get(vid)
         enu = None
         if t.position_ned_m is not None:
             p = frame.to_enu(t.position_ned_m) if frame else ned_to_enu(t.position_ned_m)
