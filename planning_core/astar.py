@@ -174,6 +174,10 @@ def _astar(occ, start, goal, moves):
 def supercover(occ, p, q, out):
     """Walk the voxels the closed segment p→q touches (grid units); write them into `out`.
 
+    The walk starts in p's voxel and stops in q's voxel (floor): an endpoint lying on a face,
+    edge or corner belongs to the closed cube of its own voxel, so the cube across that face is
+    not counted (a goal exactly radius_m from an obstacle stays reachable).
+
     Returns (count, free): count voxels written (capped at out's length), free is False as soon
     as one touched voxel is occupied or outside the grid.
     """
@@ -204,6 +208,10 @@ def supercover(occ, p, q, out):
         if count < cap:
             out[count] = cur
             count += 1
+        # the walk ends in q's own voxel (floor): a q on a face of that closed cube only
+        # touches the neighbour at q itself, which the cube already holds
+        if cur[0] == end[0] and cur[1] == end[1] and cur[2] == end[2]:
+            return count, True
         t_min = min(t_max[0], t_max[1], t_max[2])
         if t_min > 1.0:
             return count, True
@@ -267,6 +275,8 @@ def prune_path(grid: VoxelGrid, path_idx: np.ndarray, start_m: np.ndarray,
     From each kept point, the next kept point is the farthest later path point still in line
     of sight (the whole closed segment in free voxel cubes).
     """
+    if len(path_idx) == 1:  # start and goal in one voxel: its cube holds the segment
+        return np.array([start_m, goal_m], dtype=float)
     pts = grid.centers(path_idx)
     pts[0] = start_m
     pts[-1] = goal_m
