@@ -26,10 +26,25 @@ import numpy as np
 from numba import njit
 from scipy.optimize import minimize
 
+from planning_core.errors import PlanningError
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
 
 PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
 MIN_DURATION_S = 1e-3
+# Iterate guards: a piece lasts at most this many times the initial guess's total time (plus
+# MAX_DURATION_PAD_S), and waypoints stay within WAYPOINT_PAD_M of the corridor's (or the
+# initial points') bounding box. Beyond them the objective is evaluated at the projected point
+# plus WALL_WEIGHT · (distance to the box)², so a runaway line-search step sees a finite,
+# growing objective instead of T = 1e17 s and an exactly singular MINCO matrix.
+_HUGE = 1e300  # the objective reported for a non-finite evaluation
+MAX_DURATION_FACTOR = 10.0
+MAX_DURATION_PAD_S = 10.0
+WAYPOINT_PAD_M = 1.0
+WALL_WEIGHT = 1e3
+
+
+class StoError(PlanningError):
+    """STO cannot produce a trajectory (the MINCO system is singular at every iterate)."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +106,9 @@ class StoResult:
     message: str
     runtime_s: float
     phase_log: tuple[tuple[int, int, str], ...] = ()
+    # "converged" (sampled violations within tolerance), "violations" (phases used up with
+    # violations left) or "failed" (a non-finite objective: the last finite iterate is kept)
+    status: str = "converged"
 
 
 @njit(cache=True)
@@ -268,13 +286,49 @@ def T_to_tau(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _axis_box(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box (lo (3,), hi (3,)) of the union of polytopes from their axis-aligned rows;
+    ±inf on a side some polytope does not bound by an axis row."""
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    if A.shape[0] == 0:
+        return lo, hi
+    for ax in range(3):
+        e = np.zeros(3)
+        e[ax] = 1.0
+        up = np.all(np.equal(A, e), axis=2)  # (P, m) rows equal to +e_ax
+        down = np.all(np.equal(A, -e), axis=2)
+        if np.all(up.any(axis=1)):
+            hi[ax] = float(np.max(np.where(up, b, -np.inf)))
+        if np.all(down.any(axis=1)):
+            lo[ax] = float(-np.max(np.where(down, b, -np.inf)))
+    return lo, hi
+
+
+def iterate_bounds(problem: StoProblem, q0: np.ndarray, T0: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Guard box of the iterates: waypoint bounds lo, hi (3,) metres and the longest piece
+    duration, seconds (see MAX_DURATION_FACTOR, WAYPOINT_PAD_M)."""
+    pts = np.vstack((q0.reshape(-1, 3), problem.start_m, problem.goal_m))
+    p_lo, p_hi = pts.min(axis=0), pts.max(axis=0)
+    c_lo, c_hi = _axis_box(np.asarray(problem.polytope_A, float),
+                           np.asarray(problem.polytope_b, float))
+    span = float(np.max(p_hi - p_lo)) + WAYPOINT_PAD_M
+    lo = np.minimum(np.where(np.isfinite(c_lo), c_lo, p_lo - span), p_lo) - WAYPOINT_PAD_M
+    hi = np.maximum(np.where(np.isfinite(c_hi), c_hi, p_hi + span), p_hi) + WAYPOINT_PAD_M
+    t_hi = MAX_DURATION_FACTOR * float(np.sum(T0)) + MAX_DURATION_PAD_S
+    return lo, hi, t_hi
+
+
 def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
                  params: StoParams = StoParams(), free_waypoints: np.ndarray | None = None,
                  free_durations: np.ndarray | None = None) -> StoResult:
     """Run STO from an initial guess (waypoints (N-1, 3), durations (N,)).
 
     free_waypoints (N-1,) and free_durations (N,) are boolean masks; frozen entries keep their
-    initial values (frozen-segment re-optimisation, seed §3.6.4).
+    initial values (frozen-segment re-optimisation, seed §3.6.4). Iterates are guarded
+    (`iterate_bounds`); a non-finite objective ends the solve with status "failed" and the
+    last finite iterate, never an exception.
     """
     t_start = time.perf_counter()
     q0 = np.ascontiguousarray(np.asarray(waypoints_m, float).reshape(-1, 3))
@@ -302,20 +356,39 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     viol = np.zeros(3)
     weights = [params.weight_corridor, params.weight_velocity, params.weight_acceleration]
     counters = {"nfev": 0}
+    q_lo, q_hi, t_hi = iterate_bounds(problem, q0, T0)
+    x_lo = np.concatenate((np.tile(q_lo, n_pieces - 1)[q_idx],
+                           np.full(T_idx.size, T_to_tau(np.array([MIN_DURATION_S]))[0])))
+    x_hi = np.concatenate((np.tile(q_hi, n_pieces - 1)[q_idx],
+                           np.full(T_idx.size, T_to_tau(np.array([t_hi]))[0])))
+    x_lo[n_q:] *= params.tau_scale
+    x_hi[n_q:] *= params.tau_scale
 
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+        xc = np.clip(x, x_lo, x_hi)  # the identity inside the guard box
         qf = q.reshape(-1)
-        qf[q_idx] = x[:n_q]
-        tau[T_idx] = x[n_q:] / params.tau_scale
+        qf[q_idx] = xc[:n_q]
+        tau[T_idx] = xc[n_q:] / params.tau_scale
         T = tau_to_T(tau)
         viol[:] = 0.0
-        f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
-                             params.weight_jerk, params.weight_time, weights[0], weights[1],
-                             weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq, gT,
-                             viol, 1 if params.time_integral else 0)
         counters["nfev"] += 1
+        try:
+            f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
+                                 params.weight_jerk, params.weight_time, weights[0], weights[1],
+                                 weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq,
+                                 gT, viol, 1 if params.time_integral else 0)
+        except (ZeroDivisionError, FloatingPointError):
+            f = np.inf
         grad = np.concatenate((gq.reshape(-1)[q_idx],
                                (gT * _dT_dtau(tau))[T_idx] / params.tau_scale))
+        if not (np.isfinite(f) and np.all(np.isfinite(grad))):
+            counters["nonfinite"] = counters.get("nonfinite", 0) + 1
+            return _HUGE, np.zeros_like(x)
+        outside = x - xc
+        if np.any(outside):
+            grad[outside != 0] = 0.0
+            f += WALL_WEIGHT * float(outside @ outside)
+            grad += 2.0 * WALL_WEIGHT * outside
         return f, grad
 
     x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx] * params.tau_scale))
@@ -323,24 +396,36 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     phases = 0
     phase_log: list[tuple[int, int, str]] = []
     message = ""
+    status = "converged"
     for phase in range(params.max_phases if x.size else 0):
         phases = phase + 1
         res = minimize(fun, x, jac=True, method="L-BFGS-B",
                        options={"maxiter": params.max_iterations_per_phase, "maxcor": params.memory,
                                 "ftol": params.ftol, "gtol": params.gtol})
-        x = res.x
         iterations += int(res.nit)
         message = str(res.message)
         phase_log.append((int(res.nit), int(res.nfev), message))
+        if not (np.all(np.isfinite(res.x)) and fun(res.x)[0] < _HUGE):
+            status = "failed"  # keep the phase's starting point, the last finite iterate
+            message = f"non-finite objective; kept the last finite iterate ({message})"
+            break
+        x = np.clip(res.x, x_lo, x_hi)
         fun(x)  # leaves q, tau and viol at the accepted point
         if max(viol) <= params.tolerance:
             break
         weights = [w * params.weight_growth for w in weights]
     f_final, _ = fun(x)
     T = tau_to_T(tau)
-    c, _ = solve_coefficients(head, tail, q, T)
+    try:
+        c, _ = solve_coefficients(head, tail, q, T)
+    except ZeroDivisionError:
+        raise StoError("the MINCO system is singular at the final iterate") from None
+    if not np.all(np.isfinite(c)):
+        raise StoError("the MINCO coefficients are not finite at the final iterate")
     gc = np.zeros_like(c)
     jerk = jerk_cost_grad(c, T, gc, np.zeros_like(T), 0.0)
+    if status != "failed" and max(viol) > params.tolerance:
+        status = "violations"
     return StoResult(
         waypoints_m=q.copy(),
         durations_s=T.copy(),
@@ -351,10 +436,11 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
         iterations=iterations,
         evaluations=counters["nfev"],
         sampled_violation=(float(viol[0]), float(viol[1]), float(viol[2])),
-        success=bool(max(viol) <= params.tolerance),
+        success=bool(max(viol) <= params.tolerance and status != "failed"),
         phase_log=tuple(phase_log),
         message=message,
         runtime_s=time.perf_counter() - t_start,
+        status=status,
     )
 
 
