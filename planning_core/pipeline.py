@@ -20,9 +20,15 @@ from planning_core.errors import PlanningError
 from planning_core.mission import MapSpec, Mission, PlannerParams, VehicleSpec
 from planning_core.occupancy import VoxelGrid, build_occupancy
 from planning_core.sto import StoParams, StoProblem, StoResult, optimize_sto
+from planning_core.timing import (
+    MIN_PIECE_TIME_S,
+    initial_durations,
+    rest_to_rest_time,
+    stop_and_go,
+)
 from planning_core.trajectory import PiecewisePolynomial
 
-MIN_PIECE_TIME_S = 0.05
+__all__ = ["MIN_PIECE_TIME_S", "plan_mission", "plan_vehicle"]
 # below this many vehicles, forking workers (each loads the JIT caches) costs more than it saves
 PARALLEL_MIN_VEHICLES = 6
 
@@ -118,12 +124,6 @@ class Plan:
         return all(v.certificate.feasible for v in self.vehicles)
 
 
-def _initial_durations(points_m: np.ndarray, v_max: float) -> np.ndarray:
-    """Seed eq. (4.30): piece length / v_max, with a floor against zero-length pieces."""
-    lengths = np.linalg.norm(np.diff(points_m, axis=0), axis=1)
-    return np.maximum(lengths / v_max, MIN_PIECE_TIME_S)
-
-
 def _stretch(traj: PiecewisePolynomial, k: float) -> PiecewisePolynomial:
     """Same path, k times slower: speed scales by 1/k, acceleration by 1/k²."""
     powers = np.arange(traj.coefficients.shape[-1])
@@ -180,15 +180,20 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
                          vehicle: VehicleSpec, params: StoParams, waypoints_m: np.ndarray,
                          durations_s: np.ndarray, free_waypoints: np.ndarray | None = None,
                          free_durations: np.ndarray | None = None,
-                         t0_s: float | None = None, refine: str = "none") -> CertifiedTrajectory:
+                         t0_s: float | None = None, refine: str = "none",
+                         safe_polyline_m: np.ndarray | None = None) -> CertifiedTrajectory:
     """STO from an initial guess, then the exact certificate, then refinement or repair.
 
     refine = "qp": the hard fixed-assignment refinement (STO's times and σ: the SOCP with the
     seed's exact control-point cones, else the QP) replaces the STO curve whenever it succeeds
     and certifies. With "none", or when it fails, repair: that refinement if the certificate
     fails; then corridor violations → re-optimise with 100× corridor weight
-    and a wider margin (up to 3 times); speed/acceleration violations → stretch time by k
-    (v/k, a/k²), which keeps the path and therefore the corridor. Frozen masks are honoured.
+    and a wider margin (up to 3 times; an STO that fails numerically is discarded); if the
+    corridor is still left and `safe_polyline_m` (N+1, 3) is given — points whose segment i
+    lies in polytope σ_i — the SOCP at the stop-and-go times along it, else the stop-and-go
+    curve itself (`timing.stop_and_go`, certified by construction); speed/acceleration
+    violations → stretch time by k (v/k, a/k²), which keeps the path and therefore the
+    corridor. Frozen masks are honoured.
     """
     start_time = vehicle.t0_s if t0_s is None else t0_s
     sto = optimize_sto(problem, waypoints_m, durations_s, params, free_waypoints, free_durations)
@@ -196,6 +201,8 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
     cert = _certify(traj, corridor, sigma, vehicle)
     raw_cert = cert
     repairs: list[str] = []
+    if sto.status == "failed":
+        repairs.append(f"STO failed ({sto.message})")
     if refine == "qp" or not cert.feasible:
         refined = _refine_fixed_assignment(problem, corridor, sigma, vehicle, sto, start_time,
                                            free_waypoints)
@@ -209,11 +216,20 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
                          weight_corridor=params.weight_corridor * 100,
                          corridor_margin_m=params.corridor_margin_m + 0.03,
                          max_phases=2)
-        sto = optimize_sto(problem, sto.waypoints_m, sto.durations_s, params, free_waypoints,
-                           free_durations)
+        label = f"corridor weight x100, margin {params.corridor_margin_m:.2f} m"
+        retry = optimize_sto(problem, sto.waypoints_m, sto.durations_s, params, free_waypoints,
+                             free_durations)
+        if retry.status == "failed":
+            repairs.append(f"{label}: STO failed, kept the curve before")
+            break
+        sto = retry
         traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, start_time)
         cert = _certify(traj, corridor, sigma, vehicle)
-        repairs.append(f"corridor weight x100, margin {params.corridor_margin_m:.2f} m")
+        repairs.append(label)
+    if cert.max_corridor_violation_m > 0 and safe_polyline_m is not None:
+        traj, cert, label = _safe_fallback(problem, corridor, sigma, vehicle, sto, start_time,
+                                           safe_polyline_m)
+        repairs.append(label)
     if cert.max_velocity_violation > 0 or cert.max_acceleration_violation > 0:
         k = max(cert.max_speed / vehicle.v_max, np.sqrt(cert.max_acceleration / vehicle.a_max))
         k *= 1.0 + 1e-6
@@ -221,6 +237,20 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
         cert = _certify(traj, corridor, sigma, vehicle)
         repairs.append(f"time stretched x{k:.4f}")
     return CertifiedTrajectory(sto, traj, cert, raw_cert, tuple(repairs))
+
+
+def _safe_fallback(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
+                   vehicle: VehicleSpec, sto: StoResult, start_time: float,
+                   polyline_m: np.ndarray) -> tuple[PiecewisePolynomial, TrajectoryCertificate,
+                                                    str]:
+    """The last corridor repair: the fixed-assignment SOCP/QP at the stop-and-go times along
+    `polyline_m` (smooth, lower jerk) if it certifies, else the stop-and-go curve itself."""
+    go = stop_and_go(polyline_m, vehicle.v_max, vehicle.a_max, start_time)
+    timed = replace(sto, durations_s=np.array(go.durations_s), waypoints_m=polyline_m[1:-1])
+    refined = _refine_fixed_assignment(problem, corridor, sigma, vehicle, timed, start_time, None)
+    if refined is not None and refined[1].feasible:
+        return refined[0], refined[1], f"{refined[2]} at stop-and-go times"
+    return go, _certify(go, corridor, sigma, vehicle), "stop-and-go along the initial pieces"
 
 
 def metrics_of(trajectory: PiecewisePolynomial, cert: TrajectoryCertificate,
@@ -258,9 +288,17 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     t3 = time.perf_counter()
     A, b = corridor.halfspaces()
     problem = StoProblem(start, goal, A, b, sigma, vehicle.v_max, vehicle.a_max)
+    durations = initial_durations(points, vehicle.v_max, vehicle.a_max)
+    fixed_times = None
+    if len(path_idx) == 1:
+        # start and goal in one voxel (a hover, or a move shorter than a voxel): one
+        # rest-to-rest piece at its shortest duration within the limits, inside that voxel
+        durations = rest_to_rest_time(np.array([np.linalg.norm(goal - start)]),
+                                      vehicle.v_max, vehicle.a_max)
+        fixed_times = np.zeros(1, bool)
     result = optimise_and_certify(problem, corridor, sigma, vehicle, params, points[1:-1],
-                                  _initial_durations(points, vehicle.v_max),
-                                  refine=planner.refine)
+                                  durations, free_durations=fixed_times,
+                                  refine=planner.refine, safe_polyline_m=points)
     t4 = time.perf_counter()
     sto_s = result.sto.runtime_s
     return VehiclePlan(
