@@ -215,6 +215,22 @@ def supercover(occ, p, q, out):
         t_min = min(t_max[0], t_max[1], t_max[2])
         if t_min > 1.0:
             return count, True
+        if t_min >= 1.0 - 1e-12:
+            # the next crossing is at q itself (q on a face, edge or corner): of the cubes
+            # meeting there only q's own voxel matters, when it is the neighbour stepped into
+            near = True
+            for ax in range(3):
+                gap = end[ax] - cur[ax]
+                if gap != 0 and gap != step[ax]:
+                    near = False
+            if near:
+                if (end[0] < 0 or end[1] < 0 or end[2] < 0 or end[0] >= nx or end[1] >= ny
+                        or end[2] >= nz or occ[end[0], end[1], end[2]]):
+                    return count, False
+                if count < cap:
+                    out[count] = end
+                    count += 1
+                return count, True
         tie = np.zeros(3, dtype=np.bool_)
         for ax in range(3):
             tie[ax] = t_max[ax] - t_min <= 1e-12
