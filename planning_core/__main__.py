@@ -179,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     except PlanningError as exc:
         _err(f"error: {exc}")
         return 2
+    except Exception as exc:  # a defect: one line, never a traceback
+        _err(f"error: internal error ({type(exc).__name__}: {exc})")
+        return 3
 
 
 if __name__ == "__main__":

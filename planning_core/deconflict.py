@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from planning_core.certify import min_separation
+from planning_core.errors import InternalPlanningError, PlanningError
 from planning_core.mission import PlannerParams
 from planning_core.pipeline import (
     Conflict,
@@ -224,6 +225,18 @@ def _delay_loser(plan: VehiclePlan, t_conflict_s: float, delay_s: float,
                    repairs=plan.repairs + result.repairs)
 
 
+def _delay_loser_named(plan: VehiclePlan, index: int, t_conflict_s: float, delay_s: float,
+                       params: PlannerParams) -> VehiclePlan:
+    """`_delay_loser`, with any failure reported as a PlanningError naming the vehicle."""
+    try:
+        return _delay_loser(plan, t_conflict_s, delay_s, params)
+    except Exception as exc:
+        kind = type(exc).__name__ if not isinstance(exc, PlanningError) else "error"
+        raise InternalPlanningError(
+            f"vehicles[{index}] ({plan.vehicle.id}): deconfliction re-optimisation after a "
+            f"{delay_s:.2f} s delay failed ({kind}: {exc})") from exc
+
+
 def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list[int]:
     """Vehicles without conflicts first, then by their earliest conflict, its winner (by
     `params.ordering`) before its loser."""
@@ -363,7 +376,8 @@ def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams
                         shift = delay
                 delay = shift
             changed.add(loser)
-            current[loser] = _delay_loser(current[loser], ev.t_start_s, delay, params)
+            current[loser] = _delay_loser_named(current[loser], loser, ev.t_start_s, delay,
+                                                params)
             rounds.append({
                 "round": r + 1,
                 "pair": [current[ev.i].vehicle.id, current[ev.j].vehicle.id],

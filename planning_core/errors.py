@@ -15,3 +15,8 @@ class CorridorError(PlanningError):
 
 class CertificateError(PlanningError):
     """A feasibility or separation certificate cannot be computed from malformed inputs."""
+
+
+class InternalPlanningError(PlanningError):
+    """A defect inside the planner (an unexpected exception), reported with the vehicle or
+    stage it happened in instead of a traceback."""

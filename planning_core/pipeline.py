@@ -16,7 +16,7 @@ import numpy as np
 from planning_core.astar import astar, path_length_m, prune_path, voxel_walk
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.corridor import Corridor, build_corridor, initial_pieces
-from planning_core.errors import PlanningError
+from planning_core.errors import InternalPlanningError, NoPathError, PlanningError
 from planning_core.mission import MapSpec, Mission, PlannerParams, VehicleSpec
 from planning_core.occupancy import VoxelGrid, build_occupancy
 from planning_core.sto import StoParams, StoProblem, StoResult, optimize_sto
@@ -279,7 +279,13 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
     t1 = time.perf_counter()
     start = np.asarray(vehicle.start_m, float)
     goal = np.asarray(vehicle.goal_m, float)
-    path_idx = astar(grid, start, goal)
+    try:
+        path_idx = astar(grid, start, goal)
+    except NoPathError as exc:
+        from planning_core.hints import finer_resolution_hint
+
+        hint = finer_resolution_hint(mission_map, vehicle.radius_m, start, goal)
+        raise NoPathError(f"{exc}; {hint}") from None
     pruned = prune_path(grid, path_idx, start, goal)
     t2 = time.perf_counter()
     walk = voxel_walk(grid, pruned)
@@ -372,6 +378,8 @@ def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
         return vp
     except PlanningError as exc:
         return exc
+    except Exception as exc:  # a defect, never a traceback: the vehicle is named by the caller
+        return InternalPlanningError(f"internal error ({type(exc).__name__}: {exc})")
 
 
 def plan_mission(mission: Mission, sto_params: StoParams | None = None,
@@ -412,7 +420,13 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     if params.method == "miqp":
         # MIQP trajectories have their own pieces: delay them by departure, not by STO re-runs
         params = replace(params, delay_rule="clearing")
-    final, report, initial = deconflict(plans, params)
+    try:
+        final, report, initial = deconflict(plans, params)
+    except PlanningError:
+        raise
+    except Exception as exc:
+        raise InternalPlanningError(
+            f"deconfliction: internal error ({type(exc).__name__}: {exc})") from exc
     report = replace(report, initial_min_separation_m=initial_min,
                      initial_conflicts=tuple(initial_conflicts))
     return Plan(mission, final, report, time.perf_counter() - t0, initial)
