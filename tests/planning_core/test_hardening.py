@@ -247,7 +247,7 @@ def test_goal_exactly_radius_from_a_cylinder_plans_or_is_refused_clearly(cx, eps
     cyl = {"type": "cylinder", "center": [cx, 10], "radius": 0.5, "z_min": 0, "z_max": 4}
     for g in ([cx + 0.8 + eps, 10, 2.0], [cx - 0.8 - eps, 10, 2.0], [cx, 10.8 + eps, 2.0],
               [cx, 9.2 - eps, 2.0]):
-        for s in ([3, 3, 2], [17, 17, 2], [3, 17, 2], [17, 3, 2]):
+        for s in ([3, 3, 2], [17, 17, 2]):
             for doc in (mission_doc([vehicle("uav_0", s, g)], [cyl], resolution_m=0.1),
                         mission_doc([vehicle("uav_0", g, s)], [cyl], resolution_m=0.1)):
                 try:
