@@ -66,6 +66,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     _err(f"planning {mission.name}: {len(mission.vehicles)} vehicle(s), "
          f"method {planner.method}, penalty {planner.corridor_penalty}")
     plan = plan_mission(mission, workers=args.workers)
+    for warning in plan.warnings:
+        _err(f"warning: {warning}")
     for vp in plan.vehicles:
         m = vp.metrics
         _err(f"  {vp.vehicle.id}: {vp.trajectory.num_pieces} pieces in "

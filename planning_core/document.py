@@ -69,6 +69,7 @@ def plan_document(plan: Plan) -> dict:
             "separation_certified": bool(rep.conflict_free),
         },
         "runtime_s": plan.runtime_s,
+        "warnings": list(plan.warnings),
     }
 
 

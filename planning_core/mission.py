@@ -70,12 +70,18 @@ Obstacle = BoxObstacle | CylinderObstacle | SphereObstacle
 
 @dataclass(frozen=True, eq=False)
 class MapSpec:
-    """The obstacle map. `points_m`: (M, 3) float64 obstacle points (M may be 0)."""
+    """The obstacle map. `points_m`: (M, 3) float64 obstacle points (M may be 0).
+
+    `point_spacing_m` (≥ 0): the cloud's declared sampling — every point of an obstacle's
+    surface lies within this distance of a sample — so each sample stands for a ball of that
+    radius (0: the samples are the obstacles, as given).
+    """
 
     bounds: Bounds
     resolution_m: float
     obstacles: tuple[Obstacle, ...] = ()
     points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    point_spacing_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -247,10 +253,17 @@ def _parse_obstacle(raw: Any, where: str) -> Obstacle:
     )
 
 
-def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None) -> np.ndarray:
+def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None
+                       ) -> tuple[np.ndarray, float]:
+    """(points (M, 3), point_spacing_m) of `map.point_cloud`."""
+    _obj(raw, where, set(), {"path", "points", "point_spacing_m"})
+    spacing = _num(raw.get("point_spacing_m", 0.0), f"{where}.point_spacing_m", nonneg=True)
+    return _point_cloud_points(raw, where, base_dir), spacing
+
+
+def _point_cloud_points(raw: dict, where: str, base_dir: Path | None) -> np.ndarray:
     from planning_core.pointcloud import PointCloudError, read_point_cloud
 
-    _obj(raw, where, set(), {"path", "points"})
     if ("path" in raw) == ("points" in raw):
         raise MissionError(where, "give exactly one of 'path' or 'points'")
     if "points" in raw:
@@ -285,10 +298,10 @@ def _parse_map(raw: Any, base_dir: Path | None) -> MapSpec:
     obstacles = tuple(
         _parse_obstacle(o, f"map.obstacles[{k}]") for k, o in enumerate(obstacles_raw)
     )
-    points = np.zeros((0, 3))
+    points, spacing = np.zeros((0, 3)), 0.0
     if "point_cloud" in raw and raw["point_cloud"] is not None:
-        points = _parse_point_cloud(raw["point_cloud"], "map.point_cloud", base_dir)
-    return MapSpec(Bounds(lo, hi), res, obstacles, points)  # type: ignore[arg-type]
+        points, spacing = _parse_point_cloud(raw["point_cloud"], "map.point_cloud", base_dir)
+    return MapSpec(Bounds(lo, hi), res, obstacles, points, spacing)  # type: ignore[arg-type]
 
 
 def _parse_link(raw: Any, where: str) -> LinkSpec:
@@ -411,8 +424,10 @@ def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str) -> 
     if len(pts):
         diff = pts - x
         d = float(np.min(np.hypot(np.hypot(diff[:, 0], diff[:, 1]), diff[:, 2])))
-        if d < radius_m:
-            raise MissionError(where, f"within radius_m of the point cloud ({d:.3f} m)")
+        spacing = mission_map.point_spacing_m
+        if d < radius_m + spacing:
+            what = "radius_m + map.point_cloud.point_spacing_m" if spacing else "radius_m"
+            raise MissionError(where, f"within {what} of the point cloud ({d:.3f} m)")
 
 
 def _distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:

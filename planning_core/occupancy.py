@@ -149,7 +149,9 @@ def build_occupancy(map_spec: MapSpec, radius_m: float) -> VoxelGrid:
         _mark_obstacle(ctx, occupied, ob)
     pts = np.asarray(map_spec.points_m, dtype=np.float64).reshape(-1, 3)
     if len(pts):
-        _mark_points(ctx, occupied, pts)
+        # a sample stands for the surface within point_spacing_m of it: keep r + spacing
+        spacing = float(map_spec.point_spacing_m)
+        _mark_points(_Grid(lo, res, shape, r + spacing) if spacing > 0 else ctx, occupied, pts)
     return VoxelGrid(origin_m=lo.copy(), resolution_m=res, occupied=occupied)
 
 

@@ -118,6 +118,7 @@ class Plan:
     deconfliction: DeconflictionReport = field(default_factory=DeconflictionReport)
     runtime_s: float = 0.0
     initial_vehicles: tuple[VehiclePlan, ...] = ()  # before deconfliction (same order)
+    warnings: tuple[str, ...] = ()  # about the input (e.g. a sparse point cloud)
 
     @property
     def feasible(self) -> bool:
@@ -411,8 +412,10 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
         if isinstance(res, PlanningError):
             raise type(res)(f"vehicles[{k}] ({vehicle.id}): {res}")
         plans.append(res)
+    warnings = _map_warnings(mission)
     if len(plans) < 2:
-        return Plan(mission, tuple(plans), DeconflictionReport(), time.perf_counter() - t0)
+        return Plan(mission, tuple(plans), DeconflictionReport(), time.perf_counter() - t0,
+                    warnings=warnings)
     from planning_core.deconflict import deconflict, exact_conflicts
 
     initial_conflicts, initial_min, _ = exact_conflicts(plans, mission.planner.safety_margin_m)
@@ -429,7 +432,15 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
             f"deconfliction: internal error ({type(exc).__name__}: {exc})") from exc
     report = replace(report, initial_min_separation_m=initial_min,
                      initial_conflicts=tuple(initial_conflicts))
-    return Plan(mission, final, report, time.perf_counter() - t0, initial)
+    return Plan(mission, final, report, time.perf_counter() - t0, initial, warnings)
+
+
+def _map_warnings(mission: Mission) -> tuple[str, ...]:
+    """Warnings about the map that the plan document carries (`warnings`)."""
+    from planning_core.pointcloud import sampling_warnings
+
+    radius = min(v.radius_m for v in mission.vehicles)
+    return sampling_warnings(mission.map.points_m, mission.map.point_spacing_m, radius)
 
 
 def path_lengths(plan: VehiclePlan) -> tuple[float, float]:

@@ -413,3 +413,49 @@ def write_pcd(path: Path, points: np.ndarray, data: str = "ascii") -> None:
 
 def _ascii_rows(pts: np.ndarray) -> bytes:
     return "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in pts.tolist()).encode("ascii")
+
+
+# ---------------------------------------------------------------- sampling check
+
+SPACING_QUANTILE = 0.9
+"""Quantile of the nearest-neighbour distances taken as a cloud's sample spacing."""
+
+
+def sample_spacing_m(points_m: np.ndarray) -> float:
+    """The cloud's sample spacing, metres: the SPACING_QUANTILE quantile of each point's
+    distance to its nearest other point (0 for fewer than two distinct points)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.unique(np.asarray(points_m, dtype=np.float64).reshape(-1, 3), axis=0)
+    if len(pts) < 2:
+        return 0.0
+    d, _ = cKDTree(pts).query(pts, k=2)
+    return float(np.quantile(d[:, 1], SPACING_QUANTILE))
+
+
+def sampling_warnings(points_m: np.ndarray, point_spacing_m: float,
+                      radius_m: float) -> tuple[str, ...]:
+    """Warnings for a cloud whose samples are too sparse to stand for solid surfaces.
+
+    A vehicle of `radius_m` (the smallest of the fleet) keeps radius_m from every sample, so
+    where samples are more than 2·radius_m apart it fits between them, into or through a solid
+    that the cloud only outlines. With a declared `point_spacing_m` every sample is inflated by
+    it too; the warning then fires only when the samples are farther apart than
+    2·(radius_m + point_spacing_m), i.e. the declaration cannot hold.
+    """
+    if len(points_m) < 2:
+        return ()
+    spacing = sample_spacing_m(points_m)
+    reach = radius_m + point_spacing_m
+    if spacing <= 2.0 * reach:
+        return ()
+    seen = (f"map.point_cloud: samples are {spacing:.3g} m apart ({SPACING_QUANTILE:.0%} of "
+            f"nearest-neighbour distances)")
+    if point_spacing_m > 0:
+        return (f"{seen}, more than 2·(radius_m + point_spacing_m) = {2 * reach:.3g} m: the "
+                f"declared point_spacing_m {point_spacing_m:g} m cannot hold, and a vehicle "
+                f"may pass between samples",)
+    return (f"{seen}, coarser than 2·radius_m = {2 * radius_m:.3g} m: the plan keeps radius_m "
+            f"from every sample, not from the surfaces between them, and may cross a solid "
+            f"that the cloud only outlines; declare map.point_cloud.point_spacing_m (every "
+            f"surface point within that distance of a sample) to plan around the surfaces",)
