@@ -44,7 +44,7 @@ WALL_WEIGHT = 1e3
 
 
 class StoError(PlanningError):
-    """STO cannot produce a trajectory (the MINCO system is singular at every iterate)."""
+    """STO cannot produce a trajectory (the MINCO system is singular at the final iterate)."""
 
 
 @dataclass(frozen=True)
@@ -382,7 +382,6 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
         grad = np.concatenate((gq.reshape(-1)[q_idx],
                                (gT * _dT_dtau(tau))[T_idx] / params.tau_scale))
         if not (np.isfinite(f) and np.all(np.isfinite(grad))):
-            counters["nonfinite"] = counters.get("nonfinite", 0) + 1
             return _HUGE, np.zeros_like(x)
         outside = x - xc
         if np.any(outside):
