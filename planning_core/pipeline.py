@@ -374,6 +374,11 @@ def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
     mission_map, vehicle, planner, sto_params, grid = args
     try:
         vp = plan_vehicle(mission_map, vehicle, planner, sto_params, grid)
+        if planner.method == "miqp" and len(vp.astar_path_m) == 1:
+            # one voxel: a single rest-to-rest piece, already minimum jerk for its duration
+            # (the MIQP's control-point cones would need 1.86x its time to admit it)
+            return replace(vp, repairs=(*vp.repairs, "miqp not run: start and goal in one "
+                                        "voxel, one rest-to-rest piece"))
         if planner.method == "miqp":
             return miqp_vehicle(vp, solver=planner.miqp_solver, times=planner.miqp_times)
         return vp

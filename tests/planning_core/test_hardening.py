@@ -67,6 +67,17 @@ def test_a_hovering_vehicle_in_a_fleet_is_planned(rule):
     dense_check(doc, pdoc)
 
 
+def test_a_one_voxel_move_with_the_miqp_method_keeps_its_single_piece():
+    doc = mission_doc([vehicle("uav_0", [4, 16, 2], [4.05, 16, 2]),
+                       vehicle("uav_1", [16, 4, 2], [16, 4, 2])], planner={"method": "miqp"})
+    plan, pdoc = _plan(doc)
+    assert plan.feasible and pdoc["deconfliction"]["conflict_free"]
+    for vp in plan.vehicles:
+        assert vp.trajectory.num_pieces == 1
+        assert any("miqp not run" in r for r in vp.repairs)
+    dense_check(doc, pdoc)
+
+
 # ------------------------------------------------------------------ 2. divergent iterates
 
 
