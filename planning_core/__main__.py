@@ -66,6 +66,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     _err(f"planning {mission.name}: {len(mission.vehicles)} vehicle(s), "
          f"method {planner.method}, penalty {planner.corridor_penalty}")
     plan = plan_mission(mission, workers=args.workers)
+    for warning in plan.warnings:
+        _err(f"warning: {warning}")
     for vp in plan.vehicles:
         m = vp.metrics
         _err(f"  {vp.vehicle.id}: {vp.trajectory.num_pieces} pieces in "
@@ -180,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     except PlanningError as exc:
         _err(f"error: {exc}")
         return 2
+    except Exception as exc:  # a defect: one line, never a traceback
+        _err(f"error: internal error ({type(exc).__name__}: {exc})")
+        return 3
 
 
 if __name__ == "__main__":
