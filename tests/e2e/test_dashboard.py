@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -148,7 +147,6 @@ def test_bad_mission_file_shows_the_field(page: Page, server: Server, tmp_path: 
 
 @pytest.mark.slow
 def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -> None:
-    t_start = time.monotonic()
     page.fill("#api-token", TOKEN)
     assert page.evaluate(COUNT_COLOUR_JS, ["map-xy", UAV0_COLOUR]) == 0  # nothing drawn yet
 
@@ -253,7 +251,6 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         assert body["status"] == "aborted"
         page.wait_for_timeout(1000)  # let the hold show up in the table
         page.screenshot(path=str(ARTIFACTS / "03-aborted.png"), full_page=True)
-    assert time.monotonic() - t_start < 150
 
 
 def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -137,11 +136,12 @@ def test_ground_disarmed_and_landing() -> None:
     assert dyn.landed[1] and dyn.pos_ned_m[1, 2] == 0.0
 
 
-def test_twenty_vehicles_step_fast() -> None:
+def test_twenty_vehicles_step_together() -> None:
+    """20 vehicles in one vectorised step stay where they hover (its speed is a benchmark's
+    business: `bench/bench_setpoint_stream.py`, not a test's)."""
     dyn = hover(20)
-    t0 = time.process_time()
+    start = dyn.pos_ned_m.copy()
     for _ in range(400):
         dyn.step(DT_S)
-    per_step_s = (time.process_time() - t0) / 400
-    # 200 Hz real time needs < 5 ms a step; the model takes ~0.1 ms for 20 vehicles.
-    assert per_step_s < 1e-3, per_step_s
+    assert np.all(np.isfinite(dyn.pos_ned_m))
+    assert np.max(np.linalg.norm(dyn.pos_ned_m - start, axis=1)) < 0.05

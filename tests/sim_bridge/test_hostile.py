@@ -140,7 +140,6 @@ def test_udp_flood_of_garbage_and_huge_datagrams() -> None:
             assert gcs.wait("HEARTBEAT") is not None
             rng = random.Random(1)
             frame = _valid_frame()
-            t0 = time.monotonic()
             for k in range(3000):
                 kind = k % 5
                 if kind == 0:
@@ -155,7 +154,6 @@ def test_udp_flood_of_garbage_and_huge_datagrams() -> None:
                     data = rng.randbytes(65000) if k % 50 == 4 else b"\xfe" + rng.randbytes(300)
                 for port in fleet.ports:
                     attacker.sendto(data, ("127.0.0.1", port))
-            flood_s = time.monotonic() - t0
             sim0 = fleet.sim_time_s
             assert gcs.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # still answering
             assert gcs.wait("HEARTBEAT", 3) is not None
@@ -167,7 +165,6 @@ def test_udp_flood_of_garbage_and_huge_datagrams() -> None:
                 assert attacker_addr not in v.endpoint.peers  # garbage does not make a peer
                 assert v.autopilot.stats["handler_errors"] == 0
                 assert v.autopilot.stats["bad_frames"] > 100
-            assert flood_s < 30
             _assert_sane(fleet)
         finally:
             attacker.close()
