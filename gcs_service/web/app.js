@@ -11,10 +11,12 @@
 
   const PALETTE = ["#1f6feb", "#d81b60", "#2e9d3a", "#f08c00", "#7c3aed", "#0891b2",
                    "#a16207", "#db2777", "#475569", "#65a30d"];
-  const HAS_PLAN = new Set(["planned", "executing", "completed", "aborted"]);
+  const HAS_PLAN = new Set(["planned", "executing", "completed", "aborted", "interrupted",
+                            "returning", "landing", "landed"]);
   // Only a fresh plan: re-flying from wherever an aborted or completed flight left the
   // vehicles is not what the certificate covers (submit the mission again instead).
   const CAN_EXECUTE = new Set(["planned"]);
+  const CAN_RECALL = new Set(["completed", "aborted", "interrupted"]);
   const TOKEN_KEY = "corridor-gcs.api-token";
   const TRAIL_MAX = 5000;
   const STALE_S = 3.0;
@@ -183,6 +185,8 @@
     $("execute-why").textContent = why && CAN_EXECUTE.has(m.status) ? why : "";
     $("execute-why").hidden = !(why && CAN_EXECUTE.has(m.status));
     $("abort-btn").disabled = m.status !== "executing";
+    $("return-btn").disabled = !CAN_RECALL.has(m.status);
+    $("land-btn").disabled = !CAN_RECALL.has(m.status);
   }
 
   // Why Execute is unavailable (null when it is available). The service re-certifies the plan
@@ -321,6 +325,25 @@
     } catch (err) {
       showError($("action-error"), err);
       renderSelected();
+    }
+  }
+
+  // Land / Return: planned, certified legs, each asked for first (they move vehicles).
+  async function recallSelected(action) {
+    const id = state.selectedId;
+    const m = id ? state.missions.get(id) : null;
+    if (!m) return;
+    const what = action === "return"
+      ? "fly every vehicle back to its take-off point on a planned leg, then land it"
+      : "land every vehicle where it holds";
+    if (!window.confirm(`${action === "return" ? "Return" : "Land"} mission ` +
+                        `"${m.name || id}"?\n\nThe service will ${what}.`)) return;
+    showError($("action-error"), null);
+    try {
+      const res = await api("POST", `v1/missions/${id}/${action}`);
+      upsertMission({id, status: res.status});
+    } catch (err) {
+      showError($("action-error"), err);
     }
   }
 
@@ -858,6 +881,8 @@
     $("submit-form").addEventListener("submit", submitMission);
     $("execute-btn").addEventListener("click", executeSelected);
     $("abort-btn").addEventListener("click", abortSelected);
+    $("return-btn").addEventListener("click", () => recallSelected("return"));
+    $("land-btn").addEventListener("click", () => recallSelected("land"));
     if (typeof ResizeObserver !== "undefined") {
       new ResizeObserver(() => invalidate(true)).observe($("map-xy").parentElement);
     }

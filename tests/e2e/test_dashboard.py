@@ -252,6 +252,16 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         page.wait_for_timeout(1000)  # let the hold show up in the table
         page.screenshot(path=str(ARTIFACTS / "03-aborted.png"), full_page=True)
 
+        # return: asked first, then a planned leg home and a landing
+        expect(page.locator("#return-btn")).to_be_enabled()
+        expect(page.locator("#land-btn")).to_be_enabled()
+        page.once("dialog", accept)
+        page.click("#return-btn")
+        expect(status).to_have_attribute("data-status", "landed", timeout=120_000)
+        assert len(dialogs) == 3 and "take-off point" in dialogs[2]
+        assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
+        expect(page.locator("#return-btn")).to_be_disabled()
+
 
 def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,
                                                   tmp_path: Path) -> None:
