@@ -309,7 +309,7 @@ class MavlinkExecution:
             try:
                 run = await self._resume(rec.id, allow=(rec.status,))
                 await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
-                run.phase = "holding"
+                run.phase, run.done = "holding", True
                 why = f"the service restarted during the flight ({rec.status}); every " \
                     "vehicle was told to hold where it is"
             except (ServiceError, AbortError, LinkError) as exc:

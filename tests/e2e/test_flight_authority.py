@@ -171,7 +171,10 @@ def test_a_second_mission_over_the_same_passage_waits_for_the_first(
     with httpx.Client(base_url=server.url, timeout=60) as c, \
             make_fleet(first, TIME_SCALE, log_dir, homes=homes) as fleet:
         m1 = planned(c, with_links(first, fleet.ports[:3]))
-        m2 = planned(c, with_links(second, fleet.ports[3:]))
+        doc2 = with_links(second, fleet.ports[3:])
+        for k, v in enumerate(doc2["vehicles"]):
+            v["link"]["system_id"] = 4 + k  # the fleet's vehicles 3-5
+        m2 = planned(c, doc2)
         assert c.post(f"/v1/missions/{m1}/execute", json={"after": "land"}).status_code == 202
         r = c.post(f"/v1/missions/{m2}/execute", json={"after": "land"})
         assert r.status_code == 409, r.text
