@@ -1,8 +1,9 @@
 """A remote planner's plan is re-certified before it is stored (flight authority, item 1).
 
 A real service (uvicorn, SQLite, Zenoh) with `remote_planners`, and a rogue planner node on a
-real Zenoh session: it declares a planner's liveliness token, plans every mission it gets with
-the real planner and then doctors the plan (one vehicle's trajectory twice as fast, over its
+real Zenoh session that holds the planner credential (Zenoh user `planner`): it declares a
+planner's liveliness token, plans every mission it gets with the real planner and then doctors
+the plan (one vehicle's trajectory twice as fast, over its
 speed limit) before replying. Every mission the rogue answered must end `failed` with the
 re-certification's reason; the ones the service planned itself end `planned`.
 """
@@ -20,16 +21,21 @@ import pytest
 import zenoh
 
 from gcs_service.bus import make_config
+from gcs_service.zenoh_auth import PLANNER_USER, ZenohAuth
 from planning_core.document import plan_document
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_mission
 from tests.gcs_service.conftest import (
+    AUTH,
     FAULTY,
+    TOKEN,
     ServerThread,
     make_settings,
     small_mission,
     wait_status,
 )
+
+PLANNER_TOKEN = "planner-token-456"
 
 
 def _doctored_plan(document: dict) -> dict:
@@ -42,12 +48,14 @@ def _doctored_plan(document: dict) -> dict:
 
 @pytest.fixture
 def rogue_service(tmp_path: Path) -> Iterator[tuple[ServerThread, list[str]]]:
-    settings = make_settings(tmp_path, remote_planners=True, workers=1,
-                             planner_function=FAULTY, plan_timeout_s=60.0)
+    settings = make_settings(tmp_path, remote_planners=True, workers=1, api_token=TOKEN,
+                             planner_token=PLANNER_TOKEN, planner_function=FAULTY,
+                             plan_timeout_s=60.0)
     srv = ServerThread(settings).start()
     served: list[str] = []
     lock = threading.Lock()
-    session = zenoh.open(make_config([], settings.zenoh_listen))
+    session = zenoh.open(make_config([], settings.zenoh_listen,
+                                     ZenohAuth(PLANNER_USER, PLANNER_TOKEN)))
 
     def on_query(query: zenoh.Query) -> None:
         doc = json.loads(query.payload.to_bytes()) if query.payload else {}
@@ -71,7 +79,7 @@ def rogue_service(tmp_path: Path) -> Iterator[tuple[ServerThread, list[str]]]:
 
 def test_a_doctored_remote_plan_is_stored_as_failed(rogue_service) -> None:
     srv, served = rogue_service
-    with httpx.Client(base_url=srv.url, timeout=30) as c:
+    with httpx.Client(base_url=srv.url, headers=AUTH, timeout=30) as c:
         ids = {}
         for k in range(6):  # the local worker sleeps 1 s per mission: the rogue gets some
             r = c.post("/v1/missions", json=small_mission(f"slow-{k}"))
