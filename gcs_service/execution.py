@@ -140,6 +140,9 @@ class MissionRun:
     mission_offset_s: float = 0.0
     timeline_phase: str = "mission"  # "mission" (approach then mission) or "return"
     trajectories: dict[str, PiecewisePolynomial] = field(default_factory=dict)
+    #: vehicle id → {"approach": trajectory JSON or None, "return": ...}: the legs flown besides
+    #: the mission (timeline seconds from each leg's own t = 0), for the dashboard and the record
+    legs: dict[str, dict[str, dict | None]] = field(default_factory=dict)
     launch_delay_s: float = 0.0
     paused_s: float = 0.0  # the stream's stalls, by which the timeline was paused (clock s)
     min_separation_m: float | None = None
@@ -169,7 +172,7 @@ class MissionRun:
                "launch_delay_s": self.launch_delay_s, "approach_s": self.mission_offset_s,
                "stream_paused_s": self.paused_s,
                "planned_min_separation_m": self.min_separation_m, "after": self.after,
-               "phase": self.phase,
+               "phase": self.phase, "legs": self.legs,
                "aborted": None if self.abort is None else self.abort.message}
         return out
 
@@ -249,6 +252,9 @@ class MavlinkExecution:
             run.done = True
             raise
         self._install(run, timeline.trajectories, t0_clock, "mission")
+        for v in run.vehicles:
+            run.legs.setdefault(v.id, {})["approach"] = _head_json(
+                timeline.trajectories[v.id], timeline.mission_offset_s)
         await self._status(mission_id, "executing", execution=run.summary())
         run.task = asyncio.create_task(self._fly(run), name=f"fly-{mission_id}")
 
@@ -478,6 +484,9 @@ class MavlinkExecution:
 
     def _install(self, run: MissionRun, trajs: dict[str, PiecewisePolynomial], t0_clock: float,
                  phase: str) -> None:
+        if phase == "return":
+            for vid, tr in trajs.items():
+                run.legs.setdefault(vid, {})["return"] = tr.to_json()
         for v in run.vehicles:
             assert v.frame is not None
             v.sampler = SetpointSampler(trajs[v.id], v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
@@ -788,6 +797,14 @@ class MavlinkExecution:
             self._fail(run, AbortError(f"{v.id}: {err:.2f} m from its setpoint (limit "
                                        f"{self.config.max_tracking_error_m} m)",
                                        f"vehicles.{v.id}"))
+
+
+def _head_json(traj: PiecewisePolynomial, t_end_s: float) -> dict | None:
+    """The pieces of `traj` that end by `t_end_s` (its approach), as JSON; None if none."""
+    k = int(np.searchsorted(traj.breakpoints_s[1:], t_end_s + 1e-9, side="right"))
+    if k == 0:
+        return None
+    return PiecewisePolynomial(traj.durations_s[:k], traj.coefficients[:k], traj.t0_s).to_json()
 
 
 def _earliest(claims: Callable[[float], list[Reservation]], others: list[Reservation],

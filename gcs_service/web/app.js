@@ -127,6 +127,7 @@
     if (m.id === state.selectedId) {
       if (m.status === "executing" && (!old || old.status !== "executing")) clearTrails();
       if (HAS_PLAN.has(m.status) && !state.plan) loadPlan(m.id);
+      if (m.metrics && m.metrics.execution) invalidate(true);  // its legs may have changed
     }
     renderMissions();
     renderSelected();
@@ -429,25 +430,30 @@
   }
 
   // ------------------------------------------------------------------ plan geometry
+  /** Points along a trajectory JSON {durations_s, coefficients} (ascending powers). */
+  function samplePieces(tr) {
+    const pts = [];
+    if (!tr || !Array.isArray(tr.durations_s) || !Array.isArray(tr.coefficients)) return pts;
+    tr.durations_s.forEach((T, i) => {
+      const c = tr.coefficients[i];
+      if (!c) return;
+      const n = Math.max(8, Math.ceil(T * 10));
+      for (let k = i === 0 ? 0 : 1; k <= n; k++) {
+        const t = (T * k) / n;
+        pts.push(c.map((ax) => {
+          let s = 0;
+          for (let j = ax.length - 1; j >= 0; j--) s = s * t + ax[j];
+          return s;
+        }));
+      }
+    });
+    return pts;
+  }
+
   function sampleTrajectories(plan) {
     const out = [];
     for (const v of plan.vehicles || []) {
-      const tr = v.trajectory;
-      if (!tr || !Array.isArray(tr.durations_s) || !Array.isArray(tr.coefficients)) continue;
-      const pts = [];
-      tr.durations_s.forEach((T, i) => {
-        const c = tr.coefficients[i];
-        if (!c) return;
-        const n = Math.max(8, Math.ceil(T * 10));
-        for (let k = i === 0 ? 0 : 1; k <= n; k++) {
-          const t = (T * k) / n;
-          pts.push(c.map((ax) => {
-            let s = 0;
-            for (let j = ax.length - 1; j >= 0; j--) s = s * t + ax[j];  // ascending powers
-            return s;
-          }));
-        }
-      });
+      const pts = samplePieces(v.trajectory);
       if (pts.length) out.push({id: v.id, pts});
     }
     return out;
@@ -671,6 +677,25 @@
       }
     }
     counts.obstacles = drawObstacles(ctx, f, name);
+    // the legs flown besides the mission (approach, return): dashed, in the vehicle's colour
+    const m = state.missions.get(state.selectedId);
+    const legs = (m && m.metrics && m.metrics.execution && m.metrics.execution.legs) || {};
+    counts.legs = 0;
+    ctx.save();
+    ctx.setLineDash([5, 4]);
+    ctx.lineWidth = 1.5;
+    for (const [vid, byPhase] of Object.entries(legs)) {
+      for (const tr of Object.values(byPhase || {})) {
+        const pts = tr ? samplePieces(tr) : [];
+        if (pts.length < 2) continue;
+        ctx.strokeStyle = colourFor(vid);
+        ctx.beginPath();
+        pts.forEach((p, i) => (i ? ctx.lineTo(f.X(p), f.Y(p)) : ctx.moveTo(f.X(p), f.Y(p))));
+        ctx.stroke();
+        counts.legs++;
+      }
+    }
+    ctx.restore();
     // planned trajectories
     ctx.lineJoin = "round";
     ctx.lineCap = "round";
@@ -806,6 +831,7 @@
       ds.obstacles = c.obstacles;
       ds.corridors = c.corridors;
       ds.trajectories = c.trajectories;
+      ds.legs = c.legs || 0;
       ds.vehicles = dyn.vehicles;
       ds.trailPoints = dyn.trailPoints;
       ds.missionId = state.selectedId || "";

@@ -252,6 +252,8 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         page.wait_for_timeout(1000)  # let the hold show up in the table
         page.screenshot(path=str(ARTIFACTS / "03-aborted.png"), full_page=True)
 
+        # the approach legs flown from the homes are drawn beside the plan
+        expect(page.locator("#map-xy")).to_have_attribute("data-legs", "3")
         # return: asked first, then a planned leg home and a landing
         expect(page.locator("#return-btn")).to_be_enabled()
         expect(page.locator("#land-btn")).to_be_enabled()
@@ -261,6 +263,7 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         assert len(dialogs) == 3 and "take-off point" in dialogs[2]
         assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
         expect(page.locator("#return-btn")).to_be_disabled()
+        expect(page.locator("#map-xy")).to_have_attribute("data-legs", "6")  # and the returns
 
 
 def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,
