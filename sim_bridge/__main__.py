@@ -1,5 +1,7 @@
 """Command line: ``python -m sim_bridge fleet ...`` runs simulated autopilots on loopback UDP;
-``python -m sim_bridge bench ...`` measures how fast a fleet steps (real-time factor).
+``python -m sim_bridge fleet --firmware ardupilot|px4 ...`` runs real SITL firmware processes
+instead (`sim_bridge.firmware`); ``python -m sim_bridge bench ...`` measures how fast a fleet
+steps (real-time factor).
 
 Ports: vehicle i binds 127.0.0.1:(base-port + i) and answers whoever sends it valid MAVLink
 (pymavlink ``udpout:127.0.0.1:14540``, MAVSDK ``udpout://127.0.0.1:14540``). With
@@ -58,6 +60,7 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--signing-secret", default=None,
                            help="MAVLink 2 signing: sign every frame, drop frames not signed "
                                 "with this secret (the ground station's mavlink_signing_key)")
+            _firmware_args(s)
         else:
             s.add_argument("--sim-seconds", type=float, default=20.0)
     return p
@@ -72,7 +75,80 @@ def _flavours(spec: str, n: int) -> list[str]:
     return parts
 
 
+def _firmware_args(s: argparse.ArgumentParser) -> None:
+    g = s.add_argument_group("real firmware (SITL processes instead of the simulator)")
+    g.add_argument("--firmware", choices=["ardupilot", "px4"], default=None,
+                   help="run real ArduCopter or PX4 SITL processes, one per vehicle")
+    g.add_argument("--firmware-path", default=None,
+                   help="the SITL binary (default: $CORRIDOR_ARDUPILOT_SITL / $CORRIDOR_PX4_SITL,"
+                        " then ../shared/sitl/ beside the repository)")
+    g.add_argument("--home", default=None,
+                   help="LAT,LON,ALT[,YAW] of vehicle 0; vehicle i is i*--home-spacing-m east")
+    g.add_argument("--homes-from", default=None, metavar="MISSION.json",
+                   help="each vehicle's home under its start in this mission (needs its origin)")
+    g.add_argument("--home-offset", default="0,0", metavar="E,N",
+                   help="with --homes-from: homes this far (m) from the starts")
+    g.add_argument("--work-dir", default=None,
+                   help="parent of the per-vehicle working directories (kept; default: a "
+                        "temporary directory removed at exit)")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a firmware parameter set at boot on every vehicle (repeatable)")
+    g.add_argument("--ready-timeout-s", type=float, default=180.0,
+                   help="wait this long for every vehicle to be ready to arm")
+
+
+def _firmware_fleet(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from .firmware import FirmwareFleet, Home, homes_from_mission, homes_in_a_row
+
+    if args.homes_from:
+        mission = json.loads(Path(args.homes_from).read_text())
+        east, north = (float(x) for x in args.home_offset.split(","))
+        homes = homes_from_mission(mission, (east, north))
+        if args.vehicles not in (1, len(homes)):
+            raise SystemExit(f"--vehicles {args.vehicles} but the mission has {len(homes)}")
+    else:
+        first = Home.parse(args.home) if args.home else Home(args.ref_lat, args.ref_lon,
+                                                             args.ref_alt)
+        homes = homes_in_a_row(first, args.vehicles, args.home_spacing_m)
+    params = {}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        params[name.strip()] = float(value)
+    done = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    fleet = FirmwareFleet(args.firmware, homes, binary=args.firmware_path,
+                          root=Path(args.work_dir) if args.work_dir else None,
+                          gcs_base_port=args.gcs_base_port or 14540, params=params)
+    with fleet:
+        for line in fleet.describe():
+            print(f"sim_bridge: {line}", file=sys.stderr)
+        try:
+            fleet.wait_ready(args.ready_timeout_s)
+        except RuntimeError as exc:
+            print(f"sim_bridge: {exc}", file=sys.stderr)
+            return 1
+        print(f"sim_bridge: {fleet.n} {args.firmware} vehicle(s) ready to arm; Ctrl-C to stop",
+              file=sys.stderr, flush=True)
+        period = args.status_every_s if args.status_every_s > 0 else None
+        while not done.wait(period):
+            if not all(v.alive() for v in fleet.vehicles):
+                print("sim_bridge: a firmware process exited", file=sys.stderr)
+                return 1
+            states = [(o.sysid, o.custom_mode, o.armed, o.position()) for o in fleet.observers]
+            print("sim_bridge: " + "; ".join(
+                f"sys {s} mode {m} armed {int(a)} ned {[round(x, 2) for x in p or ()]}"
+                for s, m, a, p in states), file=sys.stderr, flush=True)
+    print("sim_bridge: stopped", file=sys.stderr)
+    return 0
+
+
 def _fleet(args: argparse.Namespace) -> int:
+    if args.firmware:
+        return _firmware_fleet(args)
     gcs = ([args.gcs_base_port + i for i in range(args.vehicles)]
            if args.gcs_base_port else None)
     fleet = Fleet(args.vehicles, args.base_port, autopilot=_flavours(args.autopilot, args.vehicles),
