@@ -339,6 +339,10 @@ class FirmwareFleet:
                                    f"{self.vehicles[i].tail()}")
             time.sleep(0.2)
         if self.firmware == "px4":  # "heading estimate not stable" clears shortly after
+            for v, obs in zip(self.vehicles, self.observers, strict=True):
+                for name, value in v.params.items():
+                    if not obs.set_param(name, value):
+                        raise RuntimeError(f"px4 vehicle {v.sysid}: {name} = {value} not set")
             time.sleep(2.0)
             self.wait_pending_checks(deadline)
 
