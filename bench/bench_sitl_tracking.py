@@ -36,6 +36,7 @@ from sim_bridge.tracks import (  # noqa: E402
     along_track_lag_s,
     enu_track,
     min_separation,
+    offset_ned,
     rms,
     tracking_errors,
 )
@@ -81,6 +82,10 @@ def fly(fleet: FirmwareFleet, client: str, rate_hz: float, tmp: Path) -> dict:
     dump.mkdir()
     (dump / "plan.json").write_text(json.dumps(plan))
     np.savez(dump / "tracks.npz", *tracks)  # per vehicle: t, east, north, up, armed
+    np.savez(dump / "raw.npz", *(o.track_array() for o in fleet.observers), t0=t0,
+             origins=np.array([o.origin for o in fleet.observers]),
+             offsets=np.array([offset_ned(mission, o) for o in fleet.observers]),
+             **{f"target_{k}": np.array(o.targets) for k, o in enumerate(fleet.observers)})
     out["dump"] = str(dump)
     return out
 

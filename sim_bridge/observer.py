@@ -36,7 +36,8 @@ from pymavlink import mavutil
 mav = mavutil.mavlink
 OBSERVER_SYSID, OBSERVER_COMPID = 254, 190
 PREARM_BIT = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
-STREAMS_HZ = {32: 25.0, 1: 2.0, 24: 2.0, 245: 2.0}  # LOCAL_POSITION_NED, SYS_STATUS, GPS, EXT
+#: LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE
+STREAMS_HZ = {32: 25.0, 85: 10.0, 1: 2.0, 24: 2.0, 245: 2.0}
 ON_GROUND, IN_AIR = 1, 2
 WINDOW_S = 2.0
 TRACK_COLUMNS = ["mono_s", "boot_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s",
@@ -77,6 +78,7 @@ class FirmwareObserver:
         self.origin: tuple[float, float, float] | None = None  # lat, lon deg, alt m AMSL
         self.landed_state: int | None = None
         self.track: list[tuple[float, ...]] = []  # TRACK_COLUMNS
+        self.targets: list[tuple[float, ...]] = []  # mono, boot, north, east, down (its target)
         self.statustext: deque[str] = deque(maxlen=50)
         self._acks: dict[int, int] = {}
         self._params: dict[str, float] = {}
@@ -215,6 +217,8 @@ class FirmwareObserver:
         elif t == "LOCAL_POSITION_NED":
             self.track.append((now, m.time_boot_ms / 1e3, m.x, m.y, m.z, m.vx, m.vy, m.vz,
                                float(self.custom_mode or 0), float(self.armed)))
+        elif t == "POSITION_TARGET_LOCAL_NED":
+            self.targets.append((now, m.time_boot_ms / 1e3, m.x, m.y, m.z))
         elif t == "SYS_STATUS":
             self.sensors_present = int(m.onboard_control_sensors_present)
             self.sensors_health = int(m.onboard_control_sensors_health)

@@ -22,6 +22,7 @@ import pytest
 
 from gcs_service.demo import Server, free_port, wait_status
 from gcs_service.settings import Settings
+from gcs_service.tuning import tracking_params
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason
 from sim_bridge.observer import IN_AIR, ON_GROUND
@@ -47,12 +48,17 @@ HOLD_S = 10.0
 def fleet(request: pytest.FixtureRequest,
           tmp_path_factory: pytest.TempPathFactory) -> Iterator[FirmwareFleet]:
     """Three real SITL vehicles of one firmware, ready to arm, homes under the mission starts;
-    their working directories (console logs, observed tracks) stay under pytest's tmp dir."""
+    their working directories (console logs, observed tracks) stay under pytest's tmp dir.
+
+    The vehicles carry `gcs_service.tuning`'s tracking parameters from boot, as an operator
+    would configure them (the links cannot set parameters yet; once they can, the execution
+    sets the same values itself)."""
     fw = request.param
     if find_firmware(fw) is None:
         pytest.skip(missing_reason(fw))
     root = tmp_path_factory.mktemp(f"sitl-{fw}")
-    with FirmwareFleet(fw, homes_from_mission(MISSION), root=root) as f:
+    with FirmwareFleet(fw, homes_from_mission(MISSION), root=root,
+                       params=tracking_params(fw)) as f:
         f.wait_ready(240)
         yield f
 
