@@ -7,11 +7,13 @@
 measured acceleration. Nothing in the feed-forward pays for drag: at cruise the acceleration
 that holds the speed against drag must come from the velocity error and the slow integral
 (default gains 0.95 / 1.8 / 0.4), so the vehicle trails the plan by 0.1–0.3 s and catches up
-only after seconds of constant speed. Measured on PX4 SITL (SIH quadrotor, three vehicles,
-narrow_passage, the firmware's own positions; BENCHMARKS.md, issue 17): RMS tracking error
-0.45–0.66 m with the defaults, 0.16–0.20 m with `TRACKING_PARAMS["px4"]`. The D term is not the
-cause (``MPC_XY_VEL_D_ACC`` = 0 changed nothing measurable); neither is the setpoint timing
-(20 Hz, a few ms of latency on loopback) nor the SIH clock running 1.5 % slow (≈ 3 cm).
+only after seconds of constant speed. Altitude, likewise, wanders 0.2–0.3 m from the vehicle's
+own target while it tilts at cruise (``MPC_Z_P`` 1, ``MPC_Z_VEL_P_ACC`` 4, ``MPC_Z_VEL_I_ACC``
+2). Measured on PX4 SITL (SIH quadrotor, three vehicles, narrow_passage, the firmware's own
+positions; BENCHMARKS.md, issue 17): RMS tracking error 0.44–0.66 m with the defaults,
+0.16–0.24 m with `TRACKING_PARAMS["px4"]`. The D term is not the cause (``MPC_XY_VEL_D_ACC`` = 0
+changed nothing measurable); neither is the setpoint timing (20 Hz, a few ms of latency on
+loopback) nor the SIH clock running 1.5–2 % slow (≈ 3 cm).
 
 **ArduPilot** (GUIDED, position + velocity + acceleration) tracks within 0.1 m with its
 defaults: nothing to set.
@@ -19,7 +21,7 @@ defaults: nothing to set.
 `apply_tracking_params(link)` sets them through the link's ``set_param(name, value)`` (PARAM_SET,
 confirmed by the PARAM_VALUE echo), before arming. Parameters persist on the vehicle; the
 values are within PX4's documented ranges (MPC_XY_P 0–2, MPC_XY_VEL_P_ACC 1.2–5,
-MPC_XY_VEL_I_ACC 0–60).
+MPC_XY_VEL_I_ACC 0–60, MPC_Z_P 0–1.5, MPC_Z_VEL_P_ACC 2–15, MPC_Z_VEL_I_ACC 0.2–3).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ log = logging.getLogger("gcs_service.tuning")
 
 #: per autopilot flavour: parameter name → value (PX4 units: 1/s, (m/s²)/(m/s), 1/s²·…).
 TRACKING_PARAMS: dict[str, dict[str, float]] = {
-    "px4": {"MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0, "MPC_XY_VEL_I_ACC": 3.0},
+    "px4": {"MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0, "MPC_XY_VEL_I_ACC": 3.0,
+            "MPC_Z_P": 1.5, "MPC_Z_VEL_P_ACC": 8.0, "MPC_Z_VEL_I_ACC": 3.0},
     "ardupilot": {},
 }
 

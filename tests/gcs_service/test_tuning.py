@@ -25,7 +25,8 @@ class NoParamsLink:
 def test_px4_gets_the_position_controller_gains_and_ardupilot_nothing() -> None:
     px4, ap = FakeLink("px4"), FakeLink("ardupilot")
     assert asyncio.run(apply_tracking_params(px4)) == list(TRACKING_PARAMS["px4"])
-    assert px4.set == {"MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 4.0, "MPC_XY_VEL_I_ACC": 3.0}
+    assert px4.set == TRACKING_PARAMS["px4"]
+    assert {"MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_Z_P"} <= set(px4.set)
     assert asyncio.run(apply_tracking_params(ap)) == [] and ap.set == {}
 
 
