@@ -12,6 +12,8 @@ The binaries come from ``../shared/sitl/`` (or ``$CORRIDOR_ARDUPILOT_SITL`` /
 from __future__ import annotations
 
 import copy
+import os
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,7 +27,7 @@ from gcs_service.settings import Settings
 from gcs_service.tuning import tracking_params
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason
-from sim_bridge.observer import IN_AIR, ON_GROUND
+from sim_bridge.observer import IN_AIR, ON_GROUND, FirmwareObserver
 from sim_bridge.tracks import (
     SetpointClock,
     along_track_lag_s,
@@ -42,13 +44,16 @@ pytestmark = [pytest.mark.slow, pytest.mark.sitl]
 MISSION = load_scenario("narrow_passage")
 MAX_RMS_M = 0.3
 HOLD_S = 10.0
+#: braking from 2 m/s to the hold: PX4 Hold brakes jerk-limited (MPC_ACC_HOR, MPC_JERK_AUTO),
+#: 1.4-1.6 m measured; ArduCopter's GUIDED hold target at the current position ~1 m.
+MAX_BRAKING_M = 2.5
 
 
 @pytest.fixture(scope="module", params=["px4", "ardupilot"])
-def fleet(request: pytest.FixtureRequest,
-          tmp_path_factory: pytest.TempPathFactory) -> Iterator[FirmwareFleet]:
+def fleet(request: pytest.FixtureRequest) -> Iterator[FirmwareFleet]:
     """Three real SITL vehicles of one firmware, ready to arm, homes under the mission starts;
-    their working directories (console logs, observed tracks) stay under pytest's tmp dir.
+    their working directories (console logs, observed tracks) are kept under
+    ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``), out of pytest's rotation.
 
     The vehicles carry `gcs_service.tuning`'s tracking parameters from boot, as an operator
     would configure them (the links cannot set parameters yet; once they can, the execution
@@ -56,7 +61,10 @@ def fleet(request: pytest.FixtureRequest,
     fw = request.param
     if find_firmware(fw) is None:
         pytest.skip(missing_reason(fw))
-    root = tmp_path_factory.mktemp(f"sitl-{fw}")
+    logs = Path(os.environ.get("CORRIDOR_SITL_LOGS", Path(tempfile.gettempdir())
+                               / "corridor-sitl-logs"))
+    logs.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=f"{time.strftime('%Y%m%d-%H%M%S')}-{fw}-", dir=logs))
     with FirmwareFleet(fw, homes_from_mission(MISSION), root=root,
                        params=tracking_params(fw)) as f:
         f.wait_ready(240)
@@ -123,6 +131,21 @@ def max_drift(fleet: FirmwareFleet, since: float, axis: slice = slice(0, 3)) -> 
     return out
 
 
+def speed(obs: FirmwareObserver) -> float:
+    """The vehicle's latest ground-relative speed (m/s), from its own LOCAL_POSITION_NED."""
+    a = obs.track_array(time.monotonic() - 0.5)
+    return float(np.linalg.norm(a[-1, 5:8])) if len(a) else float("inf")
+
+
+def after_abort(fleet: FirmwareFleet, t_abort: float) -> list[list[tuple]]:
+    """Per vehicle, every 0.5 s after the abort: (s, north, east, down, custom mode)."""
+    out = []
+    for obs in fleet.observers:
+        a = obs.track_array(t_abort)[::12]
+        out.append([(round(r[0] - t_abort, 1), *np.round(r[2:5], 2), int(r[8])) for r in a])
+    return out
+
+
 @pytest.mark.parametrize("client", ["pymavlink", "mavsdk"])
 def test_fleet_flies_narrow_passage(landed: FirmwareFleet, server: Server, client: str) -> None:
     fleet, mission = landed, mission_for(landed, client)
@@ -157,7 +180,8 @@ def test_fleet_flies_narrow_passage(landed: FirmwareFleet, server: Server, clien
     # after the end every vehicle holds its altitude until told to land
     drift = max_drift(fleet, t_done, slice(2, 3))
     assert all(d <= 0.3 for d in drift), ("altitude drift over the hold (m)", drift)
-    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers)
+    states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
+    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
     land_all(fleet)  # lands and disarms
 
 
@@ -169,20 +193,22 @@ def test_abort_in_the_air_all_hold(landed: FirmwareFleet, server: Server) -> Non
         wait_until(lambda: c.get(f"/v1/missions/{mid}").json()["status"] != "executing"
                    or in_plan_phase(c), 180)
         assert c.get(f"/v1/missions/{mid}").json()["status"] == "executing"
+        t_abort = time.monotonic()
+        at_abort = [np.array(o.position()) for o in fleet.observers]
         r = c.post(f"/v1/missions/{mid}/abort")
         assert r.status_code == 202, r.text
         body = c.get(f"/v1/missions/{mid}").json()
         assert body["status"] == "aborted"
         assert body["error"]["message"] == "aborted by request"
-        t_abort = time.monotonic()
-        at_abort = [np.array(o.position()) for o in fleet.observers]
-        time.sleep(2.0)  # braking from up to 2 m/s
+        wait_until(lambda: all(speed(o) < 0.3 for o in fleet.observers), 15)  # braking
         t_stopped = time.monotonic()
         time.sleep(HOLD_S)
     stopped_at = [window(o, t_stopped)[0] for o in fleet.observers]
-    braking = [float(np.linalg.norm(s - a)) for s, a in zip(stopped_at, at_abort, strict=True)]
-    assert all(b <= 1.5 for b in braking), ("distance from the abort point to the hold (m)",
-                                            braking, t_abort)
+    braking = [round(float(np.linalg.norm(s - a)), 2)
+               for s, a in zip(stopped_at, at_abort, strict=True)]
+    assert all(b <= MAX_BRAKING_M for b in braking), (
+        "distance from the abort point to the hold (m)", braking, after_abort(fleet, t_abort))
     drift = max_drift(fleet, t_stopped)
     assert all(d <= 0.5 for d in drift), ("3-D drift over the hold (m)", drift)
-    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers)
+    states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
+    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
