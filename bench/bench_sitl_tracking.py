@@ -103,19 +103,17 @@ def main() -> int:
     params = {k: float(v) for k, _, v in (p.partition("=") for p in args.param)}
     tmp = Path(tempfile.mkdtemp(prefix="bench-sitl-"))
     runs = []
-    with FirmwareFleet(args.firmware, homes_from_mission(MISSION), root=tmp / "fleet",
-                       params=params) as fleet:
-        progress(f"{args.firmware} fleet in {tmp}; waiting until ready")
-        fleet.wait_ready(240)
-        for k in range(args.runs):
-            land_all(fleet)
-            fleet.wait_pending_checks(time.monotonic() + 60)
+    for k in range(args.runs):  # a fresh fleet per run: every vehicle on the ground at its start
+        with FirmwareFleet(args.firmware, homes_from_mission(MISSION), root=tmp / f"fleet{k}",
+                           params=params) as fleet:
+            progress(f"{args.firmware} fleet in {tmp / f'fleet{k}'}; waiting until ready")
+            fleet.wait_ready(240)
             r = fly(fleet, args.client, args.rate_hz, tmp)
             r["run"] = k
             runs.append(r)
             print(json.dumps(r), flush=True)
             progress(f"run {k}: {r['status']} {r.get('firmware_rms_m')}")
-        land_all(fleet)
+            land_all(fleet)
     done = [r for r in runs if r["status"] == "completed"]
 
     def med(key: str) -> float | None:

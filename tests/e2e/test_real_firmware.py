@@ -47,11 +47,14 @@ HOLD_S = 10.0
 #: braking from 2 m/s to the hold: PX4 Hold brakes jerk-limited (MPC_ACC_HOR, MPC_JERK_AUTO),
 #: 1.4-1.6 m measured; ArduCopter's GUIDED hold target at the current position ~1 m.
 MAX_BRAKING_M = 2.5
+ABORT_AT_S = 6.0  # mission time of the abort: every vehicle at cruise speed, before the passage
 
 
-@pytest.fixture(scope="module", params=["px4", "ardupilot"])
+@pytest.fixture(params=["px4", "ardupilot"])
 def fleet(request: pytest.FixtureRequest) -> Iterator[FirmwareFleet]:
-    """Three real SITL vehicles of one firmware, ready to arm, homes under the mission starts;
+    """Three fresh real SITL vehicles of one firmware, ready to arm, on the ground under the
+    mission's starts (a fleet per test: a landed vehicle is at its goal, and the way back to a
+    start is not the planned one);
     their working directories (console logs, observed tracks) are kept under
     ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``), out of pytest's rotation.
 
@@ -78,15 +81,6 @@ def land_all(fleet: FirmwareFleet, timeout_s: float = 90.0) -> None:
             obs.land()
     wait_until(lambda: all(not o.armed and o.landed_state == ON_GROUND
                            for o in fleet.observers), timeout_s)
-
-
-@pytest.fixture
-def landed(fleet: FirmwareFleet) -> Iterator[FirmwareFleet]:
-    """The fleet on the ground, disarmed and ready to arm before a test; landed after it."""
-    land_all(fleet)
-    fleet.wait_pending_checks(time.monotonic() + 60)
-    yield fleet
-    land_all(fleet)
 
 
 @pytest.fixture
@@ -131,6 +125,13 @@ def max_drift(fleet: FirmwareFleet, since: float, axis: slice = slice(0, 3)) -> 
     return out
 
 
+def in_plan(clock: SetpointClock, t_s: float) -> bool:
+    """True once the plan has run for ``t_s`` seconds (mission time, from its setpoints)."""
+    with clock.lock:
+        started = bool(clock.offsets)
+    return started and time.monotonic() - clock.t0_monotonic() >= t_s
+
+
 def speed(obs: FirmwareObserver) -> float:
     """The vehicle's latest ground-relative speed (m/s), from its own LOCAL_POSITION_NED."""
     a = obs.track_array(time.monotonic() - 0.5)
@@ -147,8 +148,8 @@ def after_abort(fleet: FirmwareFleet, t_abort: float) -> list[list[tuple]]:
 
 
 @pytest.mark.parametrize("client", ["pymavlink", "mavsdk"])
-def test_fleet_flies_narrow_passage(landed: FirmwareFleet, server: Server, client: str) -> None:
-    fleet, mission = landed, mission_for(landed, client)
+def test_fleet_flies_narrow_passage(fleet: FirmwareFleet, server: Server, client: str) -> None:
+    mission = mission_for(fleet, client)
     with httpx.Client(base_url=server.url, timeout=30) as c, \
             SetpointClock(server.settings.zenoh_listen) as clock:
         mid, plan = plan_and_execute(c, mission)
@@ -185,14 +186,15 @@ def test_fleet_flies_narrow_passage(landed: FirmwareFleet, server: Server, clien
     land_all(fleet)  # lands and disarms
 
 
-def test_abort_in_the_air_all_hold(landed: FirmwareFleet, server: Server) -> None:
-    fleet = landed
+def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None:
     mission = mission_for(fleet, "pymavlink")
-    with httpx.Client(base_url=server.url, timeout=30) as c:
+    with httpx.Client(base_url=server.url, timeout=30) as c, \
+            SetpointClock(server.settings.zenoh_listen) as clock:
         mid, _ = plan_and_execute(c, mission)
         wait_until(lambda: c.get(f"/v1/missions/{mid}").json()["status"] != "executing"
-                   or in_plan_phase(c), 180)
+                   or in_plan(clock, ABORT_AT_S), 180)
         assert c.get(f"/v1/missions/{mid}").json()["status"] == "executing"
+        assert in_plan_phase(c)  # past x = 7 m, flying at speed
         t_abort = time.monotonic()
         at_abort = [np.array(o.position()) for o in fleet.observers]
         r = c.post(f"/v1/missions/{mid}/abort")
@@ -212,3 +214,4 @@ def test_abort_in_the_air_all_hold(landed: FirmwareFleet, server: Server) -> Non
     assert all(d <= 0.5 for d in drift), ("3-D drift over the hold (m)", drift)
     states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
     assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
+    land_all(fleet)  # lands and disarms
