@@ -44,8 +44,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.sitl]
 MISSION = load_scenario("narrow_passage")
 MAX_RMS_M = 0.3
 HOLD_S = 10.0
-#: braking from 2 m/s to the hold: PX4 Hold brakes jerk-limited (MPC_ACC_HOR, MPC_JERK_AUTO),
-#: 1.4-1.6 m measured; ArduCopter's GUIDED hold target at the current position ~1 m.
+#: from the abort point to where the vehicle settles: PX4 Hold brakes jerk-limited to a stopping
+#: point 1.4-1.6 m ahead; ArduCopter overshoots ~1.4 m and flies back to its GUIDED hold target,
+#: the abort point itself.
 MAX_BRAKING_M = 2.5
 ABORT_AT_S = 6.0  # mission time of the abort: every vehicle at cruise speed, before the passage
 
@@ -132,10 +133,11 @@ def in_plan(clock: SetpointClock, t_s: float) -> bool:
     return started and time.monotonic() - clock.t0_monotonic() >= t_s
 
 
-def speed(obs: FirmwareObserver) -> float:
-    """The vehicle's latest ground-relative speed (m/s), from its own LOCAL_POSITION_NED."""
-    a = obs.track_array(time.monotonic() - 0.5)
-    return float(np.linalg.norm(a[-1, 5:8])) if len(a) else float("inf")
+def settled(obs: FirmwareObserver, over_s: float = 1.0, max_speed_m_s: float = 0.3) -> bool:
+    """True when the vehicle's own speed stayed below ``max_speed_m_s`` for the last ``over_s``
+    (a vehicle turning round after braking is momentarily still, not settled)."""
+    a = obs.track_array(time.monotonic() - over_s)
+    return len(a) > 5 and bool((np.linalg.norm(a[:, 5:8], axis=1) < max_speed_m_s).all())
 
 
 def after_abort(fleet: FirmwareFleet, t_abort: float) -> list[list[tuple]]:
@@ -202,7 +204,7 @@ def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None
         body = c.get(f"/v1/missions/{mid}").json()
         assert body["status"] == "aborted"
         assert body["error"]["message"] == "aborted by request"
-        wait_until(lambda: all(speed(o) < 0.3 for o in fleet.observers), 15)  # braking
+        wait_until(lambda: all(settled(o) for o in fleet.observers), 20)  # braking, return
         t_stopped = time.monotonic()
         time.sleep(HOLD_S)
     stopped_at = [window(o, t_stopped)[0] for o in fleet.observers]
