@@ -44,6 +44,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.sitl]
 MISSION = load_scenario("narrow_passage")
 MAX_RMS_M = 0.3
 HOLD_S = 10.0
+GOAL_TOL_M = 0.5  # where the vehicle stands when the mission completes (the hold tolerance)
 #: from the abort point to where the vehicle settles: PX4 Hold brakes jerk-limited to a stopping
 #: point 1.4-1.6 m ahead; ArduCopter overshoots ~1.4 m and flies back to its GUIDED hold target,
 #: the abort point itself.
@@ -178,7 +179,7 @@ def test_fleet_flies_narrow_passage(fleet: FirmwareFleet, server: Server, client
     assert sep >= required_separation(mission), (sep, required_separation(mission))
     for tr, mv in zip(tracks, mission["vehicles"], strict=True):  # everyone reached its goal
         last = tr[tr[:, 0] <= t_done - t0][-1]
-        assert np.linalg.norm(last[1:4] - np.array(mv["goal"])) < MAX_RMS_M, (mv["id"], last)
+        assert np.linalg.norm(last[1:4] - np.array(mv["goal"])) < GOAL_TOL_M, (mv["id"], last)
 
     # after the end every vehicle holds its altitude until told to land
     drift = max_drift(fleet, t_done, slice(2, 3))
