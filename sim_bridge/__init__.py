@@ -9,6 +9,11 @@ In-process use (tests, end-to-end runs)::
 
 Command line: ``python -m sim_bridge fleet --vehicles N`` (see ``--help``). It speaks only
 MAVLink; it imports nothing from the ground-station packages.
+
+Real firmware: `sim_bridge.firmware.FirmwareFleet` (``python -m sim_bridge fleet --firmware
+ardupilot|px4``) runs real ArduCopter / PX4 SITL processes instead, each watched over a second
+MAVLink link by `sim_bridge.observer.FirmwareObserver`; `sim_bridge.tracks` compares their own
+positions with a plan.
 """
 
 from .autopilot import AutopilotOptions, Geodetic, VehicleState, signing_key
