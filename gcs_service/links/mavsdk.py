@@ -22,6 +22,7 @@ import contextlib
 import json
 import logging
 import math
+import threading
 import time
 from typing import Any
 
@@ -67,6 +68,35 @@ def _route_mavsdk_logs() -> None:
 _WATCHED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
             "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS", "GPS_RAW_INT", "STATUSTEXT")
 MAV_CMD_DO_SET_MODE = 176
+
+
+COMMAND_DEADLINE_S = 6.0  # clock s: MAVSDK retries a command about 3 × 0.5 s before it fails
+
+
+def _in_daemon_thread(fn: Any, *args: Any) -> asyncio.Future:
+    """Run the blocking ``fn(*args)`` in a daemon thread; its result as a future of the
+    running loop (a thread that never returns cannot keep the process alive)."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future = loop.create_future()
+
+    def settle(ok: bool, value: Any) -> None:
+        if fut.done():
+            return
+        if ok:
+            fut.set_result(value)
+        else:
+            fut.set_exception(value)
+
+    def run() -> None:
+        try:
+            out, ok = fn(*args), True
+        except BaseException as exc:  # handed to the awaiting coroutine
+            out, ok = exc, False
+        with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
+            loop.call_soon_threadsafe(settle, ok, out)
+
+    threading.Thread(target=run, name="mavsdk-command", daemon=True).start()
+    return fut
 
 
 class MavsdkLink:
@@ -149,10 +179,14 @@ class MavsdkLink:
         msg = MavlinkMessage("COMMAND_LONG", self.gcs_system_id, 190, self.system_id, 1,
                              json.dumps(fields))
         try:
-            ack = await direct.send_command(msg)
+            # MAVSDK's own wrapper blocks a pool thread that the interpreter joins at exit: a
+            # command to a vehicle that vanished then hangs the process for good. A daemon
+            # thread and our own deadline instead.
+            ack = await asyncio.wait_for(_in_daemon_thread(direct._plugin.send_command, msg),
+                                         self.clock.to_wall(COMMAND_DEADLINE_S))
             return int(json.loads(ack.fields_json)["result"])
-        except (MavlinkDirectError, ValueError, KeyError, TypeError) as exc:
-            log.debug("%s: command %d: %s", self.vehicle_id, command, exc)
+        except (MavlinkDirectError, ValueError, KeyError, TypeError, TimeoutError) as exc:
+            log.debug("%s: command %d: %s", self.vehicle_id, command, exc or "no answer")
             return None
 
     async def _keeper_command(self, command: int, params: tuple[float, ...]) -> int | None:
