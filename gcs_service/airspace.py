@@ -100,12 +100,10 @@ def _offset_enu_m(frm: GeoPoint | None, to: GeoPoint | None) -> np.ndarray:
 def separation(a: Reservation, b: Reservation) -> tuple[float, float] | None:
     """Exact minimum distance (m) between two claims over the overlap of their spans, and
     when; None if the spans do not overlap."""
-    lo = max(a.t_start_s, b.t_start_s)
-    ends = [t for t in (a.t_end_s, b.t_end_s) if t is not None]
-    hi = min(ends) if ends else max(a.trajectory.end_time_s, b.trajectory.end_time_s) + 1.0
-    hi = max(hi, max(a.trajectory.t0_s, b.trajectory.t0_s))  # an open claim is still there
-    if hi < lo or (ends and hi <= lo):
+    span = _span(a, b)
+    if span is None:
         return None
+    lo, hi = span
     off = _offset_enu_m(b.origin, a.origin)
     tb = b.trajectory
     c = np.array(tb.coefficients)
@@ -117,24 +115,52 @@ def separation(a: Reservation, b: Reservation) -> tuple[float, float] | None:
     return min_separation(a.trajectory, moved, t_end_s=hi, t_start_s=lo)
 
 
+def _span(a: Reservation, b: Reservation) -> tuple[float, float] | None:
+    lo = max(a.t_start_s, b.t_start_s)
+    ends = [t for t in (a.t_end_s, b.t_end_s) if t is not None]
+    hi = min(ends) if ends else max(a.trajectory.end_time_s, b.trajectory.end_time_s) + 1.0
+    return None if hi < lo else (lo, hi)
+
+
+def sampled_shortfall(a: Reservation, b: Reservation, need_m: float,
+                      dt_s: float = 0.1) -> tuple[float, float] | None:
+    """(distance, time) of a sampled instant at which the two claims are closer than `need_m`
+    (a true violation: the samples are real positions), or None if no sample is. A quick screen
+    before the exact check."""
+    span = _span(a, b)
+    if span is None:
+        return None
+    lo, hi = span
+    t = np.linspace(lo, hi, max(2, min(20_000, int((hi - lo) / dt_s) + 2)))
+    pb = b.trajectory.evaluate(t) + _offset_enu_m(b.origin, a.origin)
+    d = np.linalg.norm(a.trajectory.evaluate(t) - pb, axis=1)
+    k = int(np.argmin(d))
+    return (float(d[k]), float(t[k])) if d[k] < need_m - CERT_TOL else None
+
+
 def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation]
                    ) -> str | None:
     """The first shortfall of separation between `candidate` and `active` claims (a message
-    naming both missions and vehicles), or None when every pair keeps its distance."""
-    for c in candidate:
-        for r in active:
-            if r.mission_id == c.mission_id:
-                continue
-            got = separation(r, c)
-            if got is None:
-                continue
-            d, t = got
-            need = r.radius_m + c.radius_m + max(r.margin_m, c.margin_m)
-            if d < need - CERT_TOL:
-                return (f"{c.vehicle_id} would come {d:.2f} m from vehicle {r.vehicle_id} of "
-                        f"mission {r.mission_id} (required {need:.2f} m) "
-                        f"{max(0.0, t - c.t_start_s):.1f} s after its launch")
+    naming both missions and vehicles), or None when every pair keeps its distance (certified
+    exactly; a sampled screen finds most shortfalls first, cheaply)."""
+    pairs = [(c, r, r.radius_m + c.radius_m + max(r.margin_m, c.margin_m))
+             for c in candidate for r in active if r.mission_id != c.mission_id]
+    for c, r, need in pairs:
+        hit = sampled_shortfall(r, c, need)
+        if hit is not None:  # a real shortfall: name its exact worst instant
+            return _conflict_message(c, r, need, *(separation(r, c) or hit))
+    for c, r, need in pairs:
+        got = separation(r, c)
+        if got is not None and got[0] < need - CERT_TOL:
+            return _conflict_message(c, r, need, *got)
     return None
+
+
+def _conflict_message(c: Reservation, r: Reservation, need_m: float, d_m: float,
+                      t_s: float) -> str:
+    return (f"{c.vehicle_id} would come {d_m:.2f} m from vehicle {r.vehicle_id} of mission "
+            f"{r.mission_id} (required {need_m:.2f} m) {max(0.0, t_s - c.t_start_s):.1f} s "
+            "after its launch")
 
 
 def earliest_delay(candidate: Sequence[Reservation], active: Sequence[Reservation], *,
