@@ -48,6 +48,7 @@ from gcs_service.airspace import Airspace, Reservation, first_conflict
 from gcs_service.authority import parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
+from gcs_service.links.flavours import ON_GROUND
 from gcs_service.pilot import AbortError, PilotConfig, VehicleRun
 from gcs_service.setpoints import (
     GeoPoint,
@@ -89,7 +90,7 @@ class ExecutionConfig:
     max_approach_m: float = 100.0
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
     earliest_step_s: float = 1.0
-    earliest_horizon_s: float = 1800.0
+    earliest_horizon_s: float = 600.0
     yaw_mode: str = "none"
     global_setpoints: bool = False
     signing_secret: str | None = None
@@ -178,16 +179,18 @@ class MissionRun:
 
 
 def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_start_s: float,
-                   hover_from_s: float) -> list[Reservation]:
+                   now_s: float, delay_s: float) -> list[Reservation]:
     """The run's claims: each timeline starting at ledger time `t_start_s`, each vehicle
-    holding its first point from `hover_from_s`, and its last point after (open)."""
+    holding its first point from now (in the air) or from its delayed launch (on the ground:
+    it waits there, claiming nothing), and its last point after (open)."""
     out = []
     for v in run.vehicles:
         tr = trajs[v.id]
         placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, t_start_s)
         out.append(Reservation(run.mission_id, v.id, v.spec.radius_m,
                                run.mission.planner.safety_margin_m, run.origin,
-                               chain([placed], min(hover_from_s, t_start_s)), None))
+                               chain([placed], min(now_s + (0.0 if v.airborne else delay_s),
+                                                   t_start_s)), None))
     return out
 
 
@@ -243,6 +246,8 @@ class MavlinkExecution:
                                            self.config.max_approach_m, self.config.settle_s)
             for v in run.vehicles:
                 v.launch_enu_m = np.asarray(positions[v.id], float)
+                v.airborne = v.link.flavour.landed_state(v.link.telemetry) not in (ON_GROUND,
+                                                                                   None)
                 v.takeoff_enu_m = timeline.takeoff_m[v.id]
             run.mission_offset_s, run.min_separation_m = (timeline.mission_offset_s,
                                                           timeline.min_separation_m)
@@ -463,7 +468,7 @@ class MavlinkExecution:
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
 
             def claims(delay_s: float) -> list[Reservation]:
-                return _ledger_claims(run, trajs, now_l + lead + delay_s, now_l)
+                return _ledger_claims(run, trajs, now_l + lead + delay_s, now_l, delay_s)
 
             why = first_conflict(claims(0.0), others)
             delay = 0.0
@@ -542,6 +547,8 @@ class MavlinkExecution:
         allows it (re-reserved), else keep the booked start if it is still ahead, else the
         earliest separated start (the vehicles hold meanwhile, which their claims cover)."""
         assert run.t0_s is not None
+        for v in run.vehicles:
+            v.airborne = True  # at their take-off points now: their claims start at once
         lead = self.config.start_lead_s
         if self.airspace is None:
             run.t0_s = self.clock.now() + lead
@@ -552,7 +559,8 @@ class MavlinkExecution:
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
 
             def claims(delay_s: float) -> list[Reservation]:
-                return _ledger_claims(run, run.trajectories, now_l + lead + delay_s, now_l)
+                return _ledger_claims(run, run.trajectories, now_l + lead + delay_s, now_l,
+                                      delay_s)
 
             if first_conflict(claims(0.0), others) is None:
                 delay: float | None = 0.0

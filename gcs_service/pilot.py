@@ -63,6 +63,7 @@ class VehicleRun:
     sampler: SetpointSampler | None = None
     takeoff_enu_m: np.ndarray | None = None
     launch_enu_m: np.ndarray | None = None
+    airborne: bool = True  # at execute: False when it stood on the ground (waits there)
     hold_sp: Setpoint | None = None  # streamed before the timeline starts
     streaming: bool = False
     last_sp: Setpoint | None = None
