@@ -285,6 +285,7 @@ def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Serv
                                                                           timeout=60_000)
         expect(page.locator("#map-xy")).to_have_attribute("data-trajectories", "1")
         expect(page.locator("#execute-btn")).to_be_enabled()
+        page.once("dialog", lambda d: d.accept())  # the launch confirmation
         page.click("#execute-btn")  # no links in this mission: the service says which field
         expect(page.locator("#action-error [data-testid=error-field]")).to_have_text(
             "vehicles[0].link")
