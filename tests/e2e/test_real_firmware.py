@@ -164,7 +164,8 @@ def test_fleet_flies_narrow_passage(fleet: FirmwareFleet, server: Server, client
         assert body["status"] == "completed", body["error"]
         t_done = time.monotonic()
         time.sleep(HOLD_S)
-        t0 = clock.t0_monotonic()
+        # the stream's t = 0 is the approach's start; the mission plan starts approach_s later
+        t0 = clock.t0_monotonic() + body["metrics"]["execution"]["approach_s"]
 
     # the service's own figure, the firmware's own positions against the plan, the separation
     rms_service = body["metrics"]["execution"]["rms_tracking_error_m"]
