@@ -199,8 +199,10 @@ def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None
     with httpx.Client(base_url=server.url, timeout=30) as c, \
             SetpointClock(server.settings.zenoh_listen) as clock:
         mid, _ = plan_and_execute(c, mission)
+        # the stream's t = 0 is the approach's start: the mission plan begins approach_s later
+        approach_s = c.get(f"/v1/missions/{mid}").json()["metrics"]["execution"]["approach_s"]
         wait_until(lambda: c.get(f"/v1/missions/{mid}").json()["status"] != "executing"
-                   or in_plan(clock, ABORT_AT_S), 180)
+                   or in_plan(clock, ABORT_AT_S + approach_s), 180)
         assert c.get(f"/v1/missions/{mid}").json()["status"] == "executing"
         assert in_plan_phase(c)  # past x = 7 m, flying at speed
         t_abort = time.monotonic()
