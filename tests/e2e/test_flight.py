@@ -25,6 +25,7 @@ from gcs_service.demo import (
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 from sim_bridge import PX4_HOLD, Fleet
+from tests.e2e.conftest import simulated_service
 
 TIME_SCALE = 2.0
 pytestmark = pytest.mark.slow
@@ -32,13 +33,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    tmp = tmp_path_factory.mktemp("e2e")
-    settings = Settings(port=free_port(), data_dir=tmp / "data", workers=1,
-                        zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"], time_scale=TIME_SCALE,
-                        instance=f"e2e{free_port()}")
-    srv = Server(settings).start()
-    yield srv
-    srv.stop()
+    with simulated_service(tmp_path_factory.mktemp("e2e") / "data", TIME_SCALE, "e2e") as srv:
+        yield srv
 
 
 def planned(client: httpx.Client, fleet: Fleet) -> tuple[str, dict, dict]:

@@ -29,15 +29,14 @@ import pytest
 from gcs_service.demo import (
     Server,
     flight_separation,
-    free_port,
     homes_at,
     make_fleet,
     wait_status,
     with_links,
 )
-from gcs_service.settings import Settings
 from planning_core.mission import distance_to_obstacle, parse_mission
 from planning_core.scenarios import load_scenario
+from tests.e2e.conftest import simulated_service
 
 TIME_SCALE = 2.0
 pytestmark = pytest.mark.slow
@@ -45,13 +44,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    tmp = tmp_path_factory.mktemp("authority")
-    settings = Settings(port=free_port(), data_dir=tmp / "data", workers=1,
-                        zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"], time_scale=TIME_SCALE,
-                        instance=f"auth{free_port()}")
-    srv = Server(settings).start()
-    yield srv
-    srv.stop()
+    data = tmp_path_factory.mktemp("authority") / "data"
+    with simulated_service(data, TIME_SCALE, "auth") as srv:
+        yield srv
 
 
 def planned(c: httpx.Client, mission: dict) -> str:

@@ -1,0 +1,24 @@
+"""Shared pieces of the end-to-end tests."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from gcs_service.demo import Server, free_port
+from gcs_service.settings import Settings
+
+
+@contextmanager
+def simulated_service(data_dir: Path, time_scale: float, name: str) -> Iterator[Server]:
+    """The real service (uvicorn, SQLite in `data_dir`, Zenoh on a free port, one planner
+    worker) for flights of the simulated fleet at `time_scale`."""
+    settings = Settings(port=free_port(), data_dir=data_dir, workers=1,
+                        zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"], time_scale=time_scale,
+                        instance=f"{name}{free_port()}")
+    srv = Server(settings).start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
