@@ -24,7 +24,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from gcs_service.authority import flight_clearance
+from gcs_service.authority import flight_clearance, plan_with_flight
 from gcs_service.bus import ZenohBus, bus_limits
 from gcs_service.errors import ServiceError, to_service_error
 from gcs_service.guard import RequestGuard, json_media_type
@@ -296,14 +296,15 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/v1/missions/{mission_id}/plan",
              dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_plan(request: Request, mission_id: str) -> JSONResponse:
-        """The plan document (`corridor-gcs/plan/v1`); 409 until the mission is planned."""
+        """The plan document (`corridor-gcs/plan/v1`); once flown, with a ``flight`` block:
+        every vehicle's take-off column, approach and return legs. 409 until planned."""
         rec = _get(request, mission_id)
         plan = _state(request).store.plan(mission_id)
         if plan is None:
             why = f": {rec.error['message']}" if rec.status == "failed" and rec.error else ""
             raise ServiceError(409, f"mission {mission_id} has no plan (status {rec.status}{why})",
                                "status")
-        return JSONResponse(plan)
+        return JSONResponse(plan_with_flight(plan, (rec.summary or {}).get("execution")))
 
     @app.delete("/v1/missions/{mission_id}", status_code=204, dependencies=auth,
                 tags=["missions"], responses=_ERRORS)
@@ -362,9 +363,9 @@ def create_app(settings: Settings) -> FastAPI:
         vehicles are are planned and certified, the flight is checked against and reserved in
         the airspace ledger — or 409 naming what fails, with nothing armed."""
         backend, doc, plan = _backend(request, mission_id)
-        await flight_clearance(mission_id, doc, plan)  # 409 naming what fails; nothing armed
+        cleared = await flight_clearance(mission_id, doc, plan)  # 409 naming what fails
         req = body or ExecuteRequest()
-        await backend.execute(mission_id, doc, plan, launch=req.launch, after=req.after)
+        await backend.execute(cleared, launch=req.launch, after=req.after)
         return JSONResponse({"id": mission_id, "status": "executing"}, status_code=202)
 
     def _execution(request: Request, mission_id: str) -> ExecutionBackend:

@@ -45,7 +45,7 @@ import numpy as np
 
 from gcs_service import pilot
 from gcs_service.airspace import Airspace, Reservation, first_conflict
-from gcs_service.authority import parse_stored_mission, plan_return, plan_timeline
+from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
 from gcs_service.links.flavours import ON_GROUND
@@ -60,7 +60,7 @@ from gcs_service.setpoints import (
 )
 from gcs_service.vehicles import VehicleRegistry, VehicleState
 from planning_core.legs import chain, column_clearance_m
-from planning_core.mission import Mission
+from planning_core.mission import LinkSpec, Mission
 from planning_core.trajectory import PiecewisePolynomial
 
 log = logging.getLogger("gcs_service.execution")
@@ -88,6 +88,7 @@ class ExecutionConfig:
     land_timeout_s: float = 120.0
     land_at_end: bool = False
     max_approach_m: float = 100.0
+    leg_margin_m: float = 0.1  # approach and return keep radius + this from obstacles
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
     earliest_step_s: float = 1.0
     earliest_horizon_s: float = 600.0
@@ -108,7 +109,7 @@ class ExecutionConfig:
                  "max_tracking_error_m": "max_tracking_error_m", "land_at_end": "land_at_end",
                  "yaw_mode": "yaw_mode", "global_setpoints": "global_setpoints",
                  "vehicle_offsets_ned_m": "vehicle_offsets_ned_m", "instance": "instance",
-                 "max_approach_m": "max_approach_m"}
+                 "max_approach_m": "max_approach_m", "leg_margin_m": "leg_margin_m"}
         for src, dst in names.items():
             if hasattr(s, src):
                 kw[dst] = getattr(s, src)
@@ -224,10 +225,14 @@ class MavlinkExecution:
         self._pending: set[asyncio.Task] = set()
 
     # ------------------------------------------------------------------ ExecutionBackend
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
-                      launch: str = "now", after: str | None = None) -> None:
-        """Certify and reserve the whole flight, mark it ``executing`` and fly it in the
-        background; ServiceError (409 naming the vehicle or the other mission) otherwise."""
+    async def execute(self, plan: CertifiedPlan, *, launch: str = "now",
+                      after: str | None = None) -> None:
+        """Certify and reserve the whole flight of a plan the gate certified
+        (`authority.flight_clearance`), mark it ``executing`` and fly it in the background;
+        ServiceError (409 naming the vehicle or the other mission) otherwise."""
+        if not isinstance(plan, CertifiedPlan) or not plan.verdict.ok:
+            raise ServiceError(409, "only a plan certified by the execution gate can fly", "plan")
+        mission_id, mission = plan.mission_id, plan.mission
         after = after or ("land" if self.config.land_at_end else "hold")
         if launch not in LAUNCH or after not in AFTER:
             raise ServiceError(422, f"launch must be one of {LAUNCH} and after one of {AFTER}",
@@ -235,15 +240,14 @@ class MavlinkExecution:
         old = self.runs.get(mission_id)
         if old is not None and not old.done:
             raise ServiceError(409, f"mission {mission_id} is already executing", "status")
-        mission = parse_stored_mission(mission_doc)
-        run = self._new_run(mission_id, mission, mission_doc, plan_doc, after)
+        run = self._new_run(mission_id, mission, set(plan.trajectories), after)
         self.runs[mission_id] = run
         self._ensure_telemetry()
         try:
-            await self._connect_all(run, mission_doc)
+            await self._connect_all(run)
             positions = self._positions(run)
-            timeline = await plan_timeline(mission, plan_doc, positions,
-                                           self.config.max_approach_m, self.config.settle_s)
+            timeline = await plan_timeline(plan, positions, self.config.max_approach_m,
+                                           self.config.settle_s, self.config.leg_margin_m)
             for v in run.vehicles:
                 v.launch_enu_m = np.asarray(positions[v.id], float)
                 v.airborne = v.link.flavour.landed_state(v.link.telemetry) not in (ON_GROUND,
@@ -301,7 +305,8 @@ class MavlinkExecution:
                                f"vehicles.{missing[0]}")
         positions = self._positions(run)
         targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-        trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+        trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
+                                  self.config.leg_margin_m)
         t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
         self._install(run, trajs, t0_clock, "return")
         await self._status(mission_id, "returning")
@@ -360,23 +365,23 @@ class MavlinkExecution:
         return self.config.prestream_s + 4.0
 
     # ------------------------------------------------------------------ building a run
-    def _new_run(self, mission_id: str, mission: Mission, mission_doc: dict,
-                 plan_doc: dict | None, after: str) -> MissionRun:
-        planned = {v["id"] for v in (plan_doc or {}).get("vehicles", [])}
+    def _new_run(self, mission_id: str, mission: Mission, planned: set[str] | None,
+                 after: str) -> MissionRun:
+        """The run of `mission`'s vehicles (each with its link); `planned`: the vehicle ids
+        the plan has trajectories for (None: no plan, e.g. after a restart)."""
         busy = {id(v.link) for r in self.runs.values() if not r.done and r.mission_id !=
                 mission_id for v in r.vehicles}
         vehicles = []
-        for i, (spec, mv) in enumerate(zip(mission.vehicles, mission_doc["vehicles"],
-                                           strict=True)):
-            if not isinstance(mv.get("link"), dict):
+        for i, spec in enumerate(mission.vehicles):
+            if spec.link is None:
                 raise ServiceError(409, f"vehicle {spec.id} has no link; add "
                                    "{\"url\", \"system_id\", \"autopilot\"} to fly it",
                                    f"vehicles[{i}].link")
-            if plan_doc is not None and spec.id not in planned:
+            if planned is not None and spec.id not in planned:
                 raise ServiceError(409, f"the plan has no trajectory for {spec.id}",
                                    f"vehicles[{i}]")
             try:
-                link = self._link(spec.id, mv["link"])
+                link = self._link(spec.id, spec.link)
             except ValueError as exc:
                 raise ServiceError(422, str(exc), f"vehicles[{i}].link.url") from exc
             if id(link) in busy:
@@ -402,7 +407,7 @@ class MavlinkExecution:
         if run is None:
             assert rec is not None
             mission = parse_stored_mission(rec.document)
-            run = self._new_run(mission_id, mission, rec.document, None, "hold")
+            run = self._new_run(mission_id, mission, None, "hold")
             ex = (rec.summary or {}).get("execution") or {}
             for v in run.vehicles:
                 for key, attr in (("launch_enu_m", "launch_enu_m"),
@@ -414,26 +419,27 @@ class MavlinkExecution:
         run.done, run.abort, run.task = False, None, None
         self._ensure_telemetry()
         try:
-            await self._connect_all(run, rec.document if rec is not None else {})
+            await self._connect_all(run)
         except BaseException:
             run.done = True
             raise
         return run
 
-    async def _connect_all(self, run: MissionRun, mission_doc: dict) -> None:
+    async def _connect_all(self, run: MissionRun) -> None:
         run.phase = "connecting"
         try:
             await asyncio.gather(*(pilot.connect(v, self.pilot_cfg) for v in run.vehicles))
         except AbortError as exc:
             raise ServiceError(409, f"cannot reach the fleet: {exc.message}", exc.field) \
                 from None
-        self._frames(run, mission_doc)
+        self._frames(run)
 
-    def _frames(self, run: MissionRun, mission_doc: dict) -> None:
-        origin_doc = mission_doc.get("origin")
+    def _frames(self, run: MissionRun) -> None:
+        """Each vehicle's frame: the mission's origin (else the first vehicle's EKF origin)
+        against its own EKF origin, by its firmware's projection."""
         first = run.vehicles[0].link.telemetry.origin
         assert first is not None
-        origin = GeoPoint.from_json(origin_doc) if origin_doc else first
+        origin = run.origin or first
         for v in run.vehicles:
             off = self.config.vehicle_offsets_ned_m.get(v.id)
             if off is not None:
@@ -442,8 +448,8 @@ class MavlinkExecution:
                 assert v.link.telemetry.origin is not None
                 v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
             self.frames[v.id] = v.frame  # the registry shows positions in the newest frame
-            v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
-                                        else None)
+            v.link.use_global_setpoints(origin if self.config.global_setpoints
+                                        and run.origin is not None else None)
 
     def _positions(self, run: MissionRun) -> dict[str, np.ndarray]:
         out = {}
@@ -579,7 +585,8 @@ class MavlinkExecution:
         if what == "return":
             positions = self._positions(run)
             targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-            trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+            trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
+                                  self.config.leg_margin_m)
             t0 = await self._reserve(run, trajs, "earliest", self._mode_lead_s())
             self._install(run, trajs, t0, "return")
             run.phase = "return"
@@ -646,8 +653,8 @@ class MavlinkExecution:
                                run.mission.planner.safety_margin_m, run.origin)
 
     # ------------------------------------------------------------------ links and status
-    def _link(self, vehicle_id: str, spec: dict) -> VehicleLink:
-        key = (str(spec["url"]), int(spec.get("system_id", 1)))
+    def _link(self, vehicle_id: str, spec: LinkSpec) -> VehicleLink:
+        key = (spec.url, spec.system_id)
         if key not in self.links:
             self.links[key] = self.link_factory(vehicle_id, spec, self.clock,
                                                 gcs_system_id=self.config.gcs_system_id,

@@ -126,6 +126,8 @@ class Settings(BaseSettings):
     land_at_end: bool = False
     max_approach_m: float = Field(100.0, gt=0, description="execute refuses a vehicle farther "
                                   "than this from its start (m)")
+    leg_margin_m: float = Field(0.1, ge=0, le=2.0, description="the approach and return keep "
+                                "radius + this from obstacles where the map allows (m)")
     yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")
     global_setpoints: bool = Field(False, description="SET_POSITION_TARGET_GLOBAL_INT")
     mavlink_signing_key: SecretStr | None = None

@@ -11,7 +11,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from gcs_service.authority import CertifiedPlan
 
 
 @dataclass(frozen=True)
@@ -74,9 +77,10 @@ class ExecutionBackend(Protocol):
     once the leg is certified (and, for the return, reserved).
     """
 
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
-                      launch: str = "now", after: str | None = None) -> None:
-        """Certify take-off, approach and mission from where the vehicles are; fly them."""
+    async def execute(self, plan: CertifiedPlan, *, launch: str = "now",
+                      after: str | None = None) -> None:
+        """Certify take-off, approach and mission of a plan the gate certified, from where the
+        vehicles are; fly them."""
         ...
 
     async def abort(self, mission_id: str) -> None:

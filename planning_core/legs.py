@@ -14,6 +14,11 @@ service commands nothing it has not certified:
   within `AT_POINT_M` of its target holds there instead.
 - **Return.** From where the vehicles are (their goals, or where they held) back to their
   take-off points, the same way; then each lands down its column.
+- **Tracking margin.** The approach and return are planned for a vehicle of radius
+  ``radius_m + margin_m`` (`LEG_MARGIN_M` by default), so that the autopilot's tracking error
+  does not eat into the radius the mission asks for; where the map leaves no room for the
+  margin (a start or target closer than that to an obstacle, a passage too narrow) the leg is
+  planned at the radius itself (`Transfer.margin_m` says which).
 - **Timeline.** `plan_flight` chains approach → hover → mission into one trajectory per
   vehicle on a common clock (t = 0 when the approach starts) and certifies the separation of
   every pair over the whole of it, exactly (`min_separation`, hovering included).
@@ -62,6 +67,7 @@ PointMap = Mapping[str, "np.ndarray | Sequence[float]"]  # vehicle id → (3,) E
 MAX_APPROACH_M = 100.0  # default refusal distance from a vehicle to its start, metres
 AT_POINT_M = 0.3  # a vehicle this close to a leg's target holds instead of flying the leg
 AIRBORNE_M = 0.5  # above the ground by more than this, a vehicle counts as in the air
+LEG_MARGIN_M = 0.1  # extra clearance of the approach and return for tracking error, metres
 CERT_TOL = 1e-6
 
 
@@ -187,10 +193,12 @@ def check_launch(mission: Mission, positions_m: PointMap,
 @dataclass(frozen=True, eq=False)
 class Transfer:
     """A fleet's move between two sets of points: legs (vehicle id → its leg, only for the
-    vehicles that move) and the fleet plan of the longer moves (None if there is none)."""
+    vehicles that move), the fleet plan of the longer moves (None if there is none) and the
+    clearance margin it was planned with beyond each radius (m)."""
 
     legs: dict[str, PiecewisePolynomial]
     plan: Plan | None
+    margin_m: float = 0.0
 
 
 def _vec3(p: np.ndarray) -> tuple[float, float, float]:
@@ -222,22 +230,34 @@ def _short_move(mission: Mission, v: VehicleSpec, a: np.ndarray, b: np.ndarray,
 
 
 def plan_transfer(mission: Mission, from_m: PointMap,
-                  to_m: PointMap, name: str) -> Transfer:
+                  to_m: PointMap, name: str, margin_m: float = LEG_MARGIN_M) -> Transfer:
     """Take every vehicle from `from_m` to `to_m` (id → (3,) ENU), all legs starting at t = 0:
     moves of AT_POINT_M or more as one fleet plan with the mission's planner settings
-    (certified and deconflicted), shorter ones as a slow straight quintic, none for a vehicle
-    already there. The separation between the two kinds is left to the caller's timeline
-    check. Raises LegError if a leg is not certified."""
+    (certified and deconflicted) for radius + `margin_m` where the map allows it, else at the
+    radius; shorter ones as a slow straight quintic, none for a vehicle already there. The
+    separation between the two kinds is left to the caller's timeline check. Raises LegError
+    if a leg is not certified."""
+    if margin_m > 0.0:
+        try:
+            return _transfer(mission, from_m, to_m, name, margin_m)
+        except LegError:
+            pass  # no room for the margin here: plan at the radius itself
+    return _transfer(mission, from_m, to_m, name, 0.0)
+
+
+def _transfer(mission: Mission, from_m: PointMap, to_m: PointMap, name: str,
+              margin_m: float) -> Transfer:
     movers, legs = [], {}
     for v in mission.vehicles:
         a, b = np.asarray(from_m[v.id], float), np.asarray(to_m[v.id], float)
         gap = float(np.linalg.norm(a - b))
         if gap >= AT_POINT_M:
-            movers.append(replace(v, start_m=_vec3(a), goal_m=_vec3(b), t0_s=0.0, link=None))
+            movers.append(replace(v, start_m=_vec3(a), goal_m=_vec3(b), t0_s=0.0, link=None,
+                                  radius_m=v.radius_m + margin_m))
         elif gap > 1e-6:
             legs[v.id] = _short_move(mission, v, a, b, name)
     if not movers:
-        return Transfer(legs, None)
+        return Transfer(legs, None, 0.0)
     leg = replace(mission, name=f"{mission.name} ({name})", vehicles=tuple(movers))
     try:
         plan = plan_mission(leg)
@@ -254,7 +274,7 @@ def plan_transfer(mission: Mission, from_m: PointMap,
         raise LegError(c.vehicle_a, f"{name} leg keeps a conflict with {c.vehicle_b} "
                        f"({c.min_distance_m:.2f} m < {c.required_m:.2f} m)")
     legs.update({vp.vehicle.id: vp.trajectory for vp in plan.vehicles})
-    return Transfer(legs, plan)
+    return Transfer(legs, plan, margin_m)
 
 
 def _hover(point: np.ndarray, duration_s: float, degree: int) -> tuple[np.ndarray, np.ndarray]:
@@ -304,8 +324,8 @@ def _shifted(traj: PiecewisePolynomial, dt_s: float) -> PiecewisePolynomial:
 
 def plan_flight(mission: Mission, mission_trajectories: Mapping[str, PiecewisePolynomial],
                 positions_m: PointMap, *,
-                max_distance_m: float = MAX_APPROACH_M, settle_s: float = 1.0
-                ) -> FlightTimeline:
+                max_distance_m: float = MAX_APPROACH_M, settle_s: float = 1.0,
+                margin_m: float = LEG_MARGIN_M) -> FlightTimeline:
     """Approach + mission for the whole fleet from where it is (see the module docstring).
 
     mission_trajectories: vehicle id → its certified mission trajectory (mission time);
@@ -314,7 +334,7 @@ def plan_flight(mission: Mission, mission_trajectories: Mapping[str, PiecewisePo
     check_launch(mission, positions_m, max_distance_m)
     takeoff = takeoff_points(mission, positions_m)
     starts = {v.id: np.asarray(v.start_m, float) for v in mission.vehicles}
-    approach = plan_transfer(mission, takeoff, starts, "approach")
+    approach = plan_transfer(mission, takeoff, starts, "approach", margin_m)
     offset = max((leg.end_time_s for leg in approach.legs.values()), default=-settle_s) \
         + settle_s
     trajs: dict[str, PiecewisePolynomial] = {}

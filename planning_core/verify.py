@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -45,12 +45,14 @@ CERT_TOL = 1e-6  # the certificate's tolerance (as the planner's)
 class PlanVerdict:
     """feasible: every trajectory certified (items 1-4); conflict_free: separation (item 5)
     certified; reasons: one line per failure, naming the vehicle (or pair); min_separation_m
-    the fleet's exact minimum (inf for one vehicle, nan when not computed)."""
+    the fleet's exact minimum (inf for one vehicle, nan when not computed); trajectories: each
+    readable vehicle's trajectory, by vehicle id (the ones the verdict is about)."""
 
     feasible: bool
     conflict_free: bool
     reasons: tuple[str, ...]
     min_separation_m: float
+    trajectories: Mapping[str, PiecewisePolynomial] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -202,4 +204,5 @@ def verify_plan(mission: Mission, plan_doc: Mapping[str, Any]) -> PlanVerdict:
             if d < need - CERT_TOL:
                 sep_reasons.append(f"{a.id} and {b.id}: {d:.3f} m apart at t = {t:.2f} s "
                                    f"(required {need:.3f} m)")
-    return PlanVerdict(feasible, not sep_reasons, tuple(reasons + sep_reasons), min_sep)
+    return PlanVerdict(feasible, not sep_reasons, tuple(reasons + sep_reasons), min_sep,
+                       {v.id: traj for v, traj in trajs})

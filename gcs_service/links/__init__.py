@@ -12,21 +12,25 @@ from typing import Any
 
 from gcs_service.links.base import Clock, CommandRefusedError, LinkError, Telemetry, VehicleLink
 from gcs_service.links.flavours import ArduPilotFlavour, Flavour, Px4Flavour, flavour_for
+from planning_core.mission import LinkSpec
 
 __all__ = ["ArduPilotFlavour", "Clock", "CommandRefusedError", "Flavour", "LinkError",
            "Px4Flavour", "Telemetry", "VehicleLink", "flavour_for", "make_link"]
 
 
-def make_link(vehicle_id: str, link: Mapping[str, Any], clock: Clock, *,
+def make_link(vehicle_id: str, link: LinkSpec | Mapping[str, Any], clock: Clock, *,
               gcs_system_id: int = 255, signing_secret: str | None = None,
               accept_unsigned: bool = False) -> VehicleLink:
-    """A link for one mission vehicle's ``link`` object ``{"url", "system_id", "autopilot"}``.
+    """A link for one mission vehicle's parsed `LinkSpec` (or its document form
+    ``{"url", "system_id", "autopilot"}``).
 
     With a ``signing_secret``, incoming frames must carry a valid signature (unsigned ones only
     with ``accept_unsigned``)."""
-    url = str(link["url"])
-    sysid = int(link.get("system_id", 1))
-    autopilot = flavour_for(str(link.get("autopilot", "px4")))
+    if not isinstance(link, LinkSpec):
+        link = LinkSpec(str(link["url"]), int(link.get("system_id", 1)),
+                        str(link.get("autopilot", "px4")))
+    url, sysid = link.url, link.system_id
+    autopilot = flavour_for(link.autopilot)
     if "://" in url:
         from gcs_service.links.mavsdk import MavsdkLink
         if signing_secret:

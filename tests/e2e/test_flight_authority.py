@@ -36,6 +36,7 @@ from gcs_service.demo import (
 )
 from planning_core.mission import distance_to_obstacle, parse_mission
 from planning_core.scenarios import load_scenario
+from planning_core.trajectory import PiecewisePolynomial
 from tests.e2e.conftest import simulated_service
 
 TIME_SCALE = 2.0
@@ -108,8 +109,19 @@ def test_a_fleet_beyond_the_blocks_flies_approach_mission_return_and_lands(
         body = wait_status(c, mid, ("landed", "aborted", "completed"), 300)
         assert body["status"] == "landed", body["error"]
         assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
+        flight = c.get(f"/v1/missions/{mid}/plan").json()["flight"]  # the legs, in the plan
     ex = body["metrics"]["execution"]
     assert ex["approach_s"] > 10.0  # a real approach was flown
+    assert flight["after"] == "return" and flight["approach_s"] == ex["approach_s"]
+    for fv, v in zip(flight["vehicles"], mission["vehicles"], strict=True):
+        approach = PiecewisePolynomial.from_json(fv["approach"])
+        home = PiecewisePolynomial.from_json(fv["return"])
+        top = np.array(fv["takeoff_enu_m"])
+        assert np.allclose(fv["launch_enu_m"][:2], top[:2], atol=1e-9)  # a vertical column
+        assert np.allclose(approach.evaluate(np.array([approach.t0_s]))[0], top, atol=1e-6)
+        assert np.allclose(approach.evaluate(np.array([approach.end_time_s]))[0], v["start"],
+                           atol=1e-6)
+        assert np.allclose(home.evaluate(np.array([home.end_time_s]))[0], top, atol=1e-6)
     for key in ("approach_rms_tracking_error_m", "rms_tracking_error_m",
                 "return_rms_tracking_error_m"):
         assert all(e is not None and e <= 0.3 for e in ex[key].values()), (key, ex[key])
@@ -120,8 +132,8 @@ def test_a_fleet_beyond_the_blocks_flies_approach_mission_return_and_lands(
                                       strict=True):
         flying = track[:, 3] > 0
         pts = track[flying, :3]
-        clear = min(distance_to_obstacle(ob, p) for ob in parsed.map.obstacles for p in pts[::5])
-        assert clear >= v["radius_m"] - 0.05, (v["id"], clear)  # 5 cm: tracking, sampled logs
+        clear = min(distance_to_obstacle(ob, p) for ob in parsed.map.obstacles for p in pts)
+        assert clear >= v["radius_m"], (v["id"], clear)  # the radius, tracking included
         speed = np.sqrt(cols["vn_m_s"] ** 2 + cols["ve_m_s"] ** 2 + cols["vd_m_s"] ** 2)
         assert speed.max() <= v["v_max"] + 0.3, (v["id"], speed.max())
         for where in (v["start"], v["goal"]):  # it flew the mission

@@ -10,11 +10,13 @@ import math
 import numpy as np
 import pytest
 
+from gcs_service.authority import flight_clearance
 from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, flavour_for
 from gcs_service.links.flavours import IN_AIR, ON_GROUND
 from gcs_service.links.memory import MemoryLink
 from gcs_service.setpoints import GeoPoint, VehicleFrame, hold_setpoint
+from planning_core.mission import LinkSpec
 from planning_core.trajectory import PiecewisePolynomial
 
 SCALE = 5.0
@@ -23,10 +25,14 @@ ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 
 def line(a: tuple[float, float, float], b: tuple[float, float, float],
          duration_s: float) -> dict:
-    """A rest-to-rest cubic from ``a`` to ``b`` (mission ENU), as the plan document has it."""
-    pa, d = np.array(a), np.subtract(b, a)
-    coef = np.stack([pa, 0 * d, 3 * d / duration_s**2, -2 * d / duration_s**3], axis=1)
-    return PiecewisePolynomial(np.array([duration_s]), coef[None]).to_json()
+    """A plan document's vehicle entry: the rest-to-rest minimum-jerk line from ``a`` to ``b``
+    (mission ENU) in one box around it (0.5 m each side)."""
+    pa, d, T = np.array(a), np.subtract(b, a), duration_s
+    coef = np.stack([pa, 0 * d, 0 * d, 10 * d / T**3, -15 * d / T**4, 6 * d / T**5], axis=1)
+    lo, hi = np.minimum(a, b) - 0.5, np.maximum(a, b) + 0.5
+    box = {"A": np.vstack([np.eye(3), -np.eye(3)]).tolist(), "b": [*hi, *(-lo)]}
+    return {"trajectory": PiecewisePolynomial(np.array([T]), coef[None]).to_json(),
+            "corridor": [box], "segment_corridor": [0]}
 
 
 def _vehicle(vid: str, y: float, system_id: int, autopilot: str) -> dict:
@@ -39,8 +45,8 @@ MISSION = {"schema": "corridor-gcs/mission/v1", "name": "pilot",
            "map": {"bounds": {"min": [-2, -2, 0], "max": [8, 6, 5]}, "resolution_m": 0.25,
                    "obstacles": []},
            "vehicles": [_vehicle("p", 0.0, 1, "px4"), _vehicle("a", 3.0, 2, "ardupilot")]}
-PLAN = {"vehicles": [{"id": "p", "trajectory": line((0, 0, 2), (4, 0, 2), 4.0)},
-                     {"id": "a", "trajectory": line((0, 3, 2), (4, 3, 2), 4.0)}]}
+PLAN = {"vehicles": [{"id": "p", **line((0, 0, 2), (4, 0, 2), 4.0)},
+                     {"id": "a", **line((0, 3, 2), (4, 3, 2), 4.0)}]}
 STARTS_NED = {"p": (0.0, 0.0, 0.0), "a": (3.0, 0.0, 0.0)}
 
 
@@ -51,8 +57,8 @@ class Factory:
         self.links: dict[str, MemoryLink] = {}
         self.kw = kw
 
-    def __call__(self, vehicle_id: str, spec: dict, clock: Clock, **_: object) -> MemoryLink:
-        link = MemoryLink(vehicle_id, spec["autopilot"], clock, system_id=spec["system_id"],
+    def __call__(self, vehicle_id: str, spec: LinkSpec, clock: Clock, **_: object) -> MemoryLink:
+        link = MemoryLink(vehicle_id, spec.autopilot, clock, system_id=spec.system_id,
                           start_ned_m=STARTS_NED[vehicle_id], rate_hz=25.0,
                           **self.kw)  # type: ignore[arg-type]
         self.links[vehicle_id] = link
@@ -81,7 +87,7 @@ def test_pilot_sequence_and_end_hold() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m1", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m1", MISSION, PLAN))
             run = await asyncio.wait_for(ex.wait("m1"), 60)
             assert run.abort is None, run.abort and run.abort.message
             p, a = factory.links["p"], factory.links["a"]
@@ -112,7 +118,7 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m2", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m2", MISSION, PLAN))
             r = ex.runs["m2"]
             while r.t0_s is None or ex.clock.now() < r.t0_s + 1.5:
                 await asyncio.sleep(0.01)
@@ -144,11 +150,11 @@ def test_no_takeoff_for_a_vehicle_already_in_the_air() -> None:
         mission = {**MISSION, "vehicles": [MISSION["vehicles"][1]]}
         plan = {"vehicles": [PLAN["vehicles"][1]]}
         try:
-            ex._link("a", mission["vehicles"][0]["link"])
+            ex._link("a", LinkSpec(**mission["vehicles"][0]["link"]))
             a = factory.links["a"]
             a.armed, a.mode = True, "GUIDED"
             a.pos = a.target = np.array([3.0, 0.0, -2.0])
-            await ex.execute("m3", mission, plan)
+            await ex.execute(await flight_clearance("m3", mission, plan))
             r = await asyncio.wait_for(ex.wait("m3"), 60)
             assert r.abort is None, r.abort and r.abort.message
             assert not any(e.startswith("takeoff") for e in a.log), a.log
@@ -163,7 +169,7 @@ def test_heartbeat_loss_aborts_and_the_others_hold() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m4", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m4", MISSION, PLAN))
             r = ex.runs["m4"]
             while r.t0_s is None or ex.clock.now() < r.t0_s + 1.0:
                 await asyncio.sleep(0.01)
@@ -231,3 +237,25 @@ def test_each_flavour_projects_with_its_firmwares_earth() -> None:
         n, e = f.ned_from_geodetic(GeoPoint(lat * 1e-7, lon * 1e-7, alt), ORIGIN)
         assert abs(n - sp.pos_ned_m[0]) < 0.02 and abs(e - sp.pos_ned_m[1]) < 0.02
         assert alt == pytest.approx(ORIGIN.alt_m - sp.pos_ned_m[2])
+
+
+def test_execute_takes_only_a_plan_the_gate_certified() -> None:
+    """A dict, or a `CertifiedPlan` whose verdict failed, is refused before any link opens."""
+    from gcs_service.authority import CertifiedPlan
+    from gcs_service.errors import ServiceError
+    from planning_core.mission import parse_mission
+    from planning_core.verify import PlanVerdict
+
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory)
+        bad = PlanVerdict(True, False, ("p and a: 0.1 m apart",), 0.1)
+        try:
+            for plan in (PLAN, CertifiedPlan("m5", parse_mission(MISSION), {}, bad)):
+                with pytest.raises(ServiceError, match="certified by the execution gate"):
+                    await ex.execute(plan)  # type: ignore[arg-type]
+            assert factory.links == {}
+        finally:
+            await ex.close()
+
+    asyncio.run(run())

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mav
 from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.links import Clock
 from gcs_service.links.mavlink import SIGNING_EPOCH_S, MavlinkLink, signing_key
+from planning_core.mission import LinkSpec
 from sim_bridge import AutopilotOptions, Fleet
 
 from .test_links import until
@@ -53,8 +54,7 @@ def _forgeries(enc: mav.MAVLink) -> list[bytes]:
 def test_signed_vehicle_heard_forgeries_dropped_and_counted() -> None:
     async def run(fleet: Fleet, port: int) -> None:
         ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, signing_secret=SECRET))
-        link = ex._link("uav_0", {"url": f"udpin:127.0.0.1:{port}", "system_id": 1,
-                                  "autopilot": "px4"})
+        link = ex._link("uav_0", LinkSpec(f"udpin:127.0.0.1:{port}", 1, "px4"))
         assert isinstance(link, MavlinkLink)
         try:
             await link.connect(20.0)  # the signed simulator: heartbeat, position, origin

@@ -154,3 +154,26 @@ def test_chain_fills_gaps_with_hovers_and_refuses_gaps_in_space():
         chain([b, a], 0.0)
     with pytest.raises(LegError, match="before"):
         chain([a, PiecewisePolynomial(b.durations_s, b.coefficients, 2.0)], 0.0)
+
+
+def _clearance(mission, traj: PiecewisePolynomial) -> float:
+    t = np.linspace(traj.t0_s, traj.end_time_s, 3000)
+    return min(distance_to_obstacle(o, p) for p in traj.evaluate(t) for o in mission.map.obstacles)
+
+
+def test_legs_keep_a_tracking_margin_beyond_the_radius_where_the_map_allows(narrow):
+    """Through the passage the return is planned for radius + 0.1 m; a target closer than that
+    to a block leaves no room for it, and the leg is planned at the radius itself."""
+    mission, _ = narrow
+    frm = {v.id: v.goal_m for v in mission.vehicles}
+    to = {v.id: v.start_m for v in mission.vehicles}
+    wide = plan_transfer(mission, frm, to, "return", margin_m=0.1)
+    assert wide.margin_m == 0.1
+    for v in mission.vehicles:
+        assert _clearance(mission, wide.legs[v.id]) >= v.radius_m + 0.1 - 1e-6
+    tight = dict(to, uav_1=(20.0, 8.85, 2.5))  # in the passage, 0.35 m from a block
+    assert min(distance_to_obstacle(o, np.array(tight["uav_1"]))
+               for o in mission.map.obstacles) == pytest.approx(0.35)
+    fallback = plan_transfer(mission, frm, tight, "return", margin_m=0.1)
+    assert fallback.margin_m == 0.0
+    assert _clearance(mission, fallback.legs["uav_1"]) >= 0.3 - 1e-6
