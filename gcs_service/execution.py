@@ -141,6 +141,9 @@ class MissionRun:
     t_end_s: float = 0.0
     mission_offset_s: float = 0.0
     timeline_phase: str = "mission"  # "mission" (approach then mission) or "return"
+    #: every vehicle is at its timeline's start and t0_s is booked for good: until then the
+    #: stream sends each vehicle its hold setpoint, whatever the clock says
+    timeline_ready: bool = False
     trajectories: dict[str, PiecewisePolynomial] = field(default_factory=dict)
     #: vehicle id → {"approach": trajectory JSON or None, "return": ...}: the legs flown besides
     #: the mission (timeline seconds from each leg's own t = 0), for the dashboard and the record
@@ -503,6 +506,7 @@ class MavlinkExecution:
             v.sampler = SetpointSampler(trajs[v.id], v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
             v.last_pos_s = None
         run.t0_s = t0_clock
+        run.timeline_ready = False
         run.t_end_s = max(t.end_time_s for t in trajs.values())
         run.timeline_phase = phase
         run.trajectories = dict(trajs)
@@ -541,12 +545,33 @@ class MavlinkExecution:
         """Start the stream (the hold setpoint until t0), run `step` on every vehicle, check
         it ended before t0 (else AbortError `late`), then stream the timeline to its end."""
         streamer = asyncio.create_task(self._stream_timeline(run))
+        steps = asyncio.ensure_future(asyncio.gather(*(step(v, self.pilot_cfg)
+                                                       for v in run.vehicles)))
         try:
-            await asyncio.gather(*(step(v, self.pilot_cfg) for v in run.vehicles))
+            assert run.t0_s is not None
+            budget = max(0.0, self.clock.to_wall(run.t0_s - self.clock.now()))
+            done, _ = await asyncio.wait({steps}, timeout=budget)
+            if not done:  # past the booked start: claim only where each vehicle waits
+                self._claim_waiting_points(run)
+            await steps
             await self._rebook(run, late)
+            run.timeline_ready = True
             await streamer
         finally:
+            steps.cancel()
             streamer.cancel()
+
+    def _claim_waiting_points(self, run: MissionRun) -> None:
+        """The fleet is not ready at its booked start: from now on each vehicle's claim is the
+        point it waits at (its timeline's start), open, until `_rebook` books the timeline
+        again — not the timeline it is not flying."""
+        if self.airspace is None:
+            return
+        for v in run.vehicles:
+            tr = run.trajectories.get(v.id)
+            if tr is not None:
+                self.airspace.hold(run.mission_id, v.id, tr.start_m, v.spec.radius_m,
+                                   run.mission.planner.safety_margin_m, run.origin)
 
     async def _rebook(self, run: MissionRun, late: str) -> None:
         """Every vehicle is ready: start the timeline `start_lead_s` from now if the ledger
@@ -767,27 +792,28 @@ class MavlinkExecution:
         while True:
             await self.clock.sleep_until(base + k * period)
             now, t0 = self.clock.now(), run.t0_s  # t0 may move until the fleet is ready
+            started = run.timeline_ready and now >= t0
             late = int((now - base) / period) - k
             if late > 0:
                 k += late  # skip missed deadlines rather than burst
-                if now > t0:  # and pause the timeline: no setpoint jumps ahead of a vehicle
+                if started:  # and pause the timeline: no setpoint jumps ahead of a vehicle
                     run.t0_s = t0 = t0 + late * period
                     run.paused_s += late * period
-            if now > t0 + run.t_end_s + self.config.settle_s:
+            if started and now > t0 + run.t_end_s + self.config.settle_s:
                 return
-            if run.timeline_phase == "mission" and now >= t0:
+            if run.timeline_phase == "mission" and started:
                 run.phase = "mission" if now - t0 >= run.mission_offset_s else "approach"
             for v in run.vehicles:
                 if not v.streaming or v.sampler is None:
                     continue
-                sp = v.hold_sp if now < t0 else v.sampler.at(now - t0)
+                sp = v.sampler.at(now - t0) if started else v.hold_sp
                 if sp is None:
                     continue
                 v.last_sp = sp
                 v.link.send_setpoint_nowait(sp)
                 if k % pub_every == 0:
                     self._publish(f"vehicles/{v.id}/setpoint", {"id": v.id, **sp.view()})
-                if now >= t0:
+                if started:
                     self._track(run, v, t0)
             k += 1
 

@@ -259,3 +259,41 @@ def test_execute_takes_only_a_plan_the_gate_certified() -> None:
             await ex.close()
 
     asyncio.run(run())
+
+
+def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> None:
+    """The climb overruns its reserved budget: from the booked start until the fleet is ready,
+    the ledger holds each vehicle's waiting point (not the timeline it is not flying); then
+    the timeline is booked again and flown."""
+    from gcs_service.store import Store
+    from planning_core.trajectory import PiecewisePolynomial as PP
+
+    async def run() -> None:
+        store = Store.open(tmp_path / "data")
+        mid = store.create_mission("slow", MISSION, "d", "test", None)[0].id
+        factory = Factory(speed_m_s=0.3)  # 2 m of climb: ~7 s against a 1 s budget
+        config = ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0, step_timeout_s=30.0,
+                                 climb_budget_s=1.0)
+        ex = MavlinkExecution(config, link_factory=factory, store=store)
+        try:
+            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
+            r = ex.runs[mid]
+            booked = r.t0_s
+            assert booked is not None
+            while ex.clock.now() < booked + 1.0:
+                await asyncio.sleep(0.02)
+            assert r.phase == "take-off"  # still climbing, past the booked start
+            rows = {row["vehicle_id"]: row for row in store.reservations()}
+            for vid, y in (("p", 0.0), ("a", 3.0)):
+                claim = PP.from_json(rows[vid]["trajectory"])
+                assert claim.num_pieces == 1 and rows[vid]["t_end"] is None
+                np.testing.assert_allclose(claim.start_m, (0.0, y, 2.0), atol=1e-9)
+            done = await asyncio.wait_for(ex.wait(mid), 90)
+            assert done.abort is None, done.abort and done.abort.message
+            rows = {row["vehicle_id"]: row for row in store.reservations()}
+            assert all(PP.from_json(row["trajectory"]).num_pieces > 1 for row in rows.values())
+        finally:
+            await ex.close()
+            store.close()
+
+    asyncio.run(run())
