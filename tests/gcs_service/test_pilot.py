@@ -266,7 +266,6 @@ def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> 
     the ledger holds each vehicle's waiting point (not the timeline it is not flying); then
     the timeline is booked again and flown."""
     from gcs_service.store import Store
-    from planning_core.trajectory import PiecewisePolynomial as PP
 
     async def run() -> None:
         store = Store.open(tmp_path / "data")
@@ -285,13 +284,13 @@ def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> 
             assert r.phase == "take-off"  # still climbing, past the booked start
             rows = {row["vehicle_id"]: row for row in store.reservations()}
             for vid, y in (("p", 0.0), ("a", 3.0)):
-                claim = PP.from_json(rows[vid]["trajectory"])
+                claim = PiecewisePolynomial.from_json(rows[vid]["trajectory"])
                 assert claim.num_pieces == 1 and rows[vid]["t_end"] is None
                 np.testing.assert_allclose(claim.start_m, (0.0, y, 2.0), atol=1e-9)
             done = await asyncio.wait_for(ex.wait(mid), 90)
             assert done.abort is None, done.abort and done.abort.message
             rows = {row["vehicle_id"]: row for row in store.reservations()}
-            assert all(PP.from_json(row["trajectory"]).num_pieces > 1 for row in rows.values())
+            assert all(PiecewisePolynomial.from_json(row["trajectory"]).num_pieces > 1 for row in rows.values())
         finally:
             await ex.close()
             store.close()
