@@ -290,7 +290,8 @@ def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> 
             done = await asyncio.wait_for(ex.wait(mid), 90)
             assert done.abort is None, done.abort and done.abort.message
             rows = {row["vehicle_id"]: row for row in store.reservations()}
-            assert all(PiecewisePolynomial.from_json(row["trajectory"]).num_pieces > 1 for row in rows.values())
+            assert all(PiecewisePolynomial.from_json(row["trajectory"]).num_pieces > 1
+                       for row in rows.values())
         finally:
             await ex.close()
             store.close()
