@@ -608,6 +608,10 @@ class MavlinkExecution:
 
     async def _after(self, run: MissionRun, what: str) -> None:
         if what == "return":
+            # the stream has ended: hold each vehicle explicitly (pilotless) while the way
+            # back is planned, rather than leave it to the autopilot's setpoint-loss failsafe
+            run.phase = "holding"
+            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.vehicles))
             positions = self._positions(run)
             targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
             trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
