@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from planning_core.astar import astar, prune_path, voxel_walk
@@ -103,22 +103,24 @@ def test_one_voxel_wide_gap():
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 10_000))
 def test_random_forests_give_valid_corridors(seed):
+    """Random forests that keep start and goal clear: the corridor is valid (checked inside
+    `_plan_corridor`); only a forest that truly walls the way off may end in NoPathError, and
+    such forests are rejected as examples (hypothesis fails the test if that is frequent)."""
     rng = np.random.default_rng(seed)
+    start, goal = np.array([0.6, 0.6]), np.array([19.4, 11.4])
     obstacles = []
-    for _ in range(12):
+    while len(obstacles) < 12:
         c = rng.uniform([2, 1], [18, 11])
-        obstacles.append({"type": "cylinder", "center": c.tolist(),
-                          "radius": float(rng.uniform(0.2, 0.8)), "z_min": 0, "z_max": 3})
-    doc = _doc([20, 12, 3], obstacles, [0.6, 0.6, 1.5], [19.4, 11.4, 1.5])
+        radius = float(rng.uniform(0.2, 0.8))
+        if min(np.linalg.norm(c - start), np.linalg.norm(c - goal)) < radius + 0.6:
+            continue  # never on the start or the goal
+        obstacles.append({"type": "cylinder", "center": c.tolist(), "radius": radius,
+                          "z_min": 0, "z_max": 3})
+    doc = _doc([20, 12, 3], obstacles, [*start, 1.5], [*goal, 1.5])
     try:
         _plan_corridor(doc)
     except NoPathError:
-        pass
-    except Exception as exc:  # start/goal may be invalidated by random trees
-        from planning_core.mission import MissionError
-
-        if not isinstance(exc, MissionError):
-            raise
+        assume(False)
 
 
 @settings(max_examples=40, deadline=None)
