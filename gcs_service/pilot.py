@@ -178,8 +178,10 @@ async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0) -> np.ndarray | No
     return here
 
 
-async def hold_at_end(v: VehicleRun) -> None:
-    """After a timeline: hold at its last setpoint (pilotless)."""
+async def hold_at_end(v: VehicleRun, confirm_s: float = 5.0) -> None:
+    """After a timeline: hold at its last setpoint (pilotless). Where the flavour's hold is a
+    mode of its own (PX4 Hold), wait up to `confirm_s` (clock s) until the heartbeat shows it,
+    so a later `enter_setpoint_mode` does not mistake the stale mode for the setpoint mode."""
     v.streaming = False
     goal = v.last_sp.enu_m if v.last_sp is not None else None
     sp = hold_setpoint(v.frame, goal) if goal is not None and v.frame else None
@@ -187,6 +189,13 @@ async def hold_at_end(v: VehicleRun) -> None:
         await v.link.hold(sp)
     except CommandRefusedError as exc:
         log.warning("%s: end-of-flight hold refused: %s", v.id, exc)
+        return
+    tel, fl = v.link.telemetry, v.link.flavour
+    if "hold" in fl.modes:
+        try:
+            await until(v, "HOLD", lambda: fl.is_mode(tel.custom_mode, "hold"), confirm_s)
+        except AbortError as exc:
+            log.warning("%s: hold not seen in the heartbeat: %s", v.id, exc.message)
 
 
 async def land(v: VehicleRun, cfg: PilotConfig) -> None:
