@@ -5,7 +5,7 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv browser
+.PHONY: demo test lint bench clean venv browser postgres
 
 venv: $(STAMP)
 
@@ -25,7 +25,13 @@ browser:
 	command -v chromium >/dev/null 2>&1 || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-test: $(STAMP) browser
+# The PostgreSQL tests start their own server with Debian's initdb and pg_ctl (as the
+# postgres user when root); without them they skip, saying why.
+postgres:
+	ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; }
+
+test: $(STAMP) browser postgres
 	$(VPY) -m ruff check .
 	$(VPY) -m mypy planning_core
 	$(VPY) -m pytest -q

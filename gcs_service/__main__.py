@@ -54,6 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="HTTP bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, help="HTTP port (default 8080)")
     p.add_argument("--data-dir", help="folder of the SQLite database (default ./var)")
+    p.add_argument("--database-url", help="the store: sqlite:///path or "
+                   "postgresql://user@host:port/db (default: SQLite in --data-dir); with "
+                   "PostgreSQL several instances share one airspace (see README)")
+    p.add_argument("--lease", dest="lease_s", type=float,
+                   help="seconds after an instance's last heartbeat before another takes its "
+                   "flights over (default 5)")
     p.add_argument("--no-zenoh", dest="zenoh_enabled", action="store_false", default=None,
                    help="run without Zenoh")
     p.add_argument("--remote-planners", action="store_true", default=None,
@@ -74,8 +80,9 @@ def _settings(args: argparse.Namespace) -> Settings | None:
 
     from gcs_service.settings import Settings
 
-    keys = ("host", "port", "data_dir", "zenoh_enabled", "zenoh_listen", "zenoh_connect",
-            "zenoh_prefix", "instance", "workers", "plan_timeout_s", "api_token",
+    keys = ("host", "port", "data_dir", "database_url", "lease_s", "zenoh_enabled",
+            "zenoh_listen", "zenoh_connect", "zenoh_prefix", "instance", "workers",
+            "plan_timeout_s", "api_token",
             "api_token_file", "planner_token_file", "allowed_hosts",
             "allow_remote_without_token", "log_level", "remote_planners", "protect_reads")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
@@ -159,9 +166,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {problem}", file=sys.stderr)
         return 2
     if args.command == "serve":
-        from gcs_service.store import DB_FILE, check_database_file
+        from pathlib import Path
 
-        problem = check_database_file(settings.data_dir / DB_FILE)
+        from gcs_service.store import check_database_file, parse_database_url
+
+        kind, where = parse_database_url(settings.database_url, settings.data_dir)
+        problem = check_database_file(Path(where)) if kind == "sqlite" else None
         if problem:
             print(f"error: refusing to start: {problem}", file=sys.stderr)
             return 2

@@ -46,7 +46,7 @@ from gcs_service.schemas import (
     decode_json_object,
 )
 from gcs_service.settings import Settings
-from gcs_service.store import MissionRecord, Store
+from gcs_service.store import MissionRecord, open_store
 from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
 from gcs_service.zenoh_auth import service_auth
 
@@ -174,7 +174,8 @@ def create_app(settings: Settings) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = Store.open(settings.data_dir)
+        store = open_store(settings.database_url, settings.data_dir,
+                           pool_size=settings.database_pool_size)
         pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
         hub = EventHub(replay=settings.sse_replay_events)
         bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,

@@ -21,7 +21,7 @@ from gcs_service.errors import ServiceError, error_body, to_service_error
 from gcs_service.jobs import PRIORITY_QUERY, WorkerPool
 from gcs_service.schemas import ACTIVE_STATUSES, decode_json_object, validate_mission_document
 from gcs_service.settings import Settings
-from gcs_service.store import MissionRecord, Store
+from gcs_service.store import MissionRecord, SqlStore
 
 log = logging.getLogger("gcs_service.missions")
 
@@ -140,7 +140,7 @@ class EventHub:
 class MissionService:
     """Owns the planning queue; HTTP routes and Zenoh handlers call into it."""
 
-    def __init__(self, settings: Settings, store: Store, pool: WorkerPool,
+    def __init__(self, settings: Settings, store: SqlStore, pool: WorkerPool,
                  bus: ZenohBus | None, hub: EventHub) -> None:
         self.settings = settings
         self.store = store
@@ -156,10 +156,12 @@ class MissionService:
 
     async def start(self) -> None:
         """Re-queue unfinished missions, then start one dispatcher per worker."""
-        recovered = self.store.unfinished()
+        # on a shared database (several instances): only what no live instance plans
+        shared = getattr(self.store, "backend", "sqlite") != "sqlite"
+        recovered = self.store.unfinished(self.settings.instance if shared else None)
         for rec in recovered:
-            if rec.status == "planning":
-                rec = self.store.set_status(rec.id, "queued")
+            if rec.status == "planning" and self.store.requeue(rec.id, rec.owner) is None:
+                continue  # another instance took it meanwhile
             self._queue.put_nowait(rec.id)
         if recovered:
             log.info("re-queued unfinished missions", extra={"fields": {
@@ -313,9 +315,12 @@ class MissionService:
                 "(service restarts); giving up (setting max_attempts)"})
             await self._announce(rec)
             return None
-        rec = self.store.set_status(mission_id, "planning", count_attempt=count_attempt)
-        await self._announce(rec)
-        return rec
+        claimed = self.store.claim_for_planning(mission_id, self.settings.instance,
+                                                count_attempt=count_attempt)
+        if claimed is None:  # another instance (or dispatcher) is planning it
+            return None
+        await self._announce(claimed)
+        return claimed
 
     async def _planned(self, mission_id: str, plan_doc: dict, summary: dict,
                        planned_by: str) -> None:

@@ -64,6 +64,8 @@ class MissionView(BaseModel):
     error: ErrorDetail | None = None
     metrics: dict | None = Field(None, description="plan summary: feasible, conflict_free, "
                                  "runtime_s, per-vehicle metrics")
+    owner: str | None = Field(None, description="the service instance planning or flying it "
+                              "(several instances on one database)")
 
 
 class MissionList(BaseModel):

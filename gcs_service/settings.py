@@ -63,6 +63,14 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8080, ge=0, le=65535)
     data_dir: Path = Path("var")
+    database_url: str = Field(
+        "", description="the store: empty (SQLite in data_dir, the default), "
+        "sqlite:///path (a relative path; sqlite:////abs/path) or postgresql://user@host/db "
+        "(several instances on one database: a shared airspace, leases, takeover)")
+    database_pool_size: int = Field(8, ge=2, description="PostgreSQL connections per instance")
+    lease_s: float = Field(5.0, gt=0, description="an instance's lease on the missions it "
+                           "flies (wall s): renewed every lease_s / 4; this long after its last "
+                           "renewal another instance takes its flights over")
 
     zenoh_enabled: bool = True
     zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
@@ -131,6 +139,14 @@ class Settings(BaseSettings):
     mavlink_signing_key: SecretStr | None = None
     vehicle_offsets_ned_m: dict[str, tuple[float, float, float]] = Field(
         default_factory=dict, description="mission origin in each vehicle's local NED")
+
+    @field_validator("database_url")
+    @classmethod
+    def _check_database_url(cls, v: str) -> str:
+        from gcs_service.store import parse_database_url
+
+        parse_database_url(v, Path("var"))
+        return v.strip()
 
     @field_validator("zenoh_prefix")
     @classmethod

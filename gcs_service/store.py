@@ -1,8 +1,15 @@
-"""SQLite repository (WAL): missions, plans and events; survives restarts and `kill -9`.
+"""The mission repository: missions, plans, events, airspace reservations and instance leases.
+
+One interface (`SqlStore`), two back-ends: `Store` on an embedded SQLite file (WAL; the
+default, one service instance per file) and `PostgresStore` (`gcs_service.store_postgres`,
+several instances on one database). `open_store(database_url, data_dir)` picks one from the
+`database_url` setting (`sqlite:///path`, `postgresql://...`, or empty: SQLite in `data_dir`).
 
 Every state change is one transaction that updates the mission and appends its event, so a
 crash never leaves a half-written record. The schema is created or migrated at open time
-(`schema_version` holds the applied version). One connection, guarded by a lock; calls are short.
+(`schema_version` holds the applied version); both back-ends run the same migrations
+(`_MIGRATIONS`, written for SQLite and translated for PostgreSQL). SQLite: one connection,
+guarded by a lock; calls are short.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Protocol
 
 log = logging.getLogger("gcs_service.store")
 
@@ -74,6 +82,17 @@ _MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX reservations_end ON reservations(t_end);
     """,
+    """
+    ALTER TABLE missions ADD COLUMN owner TEXT;
+    ALTER TABLE missions ADD COLUMN owner_epoch INTEGER;
+    CREATE TABLE instances (
+        instance TEXT PRIMARY KEY,
+        epoch INTEGER NOT NULL,
+        heartbeat_at REAL NOT NULL,
+        lease_s REAL NOT NULL,
+        started_at REAL NOT NULL
+    );
+    """,
 )
 SCHEMA_VERSION = len(_MIGRATIONS)
 
@@ -98,6 +117,7 @@ class MissionRecord:
     attempts: int
     error: dict | None
     summary: dict | None
+    owner: str | None = None  # the instance planning or flying it
 
     def view(self) -> dict:
         """The public status object (HTTP `GET /v1/missions/{id}`, Zenoh status publication)."""
@@ -105,11 +125,12 @@ class MissionRecord:
             "id": self.id, "name": self.name, "status": self.status, "source": self.source,
             "created_at": self.created_at, "updated_at": self.updated_at,
             "attempts": self.attempts, "error": self.error, "metrics": self.summary,
+            "owner": self.owner,
         }
 
 
 _COLUMNS = ("id, name, status, source, document, digest, idempotency_key, created_at, "
-            "updated_at, attempts, error, summary")
+            "updated_at, attempts, error, summary, owner")
 
 
 class _UnreadableError(Exception):
@@ -163,7 +184,7 @@ def _record(row: tuple) -> MissionRecord:
         document=document if isinstance(document, dict) else {},
         digest=row[5], idempotency_key=row[6], created_at=row[7], updated_at=row[8],
         attempts=row[9], error=error if isinstance(error, dict) else None,
-        summary=summary if isinstance(summary, dict) else None,
+        summary=summary if isinstance(summary, dict) else None, owner=row[12],
     )
 
 
@@ -207,54 +228,67 @@ def _dumps(obj: object) -> str:
     return json.dumps(obj, allow_nan=False, separators=(",", ":"))
 
 
-class Store:
-    """The mission repository. Open with `Store.open(data_dir)`; close with `close()`."""
+class NotOwnerError(KeyError):
+    """A write refused because this instance no longer owns the mission (its lease's epoch was
+    superseded: another instance took the mission over). A KeyError, so callers that skip
+    vanished missions skip fenced ones too."""
 
-    def __init__(self, conn: sqlite3.Connection, path: Path) -> None:
-        self._conn = conn
-        self._lock = threading.Lock()
-        self.path = path
 
-    @classmethod
-    def open(cls, data_dir: Path) -> Store:
-        """Open (creating if needed) `data_dir/gcs.sqlite3`, in WAL mode, migrated."""
-        data_dir.mkdir(parents=True, exist_ok=True)
-        path = data_dir / DB_FILE
-        problem = check_database_file(path)
-        if problem:
-            raise StoreError(problem)
-        try:
-            conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False,
-                                   timeout=10.0)
-            # a damaged TEXT column (not UTF-8) reads as replacement characters, not an error
-            conn.text_factory = lambda b: b.decode("utf-8", "replace")
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=FULL")
-            conn.execute("PRAGMA foreign_keys=ON")
-            store = cls(conn, path)
-            store._migrate()
-        except sqlite3.Error as exc:
-            raise StoreError(f"cannot open database {path}: {exc}") from exc
-        return store
+class _Exec(Protocol):
+    def execute(self, sql: str, args: tuple | list = ...) -> Any: ...
 
-    def close(self) -> None:
-        """Close the connection (checkpointing the WAL)."""
-        with self._lock:
-            self._conn.close()
+
+#: statuses of a mission that an instance flies (its lease covers them)
+FLYING_STATUSES = ("executing", "returning", "landing")
+
+
+class SqlStore:
+    """The repository's one interface, over a DB-API connection (`_tx`, `_read`).
+
+    Subclasses say how to open a transaction (`_tx`: all-or-nothing, serialised against the
+    other writers of this back-end), how to read (`_read`), and the database clock (`_now`).
+    SQL is written once with `?` placeholders.
+    """
+
+    backend = ""
+    _ORDER = "rowid"  # insertion order, the tie-break of equal created_at
+    path: Path | None = None
+
+    # -- back-end specifics
+    @contextmanager
+    def _tx(self) -> Iterator[_Exec]:  # pragma: no cover - abstract
+        raise NotImplementedError
+        yield
 
     @contextmanager
-    def _tx(self) -> Iterator[sqlite3.Connection]:
-        with self._lock:
-            self._conn.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._conn
-            except BaseException:
-                self._conn.execute("ROLLBACK")
-                raise
-            self._conn.execute("COMMIT")
+    def _read(self) -> Iterator[_Exec]:  # pragma: no cover - abstract
+        raise NotImplementedError
+        yield
+
+    def _now(self, c: _Exec) -> float:
+        """The database's clock (s since the epoch); leases are timed by it."""
+        return time.time()
+
+    def _migration_statements(self, script: str, index: int) -> list[str]:
+        return [st for st in script.split(";") if st.strip()]
+
+    def _lock_schema(self, c: _Exec) -> None:
+        """Serialise concurrent migrations (several instances starting at once)."""
+
+    def close(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def ping(self) -> bool:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def url(self) -> str:
+        """Where the data lives (no password)."""
+        return f"sqlite:///{self.path}"
 
     def _migrate(self) -> None:
         with self._tx() as c:
+            self._lock_schema(c)
             c.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL)")
             row = c.execute("SELECT version FROM schema_version").fetchone()
             version = row[0] if row else 0
@@ -263,25 +297,15 @@ class Store:
             if version > SCHEMA_VERSION:
                 raise StoreError(f"database schema version {version} is newer than this "
                                  f"service ({SCHEMA_VERSION})")
-            for script in _MIGRATIONS[version:]:
-                for statement in script.split(";"):
-                    if statement.strip():
-                        c.execute(statement)
+            for k, script in enumerate(_MIGRATIONS[version:], start=version):
+                for statement in self._migration_statements(script, k):
+                    c.execute(statement)
             c.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
 
     def schema_version(self) -> int:
         """The schema version recorded in the database."""
-        with self._lock:
-            return int(self._conn.execute("SELECT version FROM schema_version").fetchone()[0])
-
-    def ping(self) -> bool:
-        """True when the database answers."""
-        try:
-            with self._lock:
-                self._conn.execute("SELECT 1").fetchone()
-        except sqlite3.Error:
-            return False
-        return True
+        with self._read() as c:
+            return int(c.execute("SELECT version FROM schema_version").fetchone()[0])
 
     # ------------------------------------------------------------------ missions
 
@@ -309,7 +333,7 @@ class Store:
                               (old.id,))
             c.execute(
                 f"INSERT INTO missions ({_COLUMNS}) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?, 0,"
-                " NULL, NULL)",
+                " NULL, NULL, NULL)",
                 (mission_id, name, source, _dumps(document), digest, idempotency_key, now, now),
             )
             self._event(c, mission_id, "status", {"status": "queued"}, now)
@@ -318,34 +342,89 @@ class Store:
         return _record(row), True
 
     @staticmethod
-    def _event(c: sqlite3.Connection, mission_id: str, kind: str, data: dict, now: float) -> None:
+    def _event(c: _Exec, mission_id: str, kind: str, data: dict, now: float) -> None:
         c.execute("INSERT INTO events (mission_id, kind, data, created_at) VALUES (?, ?, ?, ?)",
                   (mission_id, kind, _dumps(data), now))
 
+    def _check_owner(self, c: _Exec, mission_id: str, owner: tuple[str, int]) -> None:
+        """NotOwnerError unless `owner` (instance, epoch) holds its current lease and the
+        mission is unowned or its own."""
+        instance, epoch = owner
+        row = c.execute("SELECT epoch FROM instances WHERE instance = ?", (instance,)).fetchone()
+        if row is None or int(row[0]) != int(epoch):
+            raise NotOwnerError(f"instance {instance} (epoch {epoch}) was fenced: its lease "
+                                "was taken over")
+        row = c.execute("SELECT m.owner, m.status, i.heartbeat_at + i.lease_s FROM missions m "
+                        "LEFT JOIN instances i ON i.instance = m.owner WHERE m.id = ?",
+                        (mission_id,)).fetchone()
+        if row is not None and row[0] not in (None, instance) and row[1] in FLYING_STATUSES \
+                and row[2] is not None and float(row[2]) >= self._now(c):
+            raise NotOwnerError(f"mission {mission_id} is {row[1]} on instance {row[0]}")
+
     def set_status(self, mission_id: str, status: str, *, error: dict | None = None,
-                   summary: dict | None = None, count_attempt: bool = False) -> MissionRecord:
-        """Move a mission to `status` (with its error or summary) and log the event."""
+                   summary: dict | None = None, count_attempt: bool = False,
+                   owner: tuple[str, int] | None = None) -> MissionRecord:
+        """Move a mission to `status` (with its error or summary) and log the event.
+
+        With `owner` (instance, lease epoch): only while that lease is current and the mission
+        unowned or its own (else NotOwnerError, nothing written); the mission is then its."""
         now = time.time()
         with self._tx() as c:
+            if owner is not None:
+                self._check_owner(c, mission_id, owner)
+                c.execute("UPDATE missions SET owner = ?, owner_epoch = ? WHERE id = ?",
+                          (owner[0], int(owner[1]), mission_id))
             c.execute(
                 "UPDATE missions SET status = ?, updated_at = ?, error = ?, "
                 "summary = COALESCE(?, summary), attempts = attempts + ? WHERE id = ?",
                 (status, now, _dumps(error) if error else None,
                  _dumps(summary) if summary else None, int(count_attempt), mission_id),
             )
-            self._event(c, mission_id, "status", {"status": status, "error": error}, now)
             row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
                             (mission_id,)).fetchone()
-        if row is None:
-            raise KeyError(mission_id)
+            if row is None:
+                raise KeyError(mission_id)
+            self._event(c, mission_id, "status", {"status": status, "error": error}, now)
+        return _record(row)
+
+    def claim_for_planning(self, mission_id: str, instance: str, *,
+                           count_attempt: bool) -> MissionRecord | None:
+        """Mark a queued mission `planning` by `instance`, unless another got it first (then
+        None): of several instances that hold the same queued mission, exactly one plans it."""
+        now = time.time()
+        with self._tx() as c:
+            n = c.execute("UPDATE missions SET status = 'planning', updated_at = ?, error = NULL, "
+                          "attempts = attempts + ?, owner = ? WHERE id = ? AND status = 'queued'",
+                          (now, int(count_attempt), instance, mission_id)).rowcount
+            if n != 1:
+                return None
+            self._event(c, mission_id, "status", {"status": "planning", "error": None}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return _record(row)
+
+    def requeue(self, mission_id: str, planning_by: str | None) -> MissionRecord | None:
+        """A mission left `planning` by `planning_by` (a dead or restarted instance) back to
+        `queued`, unless someone moved it since (then None)."""
+        now = time.time()
+        with self._tx() as c:
+            n = c.execute("UPDATE missions SET status = 'queued', updated_at = ?, owner = NULL "
+                          "WHERE id = ? AND status = 'planning' AND COALESCE(owner, '') = ?",
+                          (now, mission_id, planning_by or "")).rowcount
+            if n != 1:
+                return None
+            self._event(c, mission_id, "status", {"status": "queued", "error": None}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
         return _record(row)
 
     def save_plan(self, mission_id: str, plan_doc: dict, summary: dict) -> MissionRecord:
         """Store the plan and mark the mission planned, in one transaction."""
         now = time.time()
         with self._tx() as c:
-            c.execute("INSERT OR REPLACE INTO plans (mission_id, document, created_at) "
-                      "VALUES (?, ?, ?)", (mission_id, _dumps(plan_doc), now))
+            c.execute("INSERT INTO plans (mission_id, document, created_at) VALUES (?, ?, ?) "
+                      "ON CONFLICT (mission_id) DO UPDATE SET document = excluded.document, "
+                      "created_at = excluded.created_at", (mission_id, _dumps(plan_doc), now))
             c.execute("UPDATE missions SET status = 'planned', updated_at = ?, error = NULL, "
                       "summary = ? WHERE id = ?", (now, _dumps(summary), mission_id))
             self._event(c, mission_id, "status", {"status": "planned"}, now)
@@ -355,16 +434,16 @@ class Store:
 
     def get(self, mission_id: str) -> MissionRecord | None:
         """One mission, or None."""
-        with self._lock:
-            row = self._conn.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
-                                     (mission_id,)).fetchone()
+        with self._read() as c:
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
         return _record(row) if row else None
 
     def plan(self, mission_id: str) -> dict | None:
         """The stored plan document, or None (also when the stored one is damaged)."""
-        with self._lock:
-            row = self._conn.execute("SELECT document FROM plans WHERE mission_id = ?",
-                                     (mission_id,)).fetchone()
+        with self._read() as c:
+            row = c.execute("SELECT document FROM plans WHERE mission_id = ?",
+                            (mission_id,)).fetchone()
         if not row:
             return None
         try:
@@ -380,6 +459,7 @@ class Store:
         with self._tx() as c:
             c.execute("DELETE FROM events WHERE mission_id = ?", (mission_id,))
             c.execute("DELETE FROM plans WHERE mission_id = ?", (mission_id,))
+            c.execute("DELETE FROM reservations WHERE mission_id = ?", (mission_id,))
             gone = c.execute("DELETE FROM missions WHERE id = ?", (mission_id,)).rowcount
         return gone > 0
 
@@ -390,46 +470,146 @@ class Store:
         if status is not None:
             sql += " WHERE status = ?"
             args = (status,)
-        sql += " ORDER BY created_at DESC, rowid DESC LIMIT ?"
-        with self._lock:
-            rows = self._conn.execute(sql, (*args, limit)).fetchall()
+        sql += f" ORDER BY created_at DESC, {self._ORDER} DESC LIMIT ?"
+        with self._read() as c:
+            rows = c.execute(sql, (*args, limit)).fetchall()
         return [_record(r) for r in rows]
 
-    def unfinished(self) -> list[MissionRecord]:
-        """Missions left queued or planning (by a crash or a stop), oldest first."""
-        with self._lock:
-            rows = self._conn.execute(
-                f"SELECT {_COLUMNS} FROM missions WHERE status IN ('queued', 'planning') "
-                "ORDER BY created_at, rowid").fetchall()
+    def unfinished(self, instance: str | None = None) -> list[MissionRecord]:
+        """Missions left queued or planning (by a crash or a stop), oldest first. With
+        `instance`: queued ones, and those planning by it, by no one or by an instance whose
+        lease expired (another live instance's are its own business)."""
+        sql = f"SELECT {_COLUMNS} FROM missions WHERE status IN ('queued', 'planning')"
+        args: tuple = ()
+        with self._read() as c:
+            if instance is not None:
+                now = self._now(c)
+                sql += (" AND (status = 'queued' OR owner IS NULL OR owner = ? OR owner NOT IN "
+                        "(SELECT instance FROM instances WHERE heartbeat_at + lease_s >= ?))")
+                args = (instance, now)
+            rows = c.execute(sql + f" ORDER BY created_at, {self._ORDER}", args).fetchall()
         return [_record(r) for r in rows]
+
+    def owner(self, mission_id: str) -> tuple[str | None, int | None]:
+        """(instance, epoch) recorded as the mission's owner."""
+        with self._read() as c:
+            row = c.execute("SELECT owner, owner_epoch FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return (row[0], row[1]) if row else (None, None)
+
+    # ---------------------------------------------------------------- instance leases
+
+    def register_instance(self, instance: str, lease_s: float) -> int:
+        """Start (or restart) `instance`'s lease; returns its new epoch (one more than any
+        before: a restarted instance fences its own previous life)."""
+        with self._tx() as c:
+            now = self._now(c)
+            row = c.execute("SELECT epoch FROM instances WHERE instance = ?",
+                            (instance,)).fetchone()
+            epoch = 1 if row is None else int(row[0]) + 1
+            if row is None:
+                c.execute("INSERT INTO instances (instance, epoch, heartbeat_at, lease_s, "
+                          "started_at) VALUES (?, ?, ?, ?, ?)",
+                          (instance, epoch, now, float(lease_s), now))
+            else:
+                c.execute("UPDATE instances SET epoch = ?, heartbeat_at = ?, lease_s = ?, "
+                          "started_at = ? WHERE instance = ?",
+                          (epoch, now, float(lease_s), now, instance))
+        return epoch
+
+    def renew_lease(self, instance: str, epoch: int) -> bool:
+        """Heartbeat: True while `instance` still holds the lease of `epoch` (False: it was
+        fenced, another instance took its missions)."""
+        with self._tx() as c:
+            now = self._now(c)
+            n = c.execute("UPDATE instances SET heartbeat_at = ? WHERE instance = ? AND "
+                          "epoch = ?", (now, instance, int(epoch))).rowcount
+        return n == 1
+
+    def release_lease(self, instance: str, epoch: int) -> None:
+        """A clean stop: the lease ends now (its missions may be taken at once)."""
+        with self._tx() as c:
+            c.execute("UPDATE instances SET heartbeat_at = 0 WHERE instance = ? AND epoch = ?",
+                      (instance, int(epoch)))
+
+    def instances(self) -> list[dict]:
+        """Every instance's lease: instance, epoch, heartbeat_at, lease_s, started_at,
+        expired (by the database clock), oldest first."""
+        with self._read() as c:
+            now = self._now(c)
+            rows = c.execute("SELECT instance, epoch, heartbeat_at, lease_s, started_at FROM "
+                             "instances ORDER BY started_at, instance").fetchall()
+        return [{"instance": r[0], "epoch": int(r[1]), "heartbeat_at": float(r[2]),
+                 "lease_s": float(r[3]), "started_at": float(r[4]),
+                 "expired": float(r[2]) + float(r[3]) < now} for r in rows]
+
+    def orphaned_flights(self) -> list[tuple[str, str, int]]:
+        """(mission id, owner, owner's epoch) of flying missions whose owner's lease expired."""
+        with self._read() as c:
+            now = self._now(c)
+            rows = c.execute(
+                "SELECT m.id, m.owner, i.epoch FROM missions m JOIN instances i ON "
+                "i.instance = m.owner WHERE m.status IN (?, ?, ?) AND "
+                "i.heartbeat_at + i.lease_s < ? ORDER BY m.created_at",
+                (*FLYING_STATUSES, now)).fetchall()
+        return [(r[0], r[1], int(r[2])) for r in rows]
+
+    def take_over(self, dead: str, dead_epoch: int, instance: str, epoch: int) -> list[str]:
+        """Fence `dead` (its lease of `dead_epoch` expired: its epoch moves on, so nothing it
+        writes is accepted any more) and make `instance` (epoch) the owner of every flying
+        mission it owned, in one transaction; returns their ids ([] if its lease is not
+        expired, or another instance took it first)."""
+        with self._tx() as c:
+            self._check_owner(c, "", (instance, epoch))
+            now = self._now(c)
+            n = c.execute("UPDATE instances SET epoch = epoch + 1 WHERE instance = ? AND "
+                          "epoch = ? AND heartbeat_at + lease_s < ?",
+                          (dead, int(dead_epoch), now)).rowcount
+            if n != 1:
+                return []
+            rows = c.execute("SELECT id FROM missions WHERE owner = ? AND status IN (?, ?, ?) "
+                             "ORDER BY created_at", (dead, *FLYING_STATUSES)).fetchall()
+            ids = [r[0] for r in rows]
+            for mid in ids:
+                c.execute("UPDATE missions SET owner = ?, owner_epoch = ? WHERE id = ?",
+                          (instance, int(epoch), mid))
+                self._event(c, mid, "owner", {"from": dead, "to": instance}, now)
+        return ids
 
     # ---------------------------------------------------------------- airspace reservations
     _RES_COLUMNS = ("mission_id", "vehicle_id", "instance", "radius_m", "margin_m", "origin",
                     "trajectory", "t_start", "t_end")
 
-    def put_reservations(self, mission_id: str, rows: builtins.list[dict]) -> None:
+    def put_reservations(self, mission_id: str, rows: builtins.list[dict],
+                         c: _Exec | None = None) -> None:
         """Replace every reservation of `mission_id` with `rows` (dicts of `_RES_COLUMNS`;
-        `origin` and `trajectory` as JSON-able objects), in one transaction."""
-        with self._tx() as c:
-            c.execute("DELETE FROM reservations WHERE mission_id = ?", (mission_id,))
-            for r in rows:
-                c.execute("INSERT INTO reservations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", (
-                    mission_id, r["vehicle_id"], r["instance"], float(r["radius_m"]),
-                    float(r["margin_m"]), None if r["origin"] is None else _dumps(r["origin"]),
-                    _dumps(r["trajectory"]), float(r["t_start"]),
-                    None if r["t_end"] is None else float(r["t_end"])))
+        `origin` and `trajectory` as JSON-able objects), in one transaction (`c`'s, when
+        given: a ledger transaction, see `ledger`)."""
+        if c is None:
+            with self._tx() as tx:
+                self.put_reservations(mission_id, rows, tx)
+            return
+        c.execute("DELETE FROM reservations WHERE mission_id = ?", (mission_id,))
+        for r in rows:
+            c.execute("INSERT INTO reservations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", (
+                mission_id, r["vehicle_id"], r["instance"], float(r["radius_m"]),
+                float(r["margin_m"]), None if r["origin"] is None else _dumps(r["origin"]),
+                _dumps(r["trajectory"]), float(r["t_start"]),
+                None if r["t_end"] is None else float(r["t_end"])))
 
-    def reservations(self, active_at: float | None = None) -> builtins.list[dict]:
+    def reservations(self, active_at: float | None = None,
+                     c: _Exec | None = None) -> builtins.list[dict]:
         """Reservations (dicts of `_RES_COLUMNS`, JSON decoded), those still open at
         `active_at` (t_end NULL or later) when given, oldest first."""
+        if c is None:
+            with self._read() as rc:
+                return self.reservations(active_at, rc)
         q = "SELECT " + ", ".join(self._RES_COLUMNS) + " FROM reservations"
         args: tuple = ()
         if active_at is not None:
             q += " WHERE t_end IS NULL OR t_end > ?"
             args = (float(active_at),)
-        with self._lock:
-            rows = self._conn.execute(q + " ORDER BY t_start, mission_id, vehicle_id",
-                                      args).fetchall()
+        rows = c.execute(q + " ORDER BY t_start, mission_id, vehicle_id", args).fetchall()
         out = []
         for row in rows:
             d = dict(zip(self._RES_COLUMNS, row, strict=True))
@@ -437,6 +617,14 @@ class Store:
             d["trajectory"] = json.loads(d["trajectory"])
             out.append(d)
         return out
+
+    @contextmanager
+    def ledger(self) -> Iterator[_Exec]:
+        """A transaction that holds the site's ledger lock: no other instance decides a launch
+        until it ends (SQLite: the database's write lock; PostgreSQL: an advisory lock).
+        Blocks while another holds it: call it off the event loop."""
+        with self._tx() as c:
+            yield c
 
     def end_reservations(self, mission_id: str, t_end: float,
                          vehicle_id: str | None = None) -> None:
@@ -452,8 +640,8 @@ class Store:
 
     def events(self, mission_id: str) -> list[dict]:
         """The mission's event log, oldest first."""
-        with self._lock:
-            rows = self._conn.execute(
+        with self._read() as c:
+            rows = c.execute(
                 "SELECT seq, kind, data, created_at FROM events WHERE mission_id = ? "
                 "ORDER BY seq", (mission_id,)).fetchall()
         out = []
@@ -464,3 +652,99 @@ class Store:
                 value = {"unreadable": True}
             out.append({"seq": seq, "kind": kind, "data": value, "created_at": t})
         return out
+
+
+class Store(SqlStore):
+    """The SQLite back-end. Open with `Store.open(data_dir)`; close with `close()`."""
+
+    backend = "sqlite"
+
+    def __init__(self, conn: sqlite3.Connection, path: Path) -> None:
+        self._conn = conn
+        self._lock = threading.RLock()
+        self.path = path
+
+    @classmethod
+    def open(cls, data_dir: Path) -> Store:
+        """Open (creating if needed) `data_dir/gcs.sqlite3`, in WAL mode, migrated."""
+        data_dir.mkdir(parents=True, exist_ok=True)
+        return cls.open_file(data_dir / DB_FILE)
+
+    @classmethod
+    def open_file(cls, path: Path) -> Store:
+        """Open (creating if needed) the database file `path`, in WAL mode, migrated."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        problem = check_database_file(path)
+        if problem:
+            raise StoreError(problem)
+        try:
+            conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False,
+                                   timeout=10.0)
+            # a damaged TEXT column (not UTF-8) reads as replacement characters, not an error
+            conn.text_factory = lambda b: b.decode("utf-8", "replace")
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            store = cls(conn, path)
+            store._migrate()
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open database {path}: {exc}") from exc
+        return store
+
+    def close(self) -> None:
+        """Close the connection (checkpointing the WAL)."""
+        with self._lock:
+            self._conn.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[_Exec]:
+        with self._lock:
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._conn
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+
+    @contextmanager
+    def _read(self) -> Iterator[_Exec]:
+        with self._lock:
+            yield self._conn
+
+    def ping(self) -> bool:
+        """True when the database answers."""
+        try:
+            with self._lock:
+                self._conn.execute("SELECT 1").fetchone()
+        except sqlite3.Error:
+            return False
+        return True
+
+
+def parse_database_url(url: str, data_dir: Path) -> tuple[str, str | Path]:
+    """("sqlite", file path) or ("postgresql", URL) for the `database_url` setting; empty:
+    SQLite in `data_dir`. ValueError naming the setting otherwise."""
+    u = url.strip()
+    if not u:
+        return "sqlite", data_dir / DB_FILE
+    if u.startswith("sqlite:///"):
+        rest = u[len("sqlite:///"):]
+        if not rest:
+            raise ValueError("database_url: sqlite:/// needs a file path, e.g. "
+                             "sqlite:///var/gcs.sqlite3")
+        return "sqlite", Path(rest)  # sqlite:///rel/path, sqlite:////abs/path
+    if u.startswith(("postgresql://", "postgres://")):
+        return "postgresql", u
+    raise ValueError(f"database_url: {u.split(':', 1)[0]!r} is not supported; use "
+                     "sqlite:///path or postgresql://user@host:port/dbname")
+
+
+def open_store(database_url: str, data_dir: Path, *, pool_size: int = 8) -> SqlStore:
+    """The store the `database_url` setting names (see `parse_database_url`)."""
+    kind, where = parse_database_url(database_url, data_dir)
+    if kind == "sqlite":
+        return Store.open_file(Path(where))
+    from gcs_service.store_postgres import PostgresStore
+
+    return PostgresStore.open(str(where), pool_size=pool_size)
