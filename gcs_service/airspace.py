@@ -14,22 +14,28 @@ way; `earliest_delay` finds the smallest delay (on a `step_s` grid, each candida
 exactly) after which the mission is separated from everything reserved.
 
 Ledger clock: ``time.time() * time_scale`` seconds (vehicle seconds since the epoch; persists
-across restarts). Reservations live in the store (`Store.put_reservations`); a launch's check
-and its reservation happen under one lock, so two launches of this service cannot interleave.
+across restarts; instances that share a ledger need synchronised clocks, e.g. NTP).
+Reservations live in the store (`SqlStore.put_reservations`) and carry the instance that made
+them. A launch's check and its reservation happen inside `Airspace.decision()`: this instance's
+lock and, on a shared database (PostgreSQL), one transaction holding the site's ledger lock, so
+no two launches — of this instance or of any other on the same database — interleave.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from gcs_service.errors import ServiceError
 from gcs_service.setpoints import GeoPoint
-from gcs_service.store import Store
+from gcs_service.store import NotOwnerError, SqlStore
 from planning_core.certify import min_separation
 from planning_core.geodesy import ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
@@ -175,13 +181,41 @@ def earliest_delay(candidate: Sequence[Reservation], active: Sequence[Reservatio
 
 
 class Airspace:
-    """The ledger over the store; `lock` serialises a launch's check and reservation."""
+    """The ledger over the store; `decision()` serialises a launch's check and reservation
+    (`lock` within this instance, the store's ledger lock across instances)."""
 
-    def __init__(self, store: Store, time_scale: float = 1.0, instance: str = "") -> None:
+    def __init__(self, store: SqlStore, time_scale: float = 1.0, instance: str = "") -> None:
         self.store = store
         self.time_scale = float(time_scale)
         self.instance = instance
+        self.epoch: int | None = None  # this instance's lease epoch, once it holds one
         self.lock = asyncio.Lock()
+        self._tx: Any = None  # the open ledger transaction during a decision
+
+    @property
+    def shared(self) -> bool:
+        """True when other instances may write this ledger (a PostgreSQL store)."""
+        return getattr(self.store, "backend", "sqlite") != "sqlite"
+
+    @contextlib.asynccontextmanager
+    async def decision(self) -> AsyncIterator[None]:
+        """Hold the ledger for one launch decision: `active()` reads and `reserve()` writes
+        inside it are one transaction that no other launch (of any instance) interleaves with.
+        The lock is waited for off the event loop."""
+        async with self.lock:
+            if not self.shared:
+                yield
+                return
+            cm = self.store.ledger()
+            self._tx = await asyncio.to_thread(cm.__enter__)
+            try:
+                yield
+            except BaseException as exc:
+                self._tx = None
+                await asyncio.to_thread(cm.__exit__, type(exc), exc, exc.__traceback__)
+                raise
+            self._tx = None
+            await asyncio.to_thread(cm.__exit__, None, None, None)
 
     def now_s(self) -> float:
         """The ledger clock, vehicle seconds since the epoch."""
@@ -190,11 +224,21 @@ class Airspace:
     def active(self, now_s: float | None = None) -> list[Reservation]:
         """Claims still open now."""
         t = self.now_s() if now_s is None else now_s
-        return [Reservation.from_row(r) for r in self.store.reservations(active_at=t)]
+        return [Reservation.from_row(r) for r in self.store.reservations(active_at=t,
+                                                                         c=self._tx)]
 
     def reserve(self, mission_id: str, claims: Sequence[Reservation]) -> None:
-        """Replace the mission's claims (one transaction)."""
-        self.store.put_reservations(mission_id, [c.to_row() for c in claims])
+        """Replace the mission's claims (one transaction; inside `decision()`, its
+        transaction). On a shared ledger: 409 while another live instance holds open claims of
+        this mission (it flies it), and the mission becomes this instance's."""
+        rows = [{**c.to_row(), "instance": self.instance or c.instance} for c in claims]
+        if self._tx is None:
+            self.store.put_reservations(mission_id, rows)
+            return
+        try:
+            self.store.claim_airspace(mission_id, rows, self.instance, self.epoch, self._tx)
+        except NotOwnerError as exc:
+            raise ServiceError(409, str(exc.args[0]), "status") from None
 
     def end(self, mission_id: str, vehicle_id: str | None = None,
             t_s: float | None = None) -> None:

@@ -29,6 +29,7 @@ from gcs_service.bus import ZenohBus, bus_limits
 from gcs_service.errors import ServiceError, to_service_error
 from gcs_service.guard import RequestGuard, json_media_type
 from gcs_service.jobs import WorkerPool
+from gcs_service.lease import Lease, OwnedStore, fenced_link_factory
 from gcs_service.logs import install_redaction
 from gcs_service.mission_schema import mission_json_schema
 from gcs_service.missions import EventHub, MissionService, token_ok
@@ -47,6 +48,7 @@ from gcs_service.schemas import (
 )
 from gcs_service.settings import Settings
 from gcs_service.store import MissionRecord, open_store
+from gcs_service.takeover import Takeover
 from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
 from gcs_service.zenoh_auth import service_auth
 
@@ -187,13 +189,20 @@ def create_app(settings: Settings) -> FastAPI:
         registry.listeners.append(lambda s: hub.publish({"type": "vehicle", "data": s.view()}))
         app.state.store, app.state.pool, app.state.bus = store, pool, bus
         app.state.hub, app.state.missions = hub, service
+        lease = Lease(store, settings.instance, settings.lease_s)  # several instances
         if settings.execution_enabled and app.state.execution is None:
             from gcs_service.execution import ExecutionConfig, MavlinkExecution
-            app.state.execution = MavlinkExecution(ExecutionConfig.from_settings(settings),
-                                                   registry, store=store, hub=hub, bus=bus)
+            from gcs_service.links import make_link
+            app.state.execution = MavlinkExecution(
+                ExecutionConfig.from_settings(settings), registry, store=OwnedStore(store, lease),
+                hub=hub, bus=bus, link_factory=fenced_link_factory(lease, make_link))
+        takeover = Takeover(store, lease, app.state.execution
+                            if hasattr(app.state.execution, "airspace") else None)
+        app.state.takeover = takeover
         try:
             pool.start()
             await service.start()
+            await takeover.start()  # the lease, before recover takes this instance's flights
             if app.state.execution is not None and hasattr(app.state.execution, "recover"):
                 await app.state.execution.recover()  # missions a dead service left flying
             if bus is not None:
@@ -202,12 +211,14 @@ def create_app(settings: Settings) -> FastAPI:
             log.info("service started", extra={"fields": {
                 "host": settings.host, "port": settings.port, "data_dir": str(settings.data_dir),
                 "workers": pool.size, "auth": settings.token is not None,
-                "schema_version": store.schema_version()}})
+                "schema_version": store.schema_version(), "database": store.url,
+                "lease_epoch": lease.epoch}})
             yield
         finally:
             execution = app.state.execution
             if execution is not None and hasattr(execution, "close"):
                 await execution.close()
+            await takeover.stop()
             hub.close()
             if bus is not None:
                 await bus.close()

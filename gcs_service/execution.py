@@ -37,7 +37,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +47,7 @@ from gcs_service import pilot
 from gcs_service.airspace import Airspace, Reservation, first_conflict
 from gcs_service.authority import parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
+from gcs_service.lease import FencedError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.pilot import AbortError, PilotConfig, VehicleRun
@@ -307,24 +308,30 @@ class MavlinkExecution:
         await self._status(mission_id, "returning")
         run.task = asyncio.create_task(self._fly_return(run), name=f"return-{mission_id}")
 
-    async def recover(self) -> list[str]:
+    async def recover(self, reason: str = "the service restarted during the flight",
+                      only: Collection[str] | None = None) -> list[str]:
         """At start: take back every mission found executing (a dead service's), hold every
-        vehicle where it is, mark the mission ``interrupted``. Returns their ids."""
+        vehicle where it is, mark the mission ``interrupted``. Returns their ids.
+        ``only``: just these missions (a takeover, `gcs_service.takeover`); else those owned by
+        no other instance (several instances on one database)."""
         if self.store is None:
             return []
         taken = []
         for rec in self.store.list(limit=1000):
             if rec.status not in ("executing", "returning", "landing"):
                 continue
+            if (rec.id not in only) if only is not None else \
+                    getattr(rec, "owner", None) not in (None, self.config.instance):
+                continue  # another live instance flies it (gcs_service.takeover)
             taken.append(rec.id)
             try:
                 run = await self._resume(rec.id, allow=(rec.status,))
                 await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
                 run.phase, run.done = "holding", True
-                why = f"the service restarted during the flight ({rec.status}); every " \
+                why = f"{reason} ({rec.status}); every " \
                     "vehicle was told to hold where it is"
             except (ServiceError, AbortError, LinkError) as exc:
-                why = f"the service restarted during the flight and could not reach the " \
+                why = f"{reason} and could not reach the " \
                     f"fleet: {getattr(exc, 'message', exc)}"
             log.warning("mission %s interrupted: %s", rec.id, why)
             await self._status(rec.id, "interrupted", error={"field": "status", "message": why})
@@ -462,7 +469,7 @@ class MavlinkExecution:
         lead = self.config.start_lead_s + climb_s
         if self.airspace is None:
             return self.clock.now() + lead
-        async with self._lock:
+        async with self._lock, self.airspace.decision():  # the ledger, all instances
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
@@ -553,7 +560,7 @@ class MavlinkExecution:
         if self.airspace is None:
             run.t0_s = self.clock.now() + lead
             return
-        async with self._lock:
+        async with self._lock, self.airspace.decision():  # the ledger, all instances
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
@@ -608,6 +615,8 @@ class MavlinkExecution:
             run.done = True
             final_status = "landed" if run.phase == "landed" else final
             await self._status(run.mission_id, final_status, execution=run.summary())
+        except FencedError as exc:  # another instance took the mission over: hands off
+            _fenced(run, exc)
         except (asyncio.CancelledError, AbortError, LinkError, TimeoutError) as exc:
             if isinstance(exc, AbortError):
                 run.abort = exc
@@ -627,7 +636,10 @@ class MavlinkExecution:
     async def _abort_all(self, run: MissionRun) -> None:
         assert run.abort is not None
         log.warning("mission %s aborted: %s", run.mission_id, run.abort.message)
-        await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+        try:
+            await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+        except FencedError as exc:  # taken over meanwhile: the new owner holds them
+            return _fenced(run, exc)
         run.done = True
         run.phase = "holding"
         await self._status(run.mission_id, "aborted",
@@ -805,6 +817,13 @@ class MavlinkExecution:
             self._fail(run, AbortError(f"{v.id}: {err:.2f} m from its setpoint (limit "
                                        f"{self.config.max_tracking_error_m} m)",
                                        f"vehicles.{v.id}"))
+
+
+def _fenced(run: MissionRun, exc: FencedError) -> None:
+    """The run after its instance lost the lease (gcs_service.lease): nothing more is sent or
+    written; the instance that took the mission over flies it."""
+    run.done, run.phase = True, "fenced"
+    log.warning("mission %s: handed off: %s", run.mission_id, exc)
 
 
 def _head_json(traj: PiecewisePolynomial, t_end_s: float) -> dict | None:

@@ -576,6 +576,23 @@ class SqlStore:
                 self._event(c, mid, "owner", {"from": dead, "to": instance}, now)
         return ids
 
+    def adopt_flights(self, instance: str, epoch: int, from_owner: str | None = None
+                      ) -> builtins.list[str]:
+        """Make `instance` (epoch) the owner of the flying missions of `from_owner` (None:
+        of everyone, for a store only one instance uses) — at start, before `recover`."""
+        with self._tx() as c:
+            self._check_owner(c, "", (instance, epoch))
+            q = "SELECT id FROM missions WHERE status IN (?, ?, ?)"
+            args: tuple = FLYING_STATUSES
+            if from_owner is not None:
+                q += " AND owner = ?"
+                args = (*args, from_owner)
+            ids = [r[0] for r in c.execute(q, args).fetchall()]
+            for mid in ids:
+                c.execute("UPDATE missions SET owner = ?, owner_epoch = ? WHERE id = ?",
+                          (instance, int(epoch), mid))
+        return ids
+
     # ---------------------------------------------------------------- airspace reservations
     _RES_COLUMNS = ("mission_id", "vehicle_id", "instance", "radius_m", "margin_m", "origin",
                     "trajectory", "t_start", "t_end")
@@ -617,6 +634,26 @@ class SqlStore:
             d["trajectory"] = json.loads(d["trajectory"])
             out.append(d)
         return out
+
+    def claim_airspace(self, mission_id: str, rows: builtins.list[dict], instance: str,
+                       epoch: int | None, c: _Exec) -> None:
+        """Inside a ledger transaction `c`: NotOwnerError while another instance with a current
+        lease holds open claims of the mission (it flies it), or when `instance`'s own lease
+        (`epoch`) was taken over; else replace the mission's claims with `rows` and record
+        `instance` as its owner."""
+        if epoch is not None:
+            self._check_owner(c, mission_id, (instance, epoch))
+        row = c.execute(
+            "SELECT r.instance, r.vehicle_id FROM reservations r JOIN instances i ON "
+            "i.instance = r.instance WHERE r.mission_id = ? AND r.instance <> ? AND "
+            "r.t_end IS NULL AND i.heartbeat_at + i.lease_s >= ? LIMIT 1",
+            (mission_id, instance, self._now(c))).fetchone()
+        if row is not None:
+            raise NotOwnerError(f"mission {mission_id} is flown by instance {row[0]} (it "
+                                f"holds vehicle {row[1]}'s claim); ask that instance")
+        self.put_reservations(mission_id, rows, c)
+        c.execute("UPDATE missions SET owner = ?, owner_epoch = ? WHERE id = ?",
+                  (instance, epoch, mission_id))
 
     @contextmanager
     def ledger(self) -> Iterator[_Exec]:
