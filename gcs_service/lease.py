@@ -15,7 +15,8 @@ Fencing, two layers:
   confirm it, `FencedError` and nothing is sent. A paused owner that wakes up after a takeover
   therefore sends not one setpoint more; one that merely stalled (nobody took over) goes on.
 * **Records** (`OwnedStore`): status writes of the execution carry (instance, epoch) and are
-  refused by the database (`NotOwnerError`) once the epoch moved on.
+  refused by the database (`NotOwnerError`) once the epoch moved on; its writes to the ledger
+  pass `Lease.check()` (a launch decision checks the epoch inside its transaction).
 
 The taker waits ``lease_s`` after the last renewal as the database recorded it; the owner
 stopped trusting that renewal after ``VALID_FRACTION · lease_s`` counted from *before* it was
@@ -189,3 +190,13 @@ class OwnedStore:
 
     def set_status(self, mission_id: str, status: str, **kw: Any) -> Any:
         return self._store.set_status(mission_id, status, owner=self._lease.owner, **kw)
+
+    def put_reservations(self, mission_id: str, rows: list[dict], c: Any = None) -> None:
+        if c is None:  # a ledger transaction (`c`) checks the epoch in the database itself
+            self._lease.check(mission_id, "reservation")
+        self._store.put_reservations(mission_id, rows, c)
+
+    def end_reservations(self, mission_id: str, t_end: float,
+                         vehicle_id: str | None = None) -> None:
+        self._lease.check(mission_id, "reservation")
+        self._store.end_reservations(mission_id, t_end, vehicle_id)
