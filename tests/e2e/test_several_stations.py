@@ -69,6 +69,7 @@ def test_two_stations_40_conflicting_launches_grant_only_separated_flights(
     legs = a_legs + b_legs
     log_dir = tmp_path / "logs"
     stations = [Station(pg_url, "gcs-a", tmp_path), Station(pg_url, "gcs-b", tmp_path)]
+    clients: list[httpx.Client] = []
     try:
         with make_fleet(crossing("x", []), 2.0, log_dir, flavours=("px4",),
                         homes=homes([(s[0], s[1] - 0.5) for _, s, _ in legs])) as fleet:
@@ -128,20 +129,15 @@ def test_two_stations_40_conflicting_launches_grant_only_separated_flights(
             claims = _claims_by_mission(pg_url)  # re-booked at take-off: still separated
             for m1, m2 in itertools.combinations(claims, 2):
                 assert first_conflict(claims[m1], claims[m2]) is None, (m1, m2)
-            for c in clients:
-                c.close()
         sep, tracks = flight_separation(log_dir, crossing("x", legs))
         assert sep >= REQUIRED_M, sep
         flew = [float(np.max(t[:, 3])) > 0 for t in tracks]
         assert sum(flew) == len(vehicles), (flew, vehicles)  # only the granted vehicles flew
     finally:
+        for c in clients:
+            c.close()
         for s in stations:
             s.stop()
-
-
-def _fly_on_a(tmp_path: Path, pg_url: str, lease_s: float):
-    """Stations A and B (lease `lease_s`), a fleet of two behind MAVLink taps, one two-vehicle
-    mission planned and launched on A; returns once both vehicles are in the mission phase."""
 
 
 def _two_vehicle_mission(ports: list[int]) -> dict:
@@ -152,7 +148,7 @@ def _two_vehicle_mission(ports: list[int]) -> dict:
     return doc
 
 
-def _still(fleet, since_s: float = 0.0) -> bool:
+def _still(fleet) -> bool:
     return all(v.state.armed and v.state.in_air
                and np.linalg.norm(v.state.velocity_ned_m_s) < 0.3 for v in fleet.vehicles)
 
