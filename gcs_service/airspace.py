@@ -144,13 +144,47 @@ def sampled_shortfall(a: Reservation, b: Reservation, need_m: float,
     return (float(d[k]), float(t[k])) if d[k] < need_m - CERT_TOL else None
 
 
+def _bernstein_box(r: Reservation) -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box (lo (3,), hi (3,), metres, r's mission ENU) that holds every point
+    of the claim at every instant: the hull of each piece's Bernstein coefficients (a
+    polynomial on [0, T] lies in the convex hull of its Bernstein coefficients), which also
+    holds the start and end points it rests at before and after."""
+    tr = r.trajectory
+    c = np.asarray(tr.coefficients, float)  # (N, 3, D+1), ascending powers of local time
+    m = c.shape[2]
+    deg = m - 1
+    powers = np.asarray(tr.durations_s, float)[:, None] ** np.arange(m)[None, :]  # (N, D+1)
+    a = c * powers[:, None, :]  # coefficients in u = τ / T on [0, 1]
+    # b_i = Σ_{k≤i} C(i,k) / C(deg,k) a_k
+    conv = np.array([[math.comb(i, k) / math.comb(deg, k) if k <= i else 0.0
+                      for k in range(m)] for i in range(m)])
+    b = np.einsum("ik,pdk->pdi", conv, a)  # (N, 3, D+1)
+    return b.min(axis=(0, 2)), b.max(axis=(0, 2))
+
+
+def _boxes_apart_m(a: Reservation, b: Reservation,
+                   cache: dict[int, tuple[np.ndarray, np.ndarray]]) -> float:
+    """A lower bound of the distance between the two claims at any instant (box gap, m)."""
+    for r in (a, b):
+        if id(r) not in cache:
+            cache[id(r)] = _bernstein_box(r)
+    alo, ahi = cache[id(a)]
+    off = _offset_enu_m(b.origin, a.origin)
+    blo, bhi = cache[id(b)][0] + off, cache[id(b)][1] + off
+    gap = np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
+    return float(np.linalg.norm(gap))
+
+
 def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation]
                    ) -> str | None:
     """The first shortfall of separation between `candidate` and `active` claims (a message
     naming both missions and vehicles), or None when every pair keeps its distance (certified
-    exactly; a sampled screen finds most shortfalls first, cheaply)."""
+    exactly; pairs whose enclosing boxes are farther apart than required are certified by
+    that alone, and a sampled screen finds most shortfalls first, cheaply)."""
+    boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     pairs = [(c, r, r.radius_m + c.radius_m + max(r.margin_m, c.margin_m))
              for c in candidate for r in active if r.mission_id != c.mission_id]
+    pairs = [(c, r, need) for c, r, need in pairs if _boxes_apart_m(r, c, boxes) < need]
     for c, r, need in pairs:
         hit = sampled_shortfall(r, c, need)
         if hit is not None:  # a real shortfall: name its exact worst instant
