@@ -14,22 +14,28 @@ way; `earliest_delay` finds the smallest delay (on a `step_s` grid, each candida
 exactly) after which the mission is separated from everything reserved.
 
 Ledger clock: ``time.time() * time_scale`` seconds (vehicle seconds since the epoch; persists
-across restarts). Reservations live in the store (`Store.put_reservations`); a launch's check
-and its reservation happen under one lock, so two launches of this service cannot interleave.
+across restarts; instances that share a ledger need synchronised clocks, e.g. NTP).
+Reservations live in the store (`SqlStore.put_reservations`) and carry the instance that made
+them. A launch's check and its reservation happen inside `Airspace.decision()`: this instance's
+lock and, on a shared database (PostgreSQL), one transaction holding the site's ledger lock, so
+no two launches — of this instance or of any other on the same database — interleave.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from gcs_service.errors import ServiceError
 from gcs_service.setpoints import GeoPoint
-from gcs_service.store import Store
+from gcs_service.store import NotOwnerError, SqlStore
 from planning_core.certify import min_separation
 from planning_core.geodesy import ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
@@ -138,13 +144,47 @@ def sampled_shortfall(a: Reservation, b: Reservation, need_m: float,
     return (float(d[k]), float(t[k])) if d[k] < need_m - CERT_TOL else None
 
 
+def _bernstein_box(r: Reservation) -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box (lo (3,), hi (3,), metres, r's mission ENU) that holds every point
+    of the claim at every instant: the hull of each piece's Bernstein coefficients (a
+    polynomial on [0, T] lies in the convex hull of its Bernstein coefficients), which also
+    holds the start and end points it rests at before and after."""
+    tr = r.trajectory
+    c = np.asarray(tr.coefficients, float)  # (N, 3, D+1), ascending powers of local time
+    m = c.shape[2]
+    deg = m - 1
+    powers = np.asarray(tr.durations_s, float)[:, None] ** np.arange(m)[None, :]  # (N, D+1)
+    a = c * powers[:, None, :]  # coefficients in u = τ / T on [0, 1]
+    # b_i = Σ_{k≤i} C(i,k) / C(deg,k) a_k
+    conv = np.array([[math.comb(i, k) / math.comb(deg, k) if k <= i else 0.0
+                      for k in range(m)] for i in range(m)])
+    b = np.einsum("ik,pdk->pdi", conv, a)  # (N, 3, D+1)
+    return b.min(axis=(0, 2)), b.max(axis=(0, 2))
+
+
+def _boxes_apart_m(a: Reservation, b: Reservation,
+                   cache: dict[int, tuple[np.ndarray, np.ndarray]]) -> float:
+    """A lower bound of the distance between the two claims at any instant (box gap, m)."""
+    for r in (a, b):
+        if id(r) not in cache:
+            cache[id(r)] = _bernstein_box(r)
+    alo, ahi = cache[id(a)]
+    off = _offset_enu_m(b.origin, a.origin)
+    blo, bhi = cache[id(b)][0] + off, cache[id(b)][1] + off
+    gap = np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
+    return float(np.linalg.norm(gap))
+
+
 def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation]
                    ) -> str | None:
     """The first shortfall of separation between `candidate` and `active` claims (a message
     naming both missions and vehicles), or None when every pair keeps its distance (certified
-    exactly; a sampled screen finds most shortfalls first, cheaply)."""
+    exactly; pairs whose enclosing boxes are farther apart than required are certified by
+    that alone, and a sampled screen finds most shortfalls first, cheaply)."""
+    boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     pairs = [(c, r, r.radius_m + c.radius_m + max(r.margin_m, c.margin_m))
              for c in candidate for r in active if r.mission_id != c.mission_id]
+    pairs = [(c, r, need) for c, r, need in pairs if _boxes_apart_m(r, c, boxes) < need]
     for c, r, need in pairs:
         hit = sampled_shortfall(r, c, need)
         if hit is not None:  # a real shortfall: name its exact worst instant
@@ -175,13 +215,41 @@ def earliest_delay(candidate: Sequence[Reservation], active: Sequence[Reservatio
 
 
 class Airspace:
-    """The ledger over the store; `lock` serialises a launch's check and reservation."""
+    """The ledger over the store; `decision()` serialises a launch's check and reservation
+    (`lock` within this instance, the store's ledger lock across instances)."""
 
-    def __init__(self, store: Store, time_scale: float = 1.0, instance: str = "") -> None:
+    def __init__(self, store: SqlStore, time_scale: float = 1.0, instance: str = "") -> None:
         self.store = store
         self.time_scale = float(time_scale)
         self.instance = instance
+        self.epoch: int | None = None  # this instance's lease epoch, once it holds one
         self.lock = asyncio.Lock()
+        self._tx: Any = None  # the open ledger transaction during a decision
+
+    @property
+    def shared(self) -> bool:
+        """True when other instances may write this ledger (a PostgreSQL store)."""
+        return getattr(self.store, "backend", "sqlite") != "sqlite"
+
+    @contextlib.asynccontextmanager
+    async def decision(self) -> AsyncIterator[None]:
+        """Hold the ledger for one launch decision: `active()` reads and `reserve()` writes
+        inside it are one transaction that no other launch (of any instance) interleaves with.
+        The lock is waited for off the event loop."""
+        async with self.lock:
+            if not self.shared:
+                yield
+                return
+            cm = self.store.ledger()
+            self._tx = await asyncio.to_thread(cm.__enter__)
+            try:
+                yield
+            except BaseException as exc:
+                self._tx = None
+                await asyncio.to_thread(cm.__exit__, type(exc), exc, exc.__traceback__)
+                raise
+            self._tx = None
+            await asyncio.to_thread(cm.__exit__, None, None, None)
 
     def now_s(self) -> float:
         """The ledger clock, vehicle seconds since the epoch."""
@@ -190,11 +258,21 @@ class Airspace:
     def active(self, now_s: float | None = None) -> list[Reservation]:
         """Claims still open now."""
         t = self.now_s() if now_s is None else now_s
-        return [Reservation.from_row(r) for r in self.store.reservations(active_at=t)]
+        return [Reservation.from_row(r) for r in self.store.reservations(active_at=t,
+                                                                         c=self._tx)]
 
     def reserve(self, mission_id: str, claims: Sequence[Reservation]) -> None:
-        """Replace the mission's claims (one transaction)."""
-        self.store.put_reservations(mission_id, [c.to_row() for c in claims])
+        """Replace the mission's claims (one transaction; inside `decision()`, its
+        transaction). On a shared ledger: 409 while another live instance holds open claims of
+        this mission (it flies it), and the mission becomes this instance's."""
+        rows = [{**c.to_row(), "instance": self.instance or c.instance} for c in claims]
+        if self._tx is None:
+            self.store.put_reservations(mission_id, rows)
+            return
+        try:
+            self.store.claim_airspace(mission_id, rows, self.instance, self.epoch, self._tx)
+        except NotOwnerError as exc:
+            raise ServiceError(409, str(exc.args[0]), "status") from None
 
     def end(self, mission_id: str, vehicle_id: str | None = None,
             t_s: float | None = None) -> None:
