@@ -56,6 +56,9 @@ class Reservation:
     trajectory: PiecewisePolynomial
     t_end_s: float | None = None
     instance: str = ""
+    #: which of the vehicle's claims: "flight" (its timeline, hold spot) or "column-K" (a
+    #: sphere of its take-off column while it climbs)
+    part: str = "flight"
 
     @property
     def t_start_s(self) -> float:
@@ -67,7 +70,8 @@ class Reservation:
         return Reservation(self.mission_id, self.vehicle_id, self.radius_m, self.margin_m,
                            self.origin, PiecewisePolynomial(tr.durations_s, tr.coefficients,
                                                             tr.t0_s + dt_s),
-                           None if self.t_end_s is None else self.t_end_s + dt_s, self.instance)
+                           None if self.t_end_s is None else self.t_end_s + dt_s, self.instance,
+                           self.part)
 
     def to_row(self) -> dict:
         """The store's row (see `Store.put_reservations`)."""
@@ -77,7 +81,7 @@ class Reservation:
                 "origin": None if o is None else {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg,
                                                   "alt_m": o.alt_m},
                 "trajectory": self.trajectory.to_json(), "t_start": self.t_start_s,
-                "t_end": self.t_end_s}
+                "t_end": self.t_end_s, "part": self.part}
 
     @classmethod
     def from_row(cls, row: dict) -> Reservation:
@@ -85,7 +89,8 @@ class Reservation:
         return cls(row["mission_id"], row["vehicle_id"], float(row["radius_m"]),
                    float(row["margin_m"]), None if o is None else GeoPoint.from_json(o),
                    PiecewisePolynomial.from_json(row["trajectory"]),
-                   None if row["t_end"] is None else float(row["t_end"]), row["instance"])
+                   None if row["t_end"] is None else float(row["t_end"]), row["instance"],
+                   row.get("part") or "flight")
 
 
 def hover(point_m: np.ndarray | Sequence[float], t_start_s: float) -> PiecewisePolynomial:
@@ -93,6 +98,31 @@ def hover(point_m: np.ndarray | Sequence[float], t_start_s: float) -> PiecewiseP
     c = np.zeros((1, 3, 6))
     c[0, :, 0] = point_m
     return PiecewisePolynomial(np.array([1e-3]), c, t_start_s)
+
+
+COLUMN_STEP_M = 0.5  # a take-off column is claimed as spheres this far apart (at most)
+
+
+def column_claims(mission_id: str, vehicle_id: str, radius_m: float, margin_m: float,
+                  origin: GeoPoint | None, bottom_m: np.ndarray | Sequence[float],
+                  top_m: np.ndarray | Sequence[float], t_start_s: float, t_end_s: float,
+                  instance: str = "") -> list[Reservation]:
+    """The claims of a vertical take-off column (mission ENU `bottom_m` → `top_m`) from
+    `t_start_s` to `t_end_s`: n = ceil(height / COLUMN_STEP_M) spheres centred along it, each
+    of radius ``radius_m + height / (2 n)`` — together they cover every point the vehicle can
+    be at while it climbs, whatever its speed. None for a column shorter than a millimetre."""
+    lo, hi = np.asarray(bottom_m, float), np.asarray(top_m, float)
+    height = float(hi[2] - lo[2])
+    if height < 1e-3 or t_end_s <= t_start_s:
+        return []
+    n = max(1, math.ceil(height / COLUMN_STEP_M))
+    out = []
+    for k in range(n):
+        centre = lo + (k + 0.5) / n * (hi - lo)
+        out.append(Reservation(mission_id, vehicle_id, radius_m + height / (2 * n), margin_m,
+                               origin, hover(centre, t_start_s), t_end_s, instance,
+                               f"column-{k}"))
+    return out
 
 
 def _offset_enu_m(frm: GeoPoint | None, to: GeoPoint | None) -> np.ndarray:
@@ -289,3 +319,12 @@ class Airspace:
         claim = Reservation(mission_id, vehicle_id, radius_m, margin_m, origin,
                             hover(point_m, now), None, self.instance)
         self.store.put_reservations(mission_id, [*rows, claim.to_row()])
+
+    def add(self, mission_id: str, vehicle_id: str, claims: Sequence[Reservation]) -> None:
+        """Add `claims` of one vehicle to the mission's (its claims of the same parts are
+        replaced; every other claim stays)."""
+        parts = {c.part for c in claims}
+        rows = [r for r in self.store.reservations() if r["mission_id"] == mission_id
+                and not (r["vehicle_id"] == vehicle_id and (r.get("part") or "flight") in parts)]
+        self.store.put_reservations(mission_id, [*rows, *(
+            {**c.to_row(), "instance": self.instance or c.instance} for c in claims)])

@@ -36,15 +36,16 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Callable, Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from gcs_service import pilot
-from gcs_service.airspace import Airspace, Reservation, first_conflict
+from gcs_service.airspace import Airspace, Reservation, column_claims, first_conflict
 from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.lease import FencedError
@@ -187,15 +188,19 @@ def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_sta
                    now_s: float, delay_s: float) -> list[Reservation]:
     """The run's claims: each timeline starting at ledger time `t_start_s`, each vehicle
     holding its first point from now (in the air) or from its delayed launch (on the ground:
-    it waits there, claiming nothing), and its last point after (open)."""
+    it waits there, claiming nothing), and its last point after (open); a vehicle on the ground
+    also claims its whole take-off column from its launch until `t_start_s`."""
     out = []
+    margin = run.mission.planner.safety_margin_m
     for v in run.vehicles:
         tr = trajs[v.id]
         placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, t_start_s)
-        out.append(Reservation(run.mission_id, v.id, v.spec.radius_m,
-                               run.mission.planner.safety_margin_m, run.origin,
-                               chain([placed], min(now_s + (0.0 if v.airborne else delay_s),
-                                                   t_start_s)), None))
+        launch_s = min(now_s + (0.0 if v.airborne else delay_s), t_start_s)
+        out.append(Reservation(run.mission_id, v.id, v.spec.radius_m, margin, run.origin,
+                               chain([placed], launch_s), None))
+        if not v.airborne and v.launch_enu_m is not None:
+            out += column_claims(run.mission_id, v.id, v.spec.radius_m, margin, run.origin,
+                                 v.launch_enu_m, tr.start_m, launch_s, t_start_s)
     return out
 
 
@@ -568,6 +573,22 @@ class MavlinkExecution:
             steps.cancel()
             streamer.cancel()
 
+    def _claim_landing_columns(self, run: MissionRun) -> None:
+        """Before landing: each vehicle also claims the column below it (open, until it has
+        landed and its claims end)."""
+        if self.airspace is None:
+            return
+        ground = float(run.mission.map.bounds.min_m[2])
+        now = self.airspace.now_s()
+        for v in run.vehicles:
+            here = v.position_enu_m()
+            if here is None:
+                continue
+            cols = column_claims(run.mission_id, v.id, v.spec.radius_m,
+                                 run.mission.planner.safety_margin_m, run.origin,
+                                 (here[0], here[1], ground), here, now, math.inf)
+            self.airspace.add(run.mission_id, v.id, [replace(c, t_end_s=None) for c in cols])
+
     def _claim_waiting_points(self, run: MissionRun) -> None:
         """The fleet is not ready at its booked start: from now on each vehicle's claim is the
         point it waits at (its timeline's start), open, until `_rebook` books the timeline
@@ -631,6 +652,7 @@ class MavlinkExecution:
             what = "land"
         if what == "land":
             run.phase = "landing"
+            self._claim_landing_columns(run)
             failed = await pilot.land_all(run.vehicles, self.pilot_cfg)
             for v in run.vehicles:
                 if v.id not in failed and self.airspace is not None:

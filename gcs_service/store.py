@@ -93,6 +93,29 @@ _MIGRATIONS: tuple[str, ...] = (
         started_at REAL NOT NULL
     );
     """,
+    # several claims per vehicle ("flight"; "column-K": its take-off column while it climbs)
+    """
+    CREATE TABLE reservations_v4 (
+        mission_id TEXT NOT NULL REFERENCES missions(id) ON DELETE CASCADE,
+        vehicle_id TEXT NOT NULL,
+        instance TEXT NOT NULL,
+        radius_m REAL NOT NULL,
+        margin_m REAL NOT NULL,
+        origin TEXT,
+        trajectory TEXT NOT NULL,
+        t_start REAL NOT NULL,
+        t_end REAL,
+        part TEXT NOT NULL DEFAULT 'flight',
+        PRIMARY KEY (mission_id, vehicle_id, part)
+    );
+    INSERT INTO reservations_v4 (mission_id, vehicle_id, instance, radius_m, margin_m, origin,
+                                 trajectory, t_start, t_end, part)
+        SELECT mission_id, vehicle_id, instance, radius_m, margin_m, origin, trajectory,
+               t_start, t_end, 'flight' FROM reservations;
+    DROP TABLE reservations;
+    ALTER TABLE reservations_v4 RENAME TO reservations;
+    CREATE INDEX reservations_end ON reservations(t_end);
+    """,
 )
 SCHEMA_VERSION = len(_MIGRATIONS)
 
@@ -595,7 +618,7 @@ class SqlStore:
 
     # ---------------------------------------------------------------- airspace reservations
     _RES_COLUMNS = ("mission_id", "vehicle_id", "instance", "radius_m", "margin_m", "origin",
-                    "trajectory", "t_start", "t_end")
+                    "trajectory", "t_start", "t_end", "part")
 
     def put_reservations(self, mission_id: str, rows: builtins.list[dict],
                          c: _Exec | None = None) -> None:
@@ -608,11 +631,14 @@ class SqlStore:
             return
         c.execute("DELETE FROM reservations WHERE mission_id = ?", (mission_id,))
         for r in rows:
-            c.execute("INSERT INTO reservations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", (
-                mission_id, r["vehicle_id"], r["instance"], float(r["radius_m"]),
-                float(r["margin_m"]), None if r["origin"] is None else _dumps(r["origin"]),
-                _dumps(r["trajectory"]), float(r["t_start"]),
-                None if r["t_end"] is None else float(r["t_end"])))
+            c.execute("INSERT INTO reservations (" + ", ".join(self._RES_COLUMNS) + ") "
+                      "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", (
+                          mission_id, r["vehicle_id"], r["instance"], float(r["radius_m"]),
+                          float(r["margin_m"]),
+                          None if r["origin"] is None else _dumps(r["origin"]),
+                          _dumps(r["trajectory"]), float(r["t_start"]),
+                          None if r["t_end"] is None else float(r["t_end"]),
+                          str(r.get("part", "flight"))))
 
     def reservations(self, active_at: float | None = None,
                      c: _Exec | None = None) -> builtins.list[dict]:
@@ -626,7 +652,7 @@ class SqlStore:
         if active_at is not None:
             q += " WHERE t_end IS NULL OR t_end > ?"
             args = (float(active_at),)
-        rows = c.execute(q + " ORDER BY t_start, mission_id, vehicle_id", args).fetchall()
+        rows = c.execute(q + " ORDER BY t_start, mission_id, vehicle_id, part", args).fetchall()
         out = []
         for row in rows:
             d = dict(zip(self._RES_COLUMNS, row, strict=True))

@@ -82,3 +82,36 @@ def test_an_open_hold_blocks_until_it_is_ended(tmp_path: Path):
         assert first_conflict([through], space.active(space.now_s() + 1e-3)) is None
     finally:
         store.close()
+
+
+def test_a_take_off_column_is_claimed_whole_while_the_vehicle_climbs(tmp_path: Path):
+    """The spheres cover every point of the column with the vehicle's radius; a vehicle of
+    another mission crossing the column below the take-off point during the climb conflicts,
+    after the climb it does not; the column is stored beside the flight claim and ended with
+    it."""
+    from gcs_service.airspace import column_claims
+
+    cols = column_claims("A", "a0", 0.3, 0.2, MUNICH, (5, 5, 0), (5, 5, 2.3), 100.0, 130.0)
+    assert [c.part for c in cols] == [f"column-{k}" for k in range(5)]
+    for z in np.linspace(0, 2.3, 231):
+        p = np.array([5.0, 5.0, z])
+        assert any(np.linalg.norm(p - c.trajectory.start_m) + 0.3 <= c.radius_m + 1e-12
+                   for c in cols)
+    assert max(c.radius_m for c in cols) <= 0.3 + 0.25 + 1e-12
+    top = claim("A", "a0", hover((5, 5, 2.3), 100.0))  # the old claim: the take-off point only
+    low = claim("B", "b0", line((0, 5, 0.8), (10, 5, 0.8), 110.0))  # 1.5 m below the top
+    assert first_conflict([low], [top]) is None
+    assert first_conflict([low], [top, *cols]) is not None
+    assert first_conflict([low.shifted(25.0)], [top, *cols]) is None  # climbed by then
+    store = Store.open(tmp_path / "data")
+    mid = store.create_mission("A", {}, "digest-a", "test", None)[0].id
+    sky = Airspace(store)
+    sky.reserve(mid, [claim(mid, "a0", hover((5, 5, 2.3), 100.0)),
+                      *column_claims(mid, "a0", 0.3, 0.2, MUNICH, (5, 5, 0), (5, 5, 2.3),
+                                     100.0, 130.0)])
+    parts = sorted(r.part for r in sky.active(110.0))
+    assert parts == ["column-0", "column-1", "column-2", "column-3", "column-4", "flight"]
+    assert [r.part for r in sky.active(131.0)] == ["flight"]  # the columns ended at 130 s
+    sky.end(mid, "a0", 140.0)
+    assert sky.active(141.0) == []
+    store.close()
