@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from planning_core.errors import PlanningError
-from planning_core.lbfgs import minimize_lbfgs
+from planning_core.lbfgs import _axpy, _direction, _dot, _max_abs, _sub
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
 
 PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
@@ -321,6 +321,186 @@ def iterate_bounds(problem: StoProblem, q0: np.ndarray, T0: np.ndarray
     return lo, hi, t_hi
 
 
+# L-BFGS stop codes of `_lbfgs_phase` → LbfgsResult-style status and message
+_STATUS = ("converged", "converged", "max_iterations", "line_search_failed", "non_finite")
+_MESSAGES = ("gradient below gtol", "relative decrease below ftol", "iteration limit reached",
+             "no step met the weak Wolfe conditions",
+             "non-finite objective or gradient at the initial point")
+
+
+@njit(cache=True)
+def _sto_eval(x, data, weights, grad):
+    """STO's objective in the optimiser's variables x (n,) (free waypoint coordinates, then
+    tau_scale · τ of the free pieces); fills grad (n,), returns f. Outside the guard box
+    [x_lo, x_hi] it is the value at the projection plus WALL_WEIGHT · distance²; a non-finite
+    evaluation (or a singular MINCO system) returns _HUGE with a zero gradient. Leaves q, tau
+    and viol (in `data`) at the projected point and counts the evaluation."""
+    (x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K, w_j, w_t, v_lim,
+     a_lim, kind, margin, gq, gT, viol, integral, nfev) = data
+    n = x.shape[0]
+    n_q = q_idx.shape[0]
+    xc = np.empty(n)
+    for i in range(n):
+        xi = x[i]
+        if xi < x_lo[i]:
+            xi = x_lo[i]
+        elif xi > x_hi[i]:
+            xi = x_hi[i]
+        xc[i] = xi
+    qf = q.reshape(-1)
+    for k in range(n_q):
+        qf[q_idx[k]] = xc[k]
+    for k in range(T_idx.shape[0]):
+        tau[T_idx[k]] = xc[n_q + k] / tau_scale
+    T = tau_to_T(tau)
+    viol[:] = 0.0
+    nfev[0] += 1
+    f = np.inf
+    try:
+        f, _ = sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, weights[0],
+                             weights[1], weights[2], v_lim, a_lim, kind, margin, gq, gT, viol,
+                             integral)
+    except Exception:  # ZeroDivisionError: a singular MINCO system
+        f = np.inf
+    dT = _dT_dtau(tau)
+    gqf = gq.reshape(-1)
+    finite = math.isfinite(f)
+    for k in range(n_q):
+        grad[k] = gqf[q_idx[k]]
+        finite = finite and math.isfinite(grad[k])
+    for k in range(T_idx.shape[0]):
+        j = T_idx[k]
+        grad[n_q + k] = gT[j] * dT[j] / tau_scale
+        finite = finite and math.isfinite(grad[n_q + k])
+    if not finite:
+        grad[:] = 0.0
+        return _HUGE
+    wall = 0.0
+    for i in range(n):
+        out = x[i] - xc[i]
+        if out != 0.0:
+            wall += out * out
+            grad[i] = 2.0 * WALL_WEIGHT * out
+    if wall != 0.0:
+        f += WALL_WEIGHT * wall
+    return f
+
+
+@njit(cache=True)
+def _lbfgs_phase(x0, data, weights, memory, max_iterations, ftol, gtol):
+    """`planning_core.lbfgs.minimize_lbfgs` on `_sto_eval`, compiled whole (an iteration
+    never returns to Python); the same weak-Wolfe (Lewis–Overton) line search, cautious
+    update and stopping rules, in the same fixed-order arithmetic.
+    Returns (x, f, nit, nfev, code) with code an index of _STATUS / _MESSAGES."""
+    c1 = 1e-4
+    c2 = 0.9
+    max_line_search = 60
+    cautious = 1e-6
+    n = x0.shape[0]
+    x = x0.copy()
+    g = np.empty(n)
+    f = _sto_eval(x, data, weights, g)
+    nfev = 1
+    if not (math.isfinite(f) and math.isfinite(_max_abs(g))):
+        return x, f, 0, nfev, 4
+    S = np.zeros((memory, n))
+    Y = np.zeros((memory, n))
+    rho = np.zeros(memory)
+    head = 0
+    count = 0
+    code = 2
+    nit = 0
+    if _max_abs(g) <= gtol:
+        return x, f, 0, nfev, 0
+    g_new = np.empty(n)
+    while nit < max_iterations:
+        d = _direction(g, S, Y, rho, head, count)
+        dg0 = _dot(d, g)
+        if not dg0 < 0.0:
+            d = -g
+            dg0 = _dot(d, g)
+            count = 0
+        step = 1.0 / math.sqrt(-dg0) if count == 0 else 1.0
+        lo = 0.0
+        hi = math.inf
+        accepted = False
+        x_new = x
+        f_new = f
+        for _ in range(max_line_search):
+            x_new = _axpy(x, step, d)
+            f_new = _sto_eval(x_new, data, weights, g_new)
+            nfev += 1
+            if not (math.isfinite(f_new) and math.isfinite(_max_abs(g_new))) \
+                    or f_new > f + c1 * step * dg0:
+                hi = step
+            elif _dot(g_new, d) < c2 * dg0:
+                lo = step
+            else:
+                accepted = True
+                break
+            step = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo
+        if not accepted:
+            code = 3
+            break
+        nit += 1
+        s = _sub(x_new, x)
+        y = _sub(g_new, g)
+        sy = _dot(s, y)
+        if sy > cautious * _max_abs(g) * _dot(s, s):
+            S[head] = s
+            Y[head] = y
+            rho[head] = 1.0 / sy
+            head = (head + 1) % memory
+            count = min(count + 1, memory)
+        decrease = (f - f_new) / max(abs(f), abs(f_new), 1.0)
+        x = x_new
+        f = f_new
+        g[:] = g_new
+        if _max_abs(g) <= gtol:
+            code = 0
+            break
+        if decrease <= ftol:
+            code = 1
+            break
+    return x, f, nit, nfev, code
+
+
+@njit(cache=True)
+def _sto_phases(x, data, weights, growth, max_phases, tolerance, memory, max_iterations,
+                ftol, gtol):
+    """STO's phases: L-BFGS, then grow the penalty weights while sampled violations exceed
+    `tolerance`. Returns (x, f at x, phase log (phases, 3) [nit, nfev, code], failed)."""
+    x_lo = data[0]
+    x_hi = data[1]
+    viol = data[21]
+    log = np.zeros((max_phases, 3), dtype=np.int64)
+    phases = 0
+    failed = False
+    grad = np.empty(x.shape[0])
+    for phase in range(max_phases):
+        phases = phase + 1
+        xr, _, nit, nfev, code = _lbfgs_phase(x, data, weights, memory, max_iterations, ftol,
+                                              gtol)
+        log[phase, 0] = nit
+        log[phase, 1] = nfev
+        log[phase, 2] = code
+        finite = True
+        for i in range(xr.shape[0]):
+            finite = finite and math.isfinite(xr[i])
+        if not (finite and _sto_eval(xr, data, weights, grad) < _HUGE):
+            failed = True  # keep the phase's starting point, the last finite iterate
+            break
+        for i in range(x.shape[0]):
+            x[i] = min(max(xr[i], x_lo[i]), x_hi[i])
+        _sto_eval(x, data, weights, grad)  # leaves q, tau and viol at the accepted point
+        if max(viol[0], viol[1], viol[2]) <= tolerance:
+            break
+        for k in range(3):
+            weights[k] *= growth
+    f = _sto_eval(x, data, weights, grad)
+    return x, f, log[:phases], failed
+
+
 def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
                  params: StoParams = StoParams(), free_waypoints: np.ndarray | None = None,
                  free_durations: np.ndarray | None = None) -> StoResult:
@@ -356,7 +536,6 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     gT = np.zeros(n_pieces)
     viol = np.zeros(3)
     weights = [params.weight_corridor, params.weight_velocity, params.weight_acceleration]
-    counters = {"nfev": 0}
     q_lo, q_hi, t_hi = iterate_bounds(problem, q0, T0)
     x_lo = np.concatenate((np.tile(q_lo, n_pieces - 1)[q_idx],
                            np.full(T_idx.size, T_to_tau(np.array([MIN_DURATION_S]))[0])))
@@ -365,56 +544,25 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     x_lo[n_q:] *= params.tau_scale
     x_hi[n_q:] *= params.tau_scale
 
-    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-        xc = np.clip(x, x_lo, x_hi)  # the identity inside the guard box
-        qf = q.reshape(-1)
-        qf[q_idx] = xc[:n_q]
-        tau[T_idx] = xc[n_q:] / params.tau_scale
-        T = tau_to_T(tau)
-        viol[:] = 0.0
-        counters["nfev"] += 1
-        try:
-            f, _ = sto_objective(q, T, head, tail, A, b, sigma, params.samples_per_piece,
-                                 params.weight_jerk, params.weight_time, weights[0], weights[1],
-                                 weights[2], v_lim, a_lim, kind, params.corridor_margin_m, gq,
-                                 gT, viol, 1 if params.time_integral else 0)
-        except (ZeroDivisionError, FloatingPointError):
-            f = np.inf
-        grad = np.concatenate((gq.reshape(-1)[q_idx],
-                               (gT * _dT_dtau(tau))[T_idx] / params.tau_scale))
-        if not (np.isfinite(f) and np.all(np.isfinite(grad))):
-            return _HUGE, np.zeros_like(x)
-        outside = x - xc
-        if np.any(outside):
-            grad[outside != 0] = 0.0
-            f += WALL_WEIGHT * math.fsum(outside * outside)  # no BLAS: machine-independent
-            grad += 2.0 * WALL_WEIGHT * outside
-        return f, grad
-
     x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx] * params.tau_scale))
-    iterations = 0
-    phases = 0
-    phase_log: list[tuple[int, int, str]] = []
-    message = ""
+    data = (x_lo, x_hi, q, tau, q_idx, T_idx, float(params.tau_scale), head, tail, A, b, sigma,
+            int(params.samples_per_piece), float(params.weight_jerk), float(params.weight_time),
+            float(v_lim), float(a_lim), int(kind), float(params.corridor_margin_m), gq, gT,
+            viol, 1 if params.time_integral else 0, np.zeros(1, np.int64))
+    max_phases = params.max_phases if x.size else 0
+    x, f_final, phase_log_arr, failed = _sto_phases(
+        x, data, np.array(weights, float), float(params.weight_growth), int(max_phases),
+        float(params.tolerance), int(params.memory), int(params.max_iterations_per_phase),
+        float(params.ftol), float(params.gtol))
+    phase_log = [(int(nit), int(nfev), _STATUS[int(st)]) for nit, nfev, st in phase_log_arr]
+    phases = len(phase_log)
+    iterations = sum(p[0] for p in phase_log)
+    message = _MESSAGES[int(phase_log_arr[-1][2])] if phases else ""
     status = "converged"
-    for phase in range(params.max_phases if x.size else 0):
-        phases = phase + 1
-        res = minimize_lbfgs(fun, x, memory=params.memory,
-                             max_iterations=params.max_iterations_per_phase,
-                             ftol=params.ftol, gtol=params.gtol)
-        iterations += res.nit
-        message = res.message
-        phase_log.append((res.nit, res.nfev, res.status))
-        if not (np.all(np.isfinite(res.x)) and fun(res.x)[0] < _HUGE):
-            status = "failed"  # keep the phase's starting point, the last finite iterate
-            message = f"non-finite objective; kept the last finite iterate ({message})"
-            break
-        x = np.clip(res.x, x_lo, x_hi)
-        fun(x)  # leaves q, tau and viol at the accepted point
-        if max(viol) <= params.tolerance:
-            break
-        weights = [w * params.weight_growth for w in weights]
-    f_final, _ = fun(x)
+    if failed:
+        status = "failed"
+        message = f"non-finite objective; kept the last finite iterate ({message})"
+    counters = {"nfev": int(data[-1][0])}
     T = tau_to_T(tau)
     try:
         c, _ = solve_coefficients(head, tail, q, T)

@@ -6,12 +6,25 @@ import json
 from collections.abc import Callable
 from importlib import resources
 
+from planning_core.scenarios.bench_maps import (
+    bug_trap,
+    forest_dense,
+    forest_dense2,
+    forest_sparse,
+    window,
+)
 from planning_core.scenarios.generators import forest, narrow_passage, wall_gap
 
 GENERATORS: dict[str, Callable[..., dict]] = {
     "forest": forest,
     "narrow_passage": narrow_passage,
     "wall_gap": wall_gap,
+    # bench maps of issue 14 (one vehicle each)
+    "forest_sparse": forest_sparse,
+    "forest_dense": forest_dense,
+    "forest_dense2": forest_dense2,
+    "window": window,
+    "bug_trap": bug_trap,
 }
 
 
