@@ -14,8 +14,8 @@ the pruned polyline stays inside free cubes exactly, not only at samples.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from planning_core._jit import kernel, njit
 from planning_core.errors import NoPathError
 from planning_core.occupancy import VoxelGrid
 
@@ -342,3 +342,9 @@ def voxel_walk(grid: VoxelGrid, polyline_m: np.ndarray) -> np.ndarray:
 def path_length_m(polyline_m: np.ndarray) -> float:
     """Length of a polyline (K, 3), metres."""
     return float(np.sum(np.linalg.norm(np.diff(polyline_m, axis=0), axis=1)))
+
+
+# compiled entry points called from Python: ahead of time when built (planning_core._jit)
+_astar = kernel("astar___astar", _astar)
+supercover = kernel("astar__supercover", supercover)
+_prune = kernel("astar___prune", _prune)

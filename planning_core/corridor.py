@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from planning_core._jit import kernel, njit
 from planning_core.errors import CorridorError
 from planning_core.occupancy import VoxelGrid
 from planning_core.polytope import Polytope
@@ -252,3 +252,9 @@ def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,
             points.append(a + (b - a) * s / n_split)
             sigma.append(k)
     return np.array(points), np.array(sigma, dtype=np.int64)
+
+
+# compiled entry points called from Python: ahead of time when built (planning_core._jit)
+_prefix_sum_3d = kernel("corridor___prefix_sum_3d", _prefix_sum_3d)
+_box_count = kernel("corridor___box_count", _box_count)
+grow_box = kernel("corridor__grow_box", grow_box)

@@ -23,7 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from planning_core._jit import njit
 
 Objective = Callable[[np.ndarray], tuple[float, np.ndarray]]
 

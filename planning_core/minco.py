@@ -23,7 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from planning_core._jit import kernel, njit
 
 BAND = 6  # lower and upper bandwidth of M
 WIDTH = 2 * BAND + 1
@@ -316,3 +317,9 @@ def minco_jerk_gradient(start_m: np.ndarray, goal_m: np.ndarray, waypoints_m: np
     J = jerk_cost_grad(c, T, gc, gT, 1.0)
     propagate_grad(lu, c, T, gc, gT, gq)
     return float(J), gq, gT
+
+
+# compiled entry points called from Python: ahead of time when built (planning_core._jit)
+solve_coefficients = kernel("minco__solve_coefficients", solve_coefficients)
+jerk_cost_grad = kernel("minco__jerk_cost_grad", jerk_cost_grad)
+propagate_grad = kernel("minco__propagate_grad", propagate_grad)

@@ -10,8 +10,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
-from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from planning_core.errors import CorridorError
 
@@ -56,6 +54,8 @@ class Polytope:
 
     def chebyshev(self) -> tuple[np.ndarray, float]:
         """Centre (3,) and radius of the largest inscribed ball; radius ≤ 0 when empty."""
+        from scipy.optimize import linprog  # lazy: scipy.optimize costs ~0.3 s to import
+
         m = self.A.shape[0]
         c = np.zeros(4)
         c[3] = -1.0
@@ -77,6 +77,8 @@ class Polytope:
         centre, radius = self.chebyshev()
         if not radius > 1e-9:
             raise CorridorError("polytope has an empty interior")
+        from scipy.spatial import ConvexHull, HalfspaceIntersection
+
         hs = HalfspaceIntersection(np.hstack((self.A, -self.b[:, None])), centre)
         pts = hs.intersections
         pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -114,6 +116,8 @@ def axis_bounds(poly: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.nda
         for sign in (1.0, -1.0):
             if (hi if sign > 0 else lo)[a] != (np.inf if sign > 0 else -np.inf):
                 continue
+            from scipy.optimize import linprog
+
             c = np.zeros(3)
             c[a] = -sign
             res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * 3, method="highs")

@@ -24,8 +24,8 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
 
+from planning_core._jit import kernel, njit
 from planning_core.errors import PlanningError
 from planning_core.lbfgs import _axpy, _direction, _dot, _max_abs, _sub
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
@@ -501,6 +501,19 @@ def _sto_phases(x, data, weights, growth, max_phases, tolerance, memory, max_ite
     return x, f, log[:phases], failed
 
 
+@njit(cache=True)
+def _sto_phases_flat(x, x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K,
+                     w_j, w_t, v_lim, a_lim, kind, margin, gq, gT, viol, integral, nfev,
+                     weights, growth, max_phases, tolerance, memory, max_iterations, ftol,
+                     gtol):
+    """`_sto_phases` with the problem data as separate arguments (one fixed signature for the
+    ahead-of-time build); see `optimize_sto` for their meaning."""
+    data = (x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K, w_j, w_t,
+            v_lim, a_lim, kind, margin, gq, gT, viol, integral, nfev)
+    return _sto_phases(x, data, weights, growth, max_phases, tolerance, memory,
+                       max_iterations, ftol, gtol)
+
+
 def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
                  params: StoParams = StoParams(), free_waypoints: np.ndarray | None = None,
                  free_durations: np.ndarray | None = None) -> StoResult:
@@ -545,15 +558,17 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     x_hi[n_q:] *= params.tau_scale
 
     x = np.concatenate((q.reshape(-1)[q_idx], tau[T_idx] * params.tau_scale))
-    data = (x_lo, x_hi, q, tau, q_idx, T_idx, float(params.tau_scale), head, tail, A, b, sigma,
-            int(params.samples_per_piece), float(params.weight_jerk), float(params.weight_time),
-            float(v_lim), float(a_lim), int(kind), float(params.corridor_margin_m), gq, gT,
-            viol, 1 if params.time_integral else 0, np.zeros(1, np.int64))
+    nfev = np.zeros(1, np.int64)
     max_phases = params.max_phases if x.size else 0
-    x, f_final, phase_log_arr, failed = _sto_phases(
-        x, data, np.array(weights, float), float(params.weight_growth), int(max_phases),
-        float(params.tolerance), int(params.memory), int(params.max_iterations_per_phase),
-        float(params.ftol), float(params.gtol))
+    x, f_final, phase_log_arr, failed = _sto_phases_flat(
+        x, x_lo, x_hi, q, tau, q_idx.astype(np.int64), T_idx.astype(np.int64),
+        float(params.tau_scale), head, tail, A, b, sigma, int(params.samples_per_piece),
+        float(params.weight_jerk), float(params.weight_time), float(v_lim), float(a_lim),
+        int(kind), float(params.corridor_margin_m), gq, gT, viol,
+        1 if params.time_integral else 0, nfev, np.array(weights, float),
+        float(params.weight_growth), int(max_phases), float(params.tolerance),
+        int(params.memory), int(params.max_iterations_per_phase), float(params.ftol),
+        float(params.gtol))
     phase_log = [(int(nit), int(nfev), _STATUS[int(st)]) for nit, nfev, st in phase_log_arr]
     phases = len(phase_log)
     iterations = sum(p[0] for p in phase_log)
@@ -562,7 +577,7 @@ def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
     if failed:
         status = "failed"
         message = f"non-finite objective; kept the last finite iterate ({message})"
-    counters = {"nfev": int(data[-1][0])}
+    counters = {"nfev": int(nfev[0])}
     T = tau_to_T(tau)
     try:
         c, _ = solve_coefficients(head, tail, q, T)
@@ -597,3 +612,9 @@ def with_penalty(params: StoParams, penalty: str) -> StoParams:
     if penalty not in PENALTY_KINDS:
         raise ValueError(f"unknown corridor penalty {penalty!r}")
     return replace(params, penalty=penalty)
+
+
+# compiled entry points called from Python: ahead of time when built (planning_core._jit)
+sto_objective = kernel("sto__sto_objective", sto_objective)
+tau_to_T = kernel("sto__tau_to_T", tau_to_T)  # noqa: N816
+_sto_phases_flat = kernel("sto___sto_phases_flat", _sto_phases_flat)

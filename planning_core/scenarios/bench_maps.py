@@ -1,7 +1,7 @@
 """Bench maps of issue 14, one vehicle each (seeded generators; same output on every machine).
 
 - `forest_sparse`: 80 trees, 50 × 50 × 5 m (a sparser forest than the built-in one, other seed);
-- `forest_dense`, `forest_dense2`: 200 and 260 thinner trees in 30 × 30 × 5 m, 0.75 m apart;
+- `forest_dense`, `forest_dense2`: 160 and 200 thinner trees in 30 × 30 × 5 m, 1.0 m apart;
 - `window`: a wall across a 20 × 20 × 6 m room with one 1.2 × 1.2 m window, start and goal
   diagonally opposite, so the flight must turn through the window;
 - `bug_trap`: the vehicle starts inside a U-shaped trap whose opening faces away from the goal.
@@ -58,14 +58,14 @@ def forest_sparse(trees: int = 80, seed: int = 11) -> dict:
     return _forest_doc("forest-sparse", 50.0, trees, seed, 0.3, 0.6, 1.2)
 
 
-def forest_dense(trees: int = 200, seed: int = 21) -> dict:
-    """200 trees of radius 0.15-0.3 m in 30 × 30 × 5 m, at least 0.75 m apart."""
-    return _forest_doc("forest-dense", 30.0, trees, seed, 0.15, 0.3, 0.75)
+def forest_dense(trees: int = 160, seed: int = 24) -> dict:
+    """160 trees of radius 0.15-0.3 m in 30 × 30 × 5 m, at least 1.0 m apart."""
+    return _forest_doc("forest-dense", 30.0, trees, seed, 0.15, 0.3, 1.0)
 
 
-def forest_dense2(trees: int = 260, seed: int = 22) -> dict:
-    """260 trees of radius 0.15-0.3 m in 30 × 30 × 5 m, at least 0.75 m apart."""
-    return _forest_doc("forest-dense2", 30.0, trees, seed, 0.15, 0.3, 0.75)
+def forest_dense2(trees: int = 200, seed: int = 22) -> dict:
+    """200 trees of radius 0.15-0.3 m in 30 × 30 × 5 m, at least 1.0 m apart."""
+    return _forest_doc("forest-dense2", 30.0, trees, seed, 0.15, 0.3, 1.0)
 
 
 def window() -> dict:

@@ -1,0 +1,74 @@
+"""Compiled kernels: ahead of time (built once at install) or numba's JIT.
+
+The numeric kernels of `astar`, `corridor`, `lbfgs`, `minco` and `sto` are written for numba.
+`python -m planning_core.warmup` (the Makefile's install step runs it) compiles them ahead of
+time into the extension module `planning_core._kernels_aot`, stamped with a hash of those five
+source files. When that module is present and its stamp matches the sources, the kernels run
+from it and numba is never imported: no JIT start-up (type-context refresh, cache loading) in a
+fresh process, and the first plan is as fast as a warm one. Otherwise the kernels are numba
+`njit(cache=True)` functions, and a one-line notice (logging, once per process) says so.
+
+Both paths run the same numba lowering of the same code without fast-math, so their results
+are bit-identical (and independent of the BLAS kernels: no kernel calls BLAS).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "sto")
+AOT_MODULE = "_kernels_aot"
+_BUILDING = os.environ.get("PLANNING_CORE_AOT_BUILD") == "1"
+_DISABLED = os.environ.get("PLANNING_CORE_NO_AOT") == "1"
+_log = logging.getLogger("planning_core")
+
+
+def source_hash() -> int:
+    """A 60-bit stamp of the kernel modules' source text (what the AOT module was built from)."""
+    h = hashlib.sha256()
+    here = Path(__file__).resolve().parent
+    for name in KERNEL_MODULES:
+        h.update((here / f"{name}.py").read_bytes())
+    return int(h.hexdigest()[:15], 16)
+
+
+def _load() -> tuple[ModuleType | None, str]:
+    if _BUILDING:
+        return None, "building"
+    if _DISABLED:
+        return None, "disabled by PLANNING_CORE_NO_AOT=1"
+    try:
+        from planning_core import _kernels_aot as mod  # type: ignore[attr-defined]
+    except ImportError:
+        return None, "not built"
+    if int(mod.source_hash()) != source_hash():
+        return None, "stale (the kernel sources changed since the build)"
+    return mod, "loaded"
+
+
+AOT, AOT_STATE = _load()
+if AOT is None and not _BUILDING:
+    _log.warning("planning_core: ahead-of-time kernels %s; numba compiles them on first use "
+                 "(or loads its cache): run `python -m planning_core.warmup` to build them",
+                 AOT_STATE)
+
+
+def njit(**options: Any) -> Callable[[Callable], Callable]:
+    """`numba.njit(**options)`; with the AOT kernels loaded, the plain function (numba is not
+    imported, and `kernel` supplies the compiled entry points)."""
+    if AOT is not None:
+        return lambda f: f
+    import numba
+
+    return numba.njit(**options)
+
+
+def kernel(name: str, jitted: Callable) -> Callable:
+    """The AOT entry point `name` when the AOT kernels are loaded, else `jitted`."""
+    return getattr(AOT, name) if AOT is not None else jitted
