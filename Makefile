@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet -e '.[dev]'
+	$(VPY) -m planning_core.warmup
 	touch $(STAMP)
 
 # The main job: the service and a simulated fleet on loopback; narrow_passage is submitted,

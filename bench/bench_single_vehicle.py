@@ -41,7 +41,7 @@ def objective_eval_us(vp, repeats: int = 2000) -> float:
     tail[0] = p.goal_m
     gq, gT, viol = np.zeros_like(q), np.zeros_like(T), np.zeros(3)
     args = (q, T, head, tail, p.polytope_A, p.polytope_b, p.segment_corridor,
-            params.samples_per_piece, 1.0, 1.0, 1e4, 1e4, 1e4, 1.9, 1.9, 0, 0.03, gq, gT, viol)
+            params.samples_per_piece, 1.0, 1.0, 1e4, 1e4, 1e4, 1.9, 1.9, 0, 0.03, gq, gT, viol, 0)
     sto_objective(*args)
     samples = []
     for _ in range(5):

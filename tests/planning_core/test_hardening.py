@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -105,21 +107,15 @@ def test_sto_iterates_stay_in_their_guard_box_under_huge_weights():
     assert res.status in ("converged", "violations")
 
 
-def test_a_non_finite_objective_is_a_failed_status_not_an_exception(monkeypatch):
+def test_a_non_finite_objective_is_a_failed_status_not_an_exception():
+    # a NaN weight makes every evaluation non-finite (STO runs wholly compiled: the objective
+    # cannot be monkeypatched from Python any more)
     problem, params = _corridor_problem(1e4)
-    real = sto.sto_objective
-    calls = {"n": 0}
-
-    def flaky(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] > 1:
-            raise ZeroDivisionError("division by zero")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(sto, "sto_objective", flaky)
+    params = replace(params, weight_time=float("nan"))
     q0 = np.array([[3.5, 0.5, 0.5], [5.5, 0.5, 0.5]])
     res = sto.optimize_sto(problem, q0, np.array([1.0, 1.0, 1.0]), params)
     assert res.status == "failed" and not res.success
+    assert "non-finite" in res.message
     assert np.allclose(res.waypoints_m, q0)  # the last finite iterate: the initial guess
     assert np.all(np.isfinite(res.coefficients))
 

@@ -104,3 +104,77 @@ def test_frozen_variables_keep_their_values():
     np.testing.assert_array_equal(res.waypoints_m[1:], q0[1:])
     np.testing.assert_allclose(res.durations_s[:2], T0[:2], rtol=1e-12)
     assert not np.allclose(res.waypoints_m[0], q0[0])
+
+
+def _python_reference_sto(problem, q0, T0, params):
+    """STO as it ran before the compiled driver: the Python L-BFGS (`minimize_lbfgs`) over a
+    Python objective wrapper, phase by phase. Returns (waypoints, durations, evaluations)."""
+    import math
+
+    from planning_core.lbfgs import minimize_lbfgs
+    from planning_core.sto import _HUGE, WALL_WEIGHT, iterate_bounds
+
+    n = T0.shape[0]
+    head = np.zeros((3, 3))
+    head[0] = problem.start_m
+    tail = np.zeros((3, 3))
+    tail[0] = problem.goal_m
+    q = q0.copy()
+    tau = T_to_tau(T0)
+    gq, gT, viol = np.zeros_like(q), np.zeros(n), np.zeros(3)
+    weights = [params.weight_corridor, params.weight_velocity, params.weight_acceleration]
+    q_lo, q_hi, t_hi = iterate_bounds(problem, q0, T0)
+    x_lo = np.concatenate((np.tile(q_lo, n - 1), np.full(n, T_to_tau(np.array([1e-3]))[0])))
+    x_hi = np.concatenate((np.tile(q_hi, n - 1), np.full(n, T_to_tau(np.array([t_hi]))[0])))
+    v_lim = problem.v_max * (1 - params.limit_margin)
+    a_lim = problem.a_max * (1 - params.limit_margin)
+    nfev = [0]
+
+    def fun(x):
+        xc = np.clip(x, x_lo, x_hi)
+        q.reshape(-1)[:] = xc[: 3 * (n - 1)]
+        tau[:] = xc[3 * (n - 1):]
+        viol[:] = 0.0
+        nfev[0] += 1
+        f, _ = sto_objective(q, tau_to_T(tau), head, tail, problem.polytope_A,
+                             problem.polytope_b, problem.segment_corridor,
+                             params.samples_per_piece, params.weight_jerk, params.weight_time,
+                             *weights, v_lim, a_lim, PENALTY_KINDS[params.penalty],
+                             params.corridor_margin_m, gq, gT, viol, 0)
+        grad = np.concatenate((gq.reshape(-1), gT * _dT_dtau(tau)))
+        if not (np.isfinite(f) and np.all(np.isfinite(grad))):
+            return _HUGE, np.zeros_like(x)
+        outside = x - xc
+        if np.any(outside):
+            grad[outside != 0] = 0.0
+            f += WALL_WEIGHT * math.fsum(outside * outside)
+            grad += 2.0 * WALL_WEIGHT * outside
+        return f, grad
+
+    x = np.concatenate((q.reshape(-1), tau))
+    for _ in range(params.max_phases):
+        res = minimize_lbfgs(fun, x, memory=params.memory,
+                             max_iterations=params.max_iterations_per_phase,
+                             ftol=params.ftol, gtol=params.gtol)
+        fun(res.x)
+        x = np.clip(res.x, x_lo, x_hi)
+        fun(x)
+        if max(viol) <= params.tolerance:
+            break
+        weights = [w * params.weight_growth for w in weights]
+    fun(x)
+    return q.copy(), tau_to_T(tau), nfev[0]
+
+
+def test_compiled_sto_driver_matches_the_python_lbfgs_bit_for_bit():
+    """The whole-phase compiled L-BFGS is the Python `minimize_lbfgs` moved into numba: same
+    iterates, same evaluations, to the last bit."""
+    problem = _two_box_problem()
+    q0 = np.array([[3.0, 1.0, 1.0], [5.0, 1.0, 1.0], [5.0, 4.0, 1.0]])
+    T0 = np.full(4, 1.5)
+    params = StoParams()
+    res = optimize_sto(problem, q0, T0, params)
+    q_ref, T_ref, nfev_ref = _python_reference_sto(problem, q0, T0, params)
+    assert res.evaluations == nfev_ref
+    np.testing.assert_array_equal(res.waypoints_m, q_ref)
+    np.testing.assert_array_equal(res.durations_s, T_ref)
