@@ -122,7 +122,7 @@ def dense_check(mission: Mission, plan_doc: dict) -> dict:
                              + 720 * c5 * c5 * Ti ** 5))
     return {"pass": bool(ok), "max_speed": speed, "max_acceleration": accel,
             "min_clearance_m": clear, "radius_m": v.radius_m, "flight_time_s": float(T.sum()),
-            "jerk_cost": jerk, "pieces": int(len(T))}
+            "jerk_cost": jerk, "pieces": len(T)}
 
 
 def _run(cmd: list[str]) -> tuple[float, str]:

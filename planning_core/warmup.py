@@ -76,7 +76,7 @@ def build_aot(out_dir: Path | None = None) -> Path:
     stamp = _jit.source_hash()
     # the stamp as a compiled constant: a function returning a literal
     namespace: dict = {}
-    exec(f"def source_hash():\n    return {stamp}\n", namespace)  # noqa: S102
+    exec(f"def source_hash():\n    return {stamp}\n", namespace)
     cc.export("source_hash", "i8()")(namespace["source_hash"])
     for name, (module, func, sig) in EXPORTS.items():
         mod = importlib.import_module(f"planning_core.{module}")
