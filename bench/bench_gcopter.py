@@ -10,7 +10,10 @@ plan` process (wall time, and its own `runtime_s`: the cold plan), GCOPTER's who
 (`-w 0 -r 1`: wall time and its cold pipeline). Medians over --runs; ratios are ours / GCOPTER.
 Quality: flight time, jerk cost and an independent dense check of both plans (every 1 ms:
 speed ≤ v_max, ‖a‖ ≤ a_max, clearance ≥ radius_m from every obstacle solid and from the map
-bounds, computed from the mission's primitives, not from any grid or corridor).
+bounds, computed from the mission's primitives, not from any grid or corridor). GCOPTER's soft
+penalties let it exceed the limits slightly, so the quality ratios compare at equal
+certification: against GCOPTER run with the largest --limit-scale of CERT_SCALES whose plan
+passes the same check (its uncertified plan at scale 1 is reported too).
 Progress on stderr; one JSON object on the last stdout line.
 """
 
@@ -47,6 +50,7 @@ from planning_core.scenarios import load_scenario  # noqa: E402
 MAPS = ("forest", "forest_sparse", "forest_dense", "forest_dense2", "window", "bug_trap")
 DEFAULT_BINARIES = ("/work/gcopter-bench/mission_bench", "/tmp/gcopter-bench/mission_bench")
 DENSE_DT_S = 1e-3
+CERT_SCALES = (1.0, 0.995, 0.99, 0.985, 0.98, 0.97, 0.95)  # GCOPTER limit scales, for quality
 TOL = 1e-6
 
 
@@ -172,6 +176,16 @@ def bench_map(name: str, binary: str, runs: int, tmp: Path, limit_scale: float) 
     ours_q = dense_check(mission, json.loads(ours_plan_path.read_text(encoding="utf-8")))
     gc_q = dense_check(mission, json.loads(gc_plan_path.read_text(encoding="utf-8")))
     ours_q["certified"] = bool(plan.feasible)
+    # at equal certification: GCOPTER with the largest limit scale whose plan passes the check
+    gc_cert = None
+    for scale in CERT_SCALES:
+        _run([binary, str(mission_path), "--limit-scale", str(scale), "-w", "0", "-r", "1",
+              "-o", str(gc_plan_path)])
+        q = dense_check(mission, json.loads(gc_plan_path.read_text(encoding="utf-8")))
+        if q["pass"]:
+            gc_cert = {**q, "limit_scale": scale}
+            break
+    ref = gc_cert or gc_q
     return {
         "map": name,
         "medians": med,
@@ -181,8 +195,10 @@ def bench_map(name: str, binary: str, runs: int, tmp: Path, limit_scale: float) 
         "sto_vs_optimisation": med["ours_sto_ms"] / med["gc_opt_ms"],
         "ours": ours_q,
         "gcopter": gc_q,
-        "flight_time_ratio": ours_q["flight_time_s"] / gc_q["flight_time_s"],
-        "jerk_ratio": ours_q["jerk_cost"] / gc_q["jerk_cost"],
+        "gcopter_certified": gc_cert,
+        # against GCOPTER's certified plan when one of CERT_SCALES gave one
+        "flight_time_ratio": ours_q["flight_time_s"] / ref["flight_time_s"],
+        "jerk_ratio": ours_q["jerk_cost"] / ref["jerk_cost"],
         "boxes": plan.vehicles[0].corridor.num_polytopes,
     }
 

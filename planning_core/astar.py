@@ -267,10 +267,15 @@ def astar(grid: VoxelGrid, start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarra
                 f"{name} voxel {tuple(int(v) for v in idx)} is not free at this resolution: the "
                 f"{name} keeps radius_m of clearance but not a whole free voxel around it"
             )
-    path, _ = _astar(grid.occupied, s.astype(np.int64), t.astype(np.int64), _MOVES)
+    path, _ = _astar(_occ(grid), s.astype(np.int64), t.astype(np.int64), _MOVES)
     if len(path) == 0:
         raise NoPathError("no collision-free path between start and goal")
     return path
+
+
+def _occ(grid: VoxelGrid) -> np.ndarray:
+    """The occupancy array as the kernels take it: C-contiguous bool (no copy when it is)."""
+    return np.ascontiguousarray(grid.occupied, dtype=np.bool_)
 
 
 def _to_grid_units(grid: VoxelGrid, points_m: np.ndarray) -> np.ndarray:
@@ -280,7 +285,8 @@ def _to_grid_units(grid: VoxelGrid, points_m: np.ndarray) -> np.ndarray:
 def segment_is_free(grid: VoxelGrid, a_m: np.ndarray, b_m: np.ndarray) -> bool:
     """True when the whole closed segment a→b lies in free voxel cubes."""
     buf = np.empty((1, 3), dtype=np.int64)
-    _, free = supercover(grid.occupied, _to_grid_units(grid, a_m), _to_grid_units(grid, b_m), buf)
+    _, free = supercover(_occ(grid), _to_grid_units(grid, a_m).reshape(3),
+                         _to_grid_units(grid, b_m).reshape(3), buf)
     return bool(free)
 
 
@@ -296,7 +302,7 @@ def prune_path(grid: VoxelGrid, path_idx: np.ndarray, start_m: np.ndarray,
     pts = grid.centers(path_idx)
     pts[0] = start_m
     pts[-1] = goal_m
-    kept = _prune(grid.occupied, _to_grid_units(grid, pts))
+    kept = _prune(_occ(grid), np.ascontiguousarray(_to_grid_units(grid, pts)))
     return pts[kept]
 
 
@@ -324,12 +330,13 @@ def _prune(occ, units):
 
 def voxel_walk(grid: VoxelGrid, polyline_m: np.ndarray) -> np.ndarray:
     """Supercover voxels (M, 3) of a free polyline, in order, duplicates removed."""
-    units = _to_grid_units(grid, polyline_m)
+    units = np.ascontiguousarray(_to_grid_units(grid, polyline_m))
+    occ = _occ(grid)
     chunks = []
     for a, b in zip(units[:-1], units[1:], strict=True):
         cap = int(np.sum(np.abs(np.floor(b) - np.floor(a)))) + 4
         buf = np.empty((cap, 3), dtype=np.int64)
-        count, free = supercover(grid.occupied, a, b, buf)
+        count, free = supercover(occ, a, b, buf)
         if not free:
             raise NoPathError("pruned path leaves free space (internal error)")
         chunks.append(buf[:count])

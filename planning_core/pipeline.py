@@ -24,6 +24,7 @@ from planning_core.timing import (
     MIN_PIECE_TIME_S,
     initial_durations,
     rest_to_rest_time,
+    route_sto_weights,
     stop_and_go,
 )
 from planning_core.trajectory import PiecewisePolynomial
@@ -288,6 +289,9 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
         hint = finer_resolution_hint(mission_map, vehicle.radius_m, start, goal)
         raise NoPathError(f"{exc}; {hint}") from None
     pruned = prune_path(grid, path_idx, start, goal)
+    if sto_params is None:  # the route's shape sets STO's time weight and piece length
+        w_time, piece_m = route_sto_weights(pruned)
+        params = replace(params, weight_time=w_time, piece_length_m=piece_m)
     t2 = time.perf_counter()
     walk = voxel_walk(grid, pruned)
     corridor = build_corridor(grid, walk)

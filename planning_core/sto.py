@@ -62,7 +62,9 @@ class StoParams:
     max_phases: int = 3
     max_iterations_per_phase: int = 200
     corridor_margin_m: float = 0.03
-    limit_margin: float = 0.03  # v_lim = (1 - margin) v_max, same for a
+    # v_lim = (1 - margin) v_max, same for a: small, so that STO cruises near v_max; the exact
+    # certificate catches what the samples miss (a time stretch of a fraction of a percent)
+    limit_margin: float = 0.005
     tolerance: float = 1e-4  # sampled violation below which phases stop (m, m/s, m/s²)
     penalty: str = "l2"
     ftol: float = 1e-6  # L-BFGS relative decrease that ends a phase

@@ -76,3 +76,48 @@ def stop_and_go(points_m: np.ndarray, v_max: float, a_max: float, t0_s: float = 
     coeffs[:, :, 4] = -15.0 * delta / T[:, None] ** 4
     coeffs[:, :, 5] = 6.0 * delta / T[:, None] ** 5
     return PiecewisePolynomial(T, coeffs, t0_s)
+
+
+# STO's time weight from the route's shape (see `route_sto_weights`)
+TIME_WEIGHT_STRAIGHT = 1.0
+TIME_WEIGHT_WINDING = 10.0
+BEND_STRAIGHT_PER_M = 0.02  # Σ(1 − cos θ) per metre of route at or below which it is straight
+BEND_WINDING_PER_M = 0.035  # ... at or above which it is winding
+PIECE_LENGTH_STRAIGHT_M = 4.0
+
+
+def route_bend_per_m(polyline_m: np.ndarray) -> float:
+    """Σ (1 − cos θ_k) over the turns θ_k of a polyline (K, 3), divided by its length, 1/m
+    (a right angle adds 1). Basic IEEE arithmetic only (no BLAS, no libm), so the value —
+    and the weights drawn from it — are the same on every machine."""
+    d = np.diff(np.asarray(polyline_m, float), axis=0)
+    n = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+    d, n = d[n > 0], n[n > 0]
+    if len(n) < 2:
+        return 0.0
+    u = d / n[:, None]
+    cos = u[:-1, 0] * u[1:, 0] + u[:-1, 1] * u[1:, 1] + u[:-1, 2] * u[1:, 2]
+    bend = 0.0
+    for c in (1.0 - cos).tolist():  # a fixed-order sum
+        bend += c
+    length = 0.0
+    for x in n.tolist():
+        length += x
+    return bend / length
+
+
+def route_sto_weights(polyline_m: np.ndarray) -> tuple[float, float]:
+    """STO's time weight and piece length (m) for a route (the pruned path, (K, 3)).
+
+    On a straight route the speed limit binds in the cruise and a larger time weight buys
+    little time for much jerk: weight 1, pieces of at most 4 m. On a winding one the time is
+    lost in the turns, where a larger weight (10) buys speed at moderate jerk, and one piece
+    per box (no splitting) gives a smoother curve through them. In between, the weight grows
+    linearly with the bend per metre (`route_bend_per_m`).
+    """
+    bend = route_bend_per_m(polyline_m)
+    s = min(max((bend - BEND_STRAIGHT_PER_M) / (BEND_WINDING_PER_M - BEND_STRAIGHT_PER_M),
+                0.0), 1.0)
+    if s == 0.0:
+        return TIME_WEIGHT_STRAIGHT, PIECE_LENGTH_STRAIGHT_M
+    return TIME_WEIGHT_STRAIGHT + s * (TIME_WEIGHT_WINDING - TIME_WEIGHT_STRAIGHT), 1e6

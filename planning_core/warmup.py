@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-# Exported entry points: name → (module, function, signature). Arrays that callers pass in
-# from elsewhere take any layout ("A"); the planner's own work arrays are C-contiguous.
-_OCC = "b1[:, :, :]"
+# Exported entry points: name → (module, function, signature); every array C-contiguous (the
+# Python wrappers make them so).
+_OCC = "b1[:, :, ::1]"
 _F1 = "f8[::1]"
 _F2 = "f8[:, ::1]"
 _F3 = "f8[:, :, ::1]"
@@ -29,8 +29,8 @@ EXPORTS: dict[str, tuple[str, str, str]] = {
     "astar___astar": ("astar", "_astar",
                       f"Tuple((i8[:, ::1], i8))({_OCC}, {_I1}, {_I1}, i8[:, ::1])"),
     "astar__supercover": ("astar", "supercover",
-                          f"Tuple((i8, b1))({_OCC}, f8[:], f8[:], i8[:, ::1])"),
-    "astar___prune": ("astar", "_prune", f"i8[::1]({_OCC}, f8[:, :])"),
+                          f"Tuple((i8, b1))({_OCC}, f8[::1], f8[::1], i8[:, ::1])"),
+    "astar___prune": ("astar", "_prune", f"i8[::1]({_OCC}, f8[:, ::1])"),
     "corridor___prefix_sum_3d": ("corridor", "_prefix_sum_3d", f"void(b1[:, :, ::1], {_I3})"),
     "corridor___box_count": ("corridor", "_box_count", f"i8({_I3}, i8, i8, i8, i8, i8, i8)"),
     "corridor__grow_box": ("corridor", "grow_box", f"void({_I3}, {_I1}, {_I1}, {_I1}, {_I1})"),
