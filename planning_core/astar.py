@@ -33,6 +33,23 @@ def _moves() -> np.ndarray:
 _MOVES = _moves()
 
 
+def _need(moves: np.ndarray) -> np.ndarray:
+    """need[m]: bit mask of the moves whose voxels the block crossed by move m holds (the
+    sub-steps of m, m itself included): no corner cutting means all of them must be free."""
+    index = {tuple(int(c) for c in mv): k for k, mv in enumerate(moves)}
+    out = np.zeros(len(moves), dtype=np.int64)
+    for k, (dx, dy, dz) in enumerate(moves):
+        for ax in range(2 if dx else 1):
+            for ay in range(2 if dy else 1):
+                for az in range(2 if dz else 1):
+                    if ax or ay or az:
+                        out[k] |= 1 << index[(ax * int(dx), ay * int(dy), az * int(dz))]
+    return out
+
+
+_NEED = _need(_MOVES)
+
+
 @njit(cache=True)
 def _octile(dx: float, dy: float, dz: float) -> float:
     a = abs(dx)
@@ -92,7 +109,9 @@ def _heap_pop(hk, hv, size):
 
 
 @njit(cache=True)
-def _astar(occ, start, goal, moves):
+def _astar(occ, start, goal, moves, need):
+    """A* from voxel `start` to `goal` (3,) on `occ`; moves (26, 3) and need (26,) the bit
+    masks of `_NEED`. Returns (path (M, 3), expanded count); an empty path when unreachable."""
     nx, ny, nz = occ.shape
     n = nx * ny * nz
     # g and parent are only read where state says they were written: no O(n) fill (filling
@@ -111,6 +130,7 @@ def _astar(occ, start, goal, moves):
     hk, hv, size = _heap_push(hk, hv, size, _octile(start[0] - goal[0], start[1] - goal[1],
                                                     start[2] - goal[2]), s)
     expanded = 0
+    n_moves = moves.shape[0]
     while size > 0:
         _, u, size = _heap_pop(hk, hv, size)
         if state[u] == 2:
@@ -122,26 +142,28 @@ def _astar(occ, start, goal, moves):
         ux = u // (ny * nz)
         uy = (u // nz) % ny
         uz = u % nz
-        for m in range(moves.shape[0]):
+        # which of the 26 neighbours are free voxels of the grid (one look-up each): a move
+        # is allowed when every voxel of the block it crosses is, i.e. need[m] ⊆ free
+        free = 0
+        for m in range(n_moves):
+            vx = ux + moves[m, 0]
+            vy = uy + moves[m, 1]
+            vz = uz + moves[m, 2]
+            if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
+                continue
+            if not occ[vx, vy, vz]:
+                free |= 1 << m
+        for m in range(n_moves):
+            if (free & need[m]) != need[m]:
+                continue
             dx = moves[m, 0]
             dy = moves[m, 1]
             dz = moves[m, 2]
             vx = ux + dx
             vy = uy + dy
             vz = uz + dz
-            if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
-                continue
             v = (vx * ny + vy) * nz + vz
-            if state[v] == 2 or occ[vx, vy, vz]:
-                continue
-            # no corner cutting: every voxel of the crossed block must be free
-            blocked = False
-            for ax in range(2 if dx != 0 else 1):
-                for ay in range(2 if dy != 0 else 1):
-                    for az in range(2 if dz != 0 else 1):
-                        if occ[ux + ax * dx, uy + ay * dy, uz + az * dz]:
-                            blocked = True
-            if blocked:
+            if state[v] == 2:
                 continue
             nnz = (dx != 0) + (dy != 0) + (dz != 0)
             step = 1.0 if nnz == 1 else (1.4142135623730951 if nnz == 2 else 1.7320508075688772)
@@ -171,6 +193,26 @@ def _astar(occ, start, goal, moves):
 
 
 @njit(cache=True)
+def _blocked(occ, x, y, z):
+    """True when voxel (x, y, z) is outside the grid or occupied."""
+    nx, ny, nz = occ.shape
+    return x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz or occ[x, y, z]
+
+
+@njit(cache=True)
+def _axis_setup(p, q):
+    """Voxel walk set-up on one axis: (cell, end cell, step, t_max, t_delta)."""
+    cur = int(np.floor(p))
+    end = int(np.floor(q))
+    d = q - p
+    if d > 0:
+        return cur, end, 1, (cur + 1 - p) / d, 1.0 / d
+    if d < 0:
+        return cur, end, -1, (cur - p) / d, -1.0 / d
+    return cur, end, 0, np.inf, np.inf
+
+
+@njit(cache=True)
 def supercover(occ, p, q, out):
     """Walk the voxels the closed segment p→q touches (grid units); write them into `out`.
 
@@ -179,79 +221,66 @@ def supercover(occ, p, q, out):
     not counted (a goal exactly radius_m from an obstacle stays reachable).
 
     Returns (count, free): count voxels written (capped at out's length), free is False as soon
-    as one touched voxel is occupied or outside the grid.
+    as one touched voxel is occupied or outside the grid. Scalars only: no allocation per step.
     """
-    nx, ny, nz = occ.shape
-    cur = np.empty(3, dtype=np.int64)
-    end = np.empty(3, dtype=np.int64)
-    step = np.zeros(3, dtype=np.int64)
-    t_max = np.full(3, np.inf)
-    t_delta = np.full(3, np.inf)
-    d = q - p
-    for ax in range(3):
-        cur[ax] = int(np.floor(p[ax]))
-        end[ax] = int(np.floor(q[ax]))
-        if d[ax] > 0:
-            step[ax] = 1
-            t_max[ax] = (cur[ax] + 1 - p[ax]) / d[ax]
-            t_delta[ax] = 1.0 / d[ax]
-        elif d[ax] < 0:
-            step[ax] = -1
-            t_max[ax] = (cur[ax] - p[ax]) / d[ax]
-            t_delta[ax] = -1.0 / d[ax]
+    c0, e0, s0, m0, d0 = _axis_setup(p[0], q[0])
+    c1, e1, s1, m1, d1 = _axis_setup(p[1], q[1])
+    c2, e2, s2, m2, d2 = _axis_setup(p[2], q[2])
     count = 0
     cap = out.shape[0]
     while True:
-        if (cur[0] < 0 or cur[1] < 0 or cur[2] < 0 or cur[0] >= nx or cur[1] >= ny
-                or cur[2] >= nz or occ[cur[0], cur[1], cur[2]]):
+        if _blocked(occ, c0, c1, c2):
             return count, False
         if count < cap:
-            out[count] = cur
+            out[count, 0] = c0
+            out[count, 1] = c1
+            out[count, 2] = c2
             count += 1
         # the walk ends in q's own voxel (floor): a q on a face of that closed cube only
         # touches the neighbour at q itself, which the cube already holds
-        if cur[0] == end[0] and cur[1] == end[1] and cur[2] == end[2]:
+        if c0 == e0 and c1 == e1 and c2 == e2:
             return count, True
-        t_min = min(t_max[0], t_max[1], t_max[2])
+        t_min = min(m0, m1, m2)
         if t_min > 1.0:
             return count, True
         if t_min >= 1.0 - 1e-12:
             # the next crossing is at q itself (q on a face, edge or corner): of the cubes
             # meeting there only q's own voxel matters, when it is the neighbour stepped into
-            near = True
-            for ax in range(3):
-                gap = end[ax] - cur[ax]
-                if gap != 0 and gap != step[ax]:
-                    near = False
-            if near:
-                if (end[0] < 0 or end[1] < 0 or end[2] < 0 or end[0] >= nx or end[1] >= ny
-                        or end[2] >= nz or occ[end[0], end[1], end[2]]):
+            g0 = e0 - c0
+            g1 = e1 - c1
+            g2 = e2 - c2
+            if ((g0 == 0 or g0 == s0) and (g1 == 0 or g1 == s1)
+                    and (g2 == 0 or g2 == s2)):
+                if _blocked(occ, e0, e1, e2):
                     return count, False
                 if count < cap:
-                    out[count] = end
+                    out[count, 0] = e0
+                    out[count, 1] = e1
+                    out[count, 2] = e2
                     count += 1
                 return count, True
-        tie = np.zeros(3, dtype=np.bool_)
-        for ax in range(3):
-            tie[ax] = t_max[ax] - t_min <= 1e-12
+        t0 = m0 - t_min <= 1e-12
+        t1 = m1 - t_min <= 1e-12
+        t2 = m2 - t_min <= 1e-12
         # a crossing at an edge or corner also touches the voxels of every sub-step
         for mask in range(1, 7):
-            ok = True
-            nb = cur.copy()
-            for ax in range(3):
-                if (mask >> ax) & 1:
-                    if not tie[ax]:
-                        ok = False
-                    nb[ax] += step[ax]
-            if not ok:
+            b0 = (mask & 1) != 0
+            b1 = (mask & 2) != 0
+            b2 = (mask & 4) != 0
+            if (b0 and not t0) or (b1 and not t1) or (b2 and not t2):
                 continue
-            if (nb[0] < 0 or nb[1] < 0 or nb[2] < 0 or nb[0] >= nx or nb[1] >= ny
-                    or nb[2] >= nz or occ[nb[0], nb[1], nb[2]]):
+            if _blocked(occ, c0 + (s0 if b0 else 0), c1 + (s1 if b1 else 0),
+                        c2 + (s2 if b2 else 0)):
                 return count, False
-        for ax in range(3):
-            if tie[ax]:
-                cur[ax] += step[ax]
-                t_max[ax] += t_delta[ax]
+        if t0:
+            c0 += s0
+            m0 += d0
+        if t1:
+            c1 += s1
+            m1 += d1
+        if t2:
+            c2 += s2
+            m2 += d2
 
 
 def astar(grid: VoxelGrid, start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarray:
@@ -267,7 +296,7 @@ def astar(grid: VoxelGrid, start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarra
                 f"{name} voxel {tuple(int(v) for v in idx)} is not free at this resolution: the "
                 f"{name} keeps radius_m of clearance but not a whole free voxel around it"
             )
-    path, _ = _astar(_occ(grid), s.astype(np.int64), t.astype(np.int64), _MOVES)
+    path, _ = _astar(_occ(grid), s.astype(np.int64), t.astype(np.int64), _MOVES, _NEED)
     if len(path) == 0:
         raise NoPathError("no collision-free path between start and goal")
     return path

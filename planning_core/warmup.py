@@ -27,7 +27,7 @@ _I1 = "i8[::1]"
 _I3 = "i4[:, :, ::1]"
 EXPORTS: dict[str, tuple[str, str, str]] = {
     "astar___astar": ("astar", "_astar",
-                      f"Tuple((i8[:, ::1], i8))({_OCC}, {_I1}, {_I1}, i8[:, ::1])"),
+                      f"Tuple((i8[:, ::1], i8))({_OCC}, {_I1}, {_I1}, i8[:, ::1], {_I1})"),
     "astar__supercover": ("astar", "supercover",
                           f"Tuple((i8, b1))({_OCC}, f8[::1], f8[::1], i8[:, ::1])"),
     "astar___prune": ("astar", "_prune", f"i8[::1]({_OCC}, f8[:, ::1])"),
