@@ -102,25 +102,33 @@ def _box_count(S, lo0, lo1, lo2, hi0, hi1, hi2):
 
 @njit(cache=True)
 def grow_box(S, lo, hi, limit_lo, limit_hi):
-    """Grow the free index box [lo, hi] (in place) layer by layer within [limit_lo, limit_hi]."""
+    """Grow the free index box [lo, hi] (in place) layer by layer within [limit_lo, limit_hi]:
+    each pass tries −x, +x, −y, +y, −z, +z in turn, a one-voxel layer at a time."""
     grown = True
     while grown:
         grown = False
         for d in range(6):
             ax = d // 2
-            nlo = lo.copy()
-            nhi = hi.copy()
+            l0, l1, l2 = lo[0], lo[1], lo[2]
+            h0, h1, h2 = hi[0], hi[1], hi[2]
             if d % 2 == 0:
                 if lo[ax] <= limit_lo[ax]:
                     continue
-                nlo[ax] = lo[ax] - 1
-                nhi[ax] = lo[ax] - 1
+                layer = lo[ax] - 1
             else:
                 if hi[ax] >= limit_hi[ax]:
                     continue
-                nlo[ax] = hi[ax] + 1
-                nhi[ax] = hi[ax] + 1
-            if _box_count(S, nlo[0], nlo[1], nlo[2], nhi[0], nhi[1], nhi[2]) == 0:
+                layer = hi[ax] + 1
+            if ax == 0:
+                l0 = layer
+                h0 = layer
+            elif ax == 1:
+                l1 = layer
+                h1 = layer
+            else:
+                l2 = layer
+                h2 = layer
+            if _box_count(S, l0, l1, l2, h0, h1, h2) == 0:
                 if d % 2 == 0:
                     lo[ax] -= 1
                 else:
