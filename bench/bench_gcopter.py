@@ -7,7 +7,8 @@ taken from $GCOPTER_BENCH, else /work/gcopter-bench/mission_bench, else
 Per map and run, in this order: our warm pipeline (`plan_mission` in this process, warmed up
 once), GCOPTER warm (`mission_bench -w 1 -r 3`, its median), our whole `python -m planning_core
 plan` process (wall time, and its own `runtime_s`: the cold plan), GCOPTER's whole process
-(`-w 0 -r 1`: wall time and its cold pipeline). Medians over --runs; ratios are ours / GCOPTER.
+(`-w 0 -r 1`: wall time and its cold pipeline); both processes' CPU time too. Medians over
+--runs; ratios are ours / GCOPTER. The machine's load average is recorded before and after.
 Quality: flight time, jerk cost and an independent dense check of both plans (every 1 ms:
 speed ≤ v_max, ‖a‖ ≤ a_max, clearance ≥ radius_m from every obstacle solid and from the map
 bounds, computed from the mission's primitives, not from any grid or corridor). GCOPTER's soft
@@ -26,6 +27,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"  # both planners on one thread (before numpy loads)
 
+import resource  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -38,6 +40,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine  # noqa: E402
 
+from planning_core import _jit  # noqa: E402
 from planning_core.mission import (  # noqa: E402
     BoxObstacle,
     CylinderObstacle,
@@ -129,10 +132,18 @@ def dense_check(mission: Mission, plan_doc: dict) -> dict:
             "jerk_cost": jerk, "pieces": len(T)}
 
 
+_LAST_CPU_S = [0.0]
+
+
 def _run(cmd: list[str]) -> tuple[float, str]:
+    """Run a process; returns (wall time s, last stdout line); its CPU time (user + system,
+    which other load on the machine inflates far less than the wall time) in _LAST_CPU_S."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    _LAST_CPU_S[0] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({out.returncode}): {out.stderr[-500:]}")
     return wall, out.stdout.strip().splitlines()[-1]
@@ -151,11 +162,14 @@ def bench_map(name: str, binary: str, runs: int, tmp: Path, limit_scale: float) 
     gc_args = [binary, str(mission_path), "--limit-scale", str(limit_scale)]
     cols: dict[str, list[float]] = {k: [] for k in (
         "ours_warm_ms", "gc_warm_ms", "ours_cold_runtime_ms", "gc_cold_ms",
-        "ours_process_s", "gc_process_s", "ours_sto_ms", "gc_opt_ms")}
+        "ours_process_s", "gc_process_s", "ours_process_cpu_s", "gc_process_cpu_s",
+        "ours_warm_cpu_ms", "ours_sto_ms", "gc_opt_ms")}
     for r in range(runs):
         t = time.perf_counter()
+        c = time.process_time()
         plan = plan_mission(mission)
         cols["ours_warm_ms"].append((time.perf_counter() - t) * 1e3)
+        cols["ours_warm_cpu_ms"].append((time.process_time() - c) * 1e3)
         cols["ours_sto_ms"].append(plan.vehicles[0].stage_times.sto_s * 1e3)
         _, line = _run([*gc_args, "-w", "1", "-r", "3"])
         gw = json.loads(line)
@@ -164,9 +178,11 @@ def bench_map(name: str, binary: str, runs: int, tmp: Path, limit_scale: float) 
         wall, line = _run([sys.executable, "-m", "planning_core", "plan", str(mission_path),
                            "-o", str(ours_plan_path)])
         cols["ours_process_s"].append(wall)
+        cols["ours_process_cpu_s"].append(_LAST_CPU_S[0])
         cols["ours_cold_runtime_ms"].append(json.loads(line)["runtime_s"] * 1e3)
         wall, line = _run([*gc_args, "-w", "0", "-r", "1", "-o", str(gc_plan_path)])
         cols["gc_process_s"].append(wall)
+        cols["gc_process_cpu_s"].append(_LAST_CPU_S[0])
         cols["gc_cold_ms"].append(json.loads(line)["pipeline_ms"])
         print(f"{name} run {r + 1}/{runs}: warm ours {cols['ours_warm_ms'][-1]:.1f} ms, "
               f"GCOPTER {cols['gc_warm_ms'][-1]:.1f} ms; process ours "
@@ -192,6 +208,7 @@ def bench_map(name: str, binary: str, runs: int, tmp: Path, limit_scale: float) 
         "warm_ratio": med["ours_warm_ms"] / med["gc_warm_ms"],
         "cold_ratio": med["ours_cold_runtime_ms"] / med["gc_cold_ms"],
         "process_ratio": med["ours_process_s"] / med["gc_process_s"],
+        "process_cpu_ratio": med["ours_process_cpu_s"] / med["gc_process_cpu_s"],
         "sto_vs_optimisation": med["ours_sto_ms"] / med["gc_opt_ms"],
         "ours": ours_q,
         "gcopter": gc_q,
@@ -220,6 +237,7 @@ def main() -> int:
         return 0
     build_info = Path(binary).with_name("BUILD_INFO")
     results = []
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.maps.split(","):
             results.append(bench_map(name.strip(), binary, args.runs, Path(tmp),
@@ -230,7 +248,9 @@ def main() -> int:
         "gcopter_binary": binary,
         "gcopter_build": build_info.read_text().strip() if build_info.exists() else "unknown",
         "gcopter_limit_scale": args.limit_scale,
+        "our_kernels": _jit.AOT_STATE,
         "maps": results,
+        "load_average_before_after": [load_before, os.getloadavg()],
         "machine": machine(),
     }))
     return 0

@@ -6,24 +6,29 @@ Progress on stderr; one JSON object on the last stdout line.
 
 from __future__ import annotations
 
-import argparse
-import json
-import statistics
-import sys
-import time
-from dataclasses import replace
-from pathlib import Path
+import os
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one BLAS/OpenMP thread, before numpy loads
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _machine import machine
+from _machine import machine  # noqa: E402
 
-from planning_core.mission import load_mission, parse_mission
-from planning_core.occupancy import build_occupancy
-from planning_core.pipeline import plan_vehicle
-from planning_core.scenarios import load_scenario
-from planning_core.sto import StoParams, sto_objective
+from planning_core.mission import load_mission, parse_mission  # noqa: E402
+from planning_core.occupancy import build_occupancy  # noqa: E402
+from planning_core.pipeline import plan_vehicle  # noqa: E402
+from planning_core.scenarios import load_scenario  # noqa: E402
+from planning_core.sto import StoParams, sto_objective  # noqa: E402
 
 
 def _median(xs: list[float]) -> float:
