@@ -21,6 +21,7 @@ from planning_core.certify import TrajectoryCertificate
 from planning_core.mission import Mission
 from planning_core.occupancy import build_occupancy
 from planning_core.pipeline import VehiclePlan, plan_vehicle
+from planning_core.sto import StoParams
 from planning_core.trajectory import PiecewisePolynomial
 
 QP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
@@ -58,7 +59,8 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     for penalty in ("l2", "l1", "log"):
         say(f"compare: sto-{penalty} ...")
         planner = replace(mission.planner, corridor_penalty=penalty, refine="none")
-        vp = plan_vehicle(mission.map, vehicle, planner, grid=grid)
+        # the seed's STO settings (limit margin 0.03, weight 1, 4 m pieces), not the pipeline's
+        vp = plan_vehicle(mission.map, vehicle, planner, StoParams(penalty=penalty), grid=grid)
         plans[penalty] = vp
         rows.append({
             "method": f"sto-{penalty}",

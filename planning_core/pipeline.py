@@ -19,7 +19,13 @@ from planning_core.corridor import Corridor, build_corridor, initial_pieces
 from planning_core.errors import InternalPlanningError, NoPathError, PlanningError
 from planning_core.mission import MapSpec, Mission, PlannerParams, VehicleSpec
 from planning_core.occupancy import VoxelGrid, build_occupancy
-from planning_core.sto import StoParams, StoProblem, StoResult, optimize_sto
+from planning_core.sto import (
+    CRUISE_LIMIT_MARGIN,
+    StoParams,
+    StoProblem,
+    StoResult,
+    optimize_sto,
+)
 from planning_core.timing import (
     MIN_PIECE_TIME_S,
     initial_durations,
@@ -273,7 +279,11 @@ def metrics_of(trajectory: PiecewisePolynomial, cert: TrajectoryCertificate,
 def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
                  planner: PlannerParams = PlannerParams(), sto_params: StoParams | None = None,
                  grid: VoxelGrid | None = None) -> VehiclePlan:
-    """Plan one vehicle rest-to-rest from start to goal; raises PlanningError if impossible."""
+    """Plan one vehicle rest-to-rest from start to goal; raises PlanningError if impossible.
+
+    Without `sto_params` and with method "sto", STO cruises near v_max (CRUISE_LIMIT_MARGIN)
+    with the time weight and piece length of the route's shape (`timing.route_sto_weights`);
+    otherwise StoParams' defaults (the seed's) or the given ones."""
     params = sto_params or StoParams(penalty=planner.corridor_penalty)
     t0 = time.perf_counter()
     if grid is None:
@@ -289,9 +299,12 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
         hint = finer_resolution_hint(mission_map, vehicle.radius_m, start, goal)
         raise NoPathError(f"{exc}; {hint}") from None
     pruned = prune_path(grid, path_idx, start, goal)
-    if sto_params is None:  # the route's shape sets STO's time weight and piece length
+    if sto_params is None and planner.method == "sto":
+        # cruise near v_max; the route's shape sets the time weight (the MIQP keeps the seed's
+        # STO: its uniform-time setup is STO's total time)
         w_time, piece_m = route_sto_weights(pruned)
-        params = replace(params, weight_time=w_time, piece_length_m=piece_m)
+        params = replace(params, weight_time=w_time, piece_length_m=piece_m,
+                         limit_margin=CRUISE_LIMIT_MARGIN)
     t2 = time.perf_counter()
     walk = voxel_walk(grid, pruned)
     corridor = build_corridor(grid, walk)

@@ -44,6 +44,12 @@ WAYPOINT_PAD_M = 1.0
 WALL_WEIGHT = 1e3
 
 
+CRUISE_LIMIT_MARGIN = 0.005
+"""The pipeline's limit margin (`plan_vehicle` without explicit StoParams): small, so that STO
+cruises near v_max; the exact certificate catches what the samples miss (a time stretch of a
+fraction of a percent). StoParams' default (0.03) is the seed's, kept for `compare`."""
+
+
 class StoError(PlanningError):
     """STO cannot produce a trajectory (the MINCO system is singular at the final iterate)."""
 
@@ -62,9 +68,7 @@ class StoParams:
     max_phases: int = 3
     max_iterations_per_phase: int = 200
     corridor_margin_m: float = 0.03
-    # v_lim = (1 - margin) v_max, same for a: small, so that STO cruises near v_max; the exact
-    # certificate catches what the samples miss (a time stretch of a fraction of a percent)
-    limit_margin: float = 0.005
+    limit_margin: float = 0.03  # v_lim = (1 - margin) v_max, same for a
     tolerance: float = 1e-4  # sampled violation below which phases stop (m, m/s, m/s²)
     penalty: str = "l2"
     ftol: float = 1e-6  # L-BFGS relative decrease that ends a phase

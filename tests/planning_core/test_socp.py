@@ -23,6 +23,7 @@ from planning_core.pipeline import plan_vehicle
 from planning_core.qp import inscribed_ball_polytope, solve_fixed_assignment_qp
 from planning_core.scenarios import load_scenario
 from planning_core.socp import solve_fixed_assignment_socp
+from planning_core.sto import StoParams
 from planning_core.trajectory import PiecewisePolynomial
 from tests.planning_core.corridors import GOAL, L_BOXES, L_GOAL, L_START, START, WIDE, box
 
@@ -116,7 +117,9 @@ def test_search_moves_pieces_until_no_slack():
 @pytest.fixture(scope="module")
 def forest():
     mission = parse_mission(load_scenario("forest"))
-    vp = plan_vehicle(mission.map, mission.vehicles[0], mission.planner)
+    # the seed's STO (limit margin 0.03, time weight 1): the setup issue 3's numbers refer to
+    params = StoParams(penalty=mission.planner.corridor_penalty)
+    vp = plan_vehicle(mission.map, mission.vehicles[0], mission.planner, params)
     return vp, vp.corridor.halfspace_list()
 
 
