@@ -1,6 +1,6 @@
 """Compile the planner's kernels at install time: `python -m planning_core.warmup`.
 
-Builds `planning_core._kernels_aot` (numba's ahead-of-time compiler, a C compiler needed) from
+Writes the package's byte code, then builds `planning_core._kernels_aot` (numba's ahead-of-time compiler, a C compiler needed) from
 the numba kernels of astar, corridor, minco and sto, stamped with their source hash (see
 `planning_core._jit`), then checks it in a fresh process: that process must load it, plan the
 built-in forest without importing numba, and give the same trajectory, bit for bit, as the JIT.
@@ -120,8 +120,18 @@ def _plan_in_child(no_aot: bool) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def compile_bytecode() -> bool:
+    """Write the package's .pyc files (a process then skips compiling ~0.2 s of source, even
+    where PYTHONDONTWRITEBYTECODE keeps imports from writing them); True when all compiled."""
+    import compileall
+
+    return bool(compileall.compile_dir(str(Path(__file__).resolve().parent), quiet=1))
+
+
 def main() -> int:
     t0 = time.perf_counter()
+    if not compile_bytecode():
+        _say("some modules did not byte-compile (see above)")
     _say("planning once with numba's JIT (fills its cache; the reference plan)")
     ref = _plan_in_child(no_aot=True)
     _say(f"JIT plan done ({time.perf_counter() - t0:.0f} s); compiling the kernels ahead of "
