@@ -2,8 +2,9 @@
 
 Writes the package's byte code, then builds `planning_core._kernels_aot` (numba's ahead-of-time
 compiler; a C compiler needed) from the numba kernels of astar, corridor, minco and sto,
-stamped with their source hash (see `planning_core._jit`), then checks it in a fresh process: that process must load it, plan the
-built-in forest without importing numba, and give the same trajectory, bit for bit, as the JIT.
+stamped with their source hash (see `planning_core._jit`), then checks it in a fresh process:
+that process must load it, plan the built-in forest without importing numba, and give the same
+trajectory, bit for bit, as the JIT.
 If the build is impossible (no compiler), it warms numba's on-disk cache instead by planning
 once, and says that the first plan of each process will still load that cache.
 Progress on stderr; exit status 0 when the kernels are ready either way.
