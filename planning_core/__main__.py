@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenario", help="write a built-in mission")
     p.add_argument("name")
     p.add_argument("-o", "--output", help="mission file to write (default stdout)")
-    p.add_argument("--vehicles", type=int, help="vehicle count (wall_gap)")
+    p.add_argument("--vehicles", type=int, help="vehicle count (wall_gap, swap, crossing)")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("plan", help="plan every vehicle of a mission")
     p.add_argument("mission")

@@ -302,6 +302,158 @@ def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
         moves += 1
 
 
+REROUTE_MIN_GAIN_S = 0.5  # a space-time route must arrive this much before the delayed plan
+REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs curves)
+REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
+LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
+REROUTE_SLOWDOWNS = (1.0, 1.4, 2.0)  # lattice step multipliers tried in turn
+
+
+@dataclass
+class _RerouteContext:
+    """What a space-time re-route needs beyond the plans: grids by radius, their summed-volume
+    tables, and the mission's first instant."""
+
+    grids: dict
+    summed: dict
+    t_base_s: float
+
+    def summed_for(self, radius_m: float) -> np.ndarray:
+        if radius_m not in self.summed:
+            from planning_core.corridor import summed_volume
+
+            self.summed[radius_m] = summed_volume(self.grids[radius_m].occupied)
+        return self.summed[radius_m]
+
+
+def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
+            required_m: Sequence[float], ctx: _RerouteContext) -> VehiclePlan | None:
+    """Re-plan `plan`'s vehicle in space and time around `others` (their certified
+    trajectories, waits and hovers included): space-time A*, per-piece corridors with
+    separating planes, the fixed-assignment SOCP, the exact certificate. None if no lattice
+    route, no separable pieces or no certified SOCP solution within the budgets."""
+    from planning_core.pipeline import _certify
+    from planning_core.separation import build_pieces
+    from planning_core.socp import solve_fixed_assignment_socp
+    from planning_core.spacetime import space_time_search
+
+    v = plan.vehicle
+    grid = ctx.grids.get(v.radius_m)
+    if grid is None:
+        return None
+    summed = ctx.summed_for(v.radius_m)
+    cell = 2.0 * grid.resolution_m
+    req = np.asarray(required_m, float)
+    for slow in REROUTE_SLOWDOWNS:
+        step = slow * np.sqrt(2.0) * cell / (LATTICE_SPEED_FRACTION * v.v_max)
+        path = space_time_search(grid, summed, np.asarray(v.start_m), np.asarray(v.goal_m),
+                                 list(others), req, ctx.t_base_s, v.t0_s, cell, step,
+                                 REROUTE_BUFFER_M, REROUTE_HORIZON_STEPS)
+        if path is None:
+            return None  # a slower lattice cannot find what a faster one did not
+        pieces = build_pieces(path, grid, summed, list(others), req)
+        if pieces is None:
+            continue
+        sigma = np.arange(len(pieces.durations_s))
+        res = solve_fixed_assignment_socp(np.asarray(v.start_m), np.asarray(v.goal_m),
+                                          pieces.polytopes(), sigma, pieces.durations_s,
+                                          v.v_max, v.a_max)
+        if not res.success or res.coefficients is None:
+            continue
+        traj = PiecewisePolynomial(pieces.durations_s, res.coefficients, pieces.t0_s)
+        cert = _certify(traj, pieces.corridor, sigma, v)
+        if not cert.feasible:
+            continue
+        note = (f"re-routed in space and time ({len(sigma)} pieces, lattice "
+                f"{cell:.2f} m / {step:.3f} s, {path.expanded} nodes)")
+        return replace(plan, trajectory=traj, corridor=pieces.corridor, segment_corridor=sigma,
+                       certificate=cert, pruned_path_m=pieces.keyframes_m,
+                       metrics=metrics_of(traj, cert, plan.metrics.runtime_s),
+                       repairs=(*plan.repairs, note))
+    return None
+
+
+def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
+                       ctx: _RerouteContext) -> tuple[list[VehiclePlan], list[dict]]:
+    """Prioritised planning in space and time (the default rule): in priority order each
+    vehicle keeps its plan, departs later by the clearing delay, or — when no delay clears
+    it, or a space-time route around the vehicles before it arrives at least
+    REROUTE_MIN_GAIN_S earlier — flies that route. A vehicle that neither can clear moves
+    ahead of its blocker and the pass restarts (at most len(plans) moves)."""
+    margin = params.safety_margin_m
+    order = _priority_order(plans, params)
+    base = list(plans)
+    moves = 0
+    while True:
+        current = list(base)
+        rows: list[dict] = []
+        blocked = None
+        for pos, k in enumerate(order):
+            ahead = order[:pos]
+            if not ahead:
+                continue
+            others = [current[j].trajectory for j in ahead]
+            req = [_required(current, j, k, margin) for j in ahead]
+            tr = current[k].trajectory
+            delay = clearing_delay(tr, others, req, params.conflict_dt_s, 0.0)
+            if delay <= 0.0:
+                continue
+            chosen = None
+            lattice_floor = _lattice_arrival_floor(current[k], ctx)
+            if delay >= MAX_CLEARING_DELAY_S or (
+                    lattice_floor < tr.end_time_s + delay - REROUTE_MIN_GAIN_S):
+                routed = reroute(current[k], others, req, ctx)
+                if routed is not None and (
+                        delay >= MAX_CLEARING_DELAY_S or routed.trajectory.end_time_s
+                        < tr.end_time_s + delay - REROUTE_MIN_GAIN_S):
+                    chosen = routed
+            if chosen is None and delay < MAX_CLEARING_DELAY_S:
+                chosen = replace(current[k], trajectory=PiecewisePolynomial(
+                    tr.durations_s, tr.coefficients, tr.t0_s + delay))
+            if chosen is None:
+                blocker = next((j for j in reversed(ahead) if clearing_delay(
+                    tr, [current[j].trajectory], [_required(current, j, k, margin)],
+                    params.conflict_dt_s, 0.0) >= MAX_CLEARING_DELAY_S), ahead[-1])
+                blocked = (pos, order.index(blocker))
+                break
+            rerouted = chosen.trajectory.coefficients is not tr.coefficients
+            binding = _binding_vehicle(
+                [*current[:k], replace(current[k], trajectory=PiecewisePolynomial(
+                    tr.durations_s, tr.coefficients, tr.t0_s + min(delay, 1e3))),
+                 *current[k + 1:]], k, ahead, margin, params, min(delay, 1e3))
+            current[k] = chosen
+            rows.append({
+                "round": 1 + moves,
+                "pair": sorted([current[binding].vehicle.id, current[k].vehicle.id]),
+                "winner": current[binding].vehicle.id,
+                "loser": current[k].vehicle.id,
+                "window_s": list(_window(plans[binding], plans[k], margin, params)),
+                "delay_s": chosen.trajectory.t0_s - tr.t0_s,
+                "resolution": "route" if rerouted else "delay",
+                "loser_final_time_s": chosen.trajectory.end_time_s,
+                "loser_feasible": bool(chosen.certificate.feasible),
+            })
+        if blocked is None or moves >= len(plans):
+            return current, rows
+        pos, blocker_pos = blocked
+        order.insert(blocker_pos, order.pop(pos))
+        moves += 1
+
+
+def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:
+    """Earliest arrival any lattice route could have (straight-line steps from departure)."""
+    from planning_core.spacetime import steps_to
+
+    v = plan.vehicle
+    grid = ctx.grids.get(v.radius_m)
+    if grid is None:
+        return float("inf")
+    cell = 2.0 * grid.resolution_m
+    step = np.sqrt(2.0) * cell / (LATTICE_SPEED_FRACTION * v.v_max)
+    d = np.asarray(v.goal_m, float) - np.asarray(v.start_m, float)
+    return v.t0_s + step * steps_to(d, cell)
+
+
 def _binding_vehicle(plans: Sequence[VehiclePlan], k: int, ahead: Sequence[int],
                      margin_m: float, params: PlannerParams, delay_s: float) -> int:
     """The vehicle ahead that needs the largest part of k's delay."""
@@ -322,12 +474,25 @@ def _window(a: VehiclePlan, b: VehiclePlan, margin_m: float, params: PlannerPara
     return t, t
 
 
-def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams
+def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams,
+               grids: dict | None = None
                ) -> tuple[tuple[VehiclePlan, ...], DeconflictionReport, tuple[VehiclePlan, ...]]:
-    """Algorithm 1 (or the clearing schedule) with the exact separation certificate.
+    """Algorithm 1, the clearing schedule or prioritised space-time planning (`delay_rule`
+    "seed", "clearing", "spacetime"), with the exact separation certificate. `grids`: the
+    occupancy grid of each vehicle radius (needed for "spacetime" re-routes; without them it
+    falls back to delays).
 
     Returns (plans, report, initial plans).
     """
+    if params.delay_rule == "spacetime":
+        t_start = time.perf_counter()
+        ctx = _RerouteContext(dict(grids or {}), {},
+                              min(p.trajectory.t0_s for p in plans))
+        current, rows = schedule_spacetime(plans, params, ctx)
+        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m)
+        report = DeconflictionReport(tuple(rows), min_sep, not conflicts, tuple(conflicts),
+                                     runtime_s=time.perf_counter() - t_start)
+        return tuple(current), report, tuple(plans)
     if params.delay_rule == "clearing":
         t_start = time.perf_counter()
         current, rows = schedule_departures(plans, params)

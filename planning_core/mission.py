@@ -132,7 +132,9 @@ class PlannerParams:
     delay_rule: "seed" (Δt = max(α (t_e − t_s), Δt_min) spread over pieces 0..k*, then the
         frozen-segment re-optimisation) or "clearing" (a departure delay of the loser by the
         smallest time shift that clears it from every vehicle it lost to; the seed's rule
-        stalls on head-on encounters, whose windows are short).
+        stalls on head-on encounters, whose windows are short) or "spacetime" (the default:
+        prioritised planning — the clearing delay, or a space-time re-route around the
+        vehicles ranked above when no delay clears it or the route arrives earlier).
     refine: "none" (STO alone; the hard fixed-assignment refinement runs only as the repair
         step when the exact certificate fails) or "qp" (always run it after STO: STO's times
         and corridor assignment, hard constraints — the SOCP with the seed's exact
@@ -148,7 +150,7 @@ class PlannerParams:
     min_delay_s: float = 0.5
     replan_time_weight: float = 0.5
     ordering: str = "path_length"
-    delay_rule: str = "seed"
+    delay_rule: str = "spacetime"
     refine: str = "none"
     miqp_solver: str = "scip"
     miqp_times: str = "uniform"
@@ -383,7 +385,7 @@ def _parse_planner(raw: Any) -> PlannerParams:
             raw.get("ordering", d.ordering), "planner.ordering", ("path_length", "earliest_arrival")
         ),
         delay_rule=_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
-                        ("seed", "clearing")),
+                        ("seed", "clearing", "spacetime")),
         refine=_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
         miqp_solver=_miqp_solver(raw.get("miqp_solver", d.miqp_solver)),
         miqp_times=_str(raw.get("miqp_times", d.miqp_times), "planner.miqp_times",
@@ -448,6 +450,27 @@ def distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
     return _distance_to_obstacle(ob, np.asarray(x, dtype=float))
 
 
+def _check_endpoint_spacing(vehicles: tuple[VehicleSpec, ...], margin_m: float) -> None:
+    """Raise when two starts (or two goals) are closer than r_i + r_j + safety_margin_m:
+    both vehicles wait at their starts before departure and hover at their goals after
+    arrival, so no plan could keep them apart."""
+    for end in ("start", "goal"):
+        pts = np.array([getattr(v, f"{end}_m") for v in vehicles], dtype=float)
+        radii = np.array([v.radius_m for v in vehicles], dtype=float)
+        for j in range(1, len(vehicles)):
+            d = np.linalg.norm(pts[:j] - pts[j], axis=1)
+            need = radii[:j] + radii[j] + margin_m
+            bad = np.flatnonzero(d < need)
+            if bad.size:
+                i = int(bad[0])
+                raise MissionError(
+                    f"vehicles[{j}].{end}",
+                    f"{d[i]:.3f} m from the {end} of vehicles[{i}] ({vehicles[i].id!r}); "
+                    f"{vehicles[j].id!r} and {vehicles[i].id!r} need {need[i]:.3f} m "
+                    f"(radius_m + radius_m + planner.safety_margin_m): both "
+                    f"{'wait at their starts' if end == 'start' else 'hover at their goals'}")
+
+
 def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
     """Validate a mission document (a dict from JSON) and return a `Mission`.
 
@@ -483,6 +506,7 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
         seen[v.id] = k
         _check_point(mission_map, v.start_m, v.radius_m, f"vehicles[{k}].start")
         _check_point(mission_map, v.goal_m, v.radius_m, f"vehicles[{k}].goal")
+    _check_endpoint_spacing(vehicles, planner.safety_margin_m)
     return Mission(name=name, map=mission_map, vehicles=vehicles, planner=planner, origin=origin)
 
 

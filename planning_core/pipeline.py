@@ -429,11 +429,11 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
 
     initial_conflicts, initial_min, _ = exact_conflicts(plans, mission.planner.safety_margin_m)
     params = mission.planner
-    if params.method == "miqp":
+    if params.method == "miqp" and params.delay_rule == "seed":
         # MIQP trajectories have their own pieces: delay them by departure, not by STO re-runs
         params = replace(params, delay_rule="clearing")
     try:
-        final, report, initial = deconflict(plans, params)
+        final, report, initial = deconflict(plans, params, grids)
     except PlanningError:
         raise
     except Exception as exc:

@@ -6,12 +6,20 @@ import json
 from collections.abc import Callable
 from importlib import resources
 
-from planning_core.scenarios.generators import forest, narrow_passage, wall_gap
+from planning_core.scenarios.generators import (
+    crossing,
+    forest,
+    narrow_passage,
+    swap,
+    wall_gap,
+)
 
 GENERATORS: dict[str, Callable[..., dict]] = {
     "forest": forest,
     "narrow_passage": narrow_passage,
     "wall_gap": wall_gap,
+    "swap": swap,
+    "crossing": crossing,
 }
 
 

@@ -109,3 +109,54 @@ def wall_gap(vehicles: int = 8) -> dict:
         "planner": {"method": "sto", "corridor_penalty": "l2", "delay_rule": "clearing",
                     "ordering": "earliest_arrival", "max_rounds": 20},
     }
+
+
+def swap(vehicles: int = 8) -> dict:
+    """N vehicles on one line (along x, 2 m apart, 2.5 m high) exchanging places head-on: vehicle k flies to the start of vehicle
+    N-1-k, so every goal lies on the others' straight paths and every path runs through the
+    others' starts. No departure delay separates them (the first to arrive would hover on
+    the others' way): they must leave the line. Radii alternate 0.3 and 0.35 m.
+    """
+    if vehicles < 1:
+        raise ValueError("swap needs at least one vehicle")
+    spacing = 2.0
+    length = spacing * (vehicles - 1)
+    x0, y, z = 4.0, 5.0, 2.5
+    out = []
+    for k in range(vehicles):
+        start = [x0 + spacing * k, y, z]
+        goal = [x0 + spacing * (vehicles - 1 - k), y, z]
+        out.append(_vehicle(f"uav_{k}", start, goal, radius_m=0.3 if k % 2 == 0 else 0.35))
+    return {
+        "schema": SCHEMA,
+        "name": f"swap-{vehicles}",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [length + 2 * x0, 2 * y, 5.0]},
+                "resolution_m": 0.2, "obstacles": []},
+        "vehicles": out,
+        "planner": {"method": "sto", "corridor_penalty": "l2"},
+    }
+
+
+def crossing(vehicles: int = 8) -> dict:
+    """N vehicles evenly spaced on a horizontal circle, each flying to its antipode (the
+    classic swarm benchmark): every straight path runs through the centre at the same time.
+    The circle's radius keeps neighbours 2.2 m apart along it (at least 6 m)."""
+    if vehicles < 1:
+        raise ValueError("crossing needs at least one vehicle")
+    radius = max(6.0, 2.2 * vehicles / (2 * np.pi))
+    side = 2 * radius + 6.0
+    c, z = side / 2, 2.5
+    out = []
+    for k in range(vehicles):
+        a = 2 * np.pi * k / vehicles
+        start = [round(c + radius * np.cos(a), 4), round(c + radius * np.sin(a), 4), z]
+        goal = [round(c - radius * np.cos(a), 4), round(c - radius * np.sin(a), 4), z]
+        out.append(_vehicle(f"uav_{k}", start, goal))
+    return {
+        "schema": SCHEMA,
+        "name": f"crossing-{vehicles}",
+        "map": {"bounds": {"min": [0, 0, 0], "max": [round(side, 4), round(side, 4), 5.0]},
+                "resolution_m": 0.2, "obstacles": []},
+        "vehicles": out,
+        "planner": {"method": "sto", "corridor_penalty": "l2"},
+    }

@@ -1,0 +1,197 @@
+"""From a timed lattice path to a certified trajectory that provably keeps clear of the others.
+
+Method (Hönig et al., T-RO 2018, "Trajectory planning for quadrotor swarms"; the linear safe
+corridors of MADER are the same idea): the path is cut into pieces of fixed duration; piece i
+gets a convex polytope = a free box of voxels around its segment ∩, for every other vehicle
+near it during piece i's time window, one half-space that separates the segment from the
+convex hull of that vehicle's Bézier control points over the window, shifted by the required
+distance towards the segment. A piece whose control points stay in its polytope (the
+fixed-assignment SOCP keeps them there, with the seed's exact speed and acceleration cones) is
+then at least the required distance from every other vehicle at every instant of its window:
+separation holds by construction, and the exact certificate checks it anyway. A piece whose
+segment cannot be separated from someone over its window is split in time (down to one
+lattice step, which the search made separable with its buffer).
+
+The separating direction is the minimum-norm point of the Minkowski difference of the two
+point sets (Frank-Wolfe with exact line search, a fixed number of iterations); the plane is
+put as close to the other vehicle as its required distance allows, which leaves the loser all
+the room.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning_core.certify import _local_polys  # exact sub-interval polynomials
+from planning_core.corridor import Corridor, grow_box
+from planning_core.occupancy import VoxelGrid
+from planning_core.spacetime import SpaceTimePath
+from planning_core.trajectory import PiecewisePolynomial, power_to_bernstein
+
+MAX_RUN_STEPS = 6  # lattice steps merged into one piece at most
+BOX_GROWTH_M = 0.6  # how far a piece's free box may grow beyond its segment's voxels
+PLANE_SLACK_M = 0.02  # the segment must clear the plane by this much
+FW_ITERATIONS = 64
+
+
+def window_control_points(traj: PiecewisePolynomial, t_a_s: float, t_b_s: float
+                          ) -> np.ndarray:
+    """Bézier control points (m, 3) whose convex hull holds traj over [t_a_s, t_b_s]
+    (waiting at its start before t0 and hovering at its goal after the end)."""
+    knots = np.concatenate(([t_a_s, t_b_s], traj.breakpoints_s))
+    knots = np.unique(knots[(knots >= t_a_s) & (knots <= t_b_s)])
+    if knots.size < 2:
+        return traj.evaluate(np.array([t_a_s]))
+    starts, lengths = knots[:-1], np.diff(knots)
+    local = _local_polys(traj, starts, starts + 0.5 * lengths)  # (K, 3, D+1) in u = t − start
+    D = local.shape[2] - 1
+    scaled = local * lengths[:, None, None] ** np.arange(D + 1)
+    ctrl = np.einsum("ij,kaj->kia", power_to_bernstein(D), scaled)  # (K, D+1, 3)
+    return ctrl.reshape(-1, 3)
+
+
+def min_norm_point(points: np.ndarray) -> np.ndarray:
+    """Approximate minimum-norm point (3,) of conv(points (n, 3)) (Frank-Wolfe)."""
+    x = points[int(np.argmin(np.einsum("ij,ij->i", points, points)))].copy()
+    for _ in range(FW_ITERATIONS):
+        s = points[int(np.argmin(points @ x))]
+        d = x - s
+        gap = float(x @ d)
+        dd = float(d @ d)
+        if gap <= 1e-12 or dd <= 1e-18:
+            break
+        x -= min(gap / dd, 1.0) * d
+    return x
+
+
+def separating_plane(seg_a: np.ndarray, seg_b: np.ndarray, ctrl: np.ndarray,
+                     required_m: float) -> tuple[np.ndarray, float] | None:
+    """(n (3,), β): n·x ≤ β holds on the segment with PLANE_SLACK_M to spare and
+    n·c ≥ β + required_m for every control point c; None if no such plane was found."""
+    diff = np.concatenate((ctrl - seg_a, ctrl - seg_b))
+    w = min_norm_point(diff)
+    norm = float(np.linalg.norm(w))
+    if norm <= 1e-9:
+        return None
+    n = w / norm
+    beta = float(np.min(ctrl @ n)) - required_m
+    if max(float(seg_a @ n), float(seg_b @ n)) > beta - PLANE_SLACK_M:
+        return None
+    return n, beta
+
+
+@dataclass(frozen=True, eq=False)
+class TimedPieces:
+    """Pieces of a timed path: keyframes (N+1, 3) m, durations (N,) s, departure t0_s,
+    per-piece free boxes (a Corridor with one box per piece) and extra half-spaces
+    (per piece: A (m_i, 3), b (m_i,))."""
+
+    keyframes_m: np.ndarray
+    durations_s: np.ndarray
+    t0_s: float
+    corridor: Corridor
+    planes: tuple[tuple[np.ndarray, np.ndarray], ...]
+
+    def polytopes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per piece: its box ∩ its separating half-spaces, (A, b)."""
+        boxes = self.corridor.halfspace_list()
+        return [(np.vstack((A, pa)), np.concatenate((b, pb)))
+                for (A, b), (pa, pb) in zip(boxes, self.planes, strict=True)]
+
+
+def _voxel_box(grid: VoxelGrid, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    va, vb = grid.index_of(np.stack((a, b)))
+    return np.minimum(va, vb), np.maximum(va, vb)
+
+
+def _box_is_free(summed: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    shape = np.array(summed.shape) - 1
+    if np.any(lo < 0) or np.any(hi >= shape):
+        return False
+    a, b = lo, hi + 1
+    n = (summed[b[0], b[1], b[2]] - summed[a[0], b[1], b[2]] - summed[b[0], a[1], b[2]]
+         - summed[b[0], b[1], a[2]] + summed[a[0], a[1], b[2]] + summed[a[0], b[1], a[2]]
+         + summed[b[0], a[1], a[2]] - summed[a[0], a[1], a[2]])
+    return int(n) == 0
+
+
+def _runs(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray) -> list[tuple[int, int]]:
+    """Node index ranges [i, j] of merged moves: equal displacement per step, free box,
+    at most MAX_RUN_STEPS; leading waits at the start are dropped (the vehicle departs
+    later)."""
+    pts, steps = path.points_m, path.steps
+    i = 0
+    while i + 1 < len(pts) - 1 and np.allclose(pts[i + 1], pts[i]):
+        i += 1  # waiting at the start: a later departure
+    runs = []
+    while i < len(pts) - 1:
+        j = i + 1
+        step = pts[j] - pts[i]
+        while (j + 1 < len(pts) and j - i < MAX_RUN_STEPS and steps[j + 1] - steps[j] == 1
+               and np.allclose(pts[j + 1] - pts[j], step)):
+            lo, hi = _voxel_box(grid, pts[i], pts[j + 1])
+            if not _box_is_free(summed, lo, hi):
+                break
+            j += 1
+        runs.append((i, j))
+        i = j
+    return runs
+
+
+def build_pieces(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray,
+                 others: list[PiecewisePolynomial], required_m: np.ndarray
+                 ) -> TimedPieces | None:
+    """Pieces, boxes and separating planes for `path` against `others`; None when a single
+    lattice step cannot be separated from someone."""
+    pts, steps = path.points_m, path.steps
+    dt = path.step_s
+    t_of = path.t_base_s + dt * steps
+    grow = int(np.ceil(BOX_GROWTH_M / grid.resolution_m))
+    limit_hi = np.array(grid.shape) - 1
+    todo = list(reversed(_runs(path, grid, summed)))
+    # one bounding box of each other trajectory over the whole mission, for a quick skip
+    out_runs: list[tuple[int, int]] = []
+    boxes_lo, boxes_hi, planes = [], [], []
+    while todo:
+        i, j = todo.pop()
+        lo, hi = _voxel_box(grid, pts[i], pts[j])
+        lo = lo.astype(np.int64)
+        hi = hi.astype(np.int64)
+        grow_box(summed, lo, hi, np.maximum(lo - grow, 0), np.minimum(hi + grow, limit_hi))
+        lo_m = grid.origin_m + lo * grid.resolution_m
+        hi_m = grid.origin_m + (hi + 1) * grid.resolution_m
+        rows_n, rows_b = [], []
+        ok = True
+        for other, req in zip(others, required_m, strict=True):
+            ctrl = window_control_points(other, float(t_of[i]), float(t_of[j]))
+            c_lo, c_hi = ctrl.min(axis=0), ctrl.max(axis=0)
+            gap = np.maximum(np.maximum(c_lo - hi_m, lo_m - c_hi), 0.0)
+            if float(np.linalg.norm(gap)) >= req:
+                continue  # the whole box keeps clear of this vehicle's hull
+            plane = separating_plane(pts[i], pts[j], ctrl, float(req))
+            if plane is None:
+                ok = False
+                break
+            rows_n.append(plane[0])
+            rows_b.append(plane[1])
+        if not ok:
+            if j - i <= 1:
+                return None
+            mid = (i + j) // 2
+            todo.append((mid, j))
+            todo.append((i, mid))
+            continue
+        out_runs.append((i, j))
+        boxes_lo.append(lo)
+        boxes_hi.append(hi)
+        planes.append((np.array(rows_n).reshape(-1, 3), np.array(rows_b, dtype=float)))
+    keyframes = np.array([pts[out_runs[0][0]]] + [pts[j] for _, j in out_runs])
+    durations = np.array([(steps[j] - steps[i]) * dt for i, j in out_runs], dtype=float)
+    lo_idx = np.array(boxes_lo)
+    hi_idx = np.array(boxes_hi)
+    corridor = Corridor(lo_idx, hi_idx, grid.origin_m + lo_idx * grid.resolution_m,
+                        grid.origin_m + (hi_idx + 1) * grid.resolution_m)
+    return TimedPieces(keyframes, durations, float(t_of[out_runs[0][0]]), corridor,
+                       tuple(planes))
