@@ -81,18 +81,35 @@ def detect_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
 
 def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
                     ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
-    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time."""
+    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time.
+
+    A pair whose swept boxes (per piece, time-overlapping) keep at least the required
+    distance cannot conflict; its exact distance is computed only while its lower bound is
+    below the fleet minimum found so far, so the reported minimum stays exact."""
+    from planning_core.separation import SweptBoxes, separation_lower_bound
+
+    swept = [SweptBoxes.of(p.trajectory) for p in plans]
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
+    deferred = []
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
+            req = _required(plans, i, j, margin_m)
+            bound = separation_lower_bound(swept[i], swept[j])
+            if bound >= req:
+                deferred.append((bound, i, j))
+                continue
             d, t = min_separation(plans[i].trajectory, plans[j].trajectory)
             min_sep = min(min_sep, d)
-            req = _required(plans, i, j, margin_m)
             if d < req:
                 conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
                 times[(i, j)] = t
+    for bound, i, j in sorted(deferred):
+        if bound >= min_sep:
+            break
+        d, _ = min_separation(plans[i].trajectory, plans[j].trajectory)
+        min_sep = min(min_sep, d)
     return conflicts, min_sep, times
 
 
@@ -172,6 +189,76 @@ def clearing_delay(loser: PiecewisePolynomial, others: Sequence[PiecewisePolynom
     m0 = int(np.ceil(minimum_s / dt - 1e-9))
     free = np.flatnonzero(~bad[m0:])
     return float((m0 + free[0]) * dt) if free.size else MAX_CLEARING_DELAY_S
+
+
+class _ClearanceTable:
+    """`clearing_delay`'s test on one time grid for a whole schedule: every trajectory is
+    sampled and put in a k-d tree once (the schedule asks about the same ones O(N²) times),
+    and one pass gives both the joint delay and each other vehicle's own."""
+
+    def __init__(self, plans: Sequence[VehiclePlan], dt_s: float) -> None:
+        from scipy.spatial import cKDTree
+
+        self._kdtree = cKDTree
+        self.dt = max(dt_s, 0.1)
+        t_lo = min(p.trajectory.t0_s for p in plans)
+        t_hi = max(p.trajectory.end_time_s for p in plans) + 2 * MAX_CLEARING_DELAY_S
+        self.t = np.arange(t_lo, t_hi + self.dt, self.dt)
+        self.n_shift = int(MAX_CLEARING_DELAY_S / self.dt) + 1
+        self._trees: dict[int, tuple] = {}
+
+    def _entry(self, traj: PiecewisePolynomial) -> tuple:
+        """(traj, k-d tree of all samples, k-d tree of the moving samples, i0, i1): samples
+        before i0 are the start, after i1 the goal."""
+        hit = self._trees.get(id(traj))
+        if hit is None or hit[0] is not traj:
+            i0 = int(np.searchsorted(self.t, traj.t0_s, side="left"))
+            i1 = max(int(np.searchsorted(self.t, traj.end_time_s, side="right")) - 1, i0)
+            pos = traj.evaluate(self.t)
+            hit = (traj, self._kdtree(pos), self._kdtree(pos[i0:i1 + 1]), i0, i1)
+            self._trees[id(traj)] = hit
+        return hit
+
+    def _bad(self, loser: PiecewisePolynomial, other: PiecewisePolynomial, req: float
+             ) -> np.ndarray:
+        """Shifts m (on the grid) at which the shifted loser comes within req +
+        CLEARING_BUFFER_M of `other` at some sample: its moving part against every sample
+        of the other, its wait at the start (m ≥ s − i0 for each sample s at which the other
+        is near the start) and its hover at the goal (m ≤ s − i1 for each s near the goal)."""
+        r = req + CLEARING_BUFFER_M
+        _, _, moving, i0, i1 = self._entry(loser)
+        full = self._entry(other)[1]
+        bad = np.zeros(self.n_shift, bool)
+        close = full.sparse_distance_matrix(moving, r, output_type="ndarray")
+        close = close[close["v"] < r]
+        m = close["i"].astype(np.int64) - (close["j"].astype(np.int64) + i0)
+        bad[m[(m >= 0) & (m < self.n_shift)]] = True
+        near_start = np.asarray(full.query_ball_point(loser.start_m, r), dtype=np.int64)
+        near_start = near_start[np.linalg.norm(full.data[near_start] - loser.start_m, axis=1)
+                                < r] if near_start.size else near_start
+        if near_start.size:
+            bad[max(int(near_start.min()) - i0, 0):] = True
+        near_goal = np.asarray(full.query_ball_point(loser.end_m, r), dtype=np.int64)
+        near_goal = near_goal[np.linalg.norm(full.data[near_goal] - loser.end_m, axis=1)
+                              < r] if near_goal.size else near_goal
+        if near_goal.size:
+            bad[:max(int(near_goal.max()) - i1 + 1, 0)] = True
+        return bad
+
+    def _first_free(self, bad: np.ndarray) -> float:
+        free = np.flatnonzero(~bad)
+        return float(free[0] * self.dt) if free.size else MAX_CLEARING_DELAY_S
+
+    def delays(self, loser: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
+               required_m: Sequence[float]) -> tuple[float, list[float]]:
+        """(the smallest shift that clears `loser` from all `others`, each one's own)."""
+        joint = np.zeros(self.n_shift, bool)
+        own = []
+        for other, req in zip(others, required_m, strict=True):
+            bad = self._bad(loser, other, req)
+            joint |= bad
+            own.append(self._first_free(bad))
+        return self._first_free(joint), own
 
 
 def _clearing_for(plans: Sequence[VehiclePlan], assignment: dict, loser: int, margin_m: float,
@@ -302,7 +389,9 @@ def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
         moves += 1
 
 
-REROUTE_MIN_GAIN_S = 0.5  # a space-time route must arrive this much before the delayed plan
+REROUTE_DELAY_S = 2.0  # a delay beyond this is worth trying a space-time route for
+REROUTE_MIN_GAIN_S = 0.5  # a route must arrive this much before the delayed plan, and
+REROUTE_GAIN_FRACTION = 0.5  # this fraction of the delay (a slower route holds others up)
 REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs curves)
 REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
 LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
@@ -376,13 +465,16 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
 def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
                        ctx: _RerouteContext) -> tuple[list[VehiclePlan], list[dict]]:
     """Prioritised planning in space and time (the default rule): in priority order each
-    vehicle keeps its plan, departs later by the clearing delay, or — when no delay clears
-    it, or a space-time route around the vehicles before it arrives at least
-    REROUTE_MIN_GAIN_S earlier — flies that route. A vehicle that neither can clear moves
-    ahead of its blocker and the pass restarts (at most len(plans) moves)."""
+    vehicle keeps its plan, departs later by the clearing delay, or flies a space-time route
+    around the vehicles before it — when no delay clears it, or when its delay exceeds
+    REROUTE_DELAY_S and the route arrives at least max(REROUTE_MIN_GAIN_S,
+    REROUTE_GAIN_FRACTION · delay) earlier. A vehicle that neither can clear moves ahead of
+    its blocker and the pass restarts (at most len(plans) moves)."""
     margin = params.safety_margin_m
     order = _priority_order(plans, params)
     base = list(plans)
+    table = _ClearanceTable(plans, params.conflict_dt_s)
+    routes: dict[tuple, VehiclePlan | None] = {}
     moves = 0
     while True:
         current = list(base)
@@ -395,32 +487,37 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
             others = [current[j].trajectory for j in ahead]
             req = [_required(current, j, k, margin) for j in ahead]
             tr = current[k].trajectory
-            delay = clearing_delay(tr, others, req, params.conflict_dt_s, 0.0)
+            delay, own = table.delays(tr, others, req)
             if delay <= 0.0:
                 continue
             chosen = None
-            lattice_floor = _lattice_arrival_floor(current[k], ctx)
+            key = None
+            delayed_end = tr.end_time_s + delay
+            gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
             if delay >= MAX_CLEARING_DELAY_S or (
-                    lattice_floor < tr.end_time_s + delay - REROUTE_MIN_GAIN_S):
-                routed = reroute(current[k], others, req, ctx)
-                if routed is not None and (
-                        delay >= MAX_CLEARING_DELAY_S or routed.trajectory.end_time_s
-                        < tr.end_time_s + delay - REROUTE_MIN_GAIN_S):
+                    delay > REROUTE_DELAY_S
+                    and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
+                # the routes cache keeps every routed trajectory alive, and base plans stay
+                # alive, so the coefficient arrays' ids name the trajectories ahead uniquely
+                key = (k, tuple((j, current[j].trajectory.t0_s,
+                                 id(current[j].trajectory.coefficients)) for j in ahead))
+                if key not in routes:
+                    routes[key] = reroute(current[k], others, req, ctx)
+                routed = routes[key]
+                if routed is not None and (delay >= MAX_CLEARING_DELAY_S
+                                           or routed.trajectory.end_time_s
+                                           < delayed_end - gain):
                     chosen = routed
             if chosen is None and delay < MAX_CLEARING_DELAY_S:
                 chosen = replace(current[k], trajectory=PiecewisePolynomial(
                     tr.durations_s, tr.coefficients, tr.t0_s + delay))
             if chosen is None:
-                blocker = next((j for j in reversed(ahead) if clearing_delay(
-                    tr, [current[j].trajectory], [_required(current, j, k, margin)],
-                    params.conflict_dt_s, 0.0) >= MAX_CLEARING_DELAY_S), ahead[-1])
-                blocked = (pos, order.index(blocker))
+                stuck = [j for j, d in zip(ahead, own, strict=True)
+                         if d >= MAX_CLEARING_DELAY_S]
+                blocked = (pos, order.index(stuck[-1] if stuck else ahead[-1]))
                 break
-            rerouted = chosen.trajectory.coefficients is not tr.coefficients
-            binding = _binding_vehicle(
-                [*current[:k], replace(current[k], trajectory=PiecewisePolynomial(
-                    tr.durations_s, tr.coefficients, tr.t0_s + min(delay, 1e3))),
-                 *current[k + 1:]], k, ahead, margin, params, min(delay, 1e3))
+            binding = ahead[int(np.argmax(own))]
+            rerouted = chosen is routes.get(key) if key is not None else False
             current[k] = chosen
             rows.append({
                 "round": 1 + moves,

@@ -52,6 +52,48 @@ def window_control_points(traj: PiecewisePolynomial, t_a_s: float, t_b_s: float
     return ctrl.reshape(-1, 3)
 
 
+@dataclass(frozen=True, eq=False)
+class SweptBoxes:
+    """Axis-aligned boxes that hold a trajectory over time intervals: one per piece (its
+    Bézier control points' bounds), plus the wait at the start before t0 and the hover at the
+    goal after the end (unbounded intervals). t_lo_s, t_hi_s (N+2,), lo_m, hi_m (N+2, 3)."""
+
+    t_lo_s: np.ndarray
+    t_hi_s: np.ndarray
+    lo_m: np.ndarray
+    hi_m: np.ndarray
+
+    @classmethod
+    def of(cls, traj: PiecewisePolynomial) -> SweptBoxes:
+        ctrl = traj.bezier_control_points()  # (N, D+1, 3)
+        br = traj.breakpoints_s
+        t_lo = np.concatenate(([-np.inf], br[:-1], [br[-1]]))
+        t_hi = np.concatenate(([br[0]], br[1:], [np.inf]))
+        lo = np.concatenate((traj.start_m[None], ctrl.min(axis=1), traj.end_m[None]))
+        hi = np.concatenate((traj.start_m[None], ctrl.max(axis=1), traj.end_m[None]))
+        return cls(t_lo, t_hi, lo, hi)
+
+    def window_box(self, t_a_s: float, t_b_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (lo (3,), hi (3,)) of the trajectory over [t_a_s, t_b_s]."""
+        on = (self.t_lo_s <= t_b_s) & (self.t_hi_s >= t_a_s)
+        return self.lo_m[on].min(axis=0), self.hi_m[on].max(axis=0)
+
+
+def box_gap_m(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray
+              ) -> np.ndarray:
+    """Euclidean distance between axis-aligned boxes (broadcast over leading axes)."""
+    gap = np.maximum(np.maximum(lo_b - hi_a, lo_a - hi_b), 0.0)
+    return np.sqrt(np.sum(gap * gap, axis=-1))
+
+
+def separation_lower_bound(a: SweptBoxes, b: SweptBoxes) -> float:
+    """A lower bound on min_t ‖p_a(t) − p_b(t)‖: the smallest gap between boxes of a and b
+    whose time intervals overlap (0 when some overlap in space too)."""
+    on = (a.t_lo_s[:, None] <= b.t_hi_s[None, :]) & (b.t_lo_s[None, :] <= a.t_hi_s[:, None])
+    ia, ib = np.nonzero(on)
+    return float(np.min(box_gap_m(a.lo_m[ia], a.hi_m[ia], b.lo_m[ib], b.hi_m[ib])))
+
+
 def min_norm_point(points: np.ndarray) -> np.ndarray:
     """Approximate minimum-norm point (3,) of conv(points (n, 3)) (Frank-Wolfe)."""
     x = points[int(np.argmin(np.einsum("ij,ij->i", points, points)))].copy()
@@ -141,10 +183,13 @@ def _runs(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray) -> list[tupl
 
 
 def build_pieces(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray,
-                 others: list[PiecewisePolynomial], required_m: np.ndarray
-                 ) -> TimedPieces | None:
-    """Pieces, boxes and separating planes for `path` against `others`; None when a single
-    lattice step cannot be separated from someone."""
+                 others: list[PiecewisePolynomial], required_m: np.ndarray,
+                 swept: list[SweptBoxes] | None = None) -> TimedPieces | None:
+    """Pieces, boxes and separating planes for `path` against `others` (`swept`: their
+    SweptBoxes, if already known); None when a single lattice step cannot be separated from
+    someone."""
+    if swept is None:
+        swept = [SweptBoxes.of(o) for o in others]
     pts, steps = path.points_m, path.steps
     dt = path.step_s
     t_of = path.t_base_s + dt * steps
@@ -164,12 +209,14 @@ def build_pieces(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray,
         hi_m = grid.origin_m + (hi + 1) * grid.resolution_m
         rows_n, rows_b = [], []
         ok = True
-        for other, req in zip(others, required_m, strict=True):
+        for other, sw, req in zip(others, swept, required_m, strict=True):
+            w_lo, w_hi = sw.window_box(float(t_of[i]), float(t_of[j]))
+            if float(box_gap_m(lo_m, hi_m, w_lo, w_hi)) >= req:
+                continue  # the whole box keeps clear of this vehicle over the window
             ctrl = window_control_points(other, float(t_of[i]), float(t_of[j]))
             c_lo, c_hi = ctrl.min(axis=0), ctrl.max(axis=0)
-            gap = np.maximum(np.maximum(c_lo - hi_m, lo_m - c_hi), 0.0)
-            if float(np.linalg.norm(gap)) >= req:
-                continue  # the whole box keeps clear of this vehicle's hull
+            if float(box_gap_m(lo_m, hi_m, c_lo, c_hi)) >= req:
+                continue
             plane = separating_plane(pts[i], pts[j], ctrl, float(req))
             if plane is None:
                 ok = False

@@ -1,19 +1,20 @@
-"""Space-time A* for one vehicle among moving obstacles (prioritised planning, §4.5 and beyond).
+"""Space-time A* for one vehicle among moving obstacles (the search of prioritised planning).
 
 The state is (lattice point, time step): the lattice is anchored at the vehicle's start with
 spacing `cell_m` (a multiple of the voxel size), one step lasts `step_s`, and a step either
 waits or moves to one of the 18 neighbours that change at most two coordinates (a cube
-diagonal would be √(3/2) times faster than a face diagonal). A move is free of the map when every voxel of
-the bounding box of its two end voxels is free (the summed-volume table answers in O(1)), and
-free of the others when the *spatial* distance between the moved segment and each other
-vehicle's chord over the same step is at least required + `buffer_m` (stricter than the
-time-synchronised distance: it is what lets `separation.py` put a separating plane between
-the two per step). The others are sampled at the step times, waiting at their starts before
-departure and hovering at their goals after arrival. The goal is entered by one last move
-from a lattice point within √2 cells of it, and only from the step after which no other comes
-near it again. The first move from rest and the last move into the goal take RAMP_STEPS
-steps (the vehicle accelerates from and brakes to rest). Cost: arrival time in steps (a wait costs one step like a move), ties broken
-towards shorter paths (1e-3 per cell). Budgets are counts (nodes, horizon), never clocks.
+diagonal would be √(3/2) times faster than a face diagonal). A move is free of the map when
+every voxel of the bounding box of its two end voxels is free (the summed-volume table answers
+in O(1)), and free of the others when the *spatial* distance between the moved segment and
+each other vehicle's chord over the same step is at least required + `buffer_m` — stricter
+than the time-synchronised distance, and what lets `separation.py` put a separating plane
+between the two per step. The others are sampled at the step times, waiting at their starts
+before departure and hovering at their goals after arrival. The goal is entered by one last
+move from a lattice point within √2 cells of it, and only from the step after which no other
+comes near it again. The first move from rest and the last move into the goal take
+RAMP_STEPS steps (the vehicle accelerates from rest and brakes to rest). Cost: arrival time
+in steps (a wait costs one step like a move), ties broken towards shorter paths (1e-3 per
+cell). Budgets are counts (nodes, horizon), never clocks.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from numba import njit
 from planning_core.occupancy import VoxelGrid
 from planning_core.trajectory import PiecewisePolynomial
 
-MAX_NODES = 400_000  # nodes generated per search (a count budget)
+MAX_NODES = 100_000  # nodes generated per search (a count budget)
 RAMP_STEPS = 2  # the first move from rest and the last move into the goal take this many steps
 
 
@@ -336,7 +337,7 @@ def space_time_search(grid: VoxelGrid, summed: np.ndarray, start_m: np.ndarray,
     lo_i = np.floor((lo_b - start) / cell_m + 1e-9).astype(np.int64)
     hi_i = np.floor((hi_b - start) / cell_m - 1e-9).astype(np.int64)
     n_lat = (hi_i - lo_i + 1).astype(np.int64)
-    node_c, node_k, node_par, node_len, goal_node, n = _search(
+    node_c, node_k, node_par, _, goal_node, n = _search(
         summed, np.asarray(grid.origin_m, float), float(grid.resolution_m), start, goal,
         float(cell_m), lo_i, n_lat, P, req, k_depart, k_goal_ok, k_max, max_nodes)
     if goal_node < 0:

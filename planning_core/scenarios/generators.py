@@ -106,16 +106,17 @@ def wall_gap(vehicles: int = 8) -> dict:
         "map": {"bounds": {"min": [0, 0, 0], "max": [width, depth, height]}, "resolution_m": 0.2,
                 "obstacles": obstacles},
         "vehicles": out,
-        "planner": {"method": "sto", "corridor_penalty": "l2", "delay_rule": "clearing",
+        "planner": {"method": "sto", "corridor_penalty": "l2",
                     "ordering": "earliest_arrival", "max_rounds": 20},
     }
 
 
 def swap(vehicles: int = 8) -> dict:
-    """N vehicles on one line (along x, 2 m apart, 2.5 m high) exchanging places head-on: vehicle k flies to the start of vehicle
-    N-1-k, so every goal lies on the others' straight paths and every path runs through the
-    others' starts. No departure delay separates them (the first to arrive would hover on
-    the others' way): they must leave the line. Radii alternate 0.3 and 0.35 m.
+    """N vehicles on one line (along x, 2 m apart, 2.5 m high) exchanging places head-on:
+    vehicle k flies to the start of vehicle N-1-k, so every goal lies on the others' straight
+    paths and every path runs through the others' starts. No departure delay separates them
+    (the first to arrive would hover on the others' way): they must leave the line. Radii
+    alternate 0.3 and 0.35 m.
     """
     if vehicles < 1:
         raise ValueError("swap needs at least one vehicle")
