@@ -1,10 +1,23 @@
-"""Fleet deconfliction speed (issue 4): narrow_passage end to end, and wall_gap at scale.
+"""Fleet deconfliction (issues 4, 12): narrow_passage end to end, and wall_gap, swap and
+crossing at scale.
 
-narrow_passage: three plans, the deconfliction rounds and the exact certificate, median of
---runs after a warm-up. wall_gap N: time, rounds, success and the total added delay against
-the single-bottleneck lower bound: with headway h = D / v through the gap and arrivals a_k
-(each vehicle's independent crossing of the wall plane), s_k = max(a_k, s_{k-1} + h) in order
-of arrival and the bound is Σ (s_k − a_k). Progress on stderr; JSON on the last stdout line.
+narrow_passage: three plans, the deconfliction and the exact certificate, median of --runs
+after a warm-up. Each fleet row: the whole `plan_mission` time, the deconfliction's own, the
+rounds (schedule passes) and resolutions (delays, routes), the exact certificate, the total
+added delay (Σ later arrival at the goal) and the added path length (Σ flown − initially
+planned length, and Σ flown − straight start-goal distance, whose lower bound is 0).
+
+Lower bounds on the total delay. wall_gap: the single-lane gap model. Vehicle k would cross the
+wall plane at a_k (its own undelayed plan); one after another through the gap, a follower in
+the same direction needs the headway h = D / v (D = r_i + r_j + margin), an oncoming one
+h' = (L + D) / v (it may enter the gap, of length L along the flight, only once the other has
+left it by D). Within one direction first-come-first-served is optimal, so a dynamic programme
+over (vehicles sent each way, last direction) with Pareto sets of (total delay, last crossing)
+gives the model's exact minimum of Σ (s_k − a_k) (`--bound-model headway` gives the old bound,
+every vehicle one headway h apart whatever its direction). It is a bound for plans that use the
+gap one vehicle at a time; two vehicles could pass side by side in a 2 m gap, and a plan that
+beats the bound says so. swap and crossing have no bottleneck: their bound is 0.
+Progress on stderr; JSON on the last stdout line.
 """
 
 from __future__ import annotations
@@ -26,6 +39,7 @@ from planning_core.pipeline import plan_mission
 from planning_core.scenarios import load_scenario
 
 WALL_Y_M = 15.0
+WALL_THICKNESS_M = 1.0
 
 
 def _crossing_time(traj, y_m: float) -> float:
@@ -35,18 +49,51 @@ def _crossing_time(traj, y_m: float) -> float:
     return float(t[idx[0]]) if idx.size else float("nan")
 
 
-def lower_bound_delay(plan) -> float:
-    """Σ (s_k − a_k) of the single-gap headway schedule, seconds."""
-    arrivals = sorted(_crossing_time(v.trajectory, WALL_Y_M) for v in plan.initial_vehicles)
+def single_lane_bound(arrivals: list[tuple[float, int]], h_same: float, h_opp: float) -> float:
+    """Minimum of Σ (s_k − a_k) over crossing times s_k ≥ a_k with consecutive crossings
+    h_same apart in one direction and h_opp apart when the direction changes; arrivals:
+    (a_k, direction 0/1). Exact (FIFO within a direction, Pareto-set dynamic programme)."""
+    lanes = [sorted(a for a, d in arrivals if d == side) for side in (0, 1)]
+    n0, n1 = len(lanes[0]), len(lanes[1])
+    # front[(i, j, last)] = Pareto list of (total delay, last crossing time)
+    front: dict[tuple[int, int, int], list[tuple[float, float]]] = {(0, 0, -1): [(0.0, -np.inf)]}
+    for total in range(n0 + n1):
+        for i in range(max(0, total - n1), min(n0, total) + 1):
+            j = total - i
+            for last in (-1, 0, 1):
+                states = front.pop((i, j, last), None)
+                if not states:
+                    continue
+                for side, idx in ((0, i), (1, j)):
+                    if idx >= len(lanes[side]):
+                        continue
+                    a = lanes[side][idx]
+                    gap = h_same if last in (-1, side) else h_opp
+                    key = (i + (side == 0), j + (side == 1), side)
+                    bucket = front.setdefault(key, [])
+                    for cost, t_last in states:
+                        s = max(a, t_last + gap)
+                        bucket.append((cost + s - a, s))
+                    bucket.sort()
+                    kept, best_t = [], np.inf
+                    for cost, s in bucket:  # keep the Pareto set: lower cost or earlier end
+                        if s < best_t:
+                            kept.append((cost, s))
+                            best_t = s
+                    front[key] = kept
+    return min(c for states in front.values() for c, _ in states)
+
+
+def lower_bound_delay(plan, model: str = "single_lane") -> float:
+    """The wall_gap bound on Σ delay, seconds (see the module docstring)."""
     vehicles = plan.initial_vehicles
     d = 2 * max(v.vehicle.radius_m for v in vehicles) + plan.mission.planner.safety_margin_m
-    h = d / min(v.vehicle.v_max for v in vehicles)
-    total, prev = 0.0, -np.inf
-    for a in arrivals:
-        s = max(a, prev + h)
-        total += s - a
-        prev = s
-    return total
+    v = min(v.vehicle.v_max for v in vehicles)
+    arrivals = [(_crossing_time(p.trajectory, WALL_Y_M), int(p.vehicle.start_m[1] > WALL_Y_M))
+                for p in vehicles]
+    if model == "headway":
+        return single_lane_bound([(a, 0) for a, _ in arrivals], d / v, d / v)
+    return single_lane_bound(arrivals, d / v, (WALL_THICKNESS_M + d) / v)
 
 
 def added_delay(plan) -> float:
@@ -55,13 +102,62 @@ def added_delay(plan) -> float:
                      for v, b in zip(plan.vehicles, plan.initial_vehicles, strict=True)))
 
 
+def _length(traj) -> float:
+    t = np.linspace(traj.t0_s, traj.end_time_s, 4000)
+    return float(np.sum(np.linalg.norm(np.diff(traj.evaluate(t), axis=0), axis=1)))
+
+
+def added_length(plan) -> tuple[float, float]:
+    """(Σ flown − initially planned length, Σ flown − straight start-goal distance), m."""
+    flown = [_length(v.trajectory) for v in plan.vehicles]
+    planned = [_length(v.trajectory) for v in plan.initial_vehicles]
+    straight = [float(np.linalg.norm(np.subtract(v.vehicle.goal_m, v.vehicle.start_m)))
+                for v in plan.vehicles]
+    return float(sum(flown) - sum(planned)), float(sum(flown) - sum(straight))
+
+
+def fleet_row(name: str, n: int, rule: str | None) -> dict:
+    doc = load_scenario(name, vehicles=n)
+    if rule is not None:
+        doc["planner"]["delay_rule"] = rule
+    mission = parse_mission(doc)
+    t = time.perf_counter()
+    plan = plan_mission(mission)
+    elapsed = time.perf_counter() - t
+    rep = plan.deconfliction
+    extra, over_straight = added_length(plan)
+    routes = sum(1 for r in rep.rounds if r.get("resolution") == "route")
+    row = {"scenario": name, "vehicles": n, "delay_rule": mission.planner.delay_rule,
+           "ordering": mission.planner.ordering, "time_s": elapsed,
+           "deconfliction_s": rep.runtime_s,
+           "rounds": max((r["round"] for r in rep.rounds), default=0),
+           "delays": len(rep.rounds) - routes, "routes": routes,
+           "conflict_free": rep.conflict_free, "remaining_conflicts": len(rep.conflicts),
+           "min_separation_m": rep.min_separation_m,
+           "all_certified": all(v.certificate.feasible for v in plan.vehicles),
+           "total_added_delay_s": added_delay(plan),
+           "added_length_m": extra, "length_over_straight_m": over_straight,
+           "lower_bound_delay_s": lower_bound_delay(plan) if name == "wall_gap" else 0.0}
+    if name == "wall_gap":
+        row["headway_bound_delay_s"] = lower_bound_delay(plan, "headway")
+    print(f"{name} {n} {row['delay_rule']}: {elapsed:.1f} s (deconfliction "
+          f"{rep.runtime_s:.1f} s), conflict_free {rep.conflict_free}, delay "
+          f"{row['total_added_delay_s']:.1f} s (bound {row['lower_bound_delay_s']:.1f} s), "
+          f"routes {routes}", file=sys.stderr)
+    return row
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--sizes", type=int, nargs="*", default=[8, 16, 32])
+    ap.add_argument("--wall-gap", type=int, nargs="*", default=[8, 16, 32, 64])
+    ap.add_argument("--swap", type=int, nargs="*", default=[4, 8, 16])
+    ap.add_argument("--crossing", type=int, nargs="*", default=[8, 16, 32, 64])
+    ap.add_argument("--rules", nargs="*", default=["spacetime"],
+                    help="delay rules to compare (spacetime, clearing, seed)")
     args = ap.parse_args()
     narrow = parse_mission(load_scenario("narrow_passage"))
-    plan_mission(narrow)  # warm-up
+    plan_mission(narrow)  # warm-up (and the JIT caches)
     times = []
     for r in range(args.runs):
         t = time.perf_counter()
@@ -74,33 +170,14 @@ def main() -> int:
                   "conflict_free": plan.deconfliction.conflict_free,
                   "min_separation_m": plan.deconfliction.min_separation_m,
                   "round_table": list(plan.deconfliction.rounds)}
-    wall = []
-    for n in args.sizes:
-        for rule, ordering in (("clearing", "earliest_arrival"), ("clearing", "path_length"),
-                               ("seed", "path_length"), ("seed", "earliest_arrival")):
-            doc = load_scenario("wall_gap", vehicles=n)
-            doc["planner"]["delay_rule"] = rule
-            doc["planner"]["ordering"] = ordering
-            mission = parse_mission(doc)
-            t = time.perf_counter()
-            plan = plan_mission(mission)
-            elapsed = time.perf_counter() - t
-            rep = plan.deconfliction
-            row = {"vehicles": n, "delay_rule": rule, "ordering": ordering, "time_s": elapsed,
-                   "deconfliction_s": rep.runtime_s,
-                   "rounds": max((r["round"] for r in rep.rounds), default=0),
-                   "delays": len(rep.rounds), "conflict_free": rep.conflict_free,
-                   "remaining_conflicts": len(rep.conflicts),
-                   "min_separation_m": rep.min_separation_m,
-                   "total_added_delay_s": added_delay(plan),
-                   "lower_bound_delay_s": lower_bound_delay(plan)}
-            wall.append(row)
-            print(f"wall_gap {n} {rule}/{ordering}: {elapsed:.1f} s, "
-                  f"conflict_free {rep.conflict_free}, "
-                  f"delay {row['total_added_delay_s']:.1f} s (bound "
-                  f"{row['lower_bound_delay_s']:.1f} s)", file=sys.stderr)
+    rows = []
+    for name, sizes in (("wall_gap", args.wall_gap), ("swap", args.swap),
+                        ("crossing", args.crossing)):
+        for n in sizes:
+            for rule in args.rules:
+                rows.append(fleet_row(name, n, rule))
     print(json.dumps({"benchmark": "deconfliction", "narrow_passage": narrow_row,
-                      "wall_gap": wall, "machine": machine()}))
+                      "fleets": rows, "machine": machine()}))
     return 0
 
 

@@ -219,13 +219,13 @@ class _ClearanceTable:
             self._trees[id(traj)] = hit
         return hit
 
-    def _bad(self, loser: PiecewisePolynomial, other: PiecewisePolynomial, req: float
-             ) -> np.ndarray:
+    def bad(self, loser: PiecewisePolynomial, other: PiecewisePolynomial, req: float,
+            buffer_m: float) -> np.ndarray:
         """Shifts m (on the grid) at which the shifted loser comes within req +
-        CLEARING_BUFFER_M of `other` at some sample: its moving part against every sample
+        buffer_m of `other` at some sample: its moving part against every sample
         of the other, its wait at the start (m ≥ s − i0 for each sample s at which the other
         is near the start) and its hover at the goal (m ≤ s − i1 for each s near the goal)."""
-        r = req + CLEARING_BUFFER_M
+        r = req + buffer_m
         _, _, moving, i0, i1 = self._entry(loser)
         full = self._entry(other)[1]
         bad = np.zeros(self.n_shift, bool)
@@ -250,15 +250,23 @@ class _ClearanceTable:
         return float(free[0] * self.dt) if free.size else MAX_CLEARING_DELAY_S
 
     def delays(self, loser: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
-               required_m: Sequence[float]) -> tuple[float, list[float]]:
-        """(the smallest shift that clears `loser` from all `others`, each one's own)."""
+               required_m: Sequence[float], buffer_m: float = CLEARING_BUFFER_M
+               ) -> tuple[np.ndarray, list[float]]:
+        """(bad (n_shift,): the shifts that do not clear `loser` from all `others`, each
+        one's own smallest clearing shift)."""
         joint = np.zeros(self.n_shift, bool)
         own = []
         for other, req in zip(others, required_m, strict=True):
-            bad = self._bad(loser, other, req)
+            bad = self.bad(loser, other, req, buffer_m)
             joint |= bad
             own.append(self._first_free(bad))
-        return self._first_free(joint), own
+        return joint, own
+
+    def first_free(self, bad: np.ndarray, after_s: float = -1.0) -> float:
+        """The smallest clearing shift beyond after_s (MAX_CLEARING_DELAY_S if none)."""
+        m0 = int(np.floor(after_s / self.dt + 1e-9)) + 1 if after_s >= 0 else 0
+        return self._first_free(bad[m0:]) + m0 * self.dt if m0 < self.n_shift \
+            else MAX_CLEARING_DELAY_S
 
 
 def _clearing_for(plans: Sequence[VehiclePlan], assignment: dict, loser: int, margin_m: float,
@@ -327,6 +335,13 @@ def _delay_loser_named(plan: VehiclePlan, index: int, t_conflict_s: float, delay
 def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list[int]:
     """Vehicles without conflicts first, then by their earliest conflict, its winner (by
     `params.ordering`) before its loser."""
+    key = _priority_keys(plans, params)
+    return sorted(range(len(plans)), key=lambda k: (key[k], k))
+
+
+def _priority_keys(plans: Sequence[VehiclePlan], params: PlannerParams) -> dict[int, float]:
+    """Each vehicle's earliest sampled conflict time (−inf without one), its winner by
+    `params.ordering` 1 µs before its loser."""
     events = detect_conflicts(plans, params.safety_margin_m, params.conflict_dt_s)
     key = {k: -np.inf for k in range(len(plans))}
     seen: set[int] = set()
@@ -336,7 +351,7 @@ def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list
             if k not in seen:
                 seen.add(k)
                 key[k] = ev.t_start_s + 1e-6 * rank
-    return sorted(range(len(plans)), key=lambda k: (key[k], k))
+    return key
 
 
 def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
@@ -389,6 +404,9 @@ def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
         moves += 1
 
 
+SCHEDULE_BUFFER_M = 0.05  # sampled clearance over the required distance (then exact checks)
+PLACE_TRIES = 3  # placements a vehicle may fail before it is left unresolved
+EXACT_TRIES = 20  # clearing shifts tried in turn until the exact certificate agrees
 REROUTE_DELAY_S = 2.0  # a delay beyond this is worth trying a space-time route for
 REROUTE_MIN_GAIN_S = 0.5  # a route must arrive this much before the delayed plan, and
 REROUTE_GAIN_FRACTION = 0.5  # this fraction of the delay (a slower route holds others up)
@@ -464,77 +482,143 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
 
 def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
                        ctx: _RerouteContext) -> tuple[list[VehiclePlan], list[dict]]:
-    """Prioritised planning in space and time (the default rule): in priority order each
-    vehicle keeps its plan, departs later by the clearing delay, or flies a space-time route
-    around the vehicles before it — when no delay clears it, or when its delay exceeds
-    REROUTE_DELAY_S and the route arrives at least max(REROUTE_MIN_GAIN_S,
-    REROUTE_GAIN_FRACTION · delay) earlier. A vehicle that neither can clear moves ahead of
-    its blocker and the pass restarts (at most len(plans) moves)."""
+    """Prioritised planning in space and time (the default rule), as list scheduling: the
+    next vehicle placed is the one whose earliest conflict, pushed back by the delay it now
+    needs, comes first (ties: index); so a follower through a gap goes before an oncoming
+    vehicle that would have to wait longer, and directions batch. The placed vehicle keeps
+    its plan, departs later by its clearing delay (sampled, then stepped on until the exact
+    certificate agrees), or flies a space-time route around every vehicle placed before it —
+    when no delay clears it, or when its delay exceeds REROUTE_DELAY_S and the route arrives
+    at least max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION · delay) earlier. A vehicle that
+    neither clears waits for later (more vehicles placed, but all of them fixed); if none of
+    the rest clears, they keep their plans and the exact certificate reports the conflicts,
+    with a row per unresolved vehicle naming the pair and the spot."""
     margin = params.safety_margin_m
-    order = _priority_order(plans, params)
-    base = list(plans)
+    n = len(plans)
+    key0 = _priority_keys(plans, params)
     table = _ClearanceTable(plans, params.conflict_dt_s)
-    routes: dict[tuple, VehiclePlan | None] = {}
-    moves = 0
-    while True:
-        current = list(base)
-        rows: list[dict] = []
-        blocked = None
-        for pos, k in enumerate(order):
-            ahead = order[:pos]
-            if not ahead:
-                continue
-            others = [current[j].trajectory for j in ahead]
-            req = [_required(current, j, k, margin) for j in ahead]
-            tr = current[k].trajectory
-            delay, own = table.delays(tr, others, req)
-            if delay <= 0.0:
-                continue
-            chosen = None
-            key = None
-            delayed_end = tr.end_time_s + delay
-            gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
-            if delay >= MAX_CLEARING_DELAY_S or (
-                    delay > REROUTE_DELAY_S
-                    and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
-                # the routes cache keeps every routed trajectory alive, and base plans stay
-                # alive, so the coefficient arrays' ids name the trajectories ahead uniquely
-                key = (k, tuple((j, current[j].trajectory.t0_s,
-                                 id(current[j].trajectory.coefficients)) for j in ahead))
-                if key not in routes:
-                    routes[key] = reroute(current[k], others, req, ctx)
-                routed = routes[key]
-                if routed is not None and (delay >= MAX_CLEARING_DELAY_S
-                                           or routed.trajectory.end_time_s
-                                           < delayed_end - gain):
-                    chosen = routed
-            if chosen is None and delay < MAX_CLEARING_DELAY_S:
-                chosen = replace(current[k], trajectory=PiecewisePolynomial(
-                    tr.durations_s, tr.coefficients, tr.t0_s + delay))
-            if chosen is None:
-                stuck = [j for j, d in zip(ahead, own, strict=True)
-                         if d >= MAX_CLEARING_DELAY_S]
-                blocked = (pos, order.index(stuck[-1] if stuck else ahead[-1]))
-                break
-            binding = ahead[int(np.argmax(own))]
-            rerouted = chosen is routes.get(key) if key is not None else False
-            current[k] = chosen
-            rows.append({
-                "round": 1 + moves,
-                "pair": sorted([current[binding].vehicle.id, current[k].vehicle.id]),
-                "winner": current[binding].vehicle.id,
-                "loser": current[k].vehicle.id,
-                "window_s": list(_window(plans[binding], plans[k], margin, params)),
-                "delay_s": chosen.trajectory.t0_s - tr.t0_s,
-                "resolution": "route" if rerouted else "delay",
-                "loser_final_time_s": chosen.trajectory.end_time_s,
-                "loser_feasible": bool(chosen.certificate.feasible),
-            })
-        if blocked is None or moves >= len(plans):
-            return current, rows
-        pos, blocker_pos = blocked
-        order.insert(blocker_pos, order.pop(pos))
-        moves += 1
+    current = list(plans)
+    placed: list[int] = []
+    remaining = sorted(range(n), key=lambda k: (key0[k], k))
+    joint = {k: np.zeros(table.n_shift, bool) for k in range(n)}
+    own: dict[int, list[float]] = {k: [] for k in range(n)}
+    failed: set[int] = set()  # no delay and no route cleared it (against `placed` then)
+    tries = dict.fromkeys(range(n), 0)
+    rows: list[dict] = []
+    def rank(k: int) -> tuple[float, int]:
+        if k in failed:
+            return (np.inf, k)
+        d = table.first_free(joint[k])
+        if d >= MAX_CLEARING_DELAY_S:
+            d = _lattice_arrival_floor(current[k], ctx) - current[k].trajectory.end_time_s
+        return (key0[k] + max(d, 0.0), k)
+
+    while remaining:
+        k = min(remaining, key=rank)
+        if k in failed:
+            break  # nobody left can be placed
+        ahead = list(placed)
+        chosen, resolution = _place(current, k, ahead, joint[k], own[k], table, ctx, params)
+        if chosen is None:
+            failed.add(k)
+            tries[k] += 1
+            continue
+        failed.intersection_update({j for j in failed if tries[j] >= PLACE_TRIES})
+        remaining.remove(k)
+        tr = current[k].trajectory
+        current[k] = chosen
+        placed.append(k)
+        for j in remaining:
+            bad = table.bad(current[j].trajectory, chosen.trajectory,
+                            _required(current, j, k, margin), SCHEDULE_BUFFER_M)
+            joint[j] |= bad
+            own[j].append(table.first_free(bad))
+        if resolution == "none":
+            continue
+        binding = ahead[int(np.argmax(own[k]))]
+        rows.append({
+            "round": 1,
+            "pair": sorted([current[binding].vehicle.id, current[k].vehicle.id]),
+            "winner": current[binding].vehicle.id,
+            "loser": current[k].vehicle.id,
+            "window_s": list(_window(plans[binding], plans[k], margin, params)),
+            "delay_s": chosen.trajectory.t0_s - tr.t0_s,
+            "resolution": resolution,
+            "loser_final_time_s": chosen.trajectory.end_time_s,
+            "loser_feasible": bool(chosen.certificate.feasible),
+        })
+    for k in remaining:  # unresolved: say who blocks it and where
+        blockers = [j for j, d in zip(placed, own[k], strict=True) if d >= MAX_CLEARING_DELAY_S]
+        j = blockers[-1] if blockers else placed[-1]
+        d, t = min_separation(current[k].trajectory, current[j].trajectory)
+        spot = current[k].trajectory.evaluate(np.array([t]))[0]
+        rows.append({
+            "round": 1, "pair": sorted([current[j].vehicle.id, current[k].vehicle.id]),
+            "winner": current[j].vehicle.id, "loser": current[k].vehicle.id,
+            "window_s": [t, t], "delay_s": 0.0, "resolution": "none",
+            "spot_m": [float(x) for x in spot], "loser_final_time_s":
+            current[k].trajectory.end_time_s, "loser_feasible":
+            bool(current[k].certificate.feasible),
+            "reason": f"no departure delay and no space-time route keeps {current[k].vehicle.id}"
+                      f" clear of {current[j].vehicle.id} (closest {d:.3f} m at t = {t:.2f} s)",
+        })
+    return current, rows
+
+
+def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray,
+           own: list[float], table: _ClearanceTable, ctx: _RerouteContext,
+           params: PlannerParams) -> tuple[VehiclePlan | None, str]:
+    """Vehicle k against the vehicles `ahead` (bad: their joint sampled bad shifts): its
+    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears."""
+    from planning_core.separation import SweptBoxes
+
+    margin = params.safety_margin_m
+    tr = current[k].trajectory
+    if not ahead:
+        return current[k], "none"
+    others = [current[j].trajectory for j in ahead]
+    swept = [SweptBoxes.of(o) for o in others]
+    req = [_required(current, j, k, margin) for j in ahead]
+    delay = table.first_free(bad)
+    # the samples may miss a closest approach: step on to the next clearing shift until the
+    # exact certificate agrees (EXACT_TRIES at most)
+    for _ in range(EXACT_TRIES):
+        if delay >= MAX_CLEARING_DELAY_S or _clear_of(tr.with_t0(tr.t0_s + delay), others,
+                                                      req, swept):
+            break
+        delay = table.first_free(bad, delay)
+    else:
+        delay = MAX_CLEARING_DELAY_S
+    if delay <= 0.0:
+        return current[k], "none"
+    delayed_end = tr.end_time_s + delay
+    gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
+    if delay >= MAX_CLEARING_DELAY_S or (
+            delay > REROUTE_DELAY_S
+            and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
+        routed = reroute(current[k], others, req, ctx)
+        if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
+                delay >= MAX_CLEARING_DELAY_S
+                or routed.trajectory.end_time_s < delayed_end - gain):
+            return routed, "route"
+    if delay < MAX_CLEARING_DELAY_S:
+        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
+    return None, "none"
+
+
+def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
+              required_m: Sequence[float], swept: Sequence) -> bool:
+    """Exact: `traj` keeps required_m[j] from every others[j] at every instant (pairs whose
+    swept boxes already keep it are not solved for)."""
+    from planning_core.separation import SweptBoxes, separation_lower_bound
+
+    mine = SweptBoxes.of(traj)
+    for other, req, sw in zip(others, required_m, swept, strict=True):
+        if separation_lower_bound(mine, sw) >= req:
+            continue
+        if min_separation(traj, other)[0] < req:
+            return False
+    return True
 
 
 def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:
