@@ -83,34 +83,75 @@ def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
                     ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
     """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time.
 
-    A pair whose swept boxes (per piece, time-overlapping) keep at least the required
-    distance cannot conflict; its exact distance is computed only while its lower bound is
-    below the fleet minimum found so far, so the reported minimum stays exact."""
-    from planning_core.separation import SweptBoxes, separation_lower_bound
+    Each pair is solved exactly only over the time windows in which its swept boxes come
+    within required + MIN_REPORT_SLACK_M (elsewhere the boxes prove the distance larger); a
+    pair with no such window, or whose windows keep more than that, is solved over the whole
+    mission only if the fleet minimum could lie there, so the reported minimum stays exact."""
+    from planning_core.separation import SweptBoxes
 
     swept = [SweptBoxes.of(p.trajectory) for p in plans]
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
-    deferred = []
+    unsure = []
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
             req = _required(plans, i, j, margin_m)
-            bound = separation_lower_bound(swept[i], swept[j])
-            if bound >= req:
-                deferred.append((bound, i, j))
+            d, t, bound = pair_min_separation(plans[i].trajectory, plans[j].trajectory,
+                                              swept[i], swept[j], req + MIN_REPORT_SLACK_M)
+            if d >= req + MIN_REPORT_SLACK_M:
+                unsure.append((bound, i, j))
                 continue
-            d, t = min_separation(plans[i].trajectory, plans[j].trajectory)
             min_sep = min(min_sep, d)
             if d < req:
                 conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
                 times[(i, j)] = t
-    for bound, i, j in sorted(deferred):
+    for bound, i, j in sorted(unsure):
         if bound >= min_sep:
             break
         d, _ = min_separation(plans[i].trajectory, plans[j].trajectory)
         min_sep = min(min_sep, d)
     return conflicts, min_sep, times
+
+
+MIN_REPORT_SLACK_M = 0.5  # pairs within required + this are solved exactly near each other
+
+
+def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a, swept_b,
+                        threshold_m: float) -> tuple[float, float, float]:
+    """(d, t, bound): the exact minimum distance d (at time t) of a and b over the windows in
+    which their swept boxes come within threshold_m of each other; when d ≥ threshold_m
+    (or there is no such window) the true minimum is only known to be ≥ min(d, bound),
+    bound ≥ threshold_m being the boxes' own lower bound elsewhere."""
+    from planning_core.separation import box_gap_m
+
+    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
+          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
+    ia, ib = np.nonzero(on)
+    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
+    near = gaps < threshold_m
+    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
+    if not np.any(near):
+        return float("inf"), float("nan"), bound
+    t_first = min(a.t0_s, b.t0_s)
+    t_last = max(a.end_time_s, b.end_time_s)
+    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
+                 t_first, t_last)
+    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
+                 t_first, t_last)
+    order = np.argsort(lo, kind="stable")
+    best, best_t = float("inf"), float("nan")
+    w_lo, w_hi = lo[order[0]], hi[order[0]]
+    for k in [*order[1:].tolist(), None]:
+        if k is not None and lo[k] <= w_hi:
+            w_hi = max(w_hi, hi[k])
+            continue
+        d, t = min_separation(a, b, t_end_s=float(w_hi), t_start_s=float(w_lo))
+        if d < best:
+            best, best_t = d, t
+        if k is not None:
+            w_lo, w_hi = lo[k], hi[k]
+    return best, best_t, bound
 
 
 def _length_in_window(traj: PiecewisePolynomial, t_s: float, t_e: float, dt: float) -> float:
@@ -608,15 +649,13 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
 
 def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
               required_m: Sequence[float], swept: Sequence) -> bool:
-    """Exact: `traj` keeps required_m[j] from every others[j] at every instant (pairs whose
-    swept boxes already keep it are not solved for)."""
-    from planning_core.separation import SweptBoxes, separation_lower_bound
+    """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
+    where the swept boxes come closer than that)."""
+    from planning_core.separation import SweptBoxes
 
     mine = SweptBoxes.of(traj)
     for other, req, sw in zip(others, required_m, swept, strict=True):
-        if separation_lower_bound(mine, sw) >= req:
-            continue
-        if min_separation(traj, other)[0] < req:
+        if pair_min_separation(traj, other, mine, sw, req)[0] < req:
             return False
     return True
 

@@ -460,7 +460,7 @@ def _check_endpoint_spacing(vehicles: tuple[VehicleSpec, ...], margin_m: float) 
         for j in range(1, len(vehicles)):
             d = np.linalg.norm(pts[:j] - pts[j], axis=1)
             need = radii[:j] + radii[j] + margin_m
-            bad = np.flatnonzero(d < need)
+            bad = np.flatnonzero(d < need - 1e-9)
             if bad.size:
                 i = int(bad[0])
                 raise MissionError(

@@ -1,4 +1,6 @@
-"""Fleet deconfliction: the seed's loop on narrow_passage, honest failure, the clearing rule."""
+"""Fleet deconfliction: the seed's loop on narrow_passage (`delay_rule: seed`), honest
+failure, the clearing rule. The default rule (space and time) is in
+test_deconflict_spacetime.py."""
 
 from dataclasses import replace
 
@@ -19,7 +21,9 @@ def _dense_min_distance(a, b, dt=0.01):
 
 @pytest.fixture(scope="module")
 def narrow():
-    mission = parse_mission(load_scenario("narrow_passage"))
+    doc = load_scenario("narrow_passage")
+    doc["planner"]["delay_rule"] = "seed"
+    mission = parse_mission(doc)
     return mission, plan_mission(mission)
 
 
@@ -85,7 +89,9 @@ def test_seed_rule_that_cannot_clear_reports_conflicts():
 
 
 def test_clearing_rule_clears_wall_gap_exactly():
-    mission = parse_mission(load_scenario("wall_gap", vehicles=8))
+    doc = load_scenario("wall_gap", vehicles=8)
+    doc["planner"]["delay_rule"] = "clearing"
+    mission = parse_mission(doc)
     plan = plan_mission(mission)
     rep = plan.deconfliction
     assert rep.conflict_free
