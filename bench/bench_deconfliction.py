@@ -2,10 +2,11 @@
 crossing at scale.
 
 narrow_passage: three plans, the deconfliction and the exact certificate, median of --runs
-after a warm-up. Each fleet row: the whole `plan_mission` time, the deconfliction's own, the
-rounds (schedule passes) and resolutions (delays, routes), the exact certificate, the total
-added delay (Σ later arrival at the goal) and the added path length (Σ flown − initially
-planned length, and Σ flown − straight start-goal distance, whose lower bound is 0).
+after a warm-up. Each fleet row: the whole `plan_mission` time (wall, and this process's CPU
+time: the machine is shared), the deconfliction's own, the rounds (schedule passes) and
+resolutions (delays, routes), the exact certificate, the total added delay (Σ later arrival
+at the goal) and the added path length (Σ flown − initially planned length, and Σ flown −
+straight start-goal distance, whose lower bound is 0).
 
 Lower bounds on the total delay. wall_gap: the single-lane gap model. Vehicle k would cross the
 wall plane at a_k (its own undelayed plan); one after another through the gap, a follower in
@@ -121,14 +122,14 @@ def fleet_row(name: str, n: int, rule: str | None) -> dict:
     if rule is not None:
         doc["planner"]["delay_rule"] = rule
     mission = parse_mission(doc)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     plan = plan_mission(mission)
-    elapsed = time.perf_counter() - t
+    elapsed, cpu = time.perf_counter() - t, time.process_time() - cpu
     rep = plan.deconfliction
     extra, over_straight = added_length(plan)
     routes = sum(1 for r in rep.rounds if r.get("resolution") == "route")
     row = {"scenario": name, "vehicles": n, "delay_rule": mission.planner.delay_rule,
-           "ordering": mission.planner.ordering, "time_s": elapsed,
+           "ordering": mission.planner.ordering, "time_s": elapsed, "cpu_s": cpu,
            "deconfliction_s": rep.runtime_s,
            "rounds": max((r["round"] for r in rep.rounds), default=0),
            "delays": len(rep.rounds) - routes, "routes": routes,
@@ -140,7 +141,7 @@ def fleet_row(name: str, n: int, rule: str | None) -> dict:
            "lower_bound_delay_s": lower_bound_delay(plan) if name == "wall_gap" else 0.0}
     if name == "wall_gap":
         row["headway_bound_delay_s"] = lower_bound_delay(plan, "headway")
-    print(f"{name} {n} {row['delay_rule']}: {elapsed:.1f} s (deconfliction "
+    print(f"{name} {n} {row['delay_rule']}: {elapsed:.1f} s, cpu {cpu:.1f} s (deconfliction "
           f"{rep.runtime_s:.1f} s), conflict_free {rep.conflict_free}, delay "
           f"{row['total_added_delay_s']:.1f} s (bound {row['lower_bound_delay_s']:.1f} s), "
           f"routes {routes}", file=sys.stderr)
