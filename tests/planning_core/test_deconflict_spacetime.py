@@ -204,7 +204,7 @@ def test_separation_lower_bound_is_a_lower_bound():
     for shift in (0.0, 1.0, 3.0, 6.0):
         b = stop_and_go(np.array([[6, 0.5, 1], [0, 0.5, 1.0]]), 2.0, 2.0, t0_s=shift)
         lb = separation_lower_bound(SweptBoxes.of(a), SweptBoxes.of(b))
-        assert lb <= min_separation(a, b)[0] + 1e-12
+        assert lb <= min_separation(a, b)[0] + 1e-9  # the roots are exact to ~1e-12
 
 
 def test_space_time_search_waits_or_steps_aside_for_an_oncoming_vehicle():
