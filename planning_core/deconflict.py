@@ -262,26 +262,32 @@ class _ClearanceTable:
 
     def bad(self, loser: PiecewisePolynomial, other: PiecewisePolynomial, req: float,
             buffer_m: float) -> np.ndarray:
-        """Shifts m (on the grid) at which the shifted loser comes within req +
-        buffer_m of `other` at some sample: its moving part against every sample
-        of the other, its wait at the start (m ≥ s − i0 for each sample s at which the other
-        is near the start) and its hover at the goal (m ≤ s − i1 for each s near the goal)."""
+        """Shifts m (on the grid) at which the shifted loser comes within r = req +
+        buffer_m of `other` at some sample s, the loser's own (unshifted) sample being
+        s − m: moving part against moving part (k-d trees); the loser's moving part against
+        the other's wait at its start (samples s < o_i0: m < o_i0 − s') and hover at its goal
+        (s > o_i1: m > o_i1 − s'); and the loser's wait at its start (m ≥ s − i0 for each
+        sample s at which the other is near it) and hover at its goal (m ≤ s − i1)."""
         r = req + buffer_m
         _, _, moving, i0, i1 = self._entry(loser)
-        full = self._entry(other)[1]
+        _, full, o_moving, o_i0, o_i1 = self._entry(other)
         bad = np.zeros(self.n_shift, bool)
-        close = full.sparse_distance_matrix(moving, r, output_type="ndarray")
+        close = o_moving.sparse_distance_matrix(moving, r, output_type="ndarray")
         close = close[close["v"] < r]
-        m = close["i"].astype(np.int64) - (close["j"].astype(np.int64) + i0)
+        m = (close["i"].astype(np.int64) + o_i0) - (close["j"].astype(np.int64) + i0)
         bad[m[(m >= 0) & (m < self.n_shift)]] = True
-        near_start = np.asarray(full.query_ball_point(loser.start_m, r), dtype=np.int64)
-        near_start = near_start[np.linalg.norm(full.data[near_start] - loser.start_m, axis=1)
-                                < r] if near_start.size else near_start
+        for point, waiting in ((other.start_m, True), (other.end_m, False)):
+            near = _ball(moving, point, r) + i0  # the loser's samples near that point
+            if not near.size:
+                continue
+            if waiting:  # other at its start for s < o_i0
+                bad[:max(min(o_i0 - int(near.min()), self.n_shift), 0)] = True
+            else:  # other at its goal for s > o_i1
+                bad[max(o_i1 + 1 - int(near.max()), 0):] = True
+        near_start = _ball(full, loser.start_m, r)
         if near_start.size:
             bad[max(int(near_start.min()) - i0, 0):] = True
-        near_goal = np.asarray(full.query_ball_point(loser.end_m, r), dtype=np.int64)
-        near_goal = near_goal[np.linalg.norm(full.data[near_goal] - loser.end_m, axis=1)
-                              < r] if near_goal.size else near_goal
+        near_goal = _ball(full, loser.end_m, r)
         if near_goal.size:
             bad[:max(int(near_goal.max()) - i1 + 1, 0)] = True
         return bad
@@ -308,6 +314,14 @@ class _ClearanceTable:
         m0 = int(np.floor(after_s / self.dt + 1e-9)) + 1 if after_s >= 0 else 0
         return self._first_free(bad[m0:]) + m0 * self.dt if m0 < self.n_shift \
             else MAX_CLEARING_DELAY_S
+
+
+def _ball(tree, point: np.ndarray, r: float) -> np.ndarray:
+    """Indices of the tree's points strictly closer than r to `point`."""
+    idx = np.asarray(tree.query_ball_point(point, r), dtype=np.int64)
+    if not idx.size:
+        return idx
+    return idx[np.linalg.norm(tree.data[idx] - point, axis=1) < r]
 
 
 def _clearing_for(plans: Sequence[VehiclePlan], assignment: dict, loser: int, margin_m: float,

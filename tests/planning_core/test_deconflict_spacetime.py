@@ -248,3 +248,26 @@ def test_a_delay_is_used_where_it_suffices():
     assert isinstance(loser.trajectory, PiecewisePolynomial)
     np.testing.assert_array_equal(loser.trajectory.coefficients, before.trajectory.coefficients)
     assert loser.trajectory.t0_s == pytest.approx(before.trajectory.t0_s + rows[0]["delay_s"])
+
+
+def test_the_schedule_clearance_table_equals_clearing_delay():
+    """The schedule's cached test (moving parts in k-d trees, waits and hovers as intervals)
+    gives exactly `clearing_delay`'s shifts, joint and per vehicle."""
+    from planning_core import deconflict as dc
+
+    doc = load_scenario("crossing", vehicles=6)
+    doc["planner"]["delay_rule"] = "clearing"
+    plans = list(plan_mission(parse_mission(doc)).initial_vehicles)
+    rng = np.random.default_rng(1)
+    shifted = [v.trajectory.with_t0(float(rng.uniform(0, 6))) for v in plans]
+    for trajs in ([v.trajectory for v in plans], shifted):
+        table = dc._ClearanceTable(plans, 0.05)
+        for k in range(len(plans)):
+            others = [trajs[j] for j in range(len(plans)) if j != k]
+            req = [0.8] * len(others)
+            loser = plans[k].trajectory
+            joint, own = table.delays(loser, others, req)
+            assert table.first_free(joint) == pytest.approx(
+                dc.clearing_delay(loser, others, req, 0.05, 0.0), abs=1e-9)
+            assert own == pytest.approx(
+                [dc.clearing_delay(loser, [o], [0.8], 0.05, 0.0) for o in others], abs=1e-9)
