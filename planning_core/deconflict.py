@@ -489,15 +489,17 @@ class _RerouteContext:
 
 
 def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
-            required_m: Sequence[float], ctx: _RerouteContext) -> VehiclePlan | None:
+            required_m: Sequence[float], ctx: _RerouteContext,
+            arrive_by_s: float | None = None) -> VehiclePlan | None:
     """Re-plan `plan`'s vehicle in space and time around `others` (their certified
     trajectories, waits and hovers included): space-time A*, per-piece corridors with
     separating planes, the fixed-assignment SOCP, the exact certificate. None if no lattice
-    route, no separable pieces or no certified SOCP solution within the budgets."""
+    route (arriving by `arrive_by_s`, when given: the search's horizon), no separable pieces
+    or no certified SOCP solution within the budgets."""
     from planning_core.pipeline import _certify
     from planning_core.separation import build_pieces
     from planning_core.socp import solve_fixed_assignment_socp
-    from planning_core.spacetime import space_time_search
+    from planning_core.spacetime import space_time_search, steps_to
 
     v = plan.vehicle
     grid = ctx.grids.get(v.radius_m)
@@ -508,9 +510,17 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
     req = np.asarray(required_m, float)
     for slow in REROUTE_SLOWDOWNS:
         step = slow * np.sqrt(2.0) * cell / (LATTICE_SPEED_FRACTION * v.v_max)
+        horizon = REROUTE_HORIZON_STEPS
+        if arrive_by_s is not None:
+            floor_steps = steps_to(np.subtract(v.goal_m, v.start_m), cell)
+            depart = np.ceil((v.t0_s - ctx.t_base_s) / step - 1e-9)
+            horizon = min(horizon, int((arrive_by_s - ctx.t_base_s) / step - depart
+                                       - floor_steps))
+            if horizon < 0:
+                return None
         path = space_time_search(grid, summed, np.asarray(v.start_m), np.asarray(v.goal_m),
                                  list(others), req, ctx.t_base_s, v.t0_s, cell, step,
-                                 REROUTE_BUFFER_M, REROUTE_HORIZON_STEPS)
+                                 REROUTE_BUFFER_M, horizon)
         if path is None:
             return None  # a slower lattice cannot find what a faster one did not
         pieces = build_pieces(path, grid, summed, list(others), req)
@@ -651,7 +661,8 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
     if delay >= MAX_CLEARING_DELAY_S or (
             delay > REROUTE_DELAY_S
             and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
-        routed = reroute(current[k], others, req, ctx)
+        routed = reroute(current[k], others, req, ctx,
+                         None if delay >= MAX_CLEARING_DELAY_S else delayed_end - gain)
         if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
                 delay >= MAX_CLEARING_DELAY_S
                 or routed.trajectory.end_time_s < delayed_end - gain):
