@@ -731,6 +731,11 @@ def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams,
     """
     if params.delay_rule == "spacetime":
         t_start = time.perf_counter()
+        if params.max_rounds == 0:  # R_max = 0: no deconfliction, only the certificate
+            conflicts, min_sep, _ = exact_conflicts(plans, params.safety_margin_m)
+            return tuple(plans), DeconflictionReport(
+                (), min_sep, not conflicts, tuple(conflicts),
+                runtime_s=time.perf_counter() - t_start), tuple(plans)
         ctx = _RerouteContext(dict(grids or {}), {},
                               min(p.trajectory.t0_s for p in plans))
         current, rows = schedule_spacetime(plans, params, ctx)

@@ -271,3 +271,13 @@ def test_the_schedule_clearance_table_equals_clearing_delay():
                 dc.clearing_delay(loser, others, req, 0.05, 0.0), abs=1e-9)
             assert own == pytest.approx(
                 [dc.clearing_delay(loser, [o], [0.8], 0.05, 0.0) for o in others], abs=1e-9)
+
+
+def test_max_rounds_zero_turns_deconfliction_off():
+    doc = load_scenario("narrow_passage")
+    doc["planner"]["max_rounds"] = 0
+    plan = plan_mission(parse_mission(doc))
+    rep = plan.deconfliction
+    assert not rep.conflict_free and rep.conflicts and not rep.rounds
+    for a, b in zip(plan.vehicles, plan.initial_vehicles, strict=True):
+        assert a.trajectory is b.trajectory
