@@ -1,7 +1,15 @@
-"""Fleet deconfliction: the seed's local temporal strategy (§3.6, §4.5, Algorithm 1).
+"""Fleet deconfliction: prioritised planning in space and time (the default, `delay_rule =
+"spacetime"`), the clearing schedule, and the seed's local temporal strategy (§3.6, §4.5,
+Algorithm 1).
 
-Each round: detect pairwise conflicts by sampling at Δt_cd over the whole mission (a vehicle
-waits at its start before t0 and hovers at its goal after landing), keep the earliest event per
+Space and time (`schedule_spacetime`): list scheduling over the vehicles; each one placed keeps
+its plan, departs later by its clearing delay, or flies a space-time route (`spacetime.py`
+search, `separation.py` corridors that separate by construction, the fixed-assignment SOCP)
+around the certified trajectories of those placed before it; every choice is checked with
+the exact certificate.
+
+The seed's loop. Each round: detect pairwise conflicts by sampling at Δt_cd over the whole
+mission (a vehicle waits at its start before t0 and hovers at its goal after landing), keep the earliest event per
 unordered pair, sort by start time; for each event pick winner and loser (kept per pair across
 rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the loser's pieces 0..k* in proportion to
 their durations (4.18), and re-optimise only the loser with τ_{0..k*} frozen, waypoints from k*
