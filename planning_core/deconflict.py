@@ -11,9 +11,10 @@ the exact certificate.
 The seed's loop. Each round: detect pairwise conflicts by sampling at Δt_cd over the whole
 mission (a vehicle waits at its start before t0 and hovers at its goal after landing), keep
 the earliest event per unordered pair, sort by start time; for each event pick winner and
-loser (kept per pair across rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the loser's pieces 0..k* in proportion to
-their durations (4.18), and re-optimise only the loser with τ_{0..k*} frozen, waypoints from k*
-on frozen and a smaller time weight λ'_T (frozen-segment STO, 4.37-4.38), then certify it.
+loser (kept per pair across rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the
+loser's pieces 0..k* in proportion to their durations (4.18), and re-optimise only the loser
+with τ_{0..k*} frozen, waypoints from k* on frozen and a smaller time weight λ'_T
+(frozen-segment STO, 4.37-4.38), then certify it.
 
 Beyond the seed: the loop's stopping test and the reported `conflict_free` come from the exact
 separation certificate (`certify.min_separation`), never from the coarse samples; a pair that
