@@ -1,11 +1,20 @@
-"""Fleet deconfliction: the seed's local temporal strategy (§3.6, §4.5, Algorithm 1).
+"""Fleet deconfliction: prioritised planning in space and time (the default, `delay_rule =
+"spacetime"`), the clearing schedule, and the seed's local temporal strategy (§3.6, §4.5,
+Algorithm 1).
 
-Each round: detect pairwise conflicts by sampling at Δt_cd over the whole mission (a vehicle
-waits at its start before t0 and hovers at its goal after landing), keep the earliest event per
-unordered pair, sort by start time; for each event pick winner and loser (kept per pair across
-rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the loser's pieces 0..k* in proportion to
-their durations (4.18), and re-optimise only the loser with τ_{0..k*} frozen, waypoints from k*
-on frozen and a smaller time weight λ'_T (frozen-segment STO, 4.37-4.38), then certify it.
+Space and time (`schedule_spacetime`): list scheduling over the vehicles; each one placed keeps
+its plan, departs later by its clearing delay, or flies a space-time route (`spacetime.py`
+search, `separation.py` corridors that separate by construction, the fixed-assignment SOCP)
+around the certified trajectories of those placed before it; every choice is checked with
+the exact certificate.
+
+The seed's loop. Each round: detect pairwise conflicts by sampling at Δt_cd over the whole
+mission (a vehicle waits at its start before t0 and hovers at its goal after landing), keep
+the earliest event per unordered pair, sort by start time; for each event pick winner and
+loser (kept per pair across rounds), inject Δt = max(α (t_e − t_s), Δt_min) into the
+loser's pieces 0..k* in proportion to their durations (4.18), and re-optimise only the loser
+with τ_{0..k*} frozen, waypoints from k* on frozen and a smaller time weight λ'_T
+(frozen-segment STO, 4.37-4.38), then certify it.
 
 Beyond the seed: the loop's stopping test and the reported `conflict_free` come from the exact
 separation certificate (`certify.min_separation`), never from the coarse samples; a pair that
@@ -81,19 +90,77 @@ def detect_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
 
 def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
                     ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
-    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time."""
+    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time.
+
+    Each pair is solved exactly only over the time windows in which its swept boxes come
+    within required + MIN_REPORT_SLACK_M (elsewhere the boxes prove the distance larger); a
+    pair with no such window, or whose windows keep more than that, is solved over the whole
+    mission only if the fleet minimum could lie there, so the reported minimum stays exact."""
+    from planning_core.separation import SweptBoxes
+
+    swept = [SweptBoxes.of(p.trajectory) for p in plans]
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
+    unsure = []
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
-            d, t = min_separation(plans[i].trajectory, plans[j].trajectory)
-            min_sep = min(min_sep, d)
             req = _required(plans, i, j, margin_m)
+            d, t, bound = pair_min_separation(plans[i].trajectory, plans[j].trajectory,
+                                              swept[i], swept[j], req + MIN_REPORT_SLACK_M)
+            if d >= req + MIN_REPORT_SLACK_M:
+                unsure.append((bound, i, j))
+                continue
+            min_sep = min(min_sep, d)
             if d < req:
                 conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
                 times[(i, j)] = t
+    for bound, i, j in sorted(unsure):
+        if bound >= min_sep:
+            break
+        d, _ = min_separation(plans[i].trajectory, plans[j].trajectory)
+        min_sep = min(min_sep, d)
     return conflicts, min_sep, times
+
+
+MIN_REPORT_SLACK_M = 0.5  # pairs within required + this are solved exactly near each other
+
+
+def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a, swept_b,
+                        threshold_m: float) -> tuple[float, float, float]:
+    """(d, t, bound): the exact minimum distance d (at time t) of a and b over the windows in
+    which their swept boxes come within threshold_m of each other; when d ≥ threshold_m
+    (or there is no such window) the true minimum is only known to be ≥ min(d, bound),
+    bound ≥ threshold_m being the boxes' own lower bound elsewhere."""
+    from planning_core.separation import box_gap_m
+
+    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
+          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
+    ia, ib = np.nonzero(on)
+    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
+    near = gaps < threshold_m
+    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
+    if not np.any(near):
+        return float("inf"), float("nan"), bound
+    t_first = min(a.t0_s, b.t0_s)
+    t_last = max(a.end_time_s, b.end_time_s)
+    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
+                 t_first, t_last)
+    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
+                 t_first, t_last)
+    order = np.argsort(lo, kind="stable")
+    best, best_t = float("inf"), float("nan")
+    w_lo, w_hi = lo[order[0]], hi[order[0]]
+    for k in [*order[1:].tolist(), None]:
+        if k is not None and lo[k] <= w_hi:
+            w_hi = max(w_hi, hi[k])
+            continue
+        d, t = min_separation(a, b, t_end_s=float(w_hi), t_start_s=float(w_lo))
+        if d < best:
+            best, best_t = d, t
+        if k is not None:
+            w_lo, w_hi = lo[k], hi[k]
+    return best, best_t, bound
 
 
 def _length_in_window(traj: PiecewisePolynomial, t_s: float, t_e: float, dt: float) -> float:
@@ -174,6 +241,98 @@ def clearing_delay(loser: PiecewisePolynomial, others: Sequence[PiecewisePolynom
     return float((m0 + free[0]) * dt) if free.size else MAX_CLEARING_DELAY_S
 
 
+class _ClearanceTable:
+    """`clearing_delay`'s test on one time grid for a whole schedule: every trajectory is
+    sampled and put in a k-d tree once (the schedule asks about the same ones O(N²) times),
+    and one pass gives both the joint delay and each other vehicle's own."""
+
+    def __init__(self, plans: Sequence[VehiclePlan], dt_s: float) -> None:
+        from scipy.spatial import cKDTree
+
+        self._kdtree = cKDTree
+        self.dt = max(dt_s, 0.1)
+        t_lo = min(p.trajectory.t0_s for p in plans)
+        t_hi = max(p.trajectory.end_time_s for p in plans) + 2 * MAX_CLEARING_DELAY_S
+        self.t = np.arange(t_lo, t_hi + self.dt, self.dt)
+        self.n_shift = int(MAX_CLEARING_DELAY_S / self.dt) + 1
+        self._trees: dict[int, tuple] = {}
+
+    def _entry(self, traj: PiecewisePolynomial) -> tuple:
+        """(traj, k-d tree of all samples, k-d tree of the moving samples, i0, i1): samples
+        before i0 are the start, after i1 the goal."""
+        hit = self._trees.get(id(traj))
+        if hit is None or hit[0] is not traj:
+            i0 = int(np.searchsorted(self.t, traj.t0_s, side="left"))
+            i1 = max(int(np.searchsorted(self.t, traj.end_time_s, side="right")) - 1, i0)
+            pos = traj.evaluate(self.t)
+            hit = (traj, self._kdtree(pos), self._kdtree(pos[i0:i1 + 1]), i0, i1)
+            self._trees[id(traj)] = hit
+        return hit
+
+    def bad(self, loser: PiecewisePolynomial, other: PiecewisePolynomial, req: float,
+            buffer_m: float) -> np.ndarray:
+        """Shifts m (on the grid) at which the shifted loser comes within r = req +
+        buffer_m of `other` at some sample s, the loser's own (unshifted) sample being
+        s − m: moving part against moving part (k-d trees); the loser's moving part against
+        the other's wait at its start (samples s < o_i0: m < o_i0 − s') and hover at its goal
+        (s > o_i1: m > o_i1 − s'); and the loser's wait at its start (m ≥ s − i0 for each
+        sample s at which the other is near it) and hover at its goal (m ≤ s − i1)."""
+        r = req + buffer_m
+        _, _, moving, i0, i1 = self._entry(loser)
+        _, full, o_moving, o_i0, o_i1 = self._entry(other)
+        bad = np.zeros(self.n_shift, bool)
+        close = o_moving.sparse_distance_matrix(moving, r, output_type="ndarray")
+        close = close[close["v"] < r]
+        m = (close["i"].astype(np.int64) + o_i0) - (close["j"].astype(np.int64) + i0)
+        bad[m[(m >= 0) & (m < self.n_shift)]] = True
+        for point, waiting in ((other.start_m, True), (other.end_m, False)):
+            near = _ball(moving, point, r) + i0  # the loser's samples near that point
+            if not near.size:
+                continue
+            if waiting:  # other at its start for s < o_i0
+                bad[:max(min(o_i0 - int(near.min()), self.n_shift), 0)] = True
+            else:  # other at its goal for s > o_i1
+                bad[max(o_i1 + 1 - int(near.max()), 0):] = True
+        near_start = _ball(full, loser.start_m, r)
+        if near_start.size:
+            bad[max(int(near_start.min()) - i0, 0):] = True
+        near_goal = _ball(full, loser.end_m, r)
+        if near_goal.size:
+            bad[:max(int(near_goal.max()) - i1 + 1, 0)] = True
+        return bad
+
+    def _first_free(self, bad: np.ndarray) -> float:
+        free = np.flatnonzero(~bad)
+        return float(free[0] * self.dt) if free.size else MAX_CLEARING_DELAY_S
+
+    def delays(self, loser: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
+               required_m: Sequence[float], buffer_m: float = CLEARING_BUFFER_M
+               ) -> tuple[np.ndarray, list[float]]:
+        """(bad (n_shift,): the shifts that do not clear `loser` from all `others`, each
+        one's own smallest clearing shift)."""
+        joint = np.zeros(self.n_shift, bool)
+        own = []
+        for other, req in zip(others, required_m, strict=True):
+            bad = self.bad(loser, other, req, buffer_m)
+            joint |= bad
+            own.append(self._first_free(bad))
+        return joint, own
+
+    def first_free(self, bad: np.ndarray, after_s: float = -1.0) -> float:
+        """The smallest clearing shift beyond after_s (MAX_CLEARING_DELAY_S if none)."""
+        m0 = int(np.floor(after_s / self.dt + 1e-9)) + 1 if after_s >= 0 else 0
+        return self._first_free(bad[m0:]) + m0 * self.dt if m0 < self.n_shift \
+            else MAX_CLEARING_DELAY_S
+
+
+def _ball(tree, point: np.ndarray, r: float) -> np.ndarray:
+    """Indices of the tree's points strictly closer than r to `point`."""
+    idx = np.asarray(tree.query_ball_point(point, r), dtype=np.int64)
+    if not idx.size:
+        return idx
+    return idx[np.linalg.norm(tree.data[idx] - point, axis=1) < r]
+
+
 def _clearing_for(plans: Sequence[VehiclePlan], assignment: dict, loser: int, margin_m: float,
                   params: PlannerParams, minimum_s: float) -> float:
     """Clearing delay of `loser` against every vehicle it has lost to."""
@@ -240,6 +399,13 @@ def _delay_loser_named(plan: VehiclePlan, index: int, t_conflict_s: float, delay
 def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list[int]:
     """Vehicles without conflicts first, then by their earliest conflict, its winner (by
     `params.ordering`) before its loser."""
+    key = _priority_keys(plans, params)
+    return sorted(range(len(plans)), key=lambda k: (key[k], k))
+
+
+def _priority_keys(plans: Sequence[VehiclePlan], params: PlannerParams) -> dict[int, float]:
+    """Each vehicle's earliest sampled conflict time (−inf without one), its winner by
+    `params.ordering` 1 µs before its loser."""
     events = detect_conflicts(plans, params.safety_margin_m, params.conflict_dt_s)
     key = {k: -np.inf for k in range(len(plans))}
     seen: set[int] = set()
@@ -249,7 +415,7 @@ def _priority_order(plans: Sequence[VehiclePlan], params: PlannerParams) -> list
             if k not in seen:
                 seen.add(k)
                 key[k] = ev.t_start_s + 1e-6 * rank
-    return sorted(range(len(plans)), key=lambda k: (key[k], k))
+    return key
 
 
 def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
@@ -302,6 +468,246 @@ def schedule_departures(plans: Sequence[VehiclePlan], params: PlannerParams
         moves += 1
 
 
+SCHEDULE_BUFFER_M = 0.05  # sampled clearance over the required distance (then exact checks)
+PLACE_TRIES = 3  # placements a vehicle may fail before it is left unresolved
+EXACT_TRIES = 20  # clearing shifts tried in turn until the exact certificate agrees
+REROUTE_DELAY_S = 2.0  # a delay beyond this is worth trying a space-time route for
+REROUTE_MIN_GAIN_S = 0.5  # a route must arrive this much before the delayed plan, and
+REROUTE_GAIN_FRACTION = 0.5  # this fraction of the delay (a slower route holds others up)
+REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs curves)
+REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
+LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
+REROUTE_SLOWDOWNS = (1.0, 1.4, 2.0)  # lattice step multipliers tried in turn
+
+
+@dataclass
+class _RerouteContext:
+    """What a space-time re-route needs beyond the plans: grids by radius, their summed-volume
+    tables, and the mission's first instant."""
+
+    grids: dict
+    summed: dict
+    t_base_s: float
+
+    def summed_for(self, radius_m: float) -> np.ndarray:
+        if radius_m not in self.summed:
+            from planning_core.corridor import summed_volume
+
+            self.summed[radius_m] = summed_volume(self.grids[radius_m].occupied)
+        return self.summed[radius_m]
+
+
+def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
+            required_m: Sequence[float], ctx: _RerouteContext,
+            arrive_by_s: float | None = None) -> VehiclePlan | None:
+    """Re-plan `plan`'s vehicle in space and time around `others` (their certified
+    trajectories, waits and hovers included): space-time A*, per-piece corridors with
+    separating planes, the fixed-assignment SOCP, the exact certificate. None if no lattice
+    route (arriving by `arrive_by_s`, when given: the search's horizon), no separable pieces
+    or no certified SOCP solution within the budgets."""
+    from planning_core.pipeline import _certify
+    from planning_core.separation import build_pieces
+    from planning_core.socp import solve_fixed_assignment_socp
+    from planning_core.spacetime import space_time_search, steps_to
+
+    v = plan.vehicle
+    grid = ctx.grids.get(v.radius_m)
+    if grid is None:
+        return None
+    summed = ctx.summed_for(v.radius_m)
+    cell = 2.0 * grid.resolution_m
+    req = np.asarray(required_m, float)
+    for slow in REROUTE_SLOWDOWNS:
+        step = slow * np.sqrt(2.0) * cell / (LATTICE_SPEED_FRACTION * v.v_max)
+        horizon = REROUTE_HORIZON_STEPS
+        if arrive_by_s is not None:
+            floor_steps = steps_to(np.subtract(v.goal_m, v.start_m), cell)
+            depart = np.ceil((v.t0_s - ctx.t_base_s) / step - 1e-9)
+            horizon = min(horizon, int((arrive_by_s - ctx.t_base_s) / step - depart
+                                       - floor_steps))
+            if horizon < 0:
+                return None
+        path = space_time_search(grid, summed, np.asarray(v.start_m), np.asarray(v.goal_m),
+                                 list(others), req, ctx.t_base_s, v.t0_s, cell, step,
+                                 REROUTE_BUFFER_M, horizon)
+        if path is None:
+            return None  # a slower lattice cannot find what a faster one did not
+        pieces = build_pieces(path, grid, summed, list(others), req)
+        if pieces is None:
+            continue
+        sigma = np.arange(len(pieces.durations_s))
+        res = solve_fixed_assignment_socp(np.asarray(v.start_m), np.asarray(v.goal_m),
+                                          pieces.polytopes(), sigma, pieces.durations_s,
+                                          v.v_max, v.a_max)
+        if not res.success or res.coefficients is None:
+            continue
+        traj = PiecewisePolynomial(pieces.durations_s, res.coefficients, pieces.t0_s)
+        cert = _certify(traj, pieces.corridor, sigma, v)
+        if not cert.feasible:
+            continue
+        note = (f"re-routed in space and time ({len(sigma)} pieces, lattice "
+                f"{cell:.2f} m / {step:.3f} s, {path.expanded} nodes)")
+        return replace(plan, trajectory=traj, corridor=pieces.corridor, segment_corridor=sigma,
+                       certificate=cert, pruned_path_m=pieces.keyframes_m,
+                       metrics=metrics_of(traj, cert, plan.metrics.runtime_s),
+                       repairs=(*plan.repairs, note))
+    return None
+
+
+def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
+                       ctx: _RerouteContext) -> tuple[list[VehiclePlan], list[dict]]:
+    """Prioritised planning in space and time (the default rule), as list scheduling: the
+    next vehicle placed is the one whose earliest conflict, pushed back by the delay it now
+    needs, comes first (ties: index); so a follower through a gap goes before an oncoming
+    vehicle that would have to wait longer, and directions batch. The placed vehicle keeps
+    its plan, departs later by its clearing delay (sampled, then stepped on until the exact
+    certificate agrees), or flies a space-time route around every vehicle placed before it —
+    when no delay clears it, or when its delay exceeds REROUTE_DELAY_S and the route arrives
+    at least max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION · delay) earlier. A vehicle that
+    neither clears waits for later (more vehicles placed, but all of them fixed); if none of
+    the rest clears, they keep their plans and the exact certificate reports the conflicts,
+    with a row per unresolved vehicle naming the pair and the spot."""
+    margin = params.safety_margin_m
+    n = len(plans)
+    key0 = _priority_keys(plans, params)
+    table = _ClearanceTable(plans, params.conflict_dt_s)
+    current = list(plans)
+    placed: list[int] = []
+    remaining = sorted(range(n), key=lambda k: (key0[k], k))
+    joint = {k: np.zeros(table.n_shift, bool) for k in range(n)}
+    own: dict[int, list[float]] = {k: [] for k in range(n)}
+    failed: set[int] = set()  # no delay and no route cleared it (against `placed` then)
+    tries = dict.fromkeys(range(n), 0)
+    rows: list[dict] = []
+    def rank(k: int) -> tuple[float, int]:
+        if k in failed:
+            return (np.inf, k)
+        d = table.first_free(joint[k])
+        if d >= MAX_CLEARING_DELAY_S:
+            d = _lattice_arrival_floor(current[k], ctx) - current[k].trajectory.end_time_s
+        return (key0[k] + max(d, 0.0), k)
+
+    while remaining:
+        k = min(remaining, key=rank)
+        if k in failed:
+            break  # nobody left can be placed
+        ahead = list(placed)
+        chosen, resolution = _place(current, k, ahead, joint[k], own[k], table, ctx, params)
+        if chosen is None:
+            failed.add(k)
+            tries[k] += 1
+            continue
+        failed.intersection_update({j for j in failed if tries[j] >= PLACE_TRIES})
+        remaining.remove(k)
+        tr = current[k].trajectory
+        current[k] = chosen
+        placed.append(k)
+        for j in remaining:
+            bad = table.bad(current[j].trajectory, chosen.trajectory,
+                            _required(current, j, k, margin), SCHEDULE_BUFFER_M)
+            joint[j] |= bad
+            own[j].append(table.first_free(bad))
+        if resolution == "none":
+            continue
+        binding = ahead[int(np.argmax(own[k]))]
+        rows.append({
+            "round": 1,
+            "pair": sorted([current[binding].vehicle.id, current[k].vehicle.id]),
+            "winner": current[binding].vehicle.id,
+            "loser": current[k].vehicle.id,
+            "window_s": list(_window(plans[binding], plans[k], margin, params)),
+            "delay_s": chosen.trajectory.t0_s - tr.t0_s,
+            "resolution": resolution,
+            "loser_final_time_s": chosen.trajectory.end_time_s,
+            "loser_feasible": bool(chosen.certificate.feasible),
+        })
+    for k in remaining:  # unresolved: say who blocks it and where
+        blockers = [j for j, d in zip(placed, own[k], strict=True) if d >= MAX_CLEARING_DELAY_S]
+        j = blockers[-1] if blockers else placed[-1]
+        d, t = min_separation(current[k].trajectory, current[j].trajectory)
+        spot = current[k].trajectory.evaluate(np.array([t]))[0]
+        rows.append({
+            "round": 1, "pair": sorted([current[j].vehicle.id, current[k].vehicle.id]),
+            "winner": current[j].vehicle.id, "loser": current[k].vehicle.id,
+            "window_s": [t, t], "delay_s": 0.0, "resolution": "none",
+            "spot_m": [float(x) for x in spot], "loser_final_time_s":
+            current[k].trajectory.end_time_s, "loser_feasible":
+            bool(current[k].certificate.feasible),
+            "reason": f"no departure delay and no space-time route keeps {current[k].vehicle.id}"
+                      f" clear of {current[j].vehicle.id} (closest {d:.3f} m at t = {t:.2f} s)",
+        })
+    return current, rows
+
+
+def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray,
+           own: list[float], table: _ClearanceTable, ctx: _RerouteContext,
+           params: PlannerParams) -> tuple[VehiclePlan | None, str]:
+    """Vehicle k against the vehicles `ahead` (bad: their joint sampled bad shifts): its
+    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears."""
+    from planning_core.separation import SweptBoxes
+
+    margin = params.safety_margin_m
+    tr = current[k].trajectory
+    if not ahead:
+        return current[k], "none"
+    others = [current[j].trajectory for j in ahead]
+    swept = [SweptBoxes.of(o) for o in others]
+    req = [_required(current, j, k, margin) for j in ahead]
+    delay = table.first_free(bad)
+    # the samples may miss a closest approach: step on to the next clearing shift until the
+    # exact certificate agrees (EXACT_TRIES at most)
+    for _ in range(EXACT_TRIES):
+        if delay >= MAX_CLEARING_DELAY_S or _clear_of(tr.with_t0(tr.t0_s + delay), others,
+                                                      req, swept):
+            break
+        delay = table.first_free(bad, delay)
+    else:
+        delay = MAX_CLEARING_DELAY_S
+    if delay <= 0.0:
+        return current[k], "none"
+    delayed_end = tr.end_time_s + delay
+    gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
+    if delay >= MAX_CLEARING_DELAY_S or (
+            delay > REROUTE_DELAY_S
+            and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
+        routed = reroute(current[k], others, req, ctx,
+                         None if delay >= MAX_CLEARING_DELAY_S else delayed_end - gain)
+        if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
+                delay >= MAX_CLEARING_DELAY_S
+                or routed.trajectory.end_time_s < delayed_end - gain):
+            return routed, "route"
+    if delay < MAX_CLEARING_DELAY_S:
+        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
+    return None, "none"
+
+
+def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
+              required_m: Sequence[float], swept: Sequence) -> bool:
+    """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
+    where the swept boxes come closer than that)."""
+    from planning_core.separation import SweptBoxes
+
+    mine = SweptBoxes.of(traj)
+    for other, req, sw in zip(others, required_m, swept, strict=True):
+        if pair_min_separation(traj, other, mine, sw, req)[0] < req:
+            return False
+    return True
+
+
+def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:
+    """Earliest arrival any lattice route could have (straight-line steps from departure)."""
+    from planning_core.spacetime import steps_to
+
+    v = plan.vehicle
+    grid = ctx.grids.get(v.radius_m)
+    if grid is None:
+        return float("inf")
+    cell = 2.0 * grid.resolution_m
+    step = np.sqrt(2.0) * cell / (LATTICE_SPEED_FRACTION * v.v_max)
+    d = np.asarray(v.goal_m, float) - np.asarray(v.start_m, float)
+    return v.t0_s + step * steps_to(d, cell)
+
+
 def _binding_vehicle(plans: Sequence[VehiclePlan], k: int, ahead: Sequence[int],
                      margin_m: float, params: PlannerParams, delay_s: float) -> int:
     """The vehicle ahead that needs the largest part of k's delay."""
@@ -322,12 +728,30 @@ def _window(a: VehiclePlan, b: VehiclePlan, margin_m: float, params: PlannerPara
     return t, t
 
 
-def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams
+def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams,
+               grids: dict | None = None
                ) -> tuple[tuple[VehiclePlan, ...], DeconflictionReport, tuple[VehiclePlan, ...]]:
-    """Algorithm 1 (or the clearing schedule) with the exact separation certificate.
+    """Algorithm 1, the clearing schedule or prioritised space-time planning (`delay_rule`
+    "seed", "clearing", "spacetime"), with the exact separation certificate. `grids`: the
+    occupancy grid of each vehicle radius (needed for "spacetime" re-routes; without them it
+    falls back to delays).
 
     Returns (plans, report, initial plans).
     """
+    if params.delay_rule == "spacetime":
+        t_start = time.perf_counter()
+        if params.max_rounds == 0:  # R_max = 0: no deconfliction, only the certificate
+            conflicts, min_sep, _ = exact_conflicts(plans, params.safety_margin_m)
+            return tuple(plans), DeconflictionReport(
+                (), min_sep, not conflicts, tuple(conflicts),
+                runtime_s=time.perf_counter() - t_start), tuple(plans)
+        ctx = _RerouteContext(dict(grids or {}), {},
+                              min(p.trajectory.t0_s for p in plans))
+        current, rows = schedule_spacetime(plans, params, ctx)
+        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m)
+        report = DeconflictionReport(tuple(rows), min_sep, not conflicts, tuple(conflicts),
+                                     runtime_s=time.perf_counter() - t_start)
+        return tuple(current), report, tuple(plans)
     if params.delay_rule == "clearing":
         t_start = time.perf_counter()
         current, rows = schedule_departures(plans, params)

@@ -13,12 +13,20 @@ from planning_core.scenarios.bench_maps import (
     forest_sparse,
     window,
 )
-from planning_core.scenarios.generators import forest, narrow_passage, wall_gap
+from planning_core.scenarios.generators import (
+    crossing,
+    forest,
+    narrow_passage,
+    swap,
+    wall_gap,
+)
 
 GENERATORS: dict[str, Callable[..., dict]] = {
     "forest": forest,
     "narrow_passage": narrow_passage,
     "wall_gap": wall_gap,
+    "swap": swap,
+    "crossing": crossing,
     # bench maps of issue 14 (one vehicle each)
     "forest_sparse": forest_sparse,
     "forest_dense": forest_dense,
