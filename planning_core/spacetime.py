@@ -28,7 +28,7 @@ from planning_core.occupancy import VoxelGrid
 from planning_core.trajectory import PiecewisePolynomial
 
 MAX_NODES = 100_000  # nodes generated per search (a count budget)
-RAMP_STEPS = 2  # the first move from rest and the last move into the goal take this many steps
+RAMP_STEPS = 2  # steps of the first move from rest and the last into the goal (1 or 2)
 
 
 @dataclass(frozen=True)
@@ -131,6 +131,34 @@ def _dyn_free(P, req, k, p, q, reach):
 
 
 @njit(cache=True)
+def _near(P, req, k, p, reach, out):
+    """Others (indices into out[:n], n returned) whose position at step k is within
+    req + reach of p — the only ones `_dyn_free` can find too close from p."""
+    K = P.shape[0]
+    k0 = min(k, K - 1)
+    n = 0
+    for j in range(P.shape[1]):
+        dx = p - P[k0, j]
+        if np.sqrt(dx @ dx) <= req[j] + reach:
+            out[n] = j
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def _dyn_free_among(P, req, k, p, q, idx, n):
+    """`_dyn_free` over the others idx[:n] only (those `_near` kept for p at step k)."""
+    K = P.shape[0]
+    k0 = min(k, K - 1)
+    k1 = min(k + 1, K - 1)
+    for m in range(n):
+        j = idx[m]
+        if segment_distance(p, q, P[k0, j], P[k1, j]) < req[j]:
+            return False
+    return True
+
+
+@njit(cache=True)
 def _heap_push(keys, vals, size, key, val):
     i = size
     keys[i] = key
@@ -193,6 +221,8 @@ def _search(S, origin, res, start, goal, cell, lo_i, n_lat, P, req, k_depart, k_
     node_goal = np.zeros(max_nodes, dtype=np.bool_)
     node_rest = np.zeros(max_nodes, dtype=np.bool_)
     node_rest[0] = True
+    near0 = np.empty(P.shape[1], dtype=np.int64)
+    near1 = np.empty(P.shape[1], dtype=np.int64)
     keys = np.empty(max_nodes, dtype=np.float64)
     vals = np.empty(max_nodes, dtype=np.int64)
     size = 0
@@ -224,13 +254,15 @@ def _search(S, origin, res, start, goal, cell, lo_i, n_lat, P, req, k_depart, k_
         p[0] = start[0] + (c0 + lo_i[0]) * cell
         p[1] = start[1] + (c1 + lo_i[1]) * cell
         p[2] = start[2] + (c2 + lo_i[2]) * cell
+        n0 = _near(P, req, k, p, reach, near0)
+        n1 = _near(P, req, k + 1, p, reach, near1)
         # the last move into the goal
         gp = goal - p
         if (gp @ gp <= 2.0 * cell * cell + 1e-9 and k + RAMP_STEPS >= k_goal_ok
                 and n_nodes < max_nodes):
-            free = _move_free_static(S, origin, res, p, goal)
-            for r in range(RAMP_STEPS):
-                free = free and _dyn_free(P, req, k + r, p, goal, reach)
+            free = (_move_free_static(S, origin, res, p, goal)
+                    and _dyn_free_among(P, req, k, p, goal, near0, n0)
+                    and (RAMP_STEPS < 2 or _dyn_free_among(P, req, k + 1, p, goal, near1, n1)))
             if free:
                 d = goal - p
                 node_c[n_nodes, 0] = c0
@@ -263,10 +295,9 @@ def _search(S, origin, res, start, goal, cell, lo_i, n_lat, P, req, k_depart, k_
                     q[2] = p[2] + d2 * cell
                     if moving and not _move_free_static(S, origin, res, p, q):
                         continue
-                    free = True
-                    for r in range(dur):
-                        free = free and _dyn_free(P, req, k + r, p, q, reach)
-                    if not free:
+                    if not _dyn_free_among(P, req, k, p, q, near0, n0):
+                        continue
+                    if dur > 1 and not _dyn_free_among(P, req, k + 1, p, q, near1, n1):
                         continue
                     if n_nodes >= max_nodes:
                         return node_c[:n_nodes], node_k[:n_nodes], node_par[:n_nodes], \
