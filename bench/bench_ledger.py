@@ -127,9 +127,15 @@ def takeover(url: str, lease_s: float, tmp: Path) -> dict:
             with httpx.Client(base_url=a.url, timeout=60) as ca:
                 mid = ca.post("/v1/missions", json=doc).json()["id"]
                 wait_status(ca, mid, ("planned",), 120)
-                ca.post(f"/v1/missions/{mid}/execute", json={"after": "hold"})
+                r = ca.post(f"/v1/missions/{mid}/execute", json={"after": "hold"})
+                if r.status_code != 202:
+                    raise RuntimeError(f"execute: {r.status_code} {r.text}")
+                deadline = time.monotonic() + 120
                 while not all(v.state.position_ned_m[1] > 8.0 for v in fleet.vehicles):
-                    time.sleep(0.05)
+                    status = ca.get(f"/v1/missions/{mid}").json()
+                    if status["status"] != "executing" or time.monotonic() > deadline:
+                        raise RuntimeError(f"the flight did not get going: {status}")
+                    time.sleep(0.1)
             with httpx.Client(base_url=b.url, timeout=60) as cb:
                 t_kill = time.monotonic()
                 a.proc.send_signal(signal.SIGKILL)

@@ -197,7 +197,8 @@ def create_app(settings: Settings) -> FastAPI:
                 ExecutionConfig.from_settings(settings), registry, store=OwnedStore(store, lease),
                 hub=hub, bus=bus, link_factory=fenced_link_factory(lease, make_link))
         takeover = Takeover(store, lease, app.state.execution
-                            if hasattr(app.state.execution, "airspace") else None)
+                            if hasattr(app.state.execution, "airspace") else None,
+                            missions=service)
         app.state.takeover = takeover
         try:
             pool.start()

@@ -151,6 +151,7 @@ class MissionService:
         self._dispatchers: list[asyncio.Task] = []
         self._remote_alive: set[str] = set()
         self._remote: dict[str, asyncio.Task] = {}
+        self._seen: set[str] = set()  # ids queued here (adopt_orphans skips them)
         # plan queries use at most all workers but one: stored missions always find one
         self._query_slots = asyncio.Semaphore(max(1, pool.size - 1))
 
@@ -162,12 +163,32 @@ class MissionService:
         for rec in recovered:
             if rec.status == "planning" and self.store.requeue(rec.id, rec.owner) is None:
                 continue  # another instance took it meanwhile
+            self._seen.add(rec.id)
             self._queue.put_nowait(rec.id)
         if recovered:
             log.info("re-queued unfinished missions", extra={"fields": {
                 "count": len(recovered), "ids": [r.id for r in recovered]}})
         for k in range(self.pool.size):
             self._dispatchers.append(asyncio.create_task(self._dispatch(), name=f"dispatch-{k}"))
+
+    async def adopt_orphans(self) -> list[str]:
+        """On a shared database: queue what a dead instance left planning (back to `queued`)
+        and the queued missions of any instance not yet queued here; each is planned once
+        (`claim_for_planning`). Returns the ids queued."""
+        rows = await asyncio.to_thread(self.store.orphaned_plans, self.settings.instance)
+        out = []
+        for mission_id, status, owner in rows:
+            if mission_id in self._seen:
+                continue
+            if status == "planning" and self.store.requeue(mission_id, owner) is None:
+                continue
+            self._seen.add(mission_id)
+            self._queue.put_nowait(mission_id)
+            out.append(mission_id)
+        if out:
+            log.info("queued missions another instance left", extra={"fields": {
+                "count": len(out), "ids": out}})
+        return out
 
     async def start_remote(self) -> None:
         """With `remote_planners` and an open bus: follow the planner nodes (`planner_seen`)."""
@@ -230,6 +251,7 @@ class MissionService:
             "mission_id": rec.id, "name": rec.name, "source": source,
             "vehicles": len(valid.mission.vehicles)}})
         await self._announce(rec)
+        self._seen.add(rec.id)
         self._queue.put_nowait(rec.id)
         return rec, True
 
@@ -283,6 +305,7 @@ class MissionService:
                 raise
             except Exception:
                 log.exception("planning loop error", extra={"fields": {"mission_id": mission_id}})
+            self._seen.discard(mission_id)
 
     async def _dispatch_remote(self, instance: str) -> None:
         """Feed missions from the shared queue to one remote planner while it is alive; a

@@ -577,6 +577,19 @@ class SqlStore:
                 (*FLYING_STATUSES, now)).fetchall()
         return [(r[0], r[1], int(r[2])) for r in rows]
 
+    def orphaned_plans(self, instance: str) -> builtins.list[tuple[str, str, str | None]]:
+        """(id, status, owner) of every queued mission (any instance may plan it:
+        `claim_for_planning` makes it once) and of those another instance left `planning`
+        whose lease expired, oldest first."""
+        with self._read() as c:
+            now = self._now(c)
+            rows = c.execute(
+                "SELECT id, status, owner FROM missions WHERE status = 'queued' OR (status = "
+                "'planning' AND owner IS NOT NULL AND owner <> ? AND owner NOT IN (SELECT "
+                "instance FROM instances WHERE heartbeat_at + lease_s >= ?)) "
+                f"ORDER BY created_at, {self._ORDER}", (instance, now)).fetchall()
+        return [(r[0], r[1], r[2]) for r in rows]
+
     def take_over(self, dead: str, dead_epoch: int, instance: str, epoch: int) -> list[str]:
         """Fence `dead` (its lease of `dead_epoch` expired: its epoch moves on, so nothing it
         writes is accepted any more) and make `instance` (epoch) the owner of every flying

@@ -3,12 +3,13 @@
 At start (`Takeover.start`, before `MavlinkExecution.recover`): the lease is acquired (a new
 epoch), and the flying missions this instance name owned in an earlier life are adopted — on
 SQLite, where one instance owns the file, every flying mission. Then, every ``poll_s``: the
-lease is renewed (`gcs_service.lease.Lease.run`) and every flying mission whose owner's lease
-expired is taken over in one transaction (`SqlStore.take_over`: the dead owner's epoch moves
-on, so it is fenced) and recovered exactly as after a restart: links opened, every vehicle
-held where it is, the mission ``interrupted`` naming the old and the new owner; abort, land
-and return are then answered here. When this instance finds itself fenced, its own runs stop
-at once, sending nothing (their new owner holds the vehicles).
+lease is renewed (`gcs_service.lease.Lease.run`), missions a dead instance left queued or
+planning are queued here (`MissionService.adopt_orphans`: each planned once), and every flying
+mission whose owner's lease expired is taken over in one transaction (`SqlStore.take_over`:
+the dead owner's epoch moves on, so it is fenced) and recovered exactly as after a restart:
+links opened, every vehicle held where it is, the mission ``interrupted`` naming the old and
+the new owner; abort, land and return are then answered here. When this instance finds
+itself fenced, its own runs stop at once, sending nothing (their new owner holds them).
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ class Takeover:
     """The lease of `instance` and the watch over the other instances' flights."""
 
     def __init__(self, store: SqlStore, lease: Lease, execution: Any = None,
-                 poll_s: float | None = None) -> None:
+                 poll_s: float | None = None, missions: Any = None) -> None:
         self.store = store
         self.lease = lease
         self.execution = execution
+        self.missions = missions  # a MissionService: it also plans what dead instances left
         self.poll_s = poll_s if poll_s is not None else min(0.5, lease.lease_s / 4)
         self.taken: list[str] = []
         self._tasks: list[asyncio.Task] = []
@@ -56,7 +58,7 @@ class Takeover:
             loop = asyncio.get_running_loop()
             lease.on_fenced.append(lambda: loop.call_soon_threadsafe(self._drop_runs))
         self._tasks = [asyncio.create_task(lease.run(), name="lease")]
-        if self.shared and self.execution is not None:
+        if self.shared and (self.execution is not None or self.missions is not None):
             self._tasks.append(asyncio.create_task(self._watch(), name="takeover"))
 
     async def stop(self) -> None:
@@ -79,7 +81,10 @@ class Takeover:
         while not self.lease.fenced:
             await asyncio.sleep(self.poll_s)
             try:
-                await self.sweep()
+                if self.execution is not None:
+                    await self.sweep()
+                if self.missions is not None:
+                    await self.missions.adopt_orphans()
             except asyncio.CancelledError:
                 raise
             except Exception:
