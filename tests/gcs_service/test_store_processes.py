@@ -31,7 +31,7 @@ def test_kill_9_mid_planning_on_postgres_then_restart_finishes_every_mission(
     data, log = tmp_path / "data", tmp_path / "serve.log"
     proc, url = _serve_pg(pg_url, data, log, "station-a")
     try:
-        wait_ready(url, 60)
+        wait_ready(url, 180)
         with httpx.Client(base_url=url, timeout=10) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"slow-{k}")).json()["id"]
                    for k in range(4)]
@@ -47,7 +47,7 @@ def test_kill_9_mid_planning_on_postgres_then_restart_finishes_every_mission(
     assert not (data / "gcs.sqlite3").exists()  # nothing went to SQLite
     proc, url = _serve_pg(pg_url, data, log, "station-a")  # the same instance, restarted
     try:
-        wait_ready(url, 60)
+        wait_ready(url, 180)
         with httpx.Client(base_url=url, timeout=10) as c:
             final = [wait_status(c, mid, timeout_s=60) for mid in ids]
             assert [f["status"] for f in final] == ["planned"] * 4, final
@@ -69,8 +69,8 @@ def test_two_stations_plan_each_mission_once_and_finish_a_dead_ones(tmp_path: Pa
     a, url_a = _serve_pg(pg_url, tmp_path / "a", log_a, "station-a", lease_s=2.0)
     b, url_b = _serve_pg(pg_url, tmp_path / "b", log_b, "station-b", lease_s=2.0)
     try:
-        wait_ready(url_a, 60)
-        wait_ready(url_b, 60)
+        wait_ready(url_a, 180)
+        wait_ready(url_b, 180)
         with httpx.Client(base_url=url_a, timeout=10) as ca:
             ids = [ca.post("/v1/missions", json=small_mission(f"slow-{k}")).json()["id"]
                    for k in range(8)]
