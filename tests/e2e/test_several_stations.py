@@ -15,9 +15,10 @@ real MAVLink over UDP to the simulated fleet).
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import signal
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -58,6 +59,22 @@ def _claims_by_mission(db_url: str) -> dict[str, list[Reservation]]:
     for r in rows:
         out.setdefault(r["mission_id"], []).append(Reservation.from_row(r))
     return out
+
+
+def _intersecting(db_url: str) -> tuple[list[str], dict[str, set[str]]]:
+    """Pairs of missions whose reservations in the database intersect (exact certificate),
+    and each mission's reserving instances. Run in a process of its own: the certification
+    holds the GIL for a while, which would starve the simulated fleet in this process."""
+    claims = _claims_by_mission(db_url)
+    bad = [f"{m1} / {m2}: {why}" for m1, m2 in itertools.combinations(claims, 2)
+           if (why := first_conflict(claims[m1], claims[m2])) is not None]
+    return bad, {m: {c.instance for c in cs} for m, cs in claims.items()}
+
+
+def _check_in_process(db_url: str) -> tuple[list[str], dict[str, set[str]]]:
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(1, mp_context=ctx) as ex:
+        return ex.submit(_intersecting, db_url).result(timeout=300)
 
 
 def test_two_stations_40_conflicting_launches_grant_only_separated_flights(
@@ -112,13 +129,12 @@ def test_two_stations_40_conflicting_launches_grant_only_separated_flights(
             assert len(vehicles) == len(set(vehicles)), vehicles
 
             # from the database: only granted missions hold claims, pairwise separated
-            claims = _claims_by_mission(pg_url)
-            assert set(claims) == {ids[k] for k in granted}
-            for m1, m2 in itertools.combinations(claims, 2):
-                assert first_conflict(claims[m1], claims[m2]) is None, (m1, m2)
+            bad, instances = _check_in_process(pg_url)
+            assert bad == []
+            assert set(instances) == {ids[k] for k in granted}
             for k in granted:
                 owner = f"gcs-{'ab'[k % 2]}"
-                assert {c.instance for c in claims[ids[k]]} == {owner}
+                assert instances[ids[k]] == {owner}
                 view = clients[k % 2].get(f"/v1/missions/{ids[k]}").json()
                 assert view["owner"] == owner
                 assert clients[1 - k % 2].get(f"/v1/missions/{ids[k]}").json()["owner"] == owner
@@ -126,9 +142,7 @@ def test_two_stations_40_conflicting_launches_grant_only_separated_flights(
             finals = [wait_status(clients[k % 2], ids[k], ("landed", "aborted"), 300)
                       for k in granted]
             assert [f["status"] for f in finals] == ["landed"] * len(granted), finals
-            claims = _claims_by_mission(pg_url)  # re-booked at take-off: still separated
-            for m1, m2 in itertools.combinations(claims, 2):
-                assert first_conflict(claims[m1], claims[m2]) is None, (m1, m2)
+            assert _check_in_process(pg_url)[0] == []  # re-booked at take-off: still apart
         sep, tracks = flight_separation(log_dir, crossing("x", legs))
         assert sep >= REQUIRED_M, sep
         flew = [float(np.max(t[:, 3])) > 0 for t in tracks]
