@@ -65,6 +65,7 @@ class Lease:
         self.refused = 0  # commands refused by the fence
         self._monotonic = monotonic
         self._lock = threading.Lock()
+        self._last_attempt = -math.inf
         self.on_fenced: list[Callable[[], None]] = []
 
     def acquire(self) -> int:
@@ -88,6 +89,7 @@ class Lease:
             return False
         with self._lock:
             t = self._monotonic()
+            self._last_attempt = t
             try:
                 ok = self.store.renew_lease(self.instance, self.epoch)
             except Exception as exc:  # the database is unreachable: the lease is not renewed
@@ -117,8 +119,10 @@ class Lease:
         """Return if this instance may command now, else FencedError (see the module)."""
         if not self.fenced and self._monotonic() < self.valid_until:
             return
-        if not self.fenced:
-            self.renew()  # past the known validity: ask the database before sending
+        if not self.fenced and \
+                self._monotonic() - self._last_attempt >= RENEW_FRACTION * self.lease_s:
+            self.renew()  # past the known validity: ask the database before sending (at most
+            # once per renewal period: an unreachable database must not stall every command)
         if self.fenced or self._monotonic() >= self.valid_until:
             self.refused += 1
             why = "taken over by another instance" if self.fenced else \

@@ -99,3 +99,29 @@ def test_renewal_keeps_the_lease_and_release_ends_it(database_url: str,
     lease.release()
     assert [i["expired"] for i in store.instances()] == [True]
     store.close()
+
+
+def test_an_unreachable_database_refuses_commands_without_stalling_each_one() -> None:
+    class Gone:
+        calls = 0
+
+        def register_instance(self, instance: str, lease_s: float) -> int:
+            return 1
+
+        def renew_lease(self, instance: str, epoch: int) -> bool:
+            Gone.calls += 1
+            raise OSError("connection refused")
+
+    clock = _Clock()
+    lease = Lease(Gone(), "A", lease_s=2.0, monotonic=clock)  # type: ignore[arg-type]
+    lease.acquire()
+    lease.check()  # within the validity: no database needed
+    clock.t += 2.0
+    for _ in range(50):  # a 20 Hz stream against a dead database
+        with pytest.raises(FencedError, match="could not be renewed in time"):
+            lease.check("uav_1", "setpoint")
+    assert Gone.calls == 1 and not lease.fenced  # asked once per renewal period
+    clock.t += 0.5
+    with pytest.raises(FencedError):
+        lease.check()
+    assert Gone.calls == 2
