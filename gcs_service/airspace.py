@@ -244,6 +244,24 @@ def earliest_delay(candidate: Sequence[Reservation], active: Sequence[Reservatio
     return None
 
 
+def moved_since_planned(positions_m: dict[str, np.ndarray],
+                        trajectories: dict[str, PiecewisePolynomial],
+                        tolerance_m: float = 1.0) -> str | None:
+    """Why legs planned from where the vehicles were are stale now (a vehicle is more than
+    `tolerance_m` away horizontally from its leg's first point: another station may have flown
+    it while this launch waited for the ledger), or None."""
+    for vid, tr in trajectories.items():
+        here = positions_m.get(vid)
+        if here is None:
+            continue
+        d = float(np.linalg.norm(np.asarray(here, float)[:2] - np.asarray(tr.start_m)[:2]))
+        if d > tolerance_m:
+            return (f"vehicle {vid} is {d:.1f} m from where this launch was planned (it moved "
+                    "while the launch waited for the airspace ledger: another station may have "
+                    "flown it); launch again")
+    return None
+
+
 class Airspace:
     """The ledger over the store; `decision()` serialises a launch's check and reservation
     (`lock` within this instance, the store's ledger lock across instances)."""

@@ -45,7 +45,13 @@ from typing import Any
 import numpy as np
 
 from gcs_service import pilot
-from gcs_service.airspace import Airspace, Reservation, column_claims, first_conflict
+from gcs_service.airspace import (
+    Airspace,
+    Reservation,
+    column_claims,
+    first_conflict,
+    moved_since_planned,
+)
 from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.lease import FencedError
@@ -484,6 +490,9 @@ class MavlinkExecution:
         if self.airspace is None:
             return self.clock.now() + lead
         async with self._lock, self.airspace.decision():  # the ledger, all instances
+            stale = moved_since_planned(self._positions(run), trajs)  # after a wait for it
+            if stale is not None:
+                raise ServiceError(409, stale, "launch")
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]

@@ -43,3 +43,15 @@ def test_the_prefilter_never_changes_the_answer(monkeypatch) -> None:
     without = [first_conflict(c, a) for c, a in cases]
     assert with_boxes == without
     assert any(w is None for w in without) and any(w is not None for w in without)
+
+
+def test_legs_planned_before_a_wait_for_the_ledger_are_stale_once_the_vehicle_moved() -> None:
+    c = np.zeros((1, 3, 6))
+    c[0, :, 0] = [2.0, 3.0, 2.0]
+    c[0, 0, 1] = 1.0
+    legs = {"uav_1": PiecewisePolynomial(np.array([5.0]), c, 0.0)}
+    here = {"uav_1": np.array([2.3, 3.2, 0.0])}  # on the ground below its take-off point
+    assert airspace.moved_since_planned(here, legs) is None
+    flown = {"uav_1": np.array([12.0, 3.0, 2.0])}  # another station flew it meanwhile
+    why = airspace.moved_since_planned(flown, legs)
+    assert why is not None and "uav_1 is 10.0 m from where this launch was planned" in why
