@@ -289,7 +289,16 @@ class Airspace:
                 yield
                 return
             cm = self.store.ledger()
-            self._tx = await asyncio.to_thread(cm.__enter__)
+            loop = asyncio.get_running_loop()
+            entered = loop.run_in_executor(None, cm.__enter__)
+            try:
+                tx = await asyncio.shield(entered)
+            except asyncio.CancelledError:  # the lock may still be granted in its thread:
+                entered.add_done_callback(lambda f: None if f.cancelled() or f.exception()
+                                          else loop.run_in_executor(None, cm.__exit__,
+                                                                    None, None, None))
+                raise  # ... and is then given back at once, never held by nobody
+            self._tx = tx
             try:
                 yield
             except BaseException as exc:
