@@ -184,7 +184,9 @@ class MissionRun:
                                     else [float(x) for x in v.takeoff_enu_m]),
                "launch_delay_s": self.launch_delay_s, "approach_s": self.mission_offset_s,
                "stream_paused_s": self.paused_s,
-               "planned_min_separation_m": self.min_separation_m, "after": self.after,
+               "planned_min_separation_m": self.min_separation_m if self.min_separation_m
+               is not None and math.isfinite(self.min_separation_m) else None,  # one vehicle: inf
+               "after": self.after,
                "phase": self.phase, "legs": self.legs,
                "aborted": None if self.abort is None else self.abort.message}
         return out

@@ -297,3 +297,31 @@ def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> 
             store.close()
 
     asyncio.run(run())
+
+
+def test_a_one_vehicle_mission_is_executed_and_recorded(tmp_path) -> None:
+    """One vehicle: no pair, so the planned separation is infinite — recorded as null, not a
+    JSON error (it once made execute answer 500)."""
+    from gcs_service.store import Store
+
+    mission = {**MISSION, "vehicles": [MISSION["vehicles"][0]]}
+    plan = {"vehicles": [PLAN["vehicles"][0]]}
+
+    async def run() -> None:
+        store = Store.open(tmp_path / "data")
+        mid = store.create_mission("one", mission, "d", "test", None)[0].id
+        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
+                                              step_timeout_s=20.0),
+                              link_factory=Factory(), store=store)
+        try:
+            await ex.execute(await flight_clearance(mid, mission, plan))
+            rec = store.get(mid)
+            assert rec is not None and rec.status == "executing"
+            assert rec.summary["execution"]["planned_min_separation_m"] is None
+            done = await asyncio.wait_for(ex.wait(mid), 60)
+            assert done.abort is None, done.abort and done.abort.message
+        finally:
+            await ex.close()
+            store.close()
+
+    asyncio.run(run())
