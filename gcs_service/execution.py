@@ -58,7 +58,7 @@ from gcs_service.setpoints import (
     hold_setpoint,
     ned_to_enu,
 )
-from gcs_service.vehicles import VehicleRegistry, VehicleState
+from gcs_service.vehicles import VehicleRegistry, VehicleState, telemetry_fields
 from planning_core.legs import chain, column_clearance_m
 from planning_core.mission import Mission
 from planning_core.trajectory import PiecewisePolynomial
@@ -719,7 +719,8 @@ class MavlinkExecution:
         report = link.link_report()
         self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu,
                                           signing=report.get("signing"),
-                                          missing_streams=tuple(report["streams"]["missing"])))
+                                          missing_streams=tuple(report["streams"]["missing"]),
+                                          **telemetry_fields(t, link.autopilot)))
         self._publish(f"vehicles/{vid}/telemetry", {
             "id": vid, "link_state": state, "heartbeat_age_s": t.heartbeat_age_s(now),
             "mode": t.mode, "armed": t.armed, "position_enu_m": list(enu) if enu else None,

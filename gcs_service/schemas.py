@@ -86,6 +86,25 @@ class VehicleView(BaseModel):
         "{unsigned_dropped, bad_signature_dropped}")
     missing_streams: list[str] = Field(
         default_factory=list, description="requested telemetry that has not come (or stopped)")
+    autopilot: str | None = Field(None, description="the link's flavour: px4 or ardupilot")
+    battery_pct: int | None = Field(None, description="SYS_STATUS battery remaining (%)")
+    battery_voltage_v: float | None = None
+    gps_fix: str | None = Field(None, description="GPS_RAW_INT fix type, e.g. 3D, RTK fixed")
+    satellites: int | None = None
+    ekf_ok: bool | None = Field(
+        None, description="the estimator (EKF_STATUS_REPORT / ESTIMATOR_STATUS) reports "
+        "attitude, velocity and absolute position valid, and no glitch")
+    ekf_flags: int | None = None
+    ground_speed_mps: float | None = None
+    heading_deg: float | None = Field(None, description="0 = north, clockwise")
+    alt_above_home_m: float | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    link_quality_pct: float | None = Field(
+        None, description="share of the autopilot's frames received (MAVLink sequence gaps)")
+    statustext: list[dict] = Field(
+        default_factory=list, description="latest STATUSTEXT: {time_s (unix), severity "
+        "(MAV_SEVERITY, 0 = emergency … 7 = debug), text}, oldest first")
 
 
 class VehicleList(BaseModel):

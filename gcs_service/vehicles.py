@@ -8,10 +8,25 @@ installed on `app.state.execution`, those routes answer 409.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from gcs_service.links.base import Telemetry
+
+#: GPS_RAW_INT fix_type (GPS_FIX_TYPE) → what an operator reads
+GPS_FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D", 3: "3D", 4: "DGPS", 5: "RTK float",
+                 6: "RTK fixed", 7: "static", 8: "PPP"}
+#: estimator flags that must all be set: attitude, horizontal velocity, absolute horizontal
+#: and vertical position (ESTIMATOR_STATUS_FLAGS / EKF_STATUS_FLAGS share these bits)
+EKF_NEEDED_FLAGS = 1 | 2 | 16 | 32
+#: and none of: constant-position mode (128), uninitialised (ArduPilot) or GPS glitch (PX4)
+#: (1024), accelerometer error (PX4, 2048), GPS glitching (ArduPilot, 32768)
+EKF_BAD_FLAGS = 128 | 1024 | 2048 | 32768
+STATUSTEXT_KEPT = 10
 
 
 @dataclass(frozen=True)
@@ -29,6 +44,22 @@ class VehicleState:
     signing: dict[str, int] | None = None
     #: requested telemetry that has not come (or stopped), e.g. ("EXTENDED_SYS_STATE",)
     missing_streams: tuple[str, ...] = ()
+    # what an operator watches (None until the vehicle sent it); see `telemetry_fields`
+    autopilot: str | None = None
+    battery_pct: int | None = None  # SYS_STATUS battery_remaining
+    battery_voltage_v: float | None = None
+    gps_fix: str | None = None  # GPS_RAW_INT fix type, e.g. "3D"
+    satellites: int | None = None
+    ekf_ok: bool | None = None  # the estimator's flags: attitude, velocity, position valid
+    ekf_flags: int | None = None
+    ground_speed_mps: float | None = None  # horizontal, from LOCAL_POSITION_NED
+    heading_deg: float | None = None  # GLOBAL_POSITION_INT, 0 = north, clockwise
+    alt_above_home_m: float | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    link_quality_pct: float | None = None  # frames received / sent, from sequence gaps
+    #: the latest STATUSTEXT, oldest first: {"time_s" (unix), "severity" (MAV_SEVERITY), "text"}
+    statustext: tuple[dict[str, Any], ...] = ()
 
     def view(self, now_monotonic: float | None = None) -> dict:
         """The wire form, with the heartbeat age in seconds."""
@@ -39,7 +70,40 @@ class VehicleState:
         d["position_enu_m"] = list(self.position_enu_m) if self.position_enu_m else None
         d["signing"] = dict(self.signing) if self.signing is not None else None
         d["missing_streams"] = list(self.missing_streams)
+        d["statustext"] = [dict(x) for x in self.statustext]
         return d
+
+
+def _finite(x: float | None, digits: int) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), digits)
+
+
+def telemetry_fields(t: Telemetry, autopilot: str | None = None) -> dict[str, Any]:
+    """The operator's columns of `VehicleState` from a link's `Telemetry` (keyword arguments)."""
+    flags = t.ekf_flags
+    ekf_ok = None if flags is None else (
+        flags & EKF_NEEDED_FLAGS == EKF_NEEDED_FLAGS and not flags & EKF_BAD_FLAGS)
+    v = t.velocity_ned_m_s
+    g = t.global_position
+    pct = t.battery_remaining_pct
+    return {
+        "autopilot": autopilot,
+        "battery_pct": None if pct is None or pct < 0 else int(pct),
+        "battery_voltage_v": _finite(t.battery_voltage_v, 2),
+        "gps_fix": None if t.gps_fix_type is None else GPS_FIX_NAMES.get(
+            t.gps_fix_type, f"type {t.gps_fix_type}"),
+        "satellites": None if t.satellites is None or t.satellites == 255 else t.satellites,
+        "ekf_ok": ekf_ok, "ekf_flags": flags,
+        "ground_speed_mps": None if v is None else _finite(math.hypot(v[0], v[1]), 3),
+        "heading_deg": _finite(t.heading_deg, 1),
+        "alt_above_home_m": _finite(t.height_above_home_m(), 3),
+        "lat_deg": None if g is None else _finite(g.lat_deg, 8),
+        "lon_deg": None if g is None else _finite(g.lon_deg, 8),
+        "link_quality_pct": None if t.link_quality is None else _finite(
+            100.0 * t.link_quality, 1),
+        "statustext": tuple({"time_s": round(ts, 3), "severity": sev, "text": text}
+                            for ts, sev, text in list(t.statustext_log)[-STATUSTEXT_KEPT:]),
+    }
 
 
 @dataclass

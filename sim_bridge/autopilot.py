@@ -38,6 +38,7 @@ from .telemetry import TelemetryMixin
 
 log = logging.getLogger("sim_bridge")
 
+EKF_STATUS_REPORT_ID = 193  # ardupilotmega dialect (ArduPilot only)
 FORCE_MAGIC = 21196
 MAX_PARSE_BYTES = 8192  # a UDP datagram beyond this is treated as hostile and cut
 _LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
@@ -183,7 +184,13 @@ class Autopilot(TelemetryMixin):
             mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._ext_sys_state,
             mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self._estimator_status,
+            EKF_STATUS_REPORT_ID: self._ekf_status_report,
         }
+        # only the messages this firmware knows (its estimator's: ESTIMATOR_STATUS or
+        # EKF_STATUS_REPORT); the others are unsupported, as on the real firmware
+        self._emitters = {k: fn for k, fn in self._emitters.items()
+                          if k in self.default_intervals}
         self._commands: dict[int, Callable[[tuple[float, ...]], int]] = {
             mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,

@@ -32,7 +32,7 @@ import numpy as np
 
 from planning_core.geodesy import geodetic_from_ned_ap, ned_from_geodetic_ap
 
-from .autopilot import Autopilot, Setpoint, log, mav
+from .autopilot import EKF_STATUS_REPORT_ID, Autopilot, Setpoint, log, mav
 
 PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
             7: "STABILIZED", 8: "RATTITUDE"}
@@ -113,7 +113,8 @@ class Px4Autopilot(_Flavour):
     autopilot_type = mav.MAV_AUTOPILOT_PX4
     deny_result = mav.MAV_RESULT_DENIED
     default_intervals: ClassVar[dict[int, float | None]] = {
-        **Autopilot.default_intervals, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: None}
+        **Autopilot.default_intervals, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: None,
+        mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0}
     announce_on_origin: ClassVar[tuple[int, ...]] = (mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,)
     takeoff_speed_m_s = 1.5
     land_speed_m_s = 0.7
@@ -235,7 +236,8 @@ class ArduPilotAutopilot(_Flavour):
     autopilot_type = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     deny_result = mav.MAV_RESULT_FAILED
     default_intervals: ClassVar[dict[int, float | None]] = {
-        **dict.fromkeys(Autopilot.default_intervals), mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+        **dict.fromkeys(Autopilot.default_intervals), mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+        EKF_STATUS_REPORT_ID: None}
     announce_on_origin: ClassVar[tuple[int, ...]] = (mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
                                                      mav.MAVLINK_MSG_ID_HOME_POSITION)
     data_streams: ClassVar[dict[int, tuple[int, ...]]] = {
@@ -243,7 +245,8 @@ class ArduPilotAutopilot(_Flavour):
                                               mav.MAVLINK_MSG_ID_GPS_RAW_INT),
         mav.MAV_DATA_STREAM_POSITION: (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-        mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE,)}
+        mav.MAV_DATA_STREAM_EXTRA1: (mav.MAVLINK_MSG_ID_ATTITUDE,),
+        mav.MAV_DATA_STREAM_EXTRA3: (EKF_STATUS_REPORT_ID,)}
     ned_from_geodetic = staticmethod(ned_from_geodetic_ap)
     geodetic_from_ned = staticmethod(geodetic_from_ned_ap)
     throttle_modes: ClassVar[set[int]] = {2, 5, 16}  # ALT_HOLD, LOITER, POSHOLD

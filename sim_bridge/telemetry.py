@@ -3,6 +3,11 @@
 Units on the wire follow MAVLink: lat/lon in 1e-7 degrees, altitudes in mm, velocities in cm/s
 for GLOBAL_POSITION_INT, SI for LOCAL_POSITION_NED / ATTITUDE. Position messages (local, global,
 home, origin) are withheld until the simulated EKF has initialised.
+
+Health: SYS_STATUS carries a battery that drains while armed (a 4S pack, 16.8 V full), GPS_RAW_INT
+a 3-D fix with 14 satellites, and the estimator's state goes out as each firmware sends it:
+ESTIMATOR_STATUS (PX4, common dialect) or EKF_STATUS_REPORT (ArduPilot, message 193 of the
+ardupilotmega dialect), with the attitude/velocity/position flags set once the EKF is ready.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import os
 from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mav
 
 if TYPE_CHECKING:
@@ -29,6 +35,14 @@ _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACC
             | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS
             | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+
+#: estimator flags once the EKF is ready: attitude, horizontal/vertical velocity, relative and
+#: absolute horizontal position, absolute vertical position (the same low bits in PX4's
+#: ESTIMATOR_STATUS_FLAGS and ArduPilot's EKF_STATUS_FLAGS)
+EKF_READY_FLAGS = 1 | 2 | 4 | 8 | 16 | 32
+EKF_UNINITIALIZED = 1024  # ArduPilot's EKF_UNINITIALIZED (before the EKF is ready)
+BATTERY_DRAIN_ARMED_PCT_S = 0.05  # 20 s of flight per percent: a long mission still shows it
+BATTERY_DRAIN_IDLE_PCT_S = 0.002
 
 
 class TelemetryMixin:
@@ -71,10 +85,34 @@ class TelemetryMixin:
         return self._enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, self.autopilot_type, base,
                                           self.custom_mode, status, 3)
 
+    def battery_pct(self) -> float:
+        """Remaining charge (%): drained by time armed and time idle since boot."""
+        last = getattr(self, "_battery_at_s", None)
+        used = getattr(self, "_battery_used_pct", 0.0)
+        if last is not None and self.now_s > last:
+            rate = BATTERY_DRAIN_ARMED_PCT_S if self.armed else BATTERY_DRAIN_IDLE_PCT_S
+            used += (self.now_s - last) * rate
+        self._battery_at_s, self._battery_used_pct = self.now_s, used
+        return max(0.0, 100.0 - used)
+
     def _sys_status(self) -> mav.MAVLink_message:
         health = _SENSORS if self.ekf_ready else _SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
-        return self._enc.sys_status_encode(_SENSORS, _SENSORS, health, 150, 16200, 500, 90,
-                                           0, 0, 0, 0, 0, 0)
+        pct = self.battery_pct()
+        volt_mv = int(14000 + 2800 * pct / 100.0)  # 4S: 3.5-4.2 V per cell
+        current_ca = 1500 if self.armed else 50  # 15 A flying, 0.5 A idle (cA)
+        return self._enc.sys_status_encode(_SENSORS, _SENSORS, health, 150, volt_mv, current_ca,
+                                           round(pct), 0, 0, 0, 0, 0, 0)
+
+    def _estimator_status(self) -> mav.MAVLink_message:
+        """PX4's ESTIMATOR_STATUS: flags, innovation test ratios, accuracy."""
+        flags = EKF_READY_FLAGS if self.ekf_ready else 0
+        return self._enc.estimator_status_encode(int(self._ms() * 1000), flags, 0.1, 0.1, 0.1,
+                                                 0.1, 0.0, 0.0, 0.8, 1.2)
+
+    def _ekf_status_report(self) -> mav.MAVLink_message:
+        """ArduPilot's EKF_STATUS_REPORT (ardupilotmega 193): flags and variances."""
+        flags = EKF_READY_FLAGS if self.ekf_ready else EKF_UNINITIALIZED
+        return apm.MAVLink_ekf_status_report_message(flags, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)
 
     def _gps_raw(self) -> mav.MAVLink_message:
         g = self.position_geodetic()

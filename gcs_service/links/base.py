@@ -87,7 +87,30 @@ class Telemetry:
     battery_remaining_pct: int | None = None  # SYS_STATUS (-1 = unknown)
     sensors_health: int | None = None  # SYS_STATUS onboard_control_sensors_health bits
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+    #: the estimator's flags: EKF_STATUS_REPORT (ArduPilot) or ESTIMATOR_STATUS (PX4)
+    ekf_flags: int | None = None
+    heading_deg: float | None = None  # GLOBAL_POSITION_INT hdg (None when unknown)
+    battery_voltage_v: float | None = None  # SYS_STATUS
+    #: STATUSTEXT with its MAV_SEVERITY: (unix time s, severity, text), newest last
+    statustext_log: deque[tuple[float, int, str]] = field(
+        default_factory=lambda: deque(maxlen=50))
+    #: share of the autopilot's frames received, from gaps in its MAVLink sequence numbers
+    #: (an exponential average over ~50 frames); None before the second frame
+    link_quality: float | None = None
+    _last_seq: int | None = None
     _offsets: deque[float] = field(default_factory=lambda: deque(maxlen=64))
+
+    def note_seq(self, seq: int) -> None:
+        """Count one frame of the autopilot (component 1) by its sequence number."""
+        if self._last_seq is not None:
+            lost = (seq - self._last_seq - 1) % 256
+            if lost > 128:  # a duplicate or reordered frame, not 129+ losses
+                lost = 0
+            q = 1.0 if self.link_quality is None else self.link_quality
+            for _ in range(min(lost, 50)):
+                q *= 0.98
+            self.link_quality = 0.98 * q + 0.02
+        self._last_seq = seq
 
     def heartbeat_age_s(self, now_s: float) -> float | None:
         """Clock seconds since the last heartbeat, or None if none yet."""

@@ -42,7 +42,7 @@ log = logging.getLogger("gcs_service.links.flavours")
 LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
-DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION = 2, 6
+DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION, DATA_STREAM_EXTRA3 = 2, 6, 12
 
 
 @dataclass(frozen=True)
@@ -188,6 +188,9 @@ class Px4Flavour(Flavour):
 
     name = "px4"
     mav_autopilot = 12
+    #: and the estimator's health, PX4's way
+    streams: ClassVar[tuple[StreamRequest, ...]] = (
+        *STREAMS, StreamRequest("ESTIMATOR_STATUS", 230, 1.0))
     earth_radius_m = EARTH_RADIUS_M
     setpoint_mode = "offboard"
     needs_prestream = True
@@ -225,6 +228,9 @@ class ArduPilotFlavour(Flavour):
 
     name = "ardupilot"
     mav_autopilot = 3
+    #: and the estimator's health, ArduPilot's way (ardupilotmega 193, stream group EXTRA3)
+    streams: ClassVar[tuple[StreamRequest, ...]] = (
+        *STREAMS, StreamRequest("EKF_STATUS_REPORT", 193, 1.0, False, DATA_STREAM_EXTRA3))
     earth_radius_m = ARDUPILOT_EARTH_RADIUS_M
     setpoint_mode = "guided"
     setpoint_mode_before_arming = True

@@ -31,6 +31,7 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"  # must precede the first mavutil import
 os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as _apm
 
 from gcs_service.links.base import (
     HEARTBEAT_PERIOD_S,
@@ -46,6 +47,10 @@ from gcs_service.links.streams import StreamKeeper
 from gcs_service.setpoints import GeoPoint, Setpoint
 
 mav = mavutil.mavlink
+# ArduPilot's EKF_STATUS_REPORT (193) is in the ardupilotmega dialect only: decode it too (with
+# its CRC and, with a key, its signature checked like any other message)
+mav.mavlink_map.setdefault(_apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+                           _apm.MAVLink_ekf_status_report_message)
 log = logging.getLogger("gcs_service.links.mavlink")
 
 MAX_DATAGRAM = 4096
@@ -378,6 +383,8 @@ class MavlinkLink:
                 self.stats["foreign"] += 1
                 continue
             self.stats["frames"] += 1
+            if m.get_srcComponent() == 1:
+                self.telemetry.note_seq(m.get_seq())
             if self.mode_ == "in":
                 self._peer = addr
             try:
@@ -409,6 +416,9 @@ class MavlinkLink:
         elif mtype == "GLOBAL_POSITION_INT":
             t.global_position = GeoPoint(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
             t.relative_alt_m = m.relative_alt * 1e-3
+            t.heading_deg = None if m.hdg == 65535 else m.hdg / 100.0
+        elif mtype in ("EKF_STATUS_REPORT", "ESTIMATOR_STATUS"):
+            t.ekf_flags = int(m.flags)
         elif mtype == "GPS_GLOBAL_ORIGIN":
             t.origin = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         elif mtype == "HOME_POSITION":
@@ -418,6 +428,7 @@ class MavlinkLink:
         elif mtype == "SYS_STATUS":
             t.battery_remaining_pct = int(m.battery_remaining)
             t.sensors_health = int(m.onboard_control_sensors_health)
+            t.battery_voltage_v = None if m.voltage_battery == 65535 else m.voltage_battery / 1e3
         elif mtype == "GPS_RAW_INT":
             t.gps_fix_type, t.satellites = int(m.fix_type), int(m.satellites_visible)
         elif mtype == "COMMAND_ACK":
@@ -427,3 +438,4 @@ class MavlinkLink:
         elif mtype == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
             t.statustext.append(text.rstrip("\x00"))
+            t.statustext_log.append((time.time(), int(m.severity), text.rstrip("\x00")))

@@ -66,7 +66,8 @@ def _route_mavsdk_logs() -> None:
 
 
 _WATCHED = ("HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_GLOBAL_ORIGIN",
-            "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS", "GPS_RAW_INT", "STATUSTEXT")
+            "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS", "GPS_RAW_INT", "STATUSTEXT",
+            "ESTIMATOR_STATUS", "EKF_STATUS_REPORT")
 MAV_CMD_DO_SET_MODE = 176
 
 
@@ -273,13 +274,21 @@ class MavsdkLink:
             t.global_position = GeoPoint(float(f["lat"]) * 1e-7, float(f["lon"]) * 1e-7,
                                          float(f["alt"]) * 1e-3)
             t.relative_alt_m = float(f["relative_alt"]) * 1e-3
+            hdg = int(f.get("hdg", 65535))
+            t.heading_deg = None if hdg == 65535 else hdg / 100.0
+        elif name in ("EKF_STATUS_REPORT", "ESTIMATOR_STATUS"):
+            t.ekf_flags = int(f["flags"])
         elif name == "SYS_STATUS":
             t.battery_remaining_pct = int(f["battery_remaining"])
             t.sensors_health = int(f["onboard_control_sensors_health"])
+            volt = int(f.get("voltage_battery", 65535))
+            t.battery_voltage_v = None if volt == 65535 else volt / 1e3
         elif name == "GPS_RAW_INT":
             t.gps_fix_type, t.satellites = int(f["fix_type"]), int(f["satellites_visible"])
         elif name == "STATUSTEXT":
             t.statustext.append(str(f.get("text", "")))
+            t.statustext_log.append((time.time(), int(f.get("severity", 6)),
+                                     str(f.get("text", ""))))
 
     def _need(self, plugin: Any) -> Any:
         if plugin is None:
