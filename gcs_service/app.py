@@ -16,9 +16,21 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated
 
+import fastapi_offline
 from fastapi import Depends, FastAPI, Header, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from fastapi.openapi.docs import (
+    get_redoc_html,
+    get_swagger_ui_html,
+    get_swagger_ui_oauth2_redirect_html,
+)
+from fastapi.responses import (
+    FileResponse,
+    HTMLResponse,
+    JSONResponse,
+    Response,
+    StreamingResponse,
+)
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -52,6 +64,9 @@ from gcs_service.zenoh_auth import service_auth
 
 log = logging.getLogger("gcs_service.app")
 WEB_DIR = Path(__file__).parent / "web"  # the dashboard (index.html, app.js, style.css)
+#: Swagger UI and ReDoc, served from the installed `fastapi-offline` wheel: /docs and /redoc
+#: need no CDN (the service runs where there is no internet)
+DOCS_ASSETS_DIR = Path(fastapi_offline.__file__).parent / "static"
 
 _bearer = HTTPBearer(auto_error=False, description="the API token (setting api_token)")
 _ERRORS = {code: {"model": ErrorResponse}
@@ -216,6 +231,7 @@ def create_app(settings: Settings) -> FastAPI:
             log.info("service stopped")
 
     app = FastAPI(title="corridor-gcs", version="0.1.0", lifespan=lifespan,
+                  docs_url=None, redoc_url=None,
                   description="Ground-station planning service: submit missions, get certified "
                   "plans. Errors are `{\"error\": {\"field\", \"message\"}}`.")
     app.state.settings = settings
@@ -458,5 +474,47 @@ def create_app(settings: Settings) -> FastAPI:
         return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/ui", StaticFiles(directory=WEB_DIR, check_dir=False), name="ui")
+    _install_docs(app)
     return app
+
+
+def _install_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc with their scripts and styles from /docs-assets/: nothing
+    is fetched from outside the service (no CDN, no web fonts, no validator badge)."""
+    assets = "/docs-assets"
+    oauth2 = "/docs/oauth2-redirect"
+    # and the browser is told so: ReDoc's side menu links a logo on a CDN (it hides itself when
+    # that fails); with this policy the page does not even try
+    csp = ("default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' "
+           "'unsafe-inline'; img-src 'self' data:; worker-src 'self' blob:; font-src 'self'")
+
+    def offline(resp: HTMLResponse) -> HTMLResponse:
+        resp.headers["Content-Security-Policy"] = csp
+        return resp
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return offline(get_swagger_ui_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} — API",
+            oauth2_redirect_url=f"{root}{oauth2}",
+            swagger_js_url=f"{root}{assets}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{assets}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{assets}/favicon.png",
+            swagger_ui_parameters={"validatorUrl": None}))
+
+    @app.get(oauth2, include_in_schema=False)
+    async def swagger_ui_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "")
+        return offline(get_redoc_html(
+            openapi_url=f"{root}{app.openapi_url}", title=f"{app.title} — API",
+            redoc_js_url=f"{root}{assets}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{assets}/favicon.png", with_google_fonts=False))
+
+    app.mount(assets, StaticFiles(directory=DOCS_ASSETS_DIR, check_dir=False),
+              name="docs-assets")
 

@@ -1,10 +1,18 @@
 /* corridor-gcs operator dashboard (vanilla JS, no dependencies, works offline).
  *
  * Data: GET v1/missions, v1/missions/{id}, v1/missions/{id}/document, v1/missions/{id}/plan,
- * v1/vehicles; live updates from the server-sent events at v1/stream (`event: mission`,
- * `event: vehicle`), falling back to polling while the stream is down. Mutating calls
- * (submit, execute, abort) send `Authorization: Bearer <token>` when a token is entered; the
- * token is kept in localStorage. Everything drawn is in metres, local ENU (x east, y north, z up).
+ * v1/missions/{id}/events, v1/vehicles; live updates from the server-sent events at v1/stream
+ * (`event: mission`, `event: vehicle`), falling back to polling while the stream is down.
+ * Mutating calls (submit, execute, hold, return, land) send `Authorization: Bearer <token>` when
+ * a token is entered; the token is kept in localStorage. Everything drawn is in metres, local
+ * ENU (x east, y north, z up); latitude/longitude come from the mission's geodetic `origin`
+ * (flat-earth, as the autopilots project) or, for vehicles, from their GLOBAL_POSITION_INT.
+ *
+ * Panels: fleet control (every action that launches or moves vehicles asks first), the
+ * timeline (phase, mission time, ETA; each vehicle's progress is estimated from where it is
+ * along its planned approach, mission and return), the event log (the mission's stored
+ * events, vehicles' STATUSTEXT with severity, mode and link changes seen here) and an alarm
+ * banner when a mission aborts, fails in flight or is interrupted.
  */
 (() => {
   "use strict";
@@ -20,6 +28,12 @@
   const TOKEN_KEY = "corridor-gcs.api-token";
   const TRAIL_MAX = 5000;
   const STALE_S = 3.0;
+  const EVENTS_MAX = 300;
+  const ALARM_STATUSES = new Set(["aborted", "interrupted"]);
+  const FLYING = new Set(["executing", "returning", "landing"]);
+  const EARTH_R_M = 6378137.0;
+  // MAV_SEVERITY 0..7 → the panel's four levels
+  const SEVERITY = ["error", "error", "error", "error", "warning", "info", "info", "debug"];
 
   const $ = (id) => document.getElementById(id);
   const state = {
@@ -32,6 +46,13 @@
     trails: new Map(),        // id -> [[x, y, z], ...]
     live: false,
     trajectories: [],         // [{id, colour, pts: [[x,y,z], ...]}] sampled from the plan
+    events: new Map(),        // key -> {t (unix s), src, severity, text}
+    seenText: new Set(),      // STATUSTEXT already logged (vehicle|time|text)
+    alarm: null,              // {id, text} of the unacknowledged alarm
+    acked: new Set(),         // mission ids whose alarm the operator acknowledged
+    timelines: new Map(),     // vehicle id -> {legs: [{phase, t0, pts:[[t, x, y, z]]}], ...}
+    progress: new Map(),      // vehicle id -> {phase, frac, remaining_s, seg, k}
+    executingSince: new Map(),  // mission id -> unix s of its `executing` event
   };
 
   // ------------------------------------------------------------------ helpers
@@ -110,6 +131,34 @@
   }
 
   const fmt = (x, d = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(d) : "—");
+  const num = (x) => typeof x === "number" && isFinite(x);
+  const pad2 = (n) => String(n).padStart(2, "0");
+  /** "12-17 18:42:03" (month-day time, local): same-named missions differ by more than time. */
+  function stamp(unixS) {
+    const d = new Date(unixS * 1000);
+    return `${pad2(d.getMonth() + 1)}-${pad2(d.getDate())} ` +
+      `${pad2(d.getHours())}:${pad2(d.getMinutes())}:${pad2(d.getSeconds())}`;
+  }
+  function clock(unixS) {
+    const d = new Date(unixS * 1000);
+    return `${pad2(d.getHours())}:${pad2(d.getMinutes())}:${pad2(d.getSeconds())}`;
+  }
+  function mmss(s) {
+    if (!num(s)) return "—";
+    const t = Math.max(0, Math.round(s));
+    return `${Math.floor(t / 60)}:${pad2(t % 60)}`;
+  }
+  /** Latitude/longitude (deg) of a local ENU point from the mission origin (flat earth). */
+  function geodetic(p) {
+    const o = state.doc && state.doc.origin;
+    if (!o || !num(o.lat_deg) || !num(o.lon_deg)) return null;
+    const lat = o.lat_deg + (p[1] / EARTH_R_M) * 180 / Math.PI;
+    const lon = o.lon_deg + (p[0] / (EARTH_R_M * Math.cos(o.lat_deg * Math.PI / 180))) *
+      180 / Math.PI;
+    return [lat, lon];
+  }
+  const latlon = (lat, lon) => `${Math.abs(lat).toFixed(6)}°${lat >= 0 ? "N" : "S"} ` +
+    `${Math.abs(lon).toFixed(6)}°${lon >= 0 ? "E" : "W"}`;
 
   // ------------------------------------------------------------------ connection state
   function setConn(s, text) {
@@ -123,14 +172,95 @@
   function upsertMission(m) {
     if (!m || !m.id) return;
     const old = state.missions.get(m.id);
-    state.missions.set(m.id, Object.assign({}, old || {}, m));
+    const merged = Object.assign({}, old || {}, m);
+    state.missions.set(m.id, merged);
+    const changed = old && m.status && old.status !== m.status;
+    if (changed) {
+      statusEvent(m.id, merged.name, m.status, m.updated_at || Date.now() / 1000, m.error);
+      if (m.status === "executing") state.executingSince.set(m.id, m.updated_at || Date.now() / 1000);
+      if (ALARM_STATUSES.has(m.status) && !state.acked.has(m.id)) {
+        const why = m.error && m.error.message ? `: ${m.error.message}` : "";
+        setAlarm(m.id, `mission "${merged.name || m.id}" ${m.status}${why} — the vehicles ` +
+                 "hold where they are");
+      }
+    }
     if (m.id === state.selectedId) {
       if (m.status === "executing" && (!old || old.status !== "executing")) clearTrails();
       if (HAS_PLAN.has(m.status) && !state.plan) loadPlan(m.id);
-      if (m.metrics && m.metrics.execution) invalidate(true);  // its legs may have changed
+      if (m.metrics && m.metrics.execution) {  // its legs may have changed
+        buildTimelines();
+        invalidate(true);
+      }
+      if (changed) loadEvents(m.id);
     }
     renderMissions();
     renderSelected();
+  }
+
+  // ------------------------------------------------------------------ events and alarm
+  function statusEvent(id, name, status, t, error) {
+    const sev = ALARM_STATUSES.has(status) || status === "failed" ? "error" : "info";
+    const msg = `mission ${status}` + (error && error.message ? `: ${error.message}` : "");
+    addEvent(`m:${id}:${status}:${Number(t).toFixed(3)}`, t, name || String(id).slice(0, 8),
+             sev, msg);
+  }
+
+  function addEvent(key, t, src, severity, text) {
+    if (state.events.has(key)) return;
+    state.events.set(key, {t, src, severity, text});
+    if (state.events.size > EVENTS_MAX) {
+      const oldest = [...state.events.entries()].sort((a, b) => a[1].t - b[1].t)
+        .slice(0, state.events.size - EVENTS_MAX);
+      for (const [k] of oldest) state.events.delete(k);
+    }
+    scheduleEvents();
+  }
+
+  let eventsScheduled = false;
+  function scheduleEvents() {
+    if (eventsScheduled) return;
+    eventsScheduled = true;
+    setTimeout(() => { eventsScheduled = false; renderEvents(); }, 150);
+  }
+
+  function renderEvents() {
+    const list = [...state.events.values()].sort((a, b) => b.t - a.t);
+    $("events").replaceChildren(...list.map((e) => el("li",
+      {"data-severity": e.severity, "data-testid": "event", title: `${stamp(e.t)} ${e.severity}`},
+      el("time", {}, clock(e.t)), el("span", {class: "src"}, e.src),
+      el("span", {class: "msg"}, e.text))));
+    $("events-empty").hidden = list.length > 0;
+  }
+
+  async function loadEvents(id) {
+    try {
+      const data = await api("GET", `v1/missions/${id}/events`);
+      const m = state.missions.get(id);
+      for (const ev of data.events || []) {
+        const d = ev.data || {};
+        if (ev.kind === "status" && d.status) {
+          statusEvent(id, m && m.name, d.status, ev.created_at, d.error);
+          if (d.status === "executing") state.executingSince.set(id, ev.created_at);
+        } else {
+          addEvent(`m:${id}:${ev.seq}`, ev.created_at, (m && m.name) || id, "info",
+                   `${ev.kind}: ${JSON.stringify(d)}`);
+        }
+      }
+      renderSelected();
+    } catch (_) { /* the badge shows the connection; the panel keeps what it has */ }
+  }
+
+  function setAlarm(id, text) {
+    state.alarm = {id, text};
+    $("alarm-text").textContent = text;
+    $("alarm").dataset.missionId = id;
+    $("alarm").hidden = false;
+  }
+
+  function ackAlarm() {
+    if (state.alarm) state.acked.add(state.alarm.id);
+    state.alarm = null;
+    $("alarm").hidden = true;
   }
 
   function renderMissions() {
@@ -138,14 +268,16 @@
     const list = [...state.missions.values()].sort(
       (a, b) => (b.created_at || 0) - (a.created_at || 0));
     tbody.replaceChildren(...list.map((m) => {
-      const when = m.updated_at ? new Date(m.updated_at * 1000).toLocaleTimeString() : "";
+      const when = m.updated_at ? stamp(m.updated_at) : "";
       const tr = el("tr", {"data-mission-id": m.id, "data-testid": "mission-row",
                            class: m.id === state.selectedId ? "selected" : null,
-                           title: m.id},
-        el("td", {}, m.name || m.id),
+                           title: `${m.name || ""} ${m.id}`},
+        el("td", {}, m.name || m.id, " ",
+           el("span", {class: "mid mono", "data-testid": "mission-short-id"},
+              String(m.id).slice(0, 6))),
         el("td", {}, el("span", {class: "badge", "data-status": m.status,
                                  "data-testid": "mission-status"}, m.status)),
-        el("td", {class: "muted"}, when));
+        el("td", {class: "muted when"}, when));
       tr.addEventListener("click", () => selectMission(m.id));
       return tr;
     }));
@@ -170,7 +302,7 @@
       $("sel-plan").textContent =
         `${(p.method || "sto").toUpperCase()} · ${(p.vehicles || []).length} vehicles · ` +
         `${cert.feasible ? "feasible" : "NOT feasible"} · ` +
-        `${dec.conflict_free ? "conflict-free" : "CONFLICTS"}` +
+        `${dec.conflict_free ? "conflict\u2011free" : "CONFLICTS"}` +
         (typeof dec.min_separation_m === "number"
           ? ` · min separation ${fmt(dec.min_separation_m)} m` : "");
       $("sel-plan").className = cert.feasible && dec.conflict_free ? "" : "stale";
@@ -188,6 +320,41 @@
     $("abort-btn").disabled = m.status !== "executing";
     $("return-btn").disabled = !CAN_RECALL.has(m.status);
     $("land-btn").disabled = !CAN_RECALL.has(m.status);
+    renderTimeline(m);
+  }
+
+  const PHASE_ORDER = ["on ground", "take-off", "approach", "mission", "at goal", "return",
+                       "landing", "landed"];
+  const STATUS_PHASE = {queued: "not started", planning: "not started", planned: "not started",
+                        failed: "—", completed: "holding at the goals", aborted: "holding (aborted)",
+                        interrupted: "holding (interrupted)", returning: "return",
+                        landing: "landing", landed: "landed"};
+
+  /** Mission-level phase, mission time and ETA (the latest vehicle's). */
+  function renderTimeline(m) {
+    let phase = STATUS_PHASE[m.status] || m.status;
+    const ids = ((state.plan && state.plan.vehicles) || []).map((v) => v.id);
+    const prog = ids.map((id) => state.progress.get(id)).filter(Boolean);
+    if (m.status === "executing" && prog.length) {
+      const ph = prog.map((p) => p.phase).filter((x) => PHASE_ORDER.includes(x));
+      ph.sort((a, b) => PHASE_ORDER.indexOf(a) - PHASE_ORDER.indexOf(b));
+      phase = ph.length ? (ph[0] === ph[ph.length - 1] ? ph[0] : `${ph[0]} … ${ph[ph.length - 1]}`)
+        : "connecting";
+    } else if (m.status === "executing") {
+      phase = (m.metrics && m.metrics.execution && m.metrics.execution.phase) || "connecting";
+    }
+    const since = state.executingSince.get(m.id);
+    let elapsed = null;
+    if (num(since)) elapsed = (FLYING.has(m.status) ? Date.now() / 1000 : (m.updated_at || since))
+      - since;
+    let eta = null;
+    if (m.status === "executing" && prog.length && prog.every((p) => num(p.remaining_wall_s))) {
+      eta = Math.max(...prog.map((p) => p.remaining_wall_s));
+    }
+    $("timeline").dataset.phase = phase;
+    $("tl-phase").textContent = phase;
+    $("tl-time").textContent = elapsed === null ? "—" : mmss(elapsed);
+    $("tl-eta").textContent = eta === null ? "—" : `${mmss(eta)} to the goals`;
   }
 
   // Why Execute is unavailable (null when it is available). The service re-certifies the plan
@@ -225,6 +392,8 @@
     state.doc = null;
     state.plan = null;
     state.trajectories = [];
+    state.timelines = new Map();
+    state.progress = new Map();
     showError($("action-error"), null);
     renderMissions();
     renderSelected();
@@ -238,6 +407,7 @@
       renderLegendVehicles();
       invalidate(true);
       if (HAS_PLAN.has(m.status)) loadPlan(id);
+      loadEvents(id);
     } catch (err) {
       showError($("action-error"), err);
     }
@@ -251,6 +421,7 @@
       if (state.selectedId !== id) return;
       state.plan = plan;
       state.trajectories = sampleTrajectories(plan);
+      buildTimelines();
       renderSelected();
       invalidate(true);
     } catch (err) {
@@ -368,6 +539,32 @@
   // ------------------------------------------------------------------ vehicles
   function updateVehicle(v) {
     if (!v || !v.id) return;
+    const prev = state.vehicles.get(v.id);
+    const now = Date.now() / 1000;
+    if (prev) {  // changes seen here go to the event log
+      const o = prev.view;
+      if (o.mode && v.mode && o.mode !== v.mode) {
+        addEvent(`v:${v.id}:mode:${now}`, now, v.id, "info", `mode ${o.mode} → ${v.mode}`);
+      }
+      if (o.link_state !== v.link_state && (o.link_state === "connected" ||
+                                            v.link_state === "connected")) {
+        addEvent(`v:${v.id}:link:${now}`, now, v.id,
+                 v.link_state === "lost" ? "error" : "info", `link ${v.link_state}`);
+      }
+      if (o.armed !== v.armed && typeof v.armed === "boolean" && typeof o.armed === "boolean") {
+        addEvent(`v:${v.id}:armed:${now}`, now, v.id, "info", v.armed ? "armed" : "disarmed");
+      }
+      if (o.ekf_ok === true && v.ekf_ok === false) {
+        addEvent(`v:${v.id}:ekf:${now}`, now, v.id, "error", "EKF / estimator unhealthy");
+      }
+    }
+    for (const st of v.statustext || []) {
+      const key = `${v.id}|${st.time_s}|${st.text}`;
+      if (state.seenText.has(key)) continue;
+      state.seenText.add(key);
+      const sev = SEVERITY[st.severity] || "info";
+      addEvent(`s:${key}`, st.time_s, v.id, sev, st.text);
+    }
     state.vehicles.set(v.id, {view: v, at: performance.now()});
     const p = v.position_enu_m;
     if (Array.isArray(p) && p.length === 3 && p.every((x) => typeof x === "number")) {
@@ -378,6 +575,7 @@
         tr.push(p.slice());
         if (tr.length > TRAIL_MAX) tr.splice(0, tr.length - TRAIL_MAX);
       }
+      trackProgress(v);
     }
     scheduleVehicleTable();
     invalidate(false);
@@ -412,18 +610,54 @@
         ? v.heartbeat_age_s + (now - at) / 1000 : null;
       const p = Array.isArray(v.position_enu_m) ? v.position_enu_m : [null, null, null];
       const link = v.link_state || "unknown";
+      const q = v.link_quality_pct;
+      const bat = v.battery_pct;
+      const batCls = !num(bat) ? "" : bat < 20 ? "bad" : bat < 35 ? "warn" : "good";
+      const fix = v.gps_fix;
+      const fixCls = !fix ? "" : /3D|DGPS|RTK|static|PPP/.test(fix) ? "good" : "bad";
+      const ekfCls = v.ekf_ok === true ? "good" : v.ekf_ok === false ? "bad" : "";
+      const pr = state.progress.get(id);
+      const frac = pr && num(pr.frac) ? pr.frac : null;
+      const ll = num(v.lat_deg) && num(v.lon_deg) ? latlon(v.lat_deg, v.lon_deg) : "lat/lon —";
+      const xyz = (k, t) => el("span", {"data-testid": t, "data-value": p[k]}, fmt(p[k], 1));
       return el("tr", {"data-vehicle-id": id, "data-testid": "vehicle-row",
                        "data-link": link},
-        el("td", {}, el("i", {class: "vdot", style: `background:${colourFor(id)}`}), id),
-        el("td", {class: `link-${link}`, "data-testid": "v-link"}, link),
+        el("td", {}, el("i", {class: "vdot", style: `background:${colourFor(id)}`}), id,
+           v.autopilot ? el("span", {class: "sub"}, v.autopilot) : null),
+        el("td", {"data-testid": "v-link-cell"},
+           el("span", {class: `link-${link}`, "data-testid": "v-link"}, link),
+           el("span", {class: `sub ${num(q) && q < 80 ? "bad" : ""}`, "data-testid": "v-quality",
+                       title: "frames received (MAVLink sequence numbers)"},
+              num(q) ? `${q.toFixed(0)} % rx` : "")),
         el("td", {"data-testid": "v-mode"}, v.mode || "—"),
         el("td", {"data-testid": "v-armed"},
            v.armed === true ? "armed" : v.armed === false ? "disarmed" : "—"),
+        el("td", {class: `num ${batCls}`, "data-testid": "v-battery", "data-value": bat},
+           num(bat) ? `${bat} %` : "—",
+           el("span", {class: "sub"}, num(v.battery_voltage_v) ? `${v.battery_voltage_v.toFixed(1)} V` : "")),
+        el("td", {class: fixCls, "data-testid": "v-gps"}, fix || "—",
+           el("span", {class: "sub"}, num(v.satellites) ? `${v.satellites} sats` : "")),
+        el("td", {class: ekfCls, "data-testid": "v-ekf",
+                  title: num(v.ekf_flags) ? `flags 0x${v.ekf_flags.toString(16)}` : ""},
+           v.ekf_ok === true ? "ok" : v.ekf_ok === false ? "BAD" : "—"),
+        el("td", {class: "num", "data-testid": "v-speed", "data-value": v.ground_speed_mps},
+           num(v.ground_speed_mps) ? `${v.ground_speed_mps.toFixed(1)} m/s` : "—"),
+        el("td", {class: "num", "data-testid": "v-heading", "data-value": v.heading_deg},
+           num(v.heading_deg) ? `${v.heading_deg.toFixed(0)}°` : "—"),
+        el("td", {class: "num", "data-testid": "v-alt", "data-value": v.alt_above_home_m},
+           num(v.alt_above_home_m) ? `${v.alt_above_home_m.toFixed(1)} m` : "—"),
+        el("td", {class: "mono", "data-testid": "v-position"},
+           xyz(0, "v-x"), ", ", xyz(1, "v-y"), ", ", xyz(2, "v-z"),
+           el("span", {class: "sub", "data-testid": "v-latlon"}, ll)),
+        el("td", {"data-testid": "v-phase"}, pr ? pr.phase : "—"),
+        el("td", {"data-testid": "v-progress", "data-value": frac === null ? "" : frac},
+           el("span", {class: "bar"}, el("i", {style: `width:${((frac || 0) * 100).toFixed(1)}%;` +
+                                                 `background:${colourFor(id)}`})),
+           frac === null ? "—" : `${(frac * 100).toFixed(0)} %`,
+           el("span", {class: "sub"}, pr && num(pr.remaining_wall_s) && pr.phase !== "at goal"
+             ? `ETA ${mmss(pr.remaining_wall_s)}` : "")),
         el("td", {class: `num ${age !== null && age > STALE_S ? "stale" : ""}`,
-                  "data-testid": "v-age"}, age === null ? "—" : `${age.toFixed(1)} s`),
-        el("td", {class: "num", "data-testid": "v-x", "data-value": p[0]}, fmt(p[0])),
-        el("td", {class: "num", "data-testid": "v-y", "data-value": p[1]}, fmt(p[1])),
-        el("td", {class: "num", "data-testid": "v-z", "data-value": p[2]}, fmt(p[2])));
+                  "data-testid": "v-age"}, age === null ? "—" : `${age.toFixed(1)} s`));
     });
     $("vehicles").replaceChildren(...rows);
     $("vehicles-empty").hidden = rows.length > 0;
@@ -457,6 +691,124 @@
       if (pts.length) out.push({id: v.id, pts});
     }
     return out;
+  }
+
+  /** Samples [t, x, y, z] of a trajectory JSON, t from its own start (t0_s ignored). */
+  function timedSamples(tr, dt) {
+    const out = [];
+    if (!tr || !Array.isArray(tr.durations_s) || !Array.isArray(tr.coefficients)) return out;
+    let t0 = 0;
+    tr.durations_s.forEach((T, i) => {
+      const c = tr.coefficients[i];
+      if (!c) return;
+      const n = Math.max(2, Math.ceil(T / dt));
+      for (let k = i === 0 ? 0 : 1; k <= n; k++) {
+        const t = (T * k) / n;
+        out.push([t0 + t, ...c.map((ax) => {
+          let s = 0;
+          for (let j = ax.length - 1; j >= 0; j--) s = s * t + ax[j];
+          return s;
+        })]);
+      }
+      t0 += T;
+    });
+    return out;
+  }
+
+  /** Each vehicle's legs in flight order: approach, mission (the plan), return. */
+  function buildTimelines() {
+    const m = state.missions.get(state.selectedId);
+    const legs = (m && m.metrics && m.metrics.execution && m.metrics.execution.legs) || {};
+    const next = new Map();
+    for (const v of (state.plan && state.plan.vehicles) || []) {
+      const segs = [];
+      const L = legs[v.id] || {};
+      if (L.approach) segs.push({phase: "approach", pts: timedSamples(L.approach, 0.1)});
+      const mission = timedSamples(v.trajectory, 0.1);
+      if (v.trajectory && num(v.trajectory.t0_s) && v.trajectory.t0_s > 0 && mission.length) {
+        mission.unshift([-v.trajectory.t0_s, ...mission[0].slice(1)]);  // waits at its start
+        for (const q of mission) q[0] += v.trajectory.t0_s;
+      }
+      segs.push({phase: "mission", pts: mission});
+      if (L.return) segs.push({phase: "return", pts: timedSamples(L.return, 0.1)});
+      const old = state.timelines.get(v.id);
+      next.set(v.id, {segs: segs.filter((g) => g.pts.length),
+                      seg: old ? Math.min(old.seg, segs.length - 1) : 0, k: old ? old.k : 0});
+    }
+    state.timelines = next;
+  }
+
+  /** Where vehicle `v` is along its legs: phase, the mission's fraction flown, ETA (wall s).
+   * The nearest sample is searched forward from the last match, so a path that crosses itself
+   * does not send the estimate back; ETA = remaining planned time / the rate at which the
+   * vehicle has been getting through it (time scale and stream pauses included). */
+  function trackProgress(v) {
+    const tl = state.timelines.get(v.id);
+    const p = v.position_enu_m;
+    const m = state.missions.get(state.selectedId);
+    if (!tl || !m || !Array.isArray(p)) return;
+    const prev = state.progress.get(v.id);
+    let phase;
+    let best = null;
+    const nowS = performance.now() / 1000;
+    if (v.armed === false) {
+      phase = ["landed", "completed"].includes(m.status) || (prev && prev.phase === "landing")
+        ? "landed" : "on ground";
+    } else if (m.status === "landing" || /LAND/i.test(v.mode || "")) {
+      phase = "landing";
+    } else {
+      const segMin = m.status === "returning" ? tl.segs.findIndex((g) => g.phase === "return")
+        : tl.seg;
+      for (let g = Math.max(0, segMin); g < tl.segs.length && g <= Math.max(0, segMin) + 1; g++) {
+        const pts = tl.segs[g].pts;
+        const k0 = g === tl.seg ? tl.k : 0;
+        const k1 = Math.min(pts.length, k0 + 400);
+        for (let k = k0; k < k1; k++) {
+          const q = pts[k];
+          const d = Math.hypot(q[1] - p[0], q[2] - p[1], q[3] - p[2]);
+          if (!best || d < best.d - 1e-9) best = {d, g, k};
+        }
+      }
+      if (best && best.d < 4.0) {
+        tl.seg = best.g;
+        tl.k = best.k;
+        const g = tl.segs[best.g];
+        phase = g.phase;
+        if (g.phase === "approach" && best.k === 0 && best.d > 0.5) phase = "take-off";
+        if (g.phase === "mission" && best.k >= g.pts.length - 2) phase = "at goal";
+      } else {
+        phase = prev ? prev.phase : (v.armed ? "take-off" : "on ground");
+      }
+    }
+    const mIdx = tl.segs.findIndex((g) => g.phase === "mission");
+    let frac = prev ? prev.frac : 0;
+    let remaining = null;
+    if (mIdx >= 0) {
+      const mission = tl.segs[mIdx].pts;
+      const T = mission[mission.length - 1][0];
+      if (tl.seg > mIdx || phase === "at goal") frac = 1;
+      else if (tl.seg === mIdx) frac = T > 0 ? mission[tl.k][0] / T : 1;
+      else frac = 0;
+      let rem = 0;
+      for (let g = tl.seg; g <= mIdx; g++) {
+        const pts = tl.segs[g].pts;
+        const tEnd = pts[pts.length - 1][0];
+        rem += g === tl.seg ? tEnd - pts[tl.k][0] : tEnd;
+      }
+      remaining = Math.max(0, rem);
+    }
+    // the rate of planned seconds per wall second, from the last second or so
+    let rate = prev && num(prev.rate) ? prev.rate : null;
+    if (prev && num(prev.remaining_plan_s) && num(remaining) && nowS - prev.at > 0.3) {
+      const r = (prev.remaining_plan_s - remaining) / (nowS - prev.at);
+      if (r > 0.05 && r < 20) rate = rate === null ? r : 0.8 * rate + 0.2 * r;
+    }
+    const keep = prev && nowS - prev.at <= 0.3;
+    state.progress.set(v.id, {
+      phase, frac, remaining_plan_s: keep ? prev.remaining_plan_s : remaining,
+      at: keep ? prev.at : nowS, rate,
+      remaining_wall_s: num(remaining) && rate ? remaining / rate
+        : (num(remaining) && remaining === 0 ? 0 : null)});
   }
 
   /** Axis-aligned box {lo, hi} of a polytope {A, b}, clipped to the map bounds. */
@@ -496,19 +848,18 @@
     return (n < 1.5 ? 1 : n < 3 ? 2 : n < 7 ? 5 : 10) * mag;
   }
 
-  /** Canvas size and world→pixel transform of one view for the current bounds. */
-  function layout(name, cssW, bounds) {
+  /** Canvas size and world→pixel transform of one view: the plot fits the canvas's box
+   * (`cssW` × `cssH`), both views share one horizontal scale `sa` so their x axes line up, and
+   * the side view's z may be stretched (said in its title). */
+  function layout(name, cssW, cssH, bounds, sa) {
     const [a, b] = VIEWS[name].axes;
-    const plotW = Math.max(100, cssW - M.l - M.r);
     const da = bounds.max[a] - bounds.min[a], db = bounds.max[b] - bounds.min[b];
-    let sa = plotW / da, sb = sa, plotH = db * sa, note = "";
-    if (name === "xy") {
-      const maxH = 520;
-      if (plotH > maxH) { sa = sb = maxH / db; plotH = maxH; }
-    } else {
-      const minH = 190, maxH = 300;
-      if (plotH < minH || plotH > maxH) {
-        plotH = Math.min(maxH, Math.max(minH, plotH));
+    const availH = Math.max(60, cssH - M.t - M.b);
+    let sb = sa, plotH = db * sa, note = "";
+    if (name === "xz") {
+      const minH = Math.min(110, availH);
+      if (plotH < minH || plotH > availH) {
+        plotH = Math.min(availH, Math.max(minH, plotH));
         sb = plotH / db;
         const k = sb / sa;
         if (Math.abs(k - 1) > 0.05) {
@@ -516,6 +867,7 @@
         }
       }
     }
+    const plotW = Math.max(100, cssW - M.l - M.r);
     const usedW = da * sa;
     const ox = M.l + (plotW - usedW) / 2;
     return {
@@ -523,19 +875,36 @@
       note, bounds,
       X: (p) => ox + (p[a] - bounds.min[a]) * sa,
       Y: (p) => M.t + plotH - (p[b] - bounds.min[b]) * sb,
+      // pixel → world (the two axes of this view)
+      inv: (px, py) => [bounds.min[a] + (px - ox) / sa, bounds.min[b] + (M.t + plotH - py) / sb],
     };
   }
 
-  function prepareCanvas(name) {
+  function mapBounds() {
+    return state.doc && state.doc.map && state.doc.map.bounds
+      ? state.doc.map.bounds : {min: [0, 0, 0], max: [40, 20, 6]};
+  }
+
+  /** The shared horizontal scale (px per m): the top view fits its box in width and height. */
+  function sharedScale() {
+    const bounds = mapBounds();
+    const wrap = $("map-xy").parentElement;
+    const w = Math.max(320, wrap.clientWidth), h = Math.max(120, wrap.clientHeight);
+    const dx = bounds.max[0] - bounds.min[0], dy = bounds.max[1] - bounds.min[1];
+    return Math.min((w - M.l - M.r) / dx, Math.max(60, h - M.t - M.b) / dy);
+  }
+
+  function prepareCanvas(name, sa) {
     const canvas = $(`map-${name}`);
     const dpr = window.devicePixelRatio || 1;
-    const cssW = Math.max(320, Math.floor(canvas.parentElement.clientWidth));
-    const bounds = state.doc && state.doc.map && state.doc.map.bounds
-      ? state.doc.map.bounds : {min: [0, 0, 0], max: [40, 20, 6]};
-    const f = layout(name, cssW, bounds);
+    const wrap = canvas.parentElement;
+    const cssW = Math.max(320, Math.floor(wrap.clientWidth));
+    const cssH = Math.max(120, Math.floor(wrap.clientHeight));
+    const f = layout(name, cssW, cssH, mapBounds(), sa);
     const pw = Math.round(f.cssW * dpr), ph = Math.round(f.cssH * dpr);
     if (canvas.width !== pw || canvas.height !== ph) {
       canvas.width = pw; canvas.height = ph;
+      canvas.style.width = `${f.cssW}px`;
       canvas.style.height = `${f.cssH}px`;
     }
     let L = layers[name];
@@ -548,6 +917,62 @@
     L.dpr = dpr;
     $(VIEWS[name].note).textContent = f.note;
     return L;
+  }
+
+  /** North arrow (ENU: +y is north) and a scale bar, inside the top view's plot. */
+  function drawGeography(ctx, f) {
+    ctx.save();
+    const x = f.ox + f.plotW - 22, y = f.oy + 10;
+    ctx.fillStyle = "rgba(255, 255, 255, 0.85)";
+    ctx.fillRect(x - 14, y - 4, 28, 42);
+    ctx.fillStyle = "#1c2430";
+    ctx.beginPath();
+    ctx.moveTo(x, y); ctx.lineTo(x + 7, y + 22); ctx.lineTo(x, y + 17); ctx.lineTo(x - 7, y + 22);
+    ctx.closePath();
+    ctx.fill();
+    ctx.font = "bold 11px system-ui, sans-serif";
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    ctx.fillText("N", x, y + 24);
+    // scale bar: a round length near a fifth of the plot's width
+    const target = f.plotW / 5 / f.sa;
+    const mag = Math.pow(10, Math.floor(Math.log10(target)));
+    const len = [1, 2, 5, 10].map((k) => k * mag).filter((l) => l <= target).pop() || mag;
+    const px = len * f.sa;
+    const bx = f.ox + 10, by = f.oy + f.plotH - 12;
+    ctx.fillStyle = "rgba(255, 255, 255, 0.85)";
+    ctx.fillRect(bx - 4, by - 16, px + 8, 22);
+    ctx.fillStyle = "#1c2430";
+    ctx.fillRect(bx, by - 2, px / 2, 4);
+    ctx.strokeStyle = "#1c2430";
+    ctx.lineWidth = 1;
+    ctx.strokeRect(bx, by - 2, px, 4);
+    ctx.textAlign = "left";
+    ctx.textBaseline = "bottom";
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.fillText(`${+len.toFixed(3)} m`, bx, by - 3);
+    ctx.restore();
+    return len;
+  }
+
+  /** The cursor's position on the top view: ENU metres and, with an origin, lat/lon. */
+  function cursorReadout(ev) {
+    const L = layers.xy;
+    if (!L || !state.doc) return;
+    const r = L.canvas.getBoundingClientRect();
+    const [x, y] = L.frame.inv(ev.clientX - r.left, ev.clientY - r.top);
+    const b = mapBounds();
+    const box = $("cursor-readout");
+    if (x < b.min[0] || x > b.max[0] || y < b.min[1] || y > b.max[1]) {
+      box.textContent = "";
+      return;
+    }
+    const g = geodetic([x, y, 0]);
+    box.textContent = `x ${x.toFixed(1)} m E, y ${y.toFixed(1)} m N` +
+      (g ? ` · ${latlon(g[0], g[1])}` : " · no geodetic origin in this mission");
+    box.dataset.x = x;
+    box.dataset.y = y;
+    if (g) { box.dataset.lat = g[0]; box.dataset.lon = g[1]; }
   }
 
   function drawAxes(ctx, f, name) {
@@ -739,6 +1164,7 @@
     ctx.setLineDash([6, 4]);
     ctx.strokeRect(f.ox, f.oy, f.plotW, f.plotH);
     ctx.restore();
+    if (name === "xy") counts.scale_m = drawGeography(ctx, f);
     return counts;
   }
 
@@ -749,9 +1175,9 @@
     ctx.rect(f.ox - 8, f.oy - 8, f.plotW + 16, f.plotH + 16);
     ctx.clip();
     ctx.lineJoin = "round";
-    for (const tr of state.trails.values()) {
+    for (const [id, tr] of state.trails) {
       if (tr.length < 2) continue;
-      ctx.strokeStyle = "rgba(28, 36, 48, 0.85)";
+      ctx.strokeStyle = colourFor(id);
       ctx.lineWidth = 2;
       ctx.setLineDash([2, 3]);
       ctx.beginPath();
@@ -815,8 +1241,9 @@
   function render() {
     const dirty = staticDirty;
     staticDirty = false;
+    const sa = sharedScale();
     for (const name of Object.keys(VIEWS)) {
-      const L = prepareCanvas(name);
+      const L = prepareCanvas(name, sa);
       if (dirty || staticDirty || !staticCounts[name]) {
         staticCounts[name] = drawStatic(L, name);
       }
@@ -832,6 +1259,7 @@
       ds.corridors = c.corridors;
       ds.trajectories = c.trajectories;
       ds.legs = c.legs || 0;
+      if (c.scale_m) ds.scaleM = c.scale_m;
       ds.vehicles = dyn.vehicles;
       ds.trailPoints = dyn.trailPoints;
       ds.missionId = state.selectedId || "";
@@ -909,11 +1337,18 @@
     $("abort-btn").addEventListener("click", abortSelected);
     $("return-btn").addEventListener("click", () => recallSelected("return"));
     $("land-btn").addEventListener("click", () => recallSelected("land"));
+    $("alarm-ack").addEventListener("click", ackAlarm);
+    $("map-xy").addEventListener("mousemove", cursorReadout);
+    $("map-xy").addEventListener("mouseleave", () => { $("cursor-readout").textContent = ""; });
     if (typeof ResizeObserver !== "undefined") {
       new ResizeObserver(() => invalidate(true)).observe($("map-xy").parentElement);
     }
     window.addEventListener("resize", () => invalidate(true));
-    setInterval(renderVehicleTable, 500);  // heartbeat ages keep counting between events
+    setInterval(() => {  // heartbeat ages and mission time keep counting between events
+      renderVehicleTable();
+      const m = state.selectedId && state.missions.get(state.selectedId);
+      if (m) renderTimeline(m);
+    }, 500);
     renderMissions();
     renderSelected();
     renderVehicleTable();

@@ -3,8 +3,11 @@
 A real uvicorn on 127.0.0.1 (free port, SQLite in a temporary folder, Zenoh off, an API token
 set) serves the page at `/`. The page submits narrow_passage through its file input, draws the
 plan once it is planned, executes it against a simulated fleet (sim_bridge, loopback MAVLink),
-shows the vehicles moving with trails, and aborts after a confirmation. Screenshots go to
-`artifacts/dashboard/` under the repository root (git-ignored).
+shows the vehicles moving with trails and their telemetry (battery, GPS, EKF, speed, heading,
+altitude, lat/lon, link quality), the timeline and the event log, raises the alarm when the
+mission is held after a confirmation, and brings the fleet home. Screenshots at 1400 × 900 and
+1280 × 720 go to `artifacts/dashboard/` under the repository root (git-ignored). `/docs` and
+`/redoc` render with every request outside the service refused (offline).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -48,6 +52,17 @@ COUNT_COLOUR_JS = """([id, hex]) => {
   return k;
 }"""
 
+SIZES = ((1400, 900), (1280, 720))
+
+# The vehicles table's last row is inside the window: visible without scrolling.
+TABLE_IN_VIEW_JS = """() => {
+  const rows = document.querySelectorAll('#vehicles tr');
+  const last = rows[rows.length - 1];
+  if (!last) return false;
+  const r = last.getBoundingClientRect();
+  return r.bottom <= window.innerHeight && r.right <= window.innerWidth + 1;
+}"""
+
 POSITIONS_JS = """() => Object.fromEntries([...document.querySelectorAll('#vehicles tr')].map(
   (tr) => [tr.dataset.vehicleId, ['v-x', 'v-y', 'v-z'].map((t) =>
     parseFloat(tr.querySelector(`[data-testid=${t}]`).dataset.value))]))"""
@@ -79,7 +94,7 @@ def open_page(browser: Browser, server: Server, init_script: str | None = None,
               conn: str = "live") -> Iterator[Page]:
     """A fresh browser context on the dashboard; fails on any uncaught JavaScript error."""
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+    ctx = browser.new_context(viewport={"width": SIZES[0][0], "height": SIZES[0][1]})
     if init_script:
         ctx.add_init_script(init_script)
     pg = ctx.new_page()
@@ -99,6 +114,15 @@ def open_page(browser: Browser, server: Server, init_script: str | None = None,
 def page(browser: Browser, server: Server) -> Iterator[Page]:
     with open_page(browser, server) as pg:
         yield pg
+
+
+def screenshots(page: Page, name: str) -> None:
+    """The window at both sizes (not the full page: what an operator sees without scrolling)."""
+    for w, h in SIZES:
+        page.set_viewport_size({"width": w, "height": h})
+        page.wait_for_timeout(300)  # a resize redraws the maps on the next frame
+        page.screenshot(path=str(ARTIFACTS / f"{name}-{w}x{h}.png"))
+    page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
 
 
 def mission_count(server: Server) -> int:
@@ -174,9 +198,28 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         assert page.evaluate(COUNT_COLOUR_JS, ["map-xy", UAV0_COLOUR]) > 500
         side = sum(page.evaluate(COUNT_COLOUR_JS, ["map-xz", c]) for c in VEHICLE_COLOURS)
         assert side > 500  # in the side view the three overlap (uav_2 flies at uav_0's height)
-        expect(page.locator("#sel-plan")).to_contain_text("conflict-free")
+        # "conflict-free" never breaks at its hyphen (a non-breaking one)
+        expect(page.locator("#sel-plan")).to_contain_text("conflict\u2011free")
         expect(page.locator("#abort-btn")).to_be_disabled()
-        page.screenshot(path=str(ARTIFACTS / "01-planned.png"), full_page=True)
+        # a disabled button looks disabled: grey, whatever its colour when enabled
+        grey = "rgb(228, 231, 236)"
+        assert page.eval_on_selector("#abort-btn", "b => getComputedStyle(b).backgroundColor") \
+            == grey
+        # missions are told apart by a short id and a date, not by the time of day only
+        expect(row.locator("[data-testid=mission-short-id]")).to_have_text(mid[:6])
+        assert row.locator("td.when").inner_text().count("-") == 1
+        expect(page.locator("#tl-phase")).to_have_text("not started")
+        # geography: a scale bar and north arrow are drawn; the cursor reads ENU and lat/lon
+        assert float(page.locator("#map-xy").get_attribute("data-scale-m") or 0) > 0
+        box = page.locator("#map-xy").bounding_box()
+        assert box
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        readout = page.locator("#cursor-readout")
+        expect(readout).to_contain_text("°N")
+        lat = float(readout.get_attribute("data-lat") or 0)
+        x = float(readout.get_attribute("data-x") or 0)
+        assert abs(lat - 48.1351) < 0.001 and 0 < x < 40
+        screenshots(page, "01-planned")
 
         # execute asks first: cancelling launches nothing; accepting launches the fleet
         expect(page.locator("#execute-btn")).to_be_enabled()
@@ -222,7 +265,44 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         xy = page.locator("#map-xy")
         expect(xy).to_have_attribute("data-vehicles", "3")
         assert int(xy.get_attribute("data-trail-points") or 0) > 30
-        page.screenshot(path=str(ARTIFACTS / "02-flight.png"), full_page=True)
+        # what an operator watches, from the simulated firmware's own messages
+        for vid in later:
+            vrow = page.locator(f"#vehicles tr[data-vehicle-id={vid}]")
+            battery = float(vrow.locator("[data-testid=v-battery]").get_attribute(
+                "data-value") or -1)
+            assert 50 < battery <= 100, (vid, battery)
+            expect(vrow.locator("[data-testid=v-gps]")).to_contain_text("3D")
+            expect(vrow.locator("[data-testid=v-gps]")).to_contain_text("14 sats")
+            expect(vrow.locator("[data-testid=v-ekf]")).to_have_text("ok")
+            expect(vrow.locator("[data-testid=v-latlon]")).to_contain_text("°N")
+            expect(vrow.locator("[data-testid=v-quality]")).to_contain_text("% rx")
+            alt = float(vrow.locator("[data-testid=v-alt]").get_attribute("data-value") or -1)
+            assert 0.5 < alt < 6, (vid, alt)
+            heading = vrow.locator("[data-testid=v-heading]").get_attribute("data-value")
+            assert heading is not None and 0 <= float(heading) < 360
+        page.wait_for_function("""() => [...document.querySelectorAll(
+            '#vehicles [data-testid=v-speed]')].some((c) => parseFloat(c.dataset.value) > 0.3)""")
+        # the timeline: a flight phase, the mission clock, progress along the plan and an ETA
+        page.wait_for_function("""() => [...document.querySelectorAll(
+            '#vehicles [data-testid=v-progress]')].every((c) => parseFloat(c.dataset.value) > 0)""",
+            timeout=30_000)
+        expect(page.locator("#tl-time")).to_have_text(re.compile(r"^\d+:\d\d$"))
+        assert page.locator("#tl-phase").inner_text() not in ("—", "not started")
+        phases = {page.locator(f"#vehicles tr[data-vehicle-id={vid}] [data-testid=v-phase]")
+                  .inner_text() for vid in later}
+        assert phases <= {"approach", "mission", "at goal"}, phases
+        # the event log: mode changes and arming seen, newest first
+        events = page.locator("#events [data-testid=event]")
+        expect(events.filter(has_text="armed").first).to_be_visible()
+        expect(events.filter(has_text="mode").first).to_be_visible()
+        expect(events.filter(has_text="mission executing").first).to_be_visible()
+        assert page.evaluate(TABLE_IN_VIEW_JS)
+        screenshots(page, "02-flight")
+        for w, h in SIZES:  # the vehicles table in view at both sizes, no scrolling
+            page.set_viewport_size({"width": w, "height": h})
+            page.wait_for_timeout(200)
+            assert page.evaluate(TABLE_IN_VIEW_JS), (w, h)
+        page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
 
         # abort: cancelling the confirmation changes nothing; accepting it aborts
         dialogs: list[str] = []
@@ -235,6 +315,7 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         page.click("#abort-btn")
         page.wait_for_timeout(500)
         assert len(dialogs) == 1 and "hold position" in dialogs[0]
+        expect(page.locator("#alarm")).to_be_hidden()
         assert httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()["status"] == \
             "executing"
 
@@ -249,8 +330,16 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         assert len(dialogs) == 2
         body = httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()
         assert body["status"] == "aborted"
+        # the alarm: a banner naming the mission and why, and an error line in the event log
+        expect(page.locator("#alarm")).to_be_visible()
+        expect(page.locator("#alarm-text")).to_contain_text("aborted by request")
+        expect(events.first).to_contain_text("mission aborted")  # newest first
+        assert events.first.get_attribute("data-severity") == "error"
+        expect(page.locator("#tl-phase")).to_have_text("holding (aborted)")
         page.wait_for_timeout(1000)  # let the hold show up in the table
-        page.screenshot(path=str(ARTIFACTS / "03-aborted.png"), full_page=True)
+        screenshots(page, "03-aborted")
+        page.click("#alarm-ack")
+        expect(page.locator("#alarm")).to_be_hidden()
 
         # the approach legs flown from the homes are drawn beside the plan
         expect(page.locator("#map-xy")).to_have_attribute("data-legs", "3")
@@ -264,6 +353,43 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
         expect(page.locator("#return-btn")).to_be_disabled()
         expect(page.locator("#map-xy")).to_have_attribute("data-legs", "6")  # and the returns
+        expect(page.locator("#tl-phase")).to_have_text("landed")
+        expect(events.filter(has_text="disarmed").first).to_be_visible()
+        expect(page.locator("#alarm")).to_be_hidden()  # acknowledged: not raised again
+        screenshots(page, "04-landed")
+
+
+@pytest.mark.parametrize(("path", "ready"), [
+    ("/docs", ".swagger-ui .info .title"),
+    ("/redoc", "h1"),
+])
+def test_api_docs_render_offline(browser: Browser, server: Server, path: str, ready: str) -> None:
+    """Swagger UI and ReDoc come from the service itself: with every other host refused, the
+    page still renders the API's title and its mission routes."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    ctx = browser.new_context(viewport={"width": 1280, "height": 720})
+    outside: list[str] = []
+
+    def only_the_service(route) -> None:
+        if route.request.url.startswith(server.url):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    ctx.route("**/*", only_the_service)
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        pg.goto(server.url + path)
+        expect(pg.locator(ready).first).to_contain_text("corridor-gcs", timeout=30_000)
+        expect(pg.get_by_text("/v1/missions/{mission_id}/execute").first).to_be_attached()
+        pg.screenshot(path=str(ARTIFACTS / f"docs{path.replace('/', '-')}.png"))
+    finally:
+        ctx.close()
+    assert not outside, f"{path} asked for outside resources: {outside}"
+    assert not errors, errors
 
 
 def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,
