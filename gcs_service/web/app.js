@@ -175,13 +175,19 @@
     const merged = Object.assign({}, old || {}, m);
     state.missions.set(m.id, merged);
     const changed = old && m.status && old.status !== m.status;
-    if (changed) {
-      statusEvent(m.id, merged.name, m.status, m.updated_at || Date.now() / 1000, m.error);
-      if (m.status === "executing") state.executingSince.set(m.id, m.updated_at || Date.now() / 1000);
-      if (ALARM_STATUSES.has(m.status) && !state.acked.has(m.id)) {
-        const why = m.error && m.error.message ? `: ${m.error.message}` : "";
-        setAlarm(m.id, `mission "${merged.name || m.id}" ${m.status}${why} — the vehicles ` +
-                 "hold where they are");
+    if (changed && m.updated_at) {  // from the service (our own POST's answer has no time)
+      statusEvent(m.id, merged.name, m.status, m.updated_at, m.error);
+      if (m.status === "executing") state.executingSince.set(m.id, m.updated_at);
+    }
+    if (changed && ALARM_STATUSES.has(m.status) && !state.acked.has(m.id)) {
+      state.alarm = {id: m.id};
+    }
+    if (state.alarm && state.alarm.id === m.id) {  // its reason may come with a later update
+      if (!ALARM_STATUSES.has(merged.status)) ackAlarm();
+      else {
+        const why = merged.error && merged.error.message ? `: ${merged.error.message}` : "";
+        setAlarm(m.id, `mission "${merged.name || m.id}" ${merged.status}${why} — the ` +
+                 "vehicles hold where they are");
       }
     }
     if (m.id === state.selectedId) {
@@ -348,8 +354,9 @@
     if (num(since)) elapsed = (FLYING.has(m.status) ? Date.now() / 1000 : (m.updated_at || since))
       - since;
     let eta = null;
-    if (m.status === "executing" && prog.length && prog.every((p) => num(p.remaining_wall_s))) {
-      eta = Math.max(...prog.map((p) => p.remaining_wall_s));
+    if (m.status === "executing" && prog.length) {
+      const rs = prog.map((p) => p.remaining_wall_s).filter(num);
+      eta = rs.length ? Math.max(...rs) : prog.every((p) => p.phase === "at goal") ? 0 : null;
     }
     $("timeline").dataset.phase = phase;
     $("tl-phase").textContent = phase;
@@ -654,7 +661,7 @@
            el("span", {class: "bar"}, el("i", {style: `width:${((frac || 0) * 100).toFixed(1)}%;` +
                                                  `background:${colourFor(id)}`})),
            frac === null ? "—" : `${(frac * 100).toFixed(0)} %`,
-           el("span", {class: "sub"}, pr && num(pr.remaining_wall_s) && pr.phase !== "at goal"
+           el("span", {class: "sub"}, pr && num(pr.remaining_wall_s)
              ? `ETA ${mmss(pr.remaining_wall_s)}` : "")),
         el("td", {class: `num ${age !== null && age > STALE_S ? "stale" : ""}`,
                   "data-testid": "v-age"}, age === null ? "—" : `${age.toFixed(1)} s`));
@@ -756,10 +763,13 @@
         ? "landed" : "on ground";
     } else if (m.status === "landing" || /LAND/i.test(v.mode || "")) {
       phase = "landing";
+    } else if (m.status !== "executing" && !(m.status === "returning" &&
+                                              tl.segs.some((g) => g.phase === "return"))) {
+      phase = m.status === "returning" ? "return" : (prev ? prev.phase : "holding");
     } else {
       const segMin = m.status === "returning" ? tl.segs.findIndex((g) => g.phase === "return")
         : tl.seg;
-      for (let g = Math.max(0, segMin); g < tl.segs.length && g <= Math.max(0, segMin) + 1; g++) {
+      for (let g = segMin; g < tl.segs.length && g <= segMin + 1; g++) {
         const pts = tl.segs[g].pts;
         const k0 = g === tl.seg ? tl.k : 0;
         const k1 = Math.min(pts.length, k0 + 400);
@@ -789,6 +799,7 @@
       if (tl.seg > mIdx || phase === "at goal") frac = 1;
       else if (tl.seg === mIdx) frac = T > 0 ? mission[tl.k][0] / T : 1;
       else frac = 0;
+      frac = Math.max(frac, prev ? prev.frac : 0);  // never back: holds and landings keep it
       let rem = 0;
       for (let g = tl.seg; g <= mIdx; g++) {
         const pts = tl.segs[g].pts;
@@ -804,10 +815,13 @@
       if (r > 0.05 && r < 20) rate = rate === null ? r : 0.8 * rate + 0.2 * r;
     }
     const keep = prev && nowS - prev.at <= 0.3;
+    // an ETA only while the mission is being flown towards its goals
+    const towards = m.status === "executing" && ["take-off", "approach", "mission"]
+      .includes(phase);
     state.progress.set(v.id, {
       phase, frac, remaining_plan_s: keep ? prev.remaining_plan_s : remaining,
       at: keep ? prev.at : nowS, rate,
-      remaining_wall_s: num(remaining) && rate ? remaining / rate
+      remaining_wall_s: !towards ? null : num(remaining) && rate ? remaining / rate
         : (num(remaining) && remaining === 0 ? 0 : null)});
   }
 
@@ -829,7 +843,7 @@
     xy: {axes: [0, 1], labels: ["x (m, east)", "y (m, north)"], note: "xy-note"},
     xz: {axes: [0, 2], labels: ["x (m, east)", "z (m, up)"], note: "xz-note"},
   };
-  const M = {l: 56, r: 14, t: 12, b: 40};
+  const M = {l: 52, r: 14, t: 8, b: 34};
   const layers = {};        // view -> {canvas, statik, frame}
   let staticDirty = true;
   let frameRequested = false;
@@ -854,7 +868,7 @@
   function layout(name, cssW, cssH, bounds, sa) {
     const [a, b] = VIEWS[name].axes;
     const da = bounds.max[a] - bounds.min[a], db = bounds.max[b] - bounds.min[b];
-    const availH = Math.max(60, cssH - M.t - M.b);
+    const availH = Math.max(30, cssH - M.t - M.b);
     let sb = sa, plotH = db * sa, note = "";
     if (name === "xz") {
       const minH = Math.min(110, availH);
@@ -889,7 +903,7 @@
   function sharedScale() {
     const bounds = mapBounds();
     const wrap = $("map-xy").parentElement;
-    const w = Math.max(320, wrap.clientWidth), h = Math.max(120, wrap.clientHeight);
+    const w = Math.max(320, wrap.clientWidth), h = Math.max(80, wrap.clientHeight);
     const dx = bounds.max[0] - bounds.min[0], dy = bounds.max[1] - bounds.min[1];
     return Math.min((w - M.l - M.r) / dx, Math.max(60, h - M.t - M.b) / dy);
   }
@@ -899,7 +913,7 @@
     const dpr = window.devicePixelRatio || 1;
     const wrap = canvas.parentElement;
     const cssW = Math.max(320, Math.floor(wrap.clientWidth));
-    const cssH = Math.max(120, Math.floor(wrap.clientHeight));
+    const cssH = Math.max(80, Math.floor(wrap.clientHeight));
     const f = layout(name, cssW, cssH, mapBounds(), sa);
     const pw = Math.round(f.cssW * dpr), ph = Math.round(f.cssH * dpr);
     if (canvas.width !== pw || canvas.height !== ph) {
