@@ -5,7 +5,9 @@ worker  a planner node only: answers `p/plan` (and `p/planners/{instance}/plan`)
         its own worker processes; no HTTP, no database. Run several to scale out.
 
 Command-line flags override `GCS_*` environment variables. Exit status 2 on a refused
-configuration (e.g. bound beyond loopback without a token).
+configuration (e.g. bound beyond loopback without a token) or a busy port, with one line saying
+which: the HTTP socket is bound before anything starts (so "service started" means it listens),
+and the Zenoh listen endpoints are checked first.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import asyncio
 import logging
 import os
 import signal
+import socket
 import sys
 from typing import TYPE_CHECKING
 
@@ -93,16 +96,60 @@ def _settings(args: argparse.Namespace) -> Settings | None:
         return None
 
 
+class PortBusyError(Exception):
+    """A port the service must listen on is taken (or not ours to take)."""
+
+
+def _bind_tcp(host: str, port: int, what: str) -> socket.socket:
+    """A TCP socket bound to (host, port), not yet listening; PortBusyError says why not."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise PortBusyError(f"{what}: cannot resolve {host!r} ({exc.strerror})") from None
+    family, _, _, _, addr = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(addr)
+    except OSError as exc:
+        sock.close()
+        raise PortBusyError(f"{what}: cannot listen on {host}:{port} ({exc.strerror or exc}); "
+                            "is another service running there?") from None
+    return sock
+
+
+def check_zenoh_endpoints(endpoints: list[str]) -> None:
+    """Each `tcp/HOST:PORT` listen endpoint is free now (PortBusyError otherwise)."""
+    for ep in endpoints:
+        proto, _, rest = ep.partition("/")
+        host, _, port = rest.split("#")[0].rpartition(":")
+        if proto != "tcp" or not port.isdigit() or int(port) == 0:
+            continue
+        _bind_tcp(host.strip("[]"), int(port),
+                  f"Zenoh listen endpoint {ep} (setting zenoh_listen)").close()
+
+
 def cmd_serve(settings: Settings) -> int:
-    """Run uvicorn with the app until SIGINT/SIGTERM."""
+    """Run uvicorn with the app until SIGINT/SIGTERM, on a socket bound before the start."""
     import uvicorn
 
     from gcs_service.app import create_app
 
+    try:
+        if settings.zenoh_enabled:
+            check_zenoh_endpoints(list(settings.zenoh_listen))
+        sock = _bind_tcp(settings.host, settings.port, "HTTP (settings host, port)")
+    except PortBusyError as exc:
+        log.error(str(exc))
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
                             log_config=None, timeout_graceful_shutdown=3, lifespan="on")
     server = uvicorn.Server(config)
-    server.run()
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
     return 0 if server.started else 1
 
 

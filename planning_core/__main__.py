@@ -1,7 +1,8 @@
-"""Command line (CONTRACTS.md §3): scenario, plan, compare, report.
+"""Command line: scenario, plan, compare, report (also installed as `corridor-gcs ...`).
 
 Progress goes to stderr; `plan`, `compare` and `report` print one JSON object as the last line
-of stdout. Errors print one line naming the field or vehicle at fault and exit with status 2.
+of stdout. Errors print one line naming the field, file or vehicle at fault and exit with
+status 2 (bad input) or 3 (a defect), never a traceback.
 """
 
 from __future__ import annotations
@@ -41,6 +42,13 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     from planning_core.scenarios import load_scenario
 
     kwargs = {"vehicles": args.vehicles} if args.vehicles is not None else {}
+    if kwargs and args.name != "wall_gap":
+        _err(f"error: --vehicles: only wall_gap takes a vehicle count; {args.name} has a "
+             "fixed fleet (edit its mission file to change it)")
+        return 2
+    if args.vehicles is not None and not 1 <= args.vehicles <= 256:
+        _err(f"error: --vehicles: {args.vehicles} is outside 1..256")
+        return 2
     try:
         doc = load_scenario(args.name, **kwargs)
     except (KeyError, TypeError, ValueError) as exc:
@@ -56,7 +64,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from planning_core.document import plan_document, plan_summary
     from planning_core.pipeline import plan_mission
 
-    mission = load_mission(args.mission)
+    mission = _mission(args.mission)
     planner = mission.planner
     if args.penalty:
         planner = replace(planner, corridor_penalty=args.penalty)
@@ -65,6 +73,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     mission = replace(mission, planner=planner)
     _err(f"planning {mission.name}: {len(mission.vehicles)} vehicle(s), "
          f"method {planner.method}, penalty {planner.corridor_penalty}")
+    _warm_note()
     plan = plan_mission(mission, workers=args.workers)
     for warning in plan.warnings:
         _err(f"warning: {warning}")
@@ -107,7 +116,8 @@ def format_rounds(plan) -> str:
 def cmd_compare(args: argparse.Namespace) -> int:
     from planning_core.compare import compare_methods, format_table
 
-    mission = load_mission(args.mission)
+    mission = _mission(args.mission)
+    _warm_note()
     found: dict = {}
     rows = compare_methods(mission, progress=_err, miqp_time_limit_s=args.miqp_time_limit,
                            include_miqp=not args.no_miqp, trajectories=found)
@@ -128,11 +138,24 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from planning_core.figures import write_report
 
-    mission = load_mission(args.mission)
+    mission = _mission(args.mission)
     try:
         plan_doc = json.loads(Path(args.plan).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        _err(f"error: plan file {args.plan}: {exc}")
+    except FileNotFoundError:
+        _err(f"error: plan: no such file {args.plan} (write one with `plan MISSION -o FILE`)")
+        return 2
+    except IsADirectoryError:
+        _err(f"error: plan: {args.plan} is a folder, not a plan file")
+        return 2
+    except OSError as exc:
+        _err(f"error: plan: cannot read {args.plan} ({exc.strerror or exc})")
+        return 2
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        _err(f"error: plan: {args.plan} is not JSON ({exc})")
+        return 2
+    problem = plan_mismatch(mission, plan_doc)
+    if problem:
+        _err(f"error: plan: {args.plan} {problem}")
         return 2
     t0 = time.perf_counter()
     files = write_report(mission, plan_doc, Path(args.out), progress=_err)
@@ -141,36 +164,108 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mission(path: str):
+    """The mission at `path`; a missing or unreadable file is a one-line error (status 2)."""
+    from planning_core.mission import MissionError
+
+    p = Path(path)
+    if not p.exists():
+        raise MissionError("mission", f"no such file {path}")
+    if p.is_dir():
+        raise MissionError("mission", f"{path} is a folder, not a mission file")
+    return load_mission(path)
+
+
+def _warm_note() -> None:
+    """The first plan on a machine compiles the numba kernels (tens of seconds): say so."""
+    import importlib.util
+
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    spec = importlib.util.find_spec("planning_core.astar")
+    where = Path(cache) if cache else (Path(spec.origin).parent / "__pycache__"
+                                       if spec and spec.origin else None)
+    if where is None or not any(where.glob("astar*.nbi")):
+        _err("compiling the numba kernels (first run on this machine, ~30-60 s; cached after)")
+
+
+def plan_mismatch(mission, plan_doc: dict) -> str | None:
+    """Why `plan_doc` does not belong to `mission` (None when it does): its mission name,
+    vehicle ids and each trajectory's start must match the mission's."""
+    if not isinstance(plan_doc, dict) or not isinstance(plan_doc.get("vehicles"), list):
+        return "is not a plan document (no 'vehicles' list)"
+    name = plan_doc.get("mission")
+    ids = [v.get("id") for v in plan_doc["vehicles"] if isinstance(v, dict)]
+    ours = [v.id for v in mission.vehicles]
+    if name is not None and name != mission.name:
+        return f"is a plan of mission {name!r}, not of {mission.name!r}"
+    if not set(ids) <= set(ours):
+        extra = sorted(set(ids) - set(ours), key=str)
+        return f"has vehicle(s) {', '.join(map(str, extra))} that mission {mission.name!r} lacks"
+    starts = {v.id: v.start for v in mission.vehicles}
+    for v in plan_doc["vehicles"]:
+        tr = v.get("trajectory") or {}
+        try:
+            first = [float(ax[0]) for ax in tr["coefficients"][0]]
+        except (KeyError, IndexError, TypeError, ValueError):
+            continue
+        s = starts[v["id"]]
+        if max(abs(a - float(b)) for a, b in zip(first, s, strict=False)) > 1e-3:
+            return (f"starts {v['id']} at {[round(x, 3) for x in first]}, but the mission's "
+                    f"start is {list(s)}: a plan of another version of {mission.name!r}?")
+    return None
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m planning_core",
-                                     description="Corridor-based UAV trajectory planning.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("scenario", help="write a built-in mission")
-    p.add_argument("name")
-    p.add_argument("-o", "--output", help="mission file to write (default stdout)")
-    p.add_argument("--vehicles", type=int, help="vehicle count (wall_gap)")
+    """The parser of `python -m planning_core` / `corridor-gcs` (planning commands)."""
+    from planning_core.scenarios import scenario_names
+
+    parser = argparse.ArgumentParser(
+        prog="python -m planning_core",
+        description="Corridor-based UAV trajectory planning: built-in missions, plans, the "
+        "seed's comparison tables and figures.",
+        epilog="Progress goes to stderr; plan, compare and report end stdout with one JSON "
+        "line. Exit status: 0 ok, 2 bad input (one line naming the field), 3 internal error.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("scenario", help="write a built-in mission",
+                       description="Write a built-in mission document (JSON).")
+    p.add_argument("name", choices=scenario_names(), metavar="NAME",
+                   help=f"the scenario: {', '.join(scenario_names())}")
+    p.add_argument("-o", "--output", metavar="FILE",
+                   help="mission file to write (default: stdout)")
+    p.add_argument("--vehicles", type=int, metavar="N",
+                   help="vehicle count (wall_gap only; default 8)")
     p.set_defaults(func=cmd_scenario)
-    p = sub.add_parser("plan", help="plan every vehicle of a mission")
-    p.add_argument("mission")
-    p.add_argument("-o", "--output", help="plan file to write")
-    p.add_argument("--method", choices=["sto", "miqp"])
-    p.add_argument("--penalty", choices=["l2", "l1", "log"])
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    p = sub.add_parser("plan", help="plan every vehicle of a mission",
+                       description="Plan, deconflict and certify every vehicle of a mission.")
+    p.add_argument("mission", metavar="MISSION", help="mission file (JSON)")
+    p.add_argument("-o", "--output", "--out", dest="output", metavar="FILE",
+                   help="plan file to write (default: none, only the summary)")
+    p.add_argument("--method", choices=["sto", "miqp"],
+                   help="override planner.method: sto (the seed's soft-constrained "
+                   "optimisation) or miqp (STO, then the seed's MIQP on SCIP)")
+    p.add_argument("--penalty", choices=["l2", "l1", "log"],
+                   help="override planner.corridor_penalty: STO's corridor penalty")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
                    help="processes planning vehicles in parallel (default: the cores)")
     p.set_defaults(func=cmd_plan)
-    p = sub.add_parser("compare", help="the seed's Tables 5.1-5.3 on one vehicle")
-    p.add_argument("mission")
-    p.add_argument("-o", "--output", help="also write a plan file with every method's "
+    p = sub.add_parser("compare", help="the seed's Tables 5.1-5.3 on one vehicle",
+                       description="STO with three penalties, STO+SOCP, STO+QP and the MIQP "
+                       "on the mission's first vehicle; each MIQP row takes ~10 s.")
+    p.add_argument("mission", metavar="MISSION", help="mission file (JSON)")
+    p.add_argument("-o", "--output", "--out", dest="output", metavar="FILE",
+                   help="also write a plan file with every method's "
                    "trajectory under 'comparison' (for `report`: Figures 5.2-5.4)")
     p.add_argument("--miqp-time-limit", type=float, default=None,
                    help="outer wall-clock net of each MIQP row (assignment search + solver), "
                    "seconds; the rows end on deterministic budgets first (default 120)")
     p.add_argument("--no-miqp", action="store_true", help="skip the MIQP rows")
     p.set_defaults(func=cmd_compare)
-    p = sub.add_parser("report", help="figures like the seed's Figures 5.1-5.12")
-    p.add_argument("mission")
-    p.add_argument("plan")
-    p.add_argument("--out", required=True, help="folder for the PNG files")
+    p = sub.add_parser("report", help="figures like the seed's Figures 5.1-5.12",
+                       description="Draw the figures of a plan (PNG) into a folder.")
+    p.add_argument("mission", metavar="MISSION", help="mission file (JSON)")
+    p.add_argument("plan", metavar="PLAN", help="its plan file (from plan -o or compare -o)")
+    p.add_argument("-o", "--out", "--output", dest="out", required=True, metavar="FOLDER",
+                   help="folder for the PNG files")
     p.set_defaults(func=cmd_report)
     return parser
 

@@ -7,7 +7,12 @@ Ports: vehicle i binds 127.0.0.1:(base-port + i) and answers whoever sends it va
 (pymavlink ``udpout:127.0.0.1:14540``, MAVSDK ``udpout://127.0.0.1:14540``). With
 ``--gcs-base-port G`` it also pushes its stream to 127.0.0.1:(G + i) from boot on, like PX4 SITL,
 for ground stations that listen (pymavlink ``udpin:127.0.0.1:G``, MAVSDK ``udpin://127.0.0.1:G``).
-Progress goes to stderr; Ctrl-C or SIGTERM stops cleanly (flight logs are flushed).
+Homes: ``--homes-from narrow_passage`` (a built-in scenario or a mission file with a geodetic
+``origin``) powers each vehicle up on the ground under its mission start (``--home-offset``
+away), so that the service flies that mission as it is; without it vehicle i powers up
+i * ``--home-spacing-m`` east of ``--ref-lat/--ref-lon``.
+Progress goes to stderr; Ctrl-C or SIGTERM stops cleanly (flight logs are flushed). Bad options
+and busy ports are one ``sim_bridge: error: ...`` line and exit status 2.
 """
 
 from __future__ import annotations
@@ -25,14 +30,32 @@ from .autopilot import AutopilotOptions, Geodetic, signing_key
 from .fleet import DEFAULT_REF, Fleet
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Keeps the module docstring's layout and shows every option's default (when it has one)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (action.option_strings and action.default not in (None, False, argparse.SUPPRESS)
+                and action.default != [] and "%(default)" not in text):
+            text += " (default: %(default)s)"
+        return text
+
+
+FLAVOUR_NAMES = ("px4", "ardupilot")
+
+
+class CliError(Exception):
+    """A bad option or an unusable resource: one line on stderr, exit status 2."""
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim_bridge", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="cmd", required=True)
+                                formatter_class=_Help)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     for name, helptext in (("fleet", "run N simulated autopilots until Ctrl-C / SIGTERM"),
                            ("bench", "step a fleet unpaced and report the real-time factor")):
         s = sub.add_parser(name, help=helptext, description=f"{helptext}\n\n{__doc__}",
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+                           formatter_class=_Help)
         s.add_argument("--vehicles", type=int, default=1 if name == "fleet" else 20,
                        help="number of vehicles N")
         s.add_argument("--autopilot", default="px4",
@@ -55,6 +78,12 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--time-scale", type=float, default=1.0,
                            help="simulated seconds per wall second (every clock honours it)")
             s.add_argument("--log-dir", default=None, help="write per-vehicle CSV flight logs")
+            s.add_argument("--homes-from", default=None, metavar="MISSION",
+                           help="each vehicle's home on the ground under its start in this "
+                                "mission file or built-in scenario (needs its geodetic origin)")
+            s.add_argument("--home-offset", default="0,0", metavar="E,N",
+                           help="with --homes-from: homes this far (m, east,north) from the "
+                                "starts")
             s.add_argument("--status-every-s", type=float, default=10.0,
                            help="wall seconds between status lines on stderr (0: never)")
             s.add_argument("--signing-secret", default=None,
@@ -68,11 +97,49 @@ def _parser() -> argparse.ArgumentParser:
 
 def _flavours(spec: str, n: int) -> list[str]:
     parts = [x.strip() for x in spec.split(",") if x.strip()]
+    bad = [x for x in parts if x not in FLAVOUR_NAMES]
+    if bad or not parts:
+        raise CliError(f"--autopilot: {bad[0] if bad else spec!r} is not one of "
+                       f"{', '.join(FLAVOUR_NAMES)} (or a comma list of them, one per vehicle)")
     if len(parts) == 1:
         return parts * n
     if len(parts) != n:
-        raise SystemExit(f"--autopilot lists {len(parts)} flavours for {n} vehicles")
+        raise CliError(f"--autopilot lists {len(parts)} flavours for {n} vehicles")
     return parts
+
+
+def _mission_doc(spec: str) -> dict:
+    """--homes-from: a mission file, or the name of a built-in scenario."""
+    import json
+    from pathlib import Path
+
+    path = Path(spec)
+    if path.is_file():
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise CliError(f"--homes-from: cannot read {spec} ({exc})") from None
+    from planning_core.scenarios import load_scenario, scenario_names
+
+    if spec in scenario_names():
+        return load_scenario(spec)
+    raise CliError(f"--homes-from: {spec} is neither a file nor a built-in scenario "
+                   f"({', '.join(scenario_names())})")
+
+
+def _homes_from(args: argparse.Namespace) -> list[Geodetic]:
+    from .firmware import homes_from_mission
+
+    try:
+        east, north = (float(x) for x in args.home_offset.split(","))
+    except ValueError:
+        raise CliError(f"--home-offset: {args.home_offset!r} is not E,N in metres") from None
+    mission = _mission_doc(args.homes_from)
+    try:
+        homes = homes_from_mission(mission, (east, north))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise CliError(f"--homes-from {args.homes_from}: {exc}") from None
+    return [Geodetic(h.lat_deg, h.lon_deg, h.alt_m) for h in homes]
 
 
 def _firmware_args(s: argparse.ArgumentParser) -> None:
@@ -84,10 +151,6 @@ def _firmware_args(s: argparse.ArgumentParser) -> None:
                         " then ../shared/sitl/ beside the repository)")
     g.add_argument("--home", default=None,
                    help="LAT,LON,ALT[,YAW] of vehicle 0; vehicle i is i*--home-spacing-m east")
-    g.add_argument("--homes-from", default=None, metavar="MISSION.json",
-                   help="each vehicle's home under its start in this mission (needs its origin)")
-    g.add_argument("--home-offset", default="0,0", metavar="E,N",
-                   help="with --homes-from: homes this far (m) from the starts")
     g.add_argument("--work-dir", default=None,
                    help="parent of the per-vehicle working directories (kept; default: a "
                         "temporary directory removed at exit)")
@@ -98,17 +161,16 @@ def _firmware_args(s: argparse.ArgumentParser) -> None:
 
 
 def _firmware_fleet(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from .firmware import FirmwareFleet, Home, homes_from_mission, homes_in_a_row
 
     if args.homes_from:
-        mission = json.loads(Path(args.homes_from).read_text())
+        mission = _mission_doc(args.homes_from)
         east, north = (float(x) for x in args.home_offset.split(","))
         homes = homes_from_mission(mission, (east, north))
         if args.vehicles not in (1, len(homes)):
-            raise SystemExit(f"--vehicles {args.vehicles} but the mission has {len(homes)}")
+            raise CliError(f"--vehicles {args.vehicles} but the mission has {len(homes)}")
     else:
         first = Home.parse(args.home) if args.home else Home(args.ref_lat, args.ref_lon,
                                                              args.ref_alt)
@@ -149,15 +211,29 @@ def _firmware_fleet(args: argparse.Namespace) -> int:
 def _fleet(args: argparse.Namespace) -> int:
     if args.firmware:
         return _firmware_fleet(args)
-    gcs = ([args.gcs_base_port + i for i in range(args.vehicles)]
-           if args.gcs_base_port else None)
-    fleet = Fleet(args.vehicles, args.base_port, autopilot=_flavours(args.autopilot, args.vehicles),
-                  time_scale=args.time_scale, gcs_ports=gcs, host=args.host,
-                  ref=Geodetic(args.ref_lat, args.ref_lon, args.ref_alt),
-                  home_spacing_m=args.home_spacing_m, sysid_base=args.sysid_base,
-                  log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz,
-                  options=(AutopilotOptions(signing_key=signing_key(args.signing_secret))
-                           if args.signing_secret else None))
+    homes = _homes_from(args) if args.homes_from else None
+    if homes is not None and args.vehicles not in (1, len(homes)):
+        raise CliError(f"--vehicles {args.vehicles} but {args.homes_from} has {len(homes)}")
+    n = len(homes) if homes is not None else args.vehicles
+    if n < 1:
+        raise CliError(f"--vehicles: {n} (at least 1)")
+    gcs = [args.gcs_base_port + i for i in range(n)] if args.gcs_base_port else None
+    flavours = _flavours(args.autopilot, n)
+    try:
+        fleet = Fleet(n, args.base_port, autopilot=flavours,
+                      time_scale=args.time_scale, gcs_ports=gcs, host=args.host,
+                      ref=Geodetic(args.ref_lat, args.ref_lon, args.ref_alt), homes=homes,
+                      home_spacing_m=args.home_spacing_m, sysid_base=args.sysid_base,
+                      log_dir=args.log_dir, physics_rate_hz=args.physics_rate_hz,
+                      options=(AutopilotOptions(signing_key=signing_key(args.signing_secret))
+                               if args.signing_secret else None))
+    except OSError as exc:
+        last = args.base_port + n - 1
+        ports = f"{args.base_port}" if n == 1 else f"{args.base_port}..{last}"
+        raise CliError(f"cannot bind UDP {args.host}:{ports} ({exc.strerror or exc}): another "
+                       "fleet or SITL may be running there; choose --base-port") from None
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     done = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -220,10 +296,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     level = logging.INFO if args.cmd == "fleet" else logging.WARNING
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
-    if args.cmd == "fleet":
-        return _fleet(args)
-    r = bench(args.vehicles, args.sim_seconds, args.physics_rate_hz,
-              _flavours(args.autopilot, args.vehicles))
+    try:
+        if args.cmd == "fleet":
+            return _fleet(args)
+        flavours = _flavours(args.autopilot, args.vehicles)
+    except CliError as exc:
+        print(f"sim_bridge: error: {exc}", file=sys.stderr)
+        return 2
+    r = bench(args.vehicles, args.sim_seconds, args.physics_rate_hz, flavours)
     print(f"{r['vehicles']} vehicles, {r['sim_s']:.1f} s simulated in {r['cpu_s']:.2f} s CPU "
           f"({r['wall_s']:.2f} s wall): real-time factor {r['rtf_cpu']:.1f} per core, "
           f"{r['frames_sent']} frames sent")
