@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import signal
@@ -68,8 +69,24 @@ def build_parser() -> argparse.ArgumentParser:
                    "the bind address and this machine's name)")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
+    p.add_argument("--health-file", metavar="FILE",
+                   help="touch FILE every 5 s while the node is healthy (workers warm, Zenoh "
+                   "session up), for a container healthcheck: it has no HTTP")
     _common(p)
     return parser
+
+
+HEALTH_PERIOD_S = 5.0
+
+
+def health_file_fresh(path: str, max_age_s: float = 3 * HEALTH_PERIOD_S) -> bool:
+    """True when `path` was touched within `max_age_s` (the container healthchecks' test)."""
+    import time
+
+    try:
+        return time.time() - os.path.getmtime(path) < max_age_s
+    except OSError:
+        return False
 
 
 def _settings(args: argparse.Namespace) -> Settings | None:
@@ -153,7 +170,7 @@ def cmd_serve(settings: Settings) -> int:
     return 0 if server.started else 1
 
 
-async def _planner_node(settings: Settings) -> None:
+async def _planner_node(settings: Settings, health_file: str | None = None) -> None:
     from gcs_service.bus import ZenohBus, bus_limits
     from gcs_service.jobs import WorkerPool
     from gcs_service.missions import plan_query
@@ -177,7 +194,12 @@ async def _planner_node(settings: Settings) -> None:
         await bus.open(on_plan=on_plan, role="planner")
         log.info("planner node ready", extra={"fields": {
             "instance": settings.instance, "workers": pool.size}})
-        await stop.wait()
+        while not stop.is_set():
+            if health_file and pool.warm and bus.up:
+                with open(health_file, "a"):
+                    os.utime(health_file)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), HEALTH_PERIOD_S)
     finally:
         await bus.close()
         await pool.close()
@@ -213,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: refusing to start: {problem}", file=sys.stderr)
             return 2
         return cmd_serve(settings)
-    asyncio.run(_planner_node(settings))
+    asyncio.run(_planner_node(settings, getattr(args, "health_file", None)))
     return 0
 
 

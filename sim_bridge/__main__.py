@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import socket
 import sys
@@ -78,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--time-scale", type=float, default=1.0,
                            help="simulated seconds per wall second (every clock honours it)")
             s.add_argument("--log-dir", default=None, help="write per-vehicle CSV flight logs")
+            s.add_argument("--health-file", default=None, metavar="FILE",
+                           help="touch FILE every few seconds while simulated time advances "
+                                "(a container healthcheck)")
             s.add_argument("--homes-from", default=None, metavar="MISSION",
                            help="each vehicle's home on the ground under its start in this "
                                 "mission file or built-in scenario (needs its geodetic origin)")
@@ -251,7 +255,17 @@ def _fleet(args: argparse.Namespace) -> int:
     fleet.start()
     wall0 = time.monotonic()
     period = args.status_every_s if args.status_every_s > 0 else None
+    if args.health_file:  # a healthcheck needs a shorter beat than the status lines
+        period = min(period or 5.0, 5.0)
+    last_status, last_sim = wall0, -1.0
     while not done.wait(period):
+        if args.health_file and fleet.sim_time_s > last_sim:
+            last_sim = fleet.sim_time_s
+            with open(args.health_file, "a"):
+                os.utime(args.health_file)
+        if args.status_every_s <= 0 or time.monotonic() - last_status < args.status_every_s - 0.01:
+            continue
+        last_status = time.monotonic()
         wall = time.monotonic() - wall0
         states = [v.state for v in fleet.vehicles]
         armed = sum(s.armed for s in states)

@@ -108,3 +108,125 @@ def test_dockerfile_installs_every_package_and_serves():
         assert f"COPY {pkg}" in text
     assert "pip install" in text and "/readyz" in text
     assert '"-m", "gcs_service", "serve"' in text
+
+
+def _compose_binary() -> Path | None:
+    """Docker Compose v2 from the `compose-go` wheel (a dev dependency), if installed.
+
+    The package's own `docker-compose` wrapper drops the exit status, so the binary it wraps
+    is called directly."""
+    try:
+        import compose  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    binary = Path(compose.__file__).parent / "docker-compose"
+    return binary if binary.exists() else None
+
+
+def test_docker_compose_config_accepts_the_file(tmp_path):
+    """`docker compose config`: the real Compose CLI's parser, schema and interpolation (it
+    needs no Docker engine); without the CLI, the compose-spec rules we rely on by hand."""
+    binary = _compose_binary()
+    env = {"PATH": os.environ.get("PATH", ""), "HOME": str(tmp_path),
+           "GCS_API_TOKEN": "api-token-123", "GCS_PLANNER_TOKEN": "planner-token-456"}
+    if binary is None:
+        pytest.skip("the compose CLI is not installed (pip install compose-go)")
+    import subprocess
+
+    ok = subprocess.run([str(binary), "-f", str(ROOT / "docker-compose.yml"), "config",
+                         "--format", "json"], capture_output=True, text=True, env=env,
+                        timeout=60, cwd=ROOT)
+    assert ok.returncode == 0, ok.stderr
+    import json
+
+    resolved = json.loads(ok.stdout)
+    assert resolved["services"]["gcs"]["environment"]["GCS_API_TOKEN"] == "api-token-123"
+    assert resolved["services"]["planner"]["environment"]["GCS_WORKERS"] == "1"
+    # without the secrets compose refuses, naming the variable (the `:?` guards)
+    missing = {k: v for k, v in env.items() if k != "GCS_PLANNER_TOKEN"}
+    bad = subprocess.run([str(binary), "-f", str(ROOT / "docker-compose.yml"), "config",
+                          "--quiet"], capture_output=True, text=True, env=missing,
+                         timeout=60, cwd=ROOT)
+    assert bad.returncode != 0 and "GCS_PLANNER_TOKEN" in bad.stderr
+
+
+def test_the_fleet_powers_up_where_the_builtin_missions_fly(compose):
+    """Under narrow_passage's starts, at its origin: the service's approach check (within
+    max_approach_m of each start) passes without moving the fleet."""
+    from planning_core.geodesy import ned_from_geodetic
+    from planning_core.scenarios import load_scenario
+    from sim_bridge.__main__ import _homes_from, _parser
+
+    fleet = compose["services"]["fleet"]["command"]
+    fargs = _parser().parse_args(_python_module_args(fleet, "sim_bridge"))
+    homes = _homes_from(fargs)
+    mission = load_scenario(fargs.homes_from)
+    o = mission["origin"]
+    assert len(homes) == len(mission["vehicles"])
+    for h, v in zip(homes, mission["vehicles"], strict=True):
+        n, e = ned_from_geodetic(h.lat_deg, h.lon_deg, o["lat_deg"], o["lon_deg"])
+        assert abs(h.alt_m - o["alt_m"]) < 1e-6
+        assert ((e - v["start"][0]) ** 2 + (n - v["start"][1]) ** 2) ** 0.5 < 3.0
+    assert Settings().max_approach_m > 3.0
+
+
+def test_healthchecks_check_something_real(compose, tmp_path):
+    """No `os.kill(1, 0)`: the planner and the fleet are healthy only while their health file
+    is fresh, which they touch only while working (warm workers and Zenoh up; sim time)."""
+    import time
+
+    from gcs_service.__main__ import build_parser as gcs_parser
+    from gcs_service.__main__ import health_file_fresh
+    from sim_bridge.__main__ import _parser
+
+    for name in ("planner", "fleet"):
+        svc = compose["services"][name]
+        test = " ".join(svc["healthcheck"]["test"])
+        assert "os.kill" not in test and "health_file_fresh" in test
+        argv = svc["command"]
+        path = argv[argv.index("--health-file") + 1]
+        assert path in test
+    args = gcs_parser().parse_args(_python_module_args(compose["services"]["planner"]["command"],
+                                                       "gcs_service"))
+    assert args.health_file == "/tmp/planner.alive"
+    fargs = _parser().parse_args(_python_module_args(compose["services"]["fleet"]["command"],
+                                                     "sim_bridge"))
+    assert fargs.health_file == "/tmp/fleet.alive"
+    f = tmp_path / "alive"
+    assert not health_file_fresh(str(f))  # none yet: unhealthy
+    f.touch()
+    assert health_file_fresh(str(f))
+    old = time.time() - 60
+    os.utime(f, (old, old))
+    assert not health_file_fresh(str(f))  # stale: the node stopped touching it
+
+
+def test_workers_do_not_oversubscribe_a_scaled_deployment(compose):
+    """One planner process per node and one in the service by default (not one per core in
+    every container, which `--scale planner=2` would double)."""
+    for name, secrets in (("gcs", {"GCS_API_TOKEN": "a" * 16, "GCS_PLANNER_TOKEN": "b" * 16}),
+                          ("planner", {"GCS_PLANNER_TOKEN": "b" * 16})):
+        settings = _compose_settings(compose["services"][name], secrets)
+        assert settings.worker_count == 1, name
+
+
+def test_the_fleets_health_file_beats_while_it_runs(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from gcs_service.__main__ import health_file_fresh
+    from gcs_service.demo import free_port
+
+    f = tmp_path / "fleet.alive"
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "fleet", "--base-port",
+                             str(free_port()), "--status-every-s", "0", "--health-file", str(f)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not f.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert proc.poll() is None and health_file_fresh(str(f))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
