@@ -7,7 +7,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     GCS_DATA_DIR=/data
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY planning_core ./planning_core
 COPY gcs_service ./gcs_service
 COPY sim_bridge ./sim_bridge
