@@ -11,8 +11,10 @@ venv: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
+	@echo "installing corridor-gcs and its dependencies into $(VENV) (a couple of minutes the first time)..."
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[dev]'
+	$(VPY) -m pip install -e '.[dev]'  # its Collecting/Downloading lines are the progress
+	@echo "installed: $(VENV)/bin/corridor-gcs --help lists the commands"
 	touch $(STAMP)
 
 # The main job: the service and a simulated fleet on loopback; narrow_passage is submitted,
@@ -28,7 +30,8 @@ browser:
 test: $(STAMP) browser
 	$(VPY) -m ruff check .
 	$(VPY) -m mypy planning_core
-	$(VPY) -m pytest -q
+	@echo "pytest: every test file in turn, each test named as it runs (the end-to-end flights take minutes)"
+	$(VPY) -m pytest -v -o console_output_style=count
 
 bench: $(STAMP)
 	$(VPY) bench/bench_single_vehicle.py

@@ -201,7 +201,7 @@ def plan_mismatch(mission, plan_doc: dict) -> str | None:
     if not set(ids) <= set(ours):
         extra = sorted(set(ids) - set(ours), key=str)
         return f"has vehicle(s) {', '.join(map(str, extra))} that mission {mission.name!r} lacks"
-    starts = {v.id: v.start for v in mission.vehicles}
+    starts = {v.id: v.start_m for v in mission.vehicles}
     for v in plan_doc["vehicles"]:
         tr = v.get("trajectory") or {}
         try:

@@ -84,10 +84,37 @@ def _vehicles(mission: Mission, plan_doc: Any, progress: Callable[[str], None]) 
     return out
 
 
+#: tab10 without its red (index 3): red is kept for limits, thresholds and violations
+_PALETTE = (0, 1, 2, 4, 5, 6, 7, 8, 9)
+
+#: the comparison's method keys → what a reader of the figure is told
+METHOD_NAMES = {
+    "sto": "STO", "sto-l2": "STO (L2 corridor penalty)", "sto-l1": "STO (L1 corridor penalty)",
+    "sto-log": "STO (log corridor penalty)", "sto-l2+socp": "STO + SOCP (hard limits)",
+    "sto-l2+qp": "STO + QP (hard limits)", "miqp": "MIQP (uniform time allocation)",
+    "miqp-uniform": "MIQP (uniform time allocation)",
+    "miqp-sto-times": "MIQP (STO's time allocation)",
+}
+
+
+def method_name(key: str) -> str:
+    """The legend's name of a comparison method key (the key itself when unknown)."""
+    return METHOD_NAMES.get(key, key)
+
+
 def _colour(k: int) -> Any:
     from matplotlib import colormaps
 
-    return colormaps["tab10"](k % 10)
+    return colormaps["tab10"](_PALETTE[k % len(_PALETTE)])
+
+
+def _same(a: PiecewisePolynomial, b: PiecewisePolynomial) -> bool:
+    """The same trajectory (durations and coefficients to 1e-9)."""
+    return (a.durations_s.shape == b.durations_s.shape
+            and a.coefficients.shape == b.coefficients.shape
+            and bool(np.allclose(a.durations_s, b.durations_s, atol=1e-9))
+            and bool(np.allclose(a.coefficients, b.coefficients, atol=1e-9))
+            and abs(a.t0_s - b.t0_s) < 1e-9)
 
 
 def _new_figure(width: float, height: float) -> Any:
@@ -102,13 +129,39 @@ def _new_figure(width: float, height: float) -> Any:
 # ----------------------------------------------------------------------------- 2-D drawing
 
 
-def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1)) -> None:
-    """Obstacles, point cloud and map bounds projected on `plane`, equal aspect, axis labels."""
+def _obstacle_xy_distance(ob: Any, xy: np.ndarray) -> float:
+    """Horizontal distance (m) from the points `xy` (K, 2) to obstacle `ob` (0 inside)."""
+    if isinstance(ob, BoxObstacle):
+        lo, hi = np.asarray(ob.min_m[:2]), np.asarray(ob.max_m[:2])
+        d = np.maximum(np.maximum(lo - xy, xy - hi), 0.0)
+        return float(np.min(np.linalg.norm(d, axis=1)))
+    if isinstance(ob, CylinderObstacle):
+        c, r = np.asarray(ob.center_xy_m), ob.radius_m
+    else:
+        c, r = np.asarray(ob.center_m[:2]), ob.radius_m
+    return float(max(0.0, np.min(np.linalg.norm(xy - c, axis=1)) - r))
+
+
+def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1),
+              near_xy: np.ndarray | None = None, near_m: float = 1.5,
+              aspect: str = "equal") -> None:
+    """Obstacles, point cloud and map bounds projected on `plane`, axis labels.
+
+    In a side projection (XZ, YZ) many obstacles fall on top of each other (the forest's trees
+    would be one wall): with `near_xy` (trajectory samples, (K, 2)), only the obstacles within
+    `near_m` of them horizontally are drawn solid, the others faint.
+    """
     from matplotlib.patches import Circle, Rectangle
 
     i, j = plane
-    style: dict[str, Any] = {"facecolor": "0.55", "edgecolor": "0.25", "alpha": 0.8, "zorder": 3.5}
+    solid: dict[str, Any] = {"facecolor": "0.55", "edgecolor": "0.25", "alpha": 0.8,
+                             "zorder": 3.5}
+    faint: dict[str, Any] = {"facecolor": "0.55", "edgecolor": "none", "alpha": 0.12,
+                             "zorder": 2.5}
     for ob in mission.map.obstacles:
+        style = solid
+        if near_xy is not None and plane != (0, 1) and len(near_xy):
+            style = solid if _obstacle_xy_distance(ob, near_xy) <= near_m else faint
         if isinstance(ob, BoxObstacle):
             lo, hi = ob.min_m, ob.max_m
             ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], **style))
@@ -131,7 +184,8 @@ def _draw_map(ax: Any, mission: Mission, plane: tuple[int, int] = (0, 1)) -> Non
                            edgecolor="k", linestyle="--", linewidth=1.2, zorder=1,
                            label="map bounds"))
     pad = 0.03 * max(hi[i] - lo[i], hi[j] - lo[j])
-    ax.set(xlim=(lo[i] - pad, hi[i] + pad), ylim=(lo[j] - pad, hi[j] + pad), aspect="equal",
+    pad_j = pad if aspect == "equal" else 0.05 * (hi[j] - lo[j])
+    ax.set(xlim=(lo[i] - pad, hi[i] + pad), ylim=(lo[j] - pad_j, hi[j] + pad_j), aspect=aspect,
            xlabel=f"{AXES[i]} [m]", ylabel=f"{AXES[j]} [m]")
     ax.grid(True, alpha=0.3)
 
@@ -231,24 +285,53 @@ def _fig_xy(mission: Mission, vehicles: list[_Vehicle], what: str) -> Any:
 # ----------------------------------------------------------------------------- profiles, 3-D
 
 
-def _comparison(plan_doc: dict) -> list[tuple[str, PiecewisePolynomial]]:
-    """The optional top-level `comparison` trajectories [(method, trajectory)]; bad ones skipped."""
+def _comparison(plan_doc: dict, vehicles: Sequence[_Vehicle] = ()
+                ) -> list[tuple[str, PiecewisePolynomial]]:
+    """The optional top-level `comparison` trajectories [(legend name, trajectory)]; bad ones
+    skipped, and so are those identical to a vehicle's own trajectory (drawn once, as the plan)."""
     out = []
     for entry in plan_doc.get("comparison") or []:
         try:
-            out.append((str(entry.get("method", "comparison")),
-                        PiecewisePolynomial.from_json(entry["trajectory"])))
+            name = method_name(str(entry.get("method", "comparison")))
+            tr = PiecewisePolynomial.from_json(entry["trajectory"])
         except (PlanningError, KeyError, TypeError, AttributeError):
             continue
+        if not any(_same(tr, v.traj) for v in vehicles):
+            out.append((name, tr))
     return out
 
 
+def _plan_label(mission: Mission, plan_doc: dict, v: _Vehicle, compare: bool) -> str:
+    """A vehicle's trajectory in a legend: with the method that made it in a comparison."""
+    if not compare:
+        return v.id
+    same = [method_name(str(e.get("method"))) for e in plan_doc.get("comparison") or []
+            if isinstance(e, dict) and isinstance(e.get("trajectory"), dict)
+            and _same_json(e["trajectory"], v.traj)]
+    what = same[0] if same else method_name(mission.planner.method)
+    return f"{what}: the plan ({v.id})"
+
+
+def _same_json(raw: dict, traj: PiecewisePolynomial) -> bool:
+    try:
+        return _same(PiecewisePolynomial.from_json(raw), traj)
+    except (PlanningError, KeyError, TypeError, ValueError):
+        return False
+
+
+_STYLES = ("-.", "--", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)))
+
+
 def _fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
-    """Figure 5.2: ‖v‖ and ‖a‖ against time with v_max, a_max; comparison trajectories overlaid."""
-    extra = _comparison(plan_doc)
-    tag = f" ({mission.planner.method.upper()})" if extra else ""
-    series = [(v.id + tag, v.traj, _colour(k), "-") for k, v in enumerate(vehicles)]
-    series += [(name, tr, _colour(len(vehicles) + k), "-.") for k, (name, tr) in enumerate(extra)]
+    """Figure 5.2: ‖v‖ and ‖a‖ against time with v_max, a_max; comparison trajectories overlaid
+    (each method once, by its name; the limits alone in red)."""
+    extra = _comparison(plan_doc, vehicles)
+    compare = bool(plan_doc.get("comparison"))
+    series: list[tuple[str, PiecewisePolynomial, Any, Any]] = [
+        (_plan_label(mission, plan_doc, v, compare), v.traj, _colour(k), "-")
+        for k, v in enumerate(vehicles)]
+    series += [(name, tr, _colour(len(vehicles) + k), _STYLES[k % len(_STYLES)])
+               for k, (name, tr) in enumerate(extra)]
     t = _times([tr for _, tr, _, _ in series])
     fig = _new_figure(10, 6.5)
     axes = fig.subplots(2, 1, sharex=True)
@@ -256,7 +339,8 @@ def _fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) ->
         top = 0.0
         for name, tr, c, style in series:
             mag = np.linalg.norm(tr.evaluate(t, order), axis=1)
-            ax.plot(t, mag, style, color=c, linewidth=1.6, label=name)
+            ax.plot(t, mag, linestyle=style, color=c, linewidth=2.2 if style == "-" else 1.5,
+                    label=name)
             top = max(top, float(mag.max()))
         for val in sorted({getattr(v, attr) for v in vehicles if getattr(v, attr) is not None}):
             ax.axhline(val, color="tab:red", linestyle="--", linewidth=1.3,
@@ -264,8 +348,9 @@ def _fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) ->
             top = max(top, val)
         ax.set_ylim(0, 1.15 * max(top, 1e-6))
         ax.grid(True, alpha=0.3)
-        _legend(ax, loc="upper right")
-    axes[0].set(ylabel="speed ‖v‖ [m/s]", title="Velocity and acceleration magnitude profiles")
+        _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axes[0].set(ylabel="speed ‖v‖ [m/s]", title="Velocity and acceleration magnitude profiles"
+                + (" of every method (the plan solid)" if extra else ""))
     axes[1].set(ylabel="acceleration ‖a‖ [m/s²]", xlabel="mission time t [s]", xlim=(t[0], t[-1]))
     return fig
 
@@ -287,13 +372,15 @@ def _polytope_edges(verts: np.ndarray) -> list[np.ndarray]:
     return [verts[list(e)] for e, ps in edges.items() if len(ps) > 1]
 
 
-def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
-    """Figure 5.3: isometric 3-D view, trajectories coloured by speed."""
+def _fig_3d(mission: Mission, vehicles: list[_Vehicle], plan_doc: dict | None = None) -> Any:
+    """Figure 5.3: isometric 3-D view, trajectories coloured by speed; in compare mode the other
+    methods' trajectories overlaid."""
     from matplotlib.colors import Normalize
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     fig = _new_figure(10, 7.5)
     ax = fig.add_subplot(projection="3d")
+    extra = _comparison(plan_doc or {}, vehicles)
     obstacle_edges = []
     for ob in mission.map.obstacles:
         if isinstance(ob, BoxObstacle):
@@ -330,7 +417,9 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
                                                  label=f"corridor ({v.id})" if multi else
                                                  "corridor"))
         segs = np.stack((p[:-1], p[1:]), axis=1)
-        line = Line3DCollection(segs, cmap="viridis", norm=norm, linewidths=2.5)
+        line = Line3DCollection(segs, cmap="viridis", norm=norm, linewidths=2.5,
+                                label=_plan_label(mission, plan_doc or {}, v, bool(extra))
+                                if extra else None)
         line.set_array(0.5 * (speed[:-1] + speed[1:]))
         ax.add_collection3d(line)
         ax.scatter(*v.start, color="tab:green", s=40, edgecolors="k", depthshade=False,
@@ -339,41 +428,72 @@ def _fig_3d(mission: Mission, vehicles: list[_Vehicle]) -> Any:
                    depthshade=False, label="goal" if k == 0 else None)
         if multi:
             ax.text(*v.start, f" {v.id}", fontsize=8)
-    fig.colorbar(line, ax=ax, shrink=0.6, pad=0.08, label="speed ‖v‖ [m/s]")
+    for k, (name, tr) in enumerate(extra):  # compare mode: every other method, thin, by name
+        q = tr.evaluate(np.linspace(tr.t0_s, tr.end_time_s, SAMPLES))
+        ax.plot(q[:, 0], q[:, 1], q[:, 2], linestyle=_STYLES[k % len(_STYLES)],
+                color=_colour(len(vehicles) + k), linewidth=1.3, label=name)
+    fig.colorbar(line, ax=ax, shrink=0.6, pad=0.08, label="speed ‖v‖ [m/s] (the plan)")
+    from matplotlib.ticker import MaxNLocator
+
     lo, hi = np.asarray(mission.map.bounds.min_m), np.asarray(mission.map.bounds.max_m)
+    ext = hi - lo
+    # a flat map (forest: 50 × 50 × 5 m) gets its height stretched to stay readable
+    z_box = max(float(ext[2]), 0.25 * float(max(ext[0], ext[1])))
+    k_z = z_box / max(float(ext[2]), 1e-9)
+    title = "Trajectory in 3-D (isometric view), coloured by speed"
+    if extra:
+        title += ", with the other methods"
+    if k_z > 1.05:
+        title += f"\n(z exaggerated ×{k_z:.1f})"
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]), xlabel="x [m]",
-           ylabel="y [m]", zlabel="z [m]",
-           title="Trajectory in 3-D (isometric view), coloured by speed")
-    ax.set_box_aspect(tuple(hi - lo))
+           ylabel="y [m]", zlabel="z [m]", title=title)
+    ax.zaxis.set_major_locator(MaxNLocator(nbins=4))
+    ax.set_box_aspect((float(ext[0]), float(ext[1]), z_box))
     ax.view_init(elev=35.264, azim=-55)
     _legend(ax, loc="upper left")
     return fig
 
 
 def _fig_orthogonal(mission: Mission, plan_doc: dict, vehicles: list[_Vehicle]) -> Any:
-    """Figure 5.4: XY, XZ and YZ projections of trajectories, corridors and obstacles."""
+    """Figure 5.4: XY, XZ and YZ projections of trajectories, corridors and obstacles.
+
+    The XZ and YZ strips get at least a third of the XY view's height (z stretched, said in
+    their titles) so that they can be read on a flat map; in them only the obstacles near a
+    trajectory are solid."""
     lo, hi = np.asarray(mission.map.bounds.min_m), np.asarray(mission.map.bounds.max_m)
     ext = hi - lo
-    fig = _new_figure(10, 3 + 8 * (ext[1] + 2 * ext[2]) / max(ext[0], 1e-9) * 0.9)
-    axes = fig.subplots(3, 1, height_ratios=[ext[1], ext[2], ext[2]])
-    extra = _comparison(plan_doc)
+    strip = max(float(ext[2]), float(ext[1]) / 3.0)
+    height = 2.2 + 7.5 * (float(ext[1]) + 2 * strip) / max(float(ext[0]), 1e-9)
+    fig = _new_figure(10, min(max(height, 7.0), 16.0))
+    axes = fig.subplots(3, 1, height_ratios=[float(ext[1]), strip, strip])
+    extra = _comparison(plan_doc, vehicles)
+    compare = bool(plan_doc.get("comparison"))
     t = _times([v.traj for v in vehicles])
-    multi = len(vehicles) > 1
+    near = np.concatenate([v.traj.evaluate(t)[:, :2] for v in vehicles]
+                          + [tr.evaluate(t)[:, :2] for _, tr in extra])
     for ax, plane in zip(axes, PLANES, strict=True):
-        _draw_map(ax, mission, plane)
+        side = plane != (0, 1)
+        _draw_map(ax, mission, plane, near_xy=near if side else None,
+                  aspect="auto" if side and strip > ext[2] * 1.05 else "equal")
         i, j = plane
         for k, v in enumerate(vehicles):
             c = _colour(k)
             _draw_corridors(ax, v, c, plane, "corridor" if k == 0 else None)
             p = v.traj.evaluate(t)
             ax.plot(p[:, i], p[:, j], color=c, linewidth=2, zorder=5,
-                    label=f"trajectory {v.id}" if multi or not extra else v.id)
+                    label=_plan_label(mission, plan_doc, v, compare) if compare
+                    else f"trajectory {v.id}")
             _draw_endpoints(ax, v, c, plane, labelled=k == 0)
         for k, (name, tr) in enumerate(extra):
             p = tr.evaluate(t)
-            ax.plot(p[:, i], p[:, j], "-.", color=_colour(len(vehicles) + k), linewidth=1.8,
-                    zorder=5, label=name)
-        ax.set_title(f"{AXES[i].upper()}{AXES[j].upper()} projection", fontsize=10)
+            ax.plot(p[:, i], p[:, j], linestyle=_STYLES[k % len(_STYLES)],
+                    color=_colour(len(vehicles) + k), linewidth=1.5, zorder=5, label=name)
+        title = f"{AXES[i].upper()}{AXES[j].upper()} projection"
+        if side and strip > ext[2] * 1.05:
+            k_z = strip / float(ext[2]) * float(ext[i]) / float(ext[0])
+            title += (f" (z exaggerated ≈×{k_z:.1f}; obstacles within 1.5 m of a trajectory "
+                      "solid, others faint)")
+        ax.set_title(title, fontsize=10)
     _legend(axes[0], loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle("Orthogonal views of the trajectory and the safe flight corridors")
     return fig
@@ -411,11 +531,21 @@ def _fig_separation(vehicles: list[_Vehicle], margin: float, before: bool) -> An
     pairs = _pairs(vehicles, margin)
     thresholds: dict[float, list[int]] = {}
     top = 0.0
+    styles = ("-", "--", "-.", ":")
+    drawn: list[tuple[str, np.ndarray]] = []
     for k, (i, j, req) in enumerate(pairs):
         d = np.linalg.norm(pos[i] - pos[j], axis=1)
         top = max(top, float(d.max()), req)
-        ax.plot(t, d, color=_colour(k), linewidth=1.8,
-                label=f"{vehicles[i].id} – {vehicles[j].id} (min {d.min():.2f} m)")
+        name = f"{vehicles[i].id} – {vehicles[j].id}"
+        twin = next((n for n, other in drawn if np.max(np.abs(other - d)) < 0.01), None)
+        drawn.append((name, d))
+        # pairs whose curves coincide stay visible: earlier pairs wider and below, later ones
+        # thinner, dashed and on top
+        width = max(1.4, 3.6 - 0.7 * k) if len(pairs) > 1 else 1.8
+        ax.plot(t, d, color=_colour(k), linewidth=width, linestyle=styles[k % len(styles)],
+                zorder=2 + 0.01 * k,
+                label=f"{name} (min {d.min():.2f} m)"
+                + (f", the same curve as {twin}" if twin else ""))
         ax.fill_between(t, d, req, where=d < req, color="tab:red", alpha=0.35, interpolate=True,
                         label="violation" if np.any(d < req) else None)
         thresholds.setdefault(round(req, 6), []).append(k)
@@ -432,6 +562,24 @@ def _fig_separation(vehicles: list[_Vehicle], margin: float, before: bool) -> An
     ax.grid(True, alpha=0.3)
     _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return fig
+
+
+def _separation_note(vehicles: list[_Vehicle], margin: float,
+                     trajs: list[PiecewisePolynomial]) -> str:
+    """The exact closest approach of the fleet over the whole mission, for a figure's box."""
+    from planning_core.certify import min_separation
+
+    worst = None
+    for i, j, req in _pairs(vehicles, margin):
+        d, t_min = min_separation(trajs[i], trajs[j])[:2]
+        if worst is None or d - req < worst[0] - worst[1]:
+            worst = (float(d), req, float(t_min), i, j)
+    assert worst is not None
+    d, req, t_min, i, j = worst
+    verdict = "kept" if d >= req - 1e-9 else "VIOLATED"
+    return (f"separation {verdict} over the whole mission (exact):\n"
+            f"closest {vehicles[i].id} – {vehicles[j].id}: {d:.2f} m at t = {t_min:.2f} s\n"
+            f"required r_i + r_j + margin = {req:.2f} m (margin {d - req:+.2f} m)")
 
 
 def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s: float,
@@ -480,6 +628,10 @@ def _fig_snapshot(mission: Mission, vehicles: list[_Vehicle], margin: float, t_s
         ax.text(0.01, 0.99, "separation violated:\n" + "\n".join(notes), transform=ax.transAxes,
                 va="top", fontsize=9, color="tab:red", zorder=9,
                 bbox={"facecolor": "white", "edgecolor": "tab:red", "alpha": 0.9})
+    else:  # say what was achieved: the closest pair over the whole mission, exactly
+        ax.text(0.01, 0.99, _separation_note(vehicles, margin, trajs), transform=ax.transAxes,
+                va="top", fontsize=9, color="tab:green", zorder=9,
+                bbox={"facecolor": "white", "edgecolor": "tab:green", "alpha": 0.9})
     ax.set_title(f"Snapshot at t = {t_s:.2f} s {'before' if before else 'after'} conflict "
                  f"resolution ({'conflict' if red else 'no conflict'})")
     _legend(ax, loc="upper left", bbox_to_anchor=(1.01, 1.0))
@@ -504,7 +656,7 @@ def write_report(mission: Mission, plan_doc: Any, out_dir: Path,
     jobs: list[tuple[str, Callable[[], Any]]] = [
         ("fig5_1_map_path_corridor", lambda: _fig_xy(mission, vehicles, "map")),
         ("fig5_2_velocity_acceleration", lambda: _fig_profiles(mission, plan_doc, vehicles)),
-        ("fig5_3_trajectory_3d", lambda: _fig_3d(mission, vehicles)),
+        ("fig5_3_trajectory_3d", lambda: _fig_3d(mission, vehicles, plan_doc)),
         ("fig5_4_orthogonal_views", lambda: _fig_orthogonal(mission, plan_doc, vehicles)),
     ]
     if len(vehicles) > 1:

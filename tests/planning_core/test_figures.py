@@ -177,3 +177,82 @@ def test_malformed_plan_names_the_vehicle(single: tuple[dict, Mission, dict],
         write_report(mission, bad, tmp_path)
     with pytest.raises(PlanningError, match=r"plan\.vehicles"):
         write_report(mission, {"vehicles": []}, tmp_path)
+
+
+def _texts(fig) -> list[str]:
+    """Every legend entry, title and text box of a figure."""
+    out = []
+    for ax in fig.axes:
+        out.append(ax.get_title())
+        out += [t.get_text() for t in ax.texts]
+        leg = ax.get_legend()
+        if leg is not None:
+            out += [t.get_text() for t in leg.get_texts()]
+    return out
+
+
+def test_compare_figures_name_each_method_once_and_never_in_red(
+        single: tuple[dict, Mission, dict]) -> None:
+    """5.2-5.4 in compare mode: the plan's own method is drawn once (not again as "sto-l2"),
+    legends say what each method is (not its key), MIQP's time allocation is named, 5.3
+    overlays the methods, and no curve takes the limit lines' red."""
+    from matplotlib.colors import to_hex
+
+    from planning_core.figures import _fig_3d, _fig_orthogonal, _fig_profiles
+
+    _, mission, plan = single
+    doc = copy.deepcopy(plan)
+    own = doc["vehicles"][0]["trajectory"]
+    other = copy.deepcopy(own)
+    other["durations_s"] = [1.1 * d for d in other["durations_s"]]
+    doc["comparison"] = [{"method": "sto-l2", "trajectory": own},
+                         {"method": "sto-l2+qp", "trajectory": other},
+                         {"method": "miqp-sto-times", "trajectory": other}]
+    vehicles = _vehicles(mission, doc, lambda _m: None)
+    fig = _fig_profiles(mission, doc, vehicles)
+    labels = _texts(fig)
+    assert not any(lb.startswith(("sto-l2", "miqp-sto")) for lb in labels), labels
+    assert sum("STO (L2 corridor penalty)" in lb for lb in labels) == 2  # once per panel
+    assert any("STO + QP" in lb for lb in labels)
+    assert any("MIQP (STO's time allocation)" in lb for lb in labels)
+    red = to_hex("tab:red")
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            if not line.get_label().startswith("$"):  # the limit lines are v_max / a_max
+                assert to_hex(line.get_color()) != red, line.get_label()
+    labels3d = _texts(_fig_3d(mission, vehicles, doc))
+    assert any("STO + QP" in lb for lb in labels3d) and any("other methods" in lb
+                                                             for lb in labels3d)
+    assert any("STO + QP" in lb for lb in _texts(_fig_orthogonal(mission, doc, vehicles)))
+
+
+def test_side_views_fade_far_obstacles_and_stay_readable() -> None:
+    """5.4 on a flat forest: the XZ/YZ strips are at least a third of the XY view's height, and
+    trees far from the trajectory are faint (not one solid wall)."""
+    from planning_core.figures import _fig_orthogonal
+    from planning_core.scenarios import load_scenario
+
+    doc = load_scenario("forest")
+    mission = parse_mission(doc)
+    tr = {"t0_s": 0.0, "durations_s": [10.0],
+          "coefficients": [[[2, 4.6, 0, 0, 0, 0], [2, 4.6, 0, 0, 0, 0], [1.5, 0, 0, 0, 0, 0]]]}
+    plan = {"vehicles": [{"id": "uav_0", "trajectory": tr}]}
+    fig = _fig_orthogonal(mission, plan, _vehicles(mission, plan, lambda _m: None))
+    xy, xz, _yz = fig.axes[:3]
+    h = [ax.get_position().height for ax in (xy, xz)]
+    assert h[1] > h[0] / 3.5, h
+    alphas = [p.get_alpha() for p in xz.patches if p.get_alpha() is not None]
+    assert any(a < 0.2 for a in alphas) and any(a > 0.5 for a in alphas)
+    assert "exaggerated" in xz.get_title()
+
+
+def test_snapshot_after_states_the_separation_achieved(
+        double: tuple[dict, Mission, dict]) -> None:
+    from planning_core.figures import _fig_snapshot
+
+    _, mission, plan = double
+    vehicles = _vehicles(mission, plan, lambda _m: None)
+    t = _critical_instant(vehicles, mission.planner.safety_margin_m, before=False)
+    texts = _texts(_fig_snapshot(mission, vehicles, mission.planner.safety_margin_m, t, False))
+    box = [x for x in texts if "separation kept" in x]
+    assert box and "uav_0 – uav_1" in box[0] and "required" in box[0], texts
