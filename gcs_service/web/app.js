@@ -125,6 +125,13 @@
     return PALETTE[h % PALETTE.length];
   }
 
+  /** The colour mixed with black: the trail on top of the plan line in the same hue. */
+  function shade(hex, k) {
+    const n = parseInt(hex.slice(1), 16);
+    const f = (c) => Math.round(c * k);
+    return `rgb(${f((n >> 16) & 255)}, ${f((n >> 8) & 255)}, ${f(n & 255)})`;
+  }
+
   function rgba(hex, a) {
     const n = parseInt(hex.slice(1), 16);
     return `rgba(${(n >> 16) & 255}, ${(n >> 8) & 255}, ${n & 255}, ${a})`;
@@ -1191,8 +1198,8 @@
     ctx.lineJoin = "round";
     for (const [id, tr] of state.trails) {
       if (tr.length < 2) continue;
-      ctx.strokeStyle = colourFor(id);
-      ctx.lineWidth = 2;
+      ctx.strokeStyle = shade(colourFor(id), 0.55);  // the vehicle's hue, darker than its plan
+      ctx.lineWidth = 2.5;
       ctx.setLineDash([2, 3]);
       ctx.beginPath();
       tr.forEach((p, i) => (i ? ctx.lineTo(f.X(p), f.Y(p)) : ctx.moveTo(f.X(p), f.Y(p))));

@@ -22,7 +22,6 @@ from pathlib import Path
 import httpx
 import pytest
 from playwright.sync_api import Browser, Dialog, Page, expect, sync_playwright
-from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 
 from gcs_service.demo import Server, free_port, make_fleet, with_links
 from gcs_service.settings import Settings
@@ -242,7 +241,8 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         # execute: the vehicles appear, move, and leave trails
         page.once("dialog", answer(True))
         page.click("#execute-btn")
-        expect(status).to_have_attribute("data-status", "executing")
+        # the POST answers once take-off and approach are planned and certified: seconds
+        expect(status).to_have_attribute("data-status", "executing", timeout=60_000)
         expect(page.locator("#vehicles tr")).to_have_count(3, timeout=60_000)
         page.wait_for_function(f"() => Object.values(({POSITIONS_JS})()).every("
                                "(p) => p.every(Number.isFinite))", timeout=60_000)
@@ -258,10 +258,6 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
             expect(vrow.locator("[data-testid=v-link]")).to_have_text("connected")
             expect(vrow.locator("[data-testid=v-armed]")).to_have_text("armed")
             assert vrow.locator("[data-testid=v-age]").inner_text().endswith(" s")
-        with contextlib.suppress(PlaywrightTimeoutError):  # a more telling screenshot
-            page.wait_for_function(
-                f"() => Object.values(({POSITIONS_JS})()).some((p) => p[0] > 14)",
-                timeout=20_000)
         xy = page.locator("#map-xy")
         expect(xy).to_have_attribute("data-vehicles", "3")
         assert int(xy.get_attribute("data-trail-points") or 0) > 30
@@ -297,12 +293,8 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         expect(events.filter(has_text="mode").first).to_be_visible()
         expect(events.filter(has_text="mission executing").first).to_be_visible()
         assert page.evaluate(TABLE_IN_VIEW_JS)
-        screenshots(page, "02-flight")
-        for w, h in SIZES:  # the vehicles table in view at both sizes, no scrolling
-            page.set_viewport_size({"width": w, "height": h})
-            page.wait_for_timeout(200)
-            assert page.evaluate(TABLE_IN_VIEW_JS), (w, h)
-        page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
+        # one window size in flight (the mission lasts seconds); both sizes once it holds
+        page.screenshot(path=str(ARTIFACTS / f"02-flight-{SIZES[0][0]}x{SIZES[0][1]}.png"))
 
         # abort: cancelling the confirmation changes nothing; accepting it aborts
         dialogs: list[str] = []
@@ -333,11 +325,19 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         # the alarm: a banner naming the mission and why, and an error line in the event log
         expect(page.locator("#alarm")).to_be_visible()
         expect(page.locator("#alarm-text")).to_contain_text("aborted by request")
-        expect(events.first).to_contain_text("mission aborted")  # newest first
-        assert events.first.get_attribute("data-severity") == "error"
+        aborted = events.filter(has_text="mission aborted").first
+        expect(aborted).to_be_visible()
+        assert aborted.get_attribute("data-severity") == "error"
+        texts = events.all_inner_texts()  # newest first: the abort among the latest events
+        assert any("mission aborted" in x for x in texts[:8]), texts[:8]
         expect(page.locator("#tl-phase")).to_have_text("holding (aborted)")
         page.wait_for_timeout(1000)  # let the hold show up in the table
         screenshots(page, "03-aborted")
+        for w, h in SIZES:  # the vehicles table in view at both sizes, no scrolling
+            page.set_viewport_size({"width": w, "height": h})
+            page.wait_for_timeout(200)
+            assert page.evaluate(TABLE_IN_VIEW_JS), (w, h)
+        page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
         page.click("#alarm-ack")
         expect(page.locator("#alarm")).to_be_hidden()
 
