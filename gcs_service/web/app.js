@@ -1258,6 +1258,197 @@
     return {vehicles, trailPoints};
   }
 
+  // ------------------------------------------------------------------ 3-D view
+  // An orthographic orbit view drawn on a 2-D canvas (no WebGL, no library): the map box,
+  // obstacles as wireframes, corridors, plans, legs, trails and vehicles. Drag to turn it.
+  const V3 = {on: false, az: -0.75, el: 0.6, drag: null};
+
+  function frame3d(cssW, cssH, bounds) {
+    const c = [0, 1, 2].map((k) => (bounds.min[k] + bounds.max[k]) / 2);
+    const ca = Math.cos(V3.az), sa = Math.sin(V3.az), ce = Math.cos(V3.el), se = Math.sin(V3.el);
+    const uv = (p) => {
+      const d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+      const x = d[0] * ca - d[1] * sa, y = d[0] * sa + d[1] * ca;
+      return [x, y * se + d[2] * ce];
+    };
+    let umin = Infinity, umax = -Infinity, vmin = Infinity, vmax = -Infinity;
+    for (const k of [0, 1, 2, 3, 4, 5, 6, 7]) {
+      const q = uv([k & 1 ? bounds.max[0] : bounds.min[0], k & 2 ? bounds.max[1] : bounds.min[1],
+                    k & 4 ? bounds.max[2] : bounds.min[2]]);
+      umin = Math.min(umin, q[0]); umax = Math.max(umax, q[0]);
+      vmin = Math.min(vmin, q[1]); vmax = Math.max(vmax, q[1]);
+    }
+    const s = Math.min((cssW - 40) / (umax - umin), (cssH - 30) / (vmax - vmin));
+    const ox = cssW / 2 - s * (umin + umax) / 2, oy = cssH / 2 + s * (vmin + vmax) / 2;
+    return {s, P: (p) => { const q = uv(p); return [ox + s * q[0], oy - s * q[1]]; }};
+  }
+
+  function poly3d(ctx, F, pts) {
+    ctx.beginPath();
+    pts.forEach((p, i) => { const [x, y] = F.P(p); if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y); });
+    ctx.stroke();
+  }
+
+  function boxEdges(lo, hi) {
+    const v = (k) => [k & 1 ? hi[0] : lo[0], k & 2 ? hi[1] : lo[1], k & 4 ? hi[2] : lo[2]];
+    const e = [];
+    for (let k = 0; k < 8; k++) {
+      for (const b of [1, 2, 4]) if (!(k & b)) e.push([v(k), v(k | b)]);
+    }
+    return e;
+  }
+
+  function draw3d() {
+    const canvas = $("map-3d");
+    const wrap = canvas.parentElement;
+    const dpr = window.devicePixelRatio || 1;
+    const cssW = Math.max(320, Math.floor(wrap.clientWidth));
+    const cssH = Math.max(120, Math.floor(wrap.clientHeight));
+    if (canvas.width !== Math.round(cssW * dpr) || canvas.height !== Math.round(cssH * dpr)) {
+      canvas.width = Math.round(cssW * dpr); canvas.height = Math.round(cssH * dpr);
+      canvas.style.width = `${cssW}px`; canvas.style.height = `${cssH}px`;
+    }
+    const ctx = canvas.getContext("2d");
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.clearRect(0, 0, cssW, cssH);
+    ctx.fillStyle = "#ffffff";
+    ctx.fillRect(0, 0, cssW, cssH);
+    const bounds = mapBounds();
+    const F = frame3d(cssW, cssH, bounds);
+    const counts = {trajectories: 0, vehicles: 0, obstacles: 0};
+    ctx.lineJoin = "round";
+    // ground grid and the map box
+    ctx.strokeStyle = "#eceff3";
+    ctx.lineWidth = 1;
+    const step = niceStep(Math.max(bounds.max[0] - bounds.min[0], bounds.max[1] - bounds.min[1]), 8);
+    for (let x = Math.ceil(bounds.min[0] / step) * step; x <= bounds.max[0] + 1e-9; x += step) {
+      poly3d(ctx, F, [[x, bounds.min[1], bounds.min[2]], [x, bounds.max[1], bounds.min[2]]]);
+    }
+    for (let y = Math.ceil(bounds.min[1] / step) * step; y <= bounds.max[1] + 1e-9; y += step) {
+      poly3d(ctx, F, [[bounds.min[0], y, bounds.min[2]], [bounds.max[0], y, bounds.min[2]]]);
+    }
+    ctx.strokeStyle = "#1c2430";
+    ctx.setLineDash([5, 4]);
+    for (const e of boxEdges(bounds.min, bounds.max)) poly3d(ctx, F, e);
+    ctx.setLineDash([]);
+    // axes: x east, y north, z up from the map's low corner
+    const o = bounds.min;
+    const len = niceStep(Math.max(...[0, 1, 2].map((k) => bounds.max[k] - bounds.min[k])), 5);
+    ctx.font = "bold 11px system-ui, sans-serif";
+    for (const [k, name, col] of [[0, "x E", "#c62828"], [1, "y N", "#2e7d32"], [2, "z up", "#1f6feb"]]) {
+      const q = o.slice(); q[k] += len;
+      ctx.strokeStyle = col; ctx.lineWidth = 2;
+      poly3d(ctx, F, [o, q]);
+      const [x, y] = F.P(q);
+      ctx.fillStyle = col;
+      ctx.fillText(name, x + 3, y - 3);
+    }
+    if (!state.doc) return counts;
+    // obstacles
+    ctx.strokeStyle = "rgba(59, 65, 75, 0.85)";
+    ctx.lineWidth = 1;
+    for (const ob of (state.doc.map && state.doc.map.obstacles) || []) {
+      if (ob.type === "box") {
+        for (const e of boxEdges(ob.min, ob.max)) poly3d(ctx, F, e);
+      } else if (ob.type === "cylinder") {
+        for (const z of [ob.z_min, ob.z_max]) {
+          const ring = [];
+          for (let i = 0; i <= 24; i++) {
+            const a = (2 * Math.PI * i) / 24;
+            ring.push([ob.center[0] + ob.radius * Math.cos(a), ob.center[1] + ob.radius * Math.sin(a), z]);
+          }
+          poly3d(ctx, F, ring);
+        }
+        for (const a of [V3.az, V3.az + Math.PI]) {  // the silhouette, seen from the camera
+          const x = ob.center[0] + ob.radius * Math.cos(a), y = ob.center[1] - ob.radius * Math.sin(a);
+          poly3d(ctx, F, [[x, y, ob.z_min], [x, y, ob.z_max]]);
+        }
+      } else if (ob.type === "sphere") {
+        for (const [i, j] of [[0, 1], [0, 2], [1, 2]]) {
+          const ring = [];
+          for (let k = 0; k <= 32; k++) {
+            const a = (2 * Math.PI * k) / 32, q = ob.center.slice();
+            q[i] += ob.radius * Math.cos(a); q[j] += ob.radius * Math.sin(a);
+            ring.push(q);
+          }
+          poly3d(ctx, F, ring);
+        }
+      } else continue;
+      counts.obstacles++;
+    }
+    // corridors (faint), legs (dashed), plans, trails, vehicles
+    for (const v of (state.plan && state.plan.vehicles) || []) {
+      ctx.strokeStyle = rgba(colourFor(v.id), 0.22);
+      ctx.lineWidth = 1;
+      for (const polyt of v.corridor || []) {
+        const b = corridorBox(polyt, bounds);
+        if (b) for (const e of boxEdges(b.lo, b.hi)) poly3d(ctx, F, e);
+      }
+    }
+    const m = state.missions.get(state.selectedId);
+    const legs = (m && m.metrics && m.metrics.execution && m.metrics.execution.legs) || {};
+    ctx.setLineDash([5, 4]);
+    ctx.lineWidth = 1.5;
+    for (const [vid, byPhase] of Object.entries(legs)) {
+      for (const tr of Object.values(byPhase || {})) {
+        const pts = tr ? samplePieces(tr) : [];
+        if (pts.length > 1) { ctx.strokeStyle = colourFor(vid); poly3d(ctx, F, pts); }
+      }
+    }
+    ctx.setLineDash([]);
+    for (const tr of state.trajectories) {
+      ctx.strokeStyle = colourFor(tr.id);
+      ctx.lineWidth = 2.5;
+      poly3d(ctx, F, tr.pts);
+      // its shadow on the ground, to read the height
+      ctx.strokeStyle = rgba(colourFor(tr.id), 0.25);
+      ctx.lineWidth = 1;
+      poly3d(ctx, F, tr.pts.map((p) => [p[0], p[1], bounds.min[2]]));
+      counts.trajectories++;
+    }
+    ctx.setLineDash([2, 3]);
+    for (const [id, tr] of state.trails) {
+      if (tr.length < 2) continue;
+      ctx.strokeStyle = shade(colourFor(id), 0.55);
+      ctx.lineWidth = 2.5;
+      poly3d(ctx, F, tr);
+    }
+    ctx.setLineDash([]);
+    ctx.font = "bold 11px system-ui, sans-serif";
+    for (const [id, {view: v}] of state.vehicles) {
+      const p = v.position_enu_m;
+      if (!Array.isArray(p)) continue;
+      const [x, y] = F.P(p);
+      const [gx, gy] = F.P([p[0], p[1], bounds.min[2]]);
+      ctx.strokeStyle = "rgba(28, 36, 48, 0.5)";
+      ctx.lineWidth = 1;
+      ctx.beginPath(); ctx.moveTo(gx, gy); ctx.lineTo(x, y); ctx.stroke();  // its height
+      ctx.beginPath();
+      ctx.arc(x, y, 6, 0, 2 * Math.PI);
+      ctx.fillStyle = v.link_state === "lost" ? "#9ca3af" : colourFor(id);
+      ctx.fill();
+      ctx.strokeStyle = "#ffffff"; ctx.lineWidth = 2; ctx.stroke();
+      ctx.lineWidth = 3; ctx.strokeStyle = "rgba(255, 255, 255, 0.9)";
+      ctx.strokeText(id, x + 9, y - 4);
+      ctx.fillStyle = "#1c2430";
+      ctx.fillText(id, x + 9, y - 4);
+      counts.vehicles++;
+    }
+    return counts;
+  }
+
+  function setView3d(on) {
+    V3.on = on;
+    $("map-3d").hidden = !on;
+    $("map-xz").hidden = on;
+    $("view-side").setAttribute("aria-pressed", String(!on));
+    $("view-3d").setAttribute("aria-pressed", String(on));
+    $("xz-title").textContent = on ? "3-D view (drag to turn)" : "Side view (x–z)";
+    $("xz-note").hidden = on;
+    document.querySelector(".maps").classList.toggle("three", on);  // the 3-D view gets more room
+    invalidate(true);
+  }
+
   let staticCounts = {};
   function render() {
     const dirty = staticDirty;
@@ -1287,6 +1478,16 @@
       ds.drawCount = Number(ds.drawCount || 0) + 1;
     }
     staticDirty = false;
+    if (V3.on) {
+      const c3 = draw3d();
+      const ds = $("map-3d").dataset;
+      ds.trajectories = c3.trajectories;
+      ds.vehicles = c3.vehicles;
+      ds.obstacles = c3.obstacles;
+      ds.az = V3.az.toFixed(3);
+      ds.el = V3.el.toFixed(3);
+      ds.drawCount = Number(ds.drawCount || 0) + 1;
+    }
   }
 
   // ------------------------------------------------------------------ live stream + polling
@@ -1359,6 +1560,21 @@
     $("return-btn").addEventListener("click", () => recallSelected("return"));
     $("land-btn").addEventListener("click", () => recallSelected("land"));
     $("alarm-ack").addEventListener("click", ackAlarm);
+    $("view-side").addEventListener("click", () => setView3d(false));
+    $("view-3d").addEventListener("click", () => setView3d(true));
+    const c3 = $("map-3d");
+    c3.addEventListener("pointerdown", (e) => {
+      V3.drag = [e.clientX, e.clientY, V3.az, V3.el];
+      c3.setPointerCapture(e.pointerId);
+    });
+    c3.addEventListener("pointermove", (e) => {
+      if (!V3.drag) return;
+      const [x0, y0, az0, el0] = V3.drag;
+      V3.az = az0 - (e.clientX - x0) * 0.01;
+      V3.el = Math.max(0.05, Math.min(1.5, el0 + (e.clientY - y0) * 0.01));
+      invalidate(false);
+    });
+    c3.addEventListener("pointerup", () => { V3.drag = null; });
     $("map-xy").addEventListener("mousemove", cursorReadout);
     $("map-xy").addEventListener("mouseleave", () => { $("cursor-readout").textContent = ""; });
     if (typeof ResizeObserver !== "undefined") {

@@ -5,9 +5,10 @@ set) serves the page at `/`. The page submits narrow_passage through its file in
 plan once it is planned, executes it against a simulated fleet (sim_bridge, loopback MAVLink),
 shows the vehicles moving with trails and their telemetry (battery, GPS, EKF, speed, heading,
 altitude, lat/lon, link quality), the timeline and the event log, raises the alarm when the
-mission is held after a confirmation, and brings the fleet home. Screenshots at 1400 × 900 and
-1280 × 720 go to `artifacts/dashboard/` under the repository root (git-ignored). `/docs` and
-`/redoc` render with every request outside the service refused (offline).
+mission is held after a confirmation, draws the 3-D view, and brings the fleet home.
+Screenshots at 1400 × 900 and 1280 × 720 go to `artifacts/dashboard/` under the repository root
+(git-ignored). `/docs` and `/redoc` render with every request outside the service refused
+(offline).
 """
 
 from __future__ import annotations
@@ -338,6 +339,28 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
             page.wait_for_timeout(200)
             assert page.evaluate(TABLE_IN_VIEW_JS), (w, h)
         page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
+        # the 3-D view of the plan and the holding fleet, in the side view's place; drag turns it
+        page.click("#view-3d")
+        v3 = page.locator("#map-3d")
+        expect(v3).to_be_visible()
+        expect(page.locator("#map-xz")).to_be_hidden()
+        expect(v3).to_have_attribute("data-trajectories", "3")
+        expect(v3).to_have_attribute("data-vehicles", "3")
+        expect(v3).to_have_attribute("data-obstacles", "2")
+        assert page.evaluate(COUNT_COLOUR_JS, ["map-3d", UAV0_COLOUR]) > 100
+        az = v3.get_attribute("data-az")
+        b3 = v3.bounding_box()
+        assert b3
+        page.mouse.move(b3["x"] + b3["width"] / 2, b3["y"] + b3["height"] / 2)
+        page.mouse.down()
+        page.mouse.move(b3["x"] + b3["width"] / 2 + 80, b3["y"] + b3["height"] / 2 + 20,
+                        steps=5)
+        page.mouse.up()
+        expect(v3).not_to_have_attribute("data-az", az or "")
+        screenshots(page, "03-aborted-3d")
+        page.click("#view-side")
+        expect(page.locator("#map-xz")).to_be_visible()
+        expect(v3).to_be_hidden()
         page.click("#alarm-ack")
         expect(page.locator("#alarm")).to_be_hidden()
 
