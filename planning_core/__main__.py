@@ -46,9 +46,6 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         _err(f"error: --vehicles: only wall_gap takes a vehicle count; {args.name} has a "
              "fixed fleet (edit its mission file to change it)")
         return 2
-    if args.vehicles is not None and not 1 <= args.vehicles <= 256:
-        _err(f"error: --vehicles: {args.vehicles} is outside 1..256")
-        return 2
     try:
         doc = load_scenario(args.name, **kwargs)
     except (KeyError, TypeError, ValueError) as exc:
@@ -170,9 +167,9 @@ def _mission(path: str):
 
     p = Path(path)
     if not p.exists():
-        raise MissionError("mission", f"no such file {path}")
+        raise MissionError("", f"cannot read mission file {path}: no such file")
     if p.is_dir():
-        raise MissionError("mission", f"{path} is a folder, not a mission file")
+        raise MissionError("", f"cannot read mission file {path}: it is a folder")
     return load_mission(path)
 
 
@@ -228,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("scenario", help="write a built-in mission",
                        description="Write a built-in mission document (JSON).")
-    p.add_argument("name", choices=scenario_names(), metavar="NAME",
+    p.add_argument("name", metavar="NAME",
                    help=f"the scenario: {', '.join(scenario_names())}")
     p.add_argument("-o", "--output", metavar="FILE",
                    help="mission file to write (default: stdout)")

@@ -70,7 +70,8 @@ def test_scenario_vehicle_count_only_where_it_exists() -> None:
     line = one_clear_line(run("planning_core", "scenario", "forest", "--vehicles", "3"),
                           "--vehicles", "wall_gap")
     assert "unexpected keyword" not in line
-    one_clear_line(run("planning_core", "scenario", "wall_gap", "--vehicles", "0"), "1..256")
+    one_clear_line(run("planning_core", "scenario", "wall_gap", "--vehicles", "0"),
+                   "at least one vehicle")
     bad = run("planning_core", "scenario", "bogus")
     assert bad.returncode == 2 and "narrow_passage" in bad.stderr and "Traceback" not in bad.stderr
 
@@ -83,7 +84,7 @@ def test_report_names_a_missing_or_foreign_plan(missions: dict[str, Path],
     assert "Errno" not in line
     one_clear_line(run("planning_core", "report", str(tmp_path / "nothere.json"),
                        str(tmp_path / "nope.json"), "--out", str(tmp_path / "f")),
-                   "mission", "no such file")
+                   "cannot read mission file", "no such file")
     # a forest plan drawn on the narrow_passage map: refused, naming both missions
     traj = {"durations_s": [1.0], "coefficients": [[[2, 0], [2, 0], [1.5, 0]]]}
     plan = {"schema": "corridor-gcs/plan/v1", "mission": "forest",
