@@ -5,7 +5,7 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv browser
+.PHONY: demo test lint bench clean venv browser postgres
 
 venv: $(STAMP)
 
@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml
 	@echo "installing corridor-gcs and its dependencies into $(VENV) (a couple of minutes the first time)..."
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install -e '.[dev]'  # its Collecting/Downloading lines are the progress
+	@echo "compiling the planner's numba kernels once (about a minute the first time)..."
+	$(VPY) -m planning_core.warmup
 	@echo "installed: $(VENV)/bin/corridor-gcs --help lists the commands"
 	touch $(STAMP)
 
@@ -27,7 +29,13 @@ browser:
 	command -v chromium >/dev/null 2>&1 || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
 
-test: $(STAMP) browser
+# The PostgreSQL tests start their own server with Debian's initdb and pg_ctl (as the
+# postgres user when root); without them they skip, saying why.
+postgres:
+	ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null; }
+
+test: $(STAMP) browser postgres
 	$(VPY) -m ruff check .
 	$(VPY) -m mypy planning_core
 	@echo "pytest: every test file in turn, each test named as it runs (the end-to-end flights take minutes)"

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
+    from gcs_service.authority import CertifiedPlan
     from gcs_service.links.base import Telemetry
 
 #: GPS_RAW_INT fix_type (GPS_FIX_TYPE) → what an operator reads
@@ -138,9 +139,10 @@ class ExecutionBackend(Protocol):
     once the leg is certified (and, for the return, reserved).
     """
 
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
-                      launch: str = "now", after: str | None = None) -> None:
-        """Certify take-off, approach and mission from where the vehicles are; fly them."""
+    async def execute(self, plan: CertifiedPlan, *, launch: str = "now",
+                      after: str | None = None) -> None:
+        """Certify take-off, approach and mission of a plan the gate certified, from where the
+        vehicles are; fly them."""
         ...
 
     async def abort(self, mission_id: str) -> None:

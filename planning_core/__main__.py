@@ -38,13 +38,24 @@ def _write_json(path: str | None, doc: dict) -> None:
         Path(path).write_text(text + "\n", encoding="utf-8")
 
 
+def _counted() -> list[str]:
+    """The built-in scenarios whose generator takes a vehicle count."""
+    import inspect
+
+    from planning_core.scenarios import GENERATORS
+
+    return sorted(k for k, fn in GENERATORS.items()
+                  if "vehicles" in inspect.signature(fn).parameters)
+
+
 def cmd_scenario(args: argparse.Namespace) -> int:
-    from planning_core.scenarios import load_scenario
+    from planning_core.scenarios import load_scenario, scenario_names
 
     kwargs = {"vehicles": args.vehicles} if args.vehicles is not None else {}
-    if kwargs and args.name != "wall_gap":
-        _err(f"error: --vehicles: only wall_gap takes a vehicle count; {args.name} has a "
-             "fixed fleet (edit its mission file to change it)")
+    counted = _counted()
+    if kwargs and args.name in scenario_names() and args.name not in counted:
+        _err(f"error: --vehicles: only {', '.join(counted)} take a vehicle count; {args.name} "
+             "has a fixed fleet (edit its mission file to change it)")
         return 2
     try:
         doc = load_scenario(args.name, **kwargs)
@@ -230,7 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="FILE",
                    help="mission file to write (default: stdout)")
     p.add_argument("--vehicles", type=int, metavar="N",
-                   help="vehicle count (wall_gap only; default 8)")
+                   help="vehicle count (the scenarios that take one: "
+                   f"{', '.join(_counted())})")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("plan", help="plan every vehicle of a mission",
                        description="Plan, deconflict and certify every vehicle of a mission.")

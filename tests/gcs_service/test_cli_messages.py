@@ -101,7 +101,9 @@ def test_report_names_a_missing_or_foreign_plan(missions: dict[str, Path],
 
 def test_planning_help_describes_every_argument() -> None:
     out = run("planning_core", "scenario", "--help").stdout
-    assert "forest, narrow_passage, wall_gap" in out and "wall_gap only" in out
+    from planning_core.scenarios import scenario_names
+
+    assert all(name in out for name in scenario_names()) and "take one: " in out
     out = run("planning_core", "plan", "--help").stdout
     assert "mission file" in out and "corridor_penalty" in out and "MIQP" in out
     out = run("planning_core", "report", "--help").stdout

@@ -43,8 +43,8 @@ def test_published_schema_is_the_validators_and_accepts_the_scenarios() -> None:
         f"docs/mission.schema.json is out of date; regenerate it: {REGENERATE}"
     jsonschema_rs = pytest.importorskip("jsonschema_rs")
     validator = jsonschema_rs.validator_for(published)
-    for name in scenario_names():
-        assert validator.is_valid(load_scenario(name)), name
+    for name in scenario_names():  # as the service receives them: JSON
+        assert validator.is_valid(json.loads(json.dumps(load_scenario(name)))), name
     bad = load_scenario("narrow_passage")
     bad["vehicles"][0]["colour"] = "red"  # unknown fields are refused
     assert not validator.is_valid(bad)
