@@ -148,6 +148,14 @@ def test_docker_compose_config_accepts_the_file(tmp_path):
                           "--quiet"], capture_output=True, text=True, env=missing,
                          timeout=60, cwd=ROOT)
     assert bad.returncode != 0 and "GCS_PLANNER_TOKEN" in bad.stderr
+    # `docker compose up` also reads docker-compose.override.yml: the two files together
+    override = ROOT / "docker-compose.override.yml"
+    if override.exists():
+        both = subprocess.run([str(binary), "-f", str(ROOT / "docker-compose.yml"), "-f",
+                               str(override), "config", "--quiet"], capture_output=True,
+                              text=True, env={**env, "GCS_DB_PASSWORD": "db-password-789"},
+                              timeout=60, cwd=ROOT)
+        assert both.returncode == 0, both.stderr
 
 
 def test_the_fleet_powers_up_where_the_builtin_missions_fly(compose):
