@@ -5,16 +5,20 @@ worker  a planner node only: answers `p/plan` (and `p/planners/{instance}/plan`)
         its own worker processes; no HTTP, no database. Run several to scale out.
 
 Command-line flags override `GCS_*` environment variables. Exit status 2 on a refused
-configuration (e.g. bound beyond loopback without a token).
+configuration (e.g. bound beyond loopback without a token) or a busy port, with one line saying
+which: the HTTP socket is bound before anything starts (so "service started" means it listens),
+and the Zenoh listen endpoints are checked first.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import os
 import signal
+import socket
 import sys
 from typing import TYPE_CHECKING
 
@@ -71,8 +75,24 @@ def build_parser() -> argparse.ArgumentParser:
                    "the bind address and this machine's name)")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
+    p.add_argument("--health-file", metavar="FILE",
+                   help="touch FILE every 5 s while the node is healthy (workers warm, Zenoh "
+                   "session up), for a container healthcheck: it has no HTTP")
     _common(p)
     return parser
+
+
+HEALTH_PERIOD_S = 5.0
+
+
+def health_file_fresh(path: str, max_age_s: float = 3 * HEALTH_PERIOD_S) -> bool:
+    """True when `path` was touched within `max_age_s` (the container healthchecks' test)."""
+    import time
+
+    try:
+        return time.time() - os.path.getmtime(path) < max_age_s
+    except OSError:
+        return False
 
 
 def _settings(args: argparse.Namespace) -> Settings | None:
@@ -100,20 +120,64 @@ def _settings(args: argparse.Namespace) -> Settings | None:
         return None
 
 
+class PortBusyError(Exception):
+    """A port the service must listen on is taken (or not ours to take)."""
+
+
+def _bind_tcp(host: str, port: int, what: str) -> socket.socket:
+    """A TCP socket bound to (host, port), not yet listening; PortBusyError says why not."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise PortBusyError(f"{what}: cannot resolve {host!r} ({exc.strerror})") from None
+    family, _, _, _, addr = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(addr)
+    except OSError as exc:
+        sock.close()
+        raise PortBusyError(f"{what}: cannot listen on {host}:{port} ({exc.strerror or exc}); "
+                            "is another service running there?") from None
+    return sock
+
+
+def check_zenoh_endpoints(endpoints: list[str]) -> None:
+    """Each `tcp/HOST:PORT` listen endpoint is free now (PortBusyError otherwise)."""
+    for ep in endpoints:
+        proto, _, rest = ep.partition("/")
+        host, _, port = rest.split("#")[0].rpartition(":")
+        if proto != "tcp" or not port.isdigit() or int(port) == 0:
+            continue
+        _bind_tcp(host.strip("[]"), int(port),
+                  f"Zenoh listen endpoint {ep} (setting zenoh_listen)").close()
+
+
 def cmd_serve(settings: Settings) -> int:
-    """Run uvicorn with the app until SIGINT/SIGTERM."""
+    """Run uvicorn with the app until SIGINT/SIGTERM, on a socket bound before the start."""
     import uvicorn
 
     from gcs_service.app import create_app
 
+    try:
+        if settings.zenoh_enabled:
+            check_zenoh_endpoints(list(settings.zenoh_listen))
+        sock = _bind_tcp(settings.host, settings.port, "HTTP (settings host, port)")
+    except PortBusyError as exc:
+        log.error(str(exc))
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
                             log_config=None, timeout_graceful_shutdown=3, lifespan="on")
     server = uvicorn.Server(config)
-    server.run()
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
     return 0 if server.started else 1
 
 
-async def _planner_node(settings: Settings) -> None:
+async def _planner_node(settings: Settings, health_file: str | None = None) -> None:
     from gcs_service.bus import ZenohBus, bus_limits
     from gcs_service.jobs import WorkerPool
     from gcs_service.missions import plan_query
@@ -137,7 +201,12 @@ async def _planner_node(settings: Settings) -> None:
         await bus.open(on_plan=on_plan, role="planner")
         log.info("planner node ready", extra={"fields": {
             "instance": settings.instance, "workers": pool.size}})
-        await stop.wait()
+        while not stop.is_set():
+            if health_file and pool.warm and bus.up:
+                with open(health_file, "a"):
+                    os.utime(health_file)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), HEALTH_PERIOD_S)
     finally:
         await bus.close()
         await pool.close()
@@ -176,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: refusing to start: {problem}", file=sys.stderr)
             return 2
         return cmd_serve(settings)
-    asyncio.run(_planner_node(settings))
+    asyncio.run(_planner_node(settings, getattr(args, "health_file", None)))
     return 0
 
 
