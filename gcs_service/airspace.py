@@ -34,10 +34,9 @@ from typing import Any
 import numpy as np
 
 from gcs_service.errors import ServiceError
-from gcs_service.setpoints import GeoPoint
 from gcs_service.store import NotOwnerError, SqlStore
 from planning_core.certify import min_separation
-from planning_core.geodesy import ned_from_geodetic
+from planning_core.geodesy import Geodetic, ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
 CERT_TOL = 1e-6
@@ -52,7 +51,7 @@ class Reservation:
     vehicle_id: str
     radius_m: float
     margin_m: float
-    origin: GeoPoint | None
+    origin: Geodetic | None
     trajectory: PiecewisePolynomial
     t_end_s: float | None = None
     instance: str = ""
@@ -87,7 +86,7 @@ class Reservation:
     def from_row(cls, row: dict) -> Reservation:
         o = row["origin"]
         return cls(row["mission_id"], row["vehicle_id"], float(row["radius_m"]),
-                   float(row["margin_m"]), None if o is None else GeoPoint.from_json(o),
+                   float(row["margin_m"]), None if o is None else Geodetic.from_json(o),
                    PiecewisePolynomial.from_json(row["trajectory"]),
                    None if row["t_end"] is None else float(row["t_end"]), row["instance"],
                    row.get("part") or "flight")
@@ -104,7 +103,7 @@ COLUMN_STEP_M = 0.5  # a take-off column is claimed as spheres this far apart (a
 
 
 def column_claims(mission_id: str, vehicle_id: str, radius_m: float, margin_m: float,
-                  origin: GeoPoint | None, bottom_m: np.ndarray | Sequence[float],
+                  origin: Geodetic | None, bottom_m: np.ndarray | Sequence[float],
                   top_m: np.ndarray | Sequence[float], t_start_s: float, t_end_s: float,
                   instance: str = "") -> list[Reservation]:
     """The claims of a vertical take-off column (mission ENU `bottom_m` → `top_m`) from
@@ -125,7 +124,7 @@ def column_claims(mission_id: str, vehicle_id: str, radius_m: float, margin_m: f
     return out
 
 
-def _offset_enu_m(frm: GeoPoint | None, to: GeoPoint | None) -> np.ndarray:
+def _offset_enu_m(frm: Geodetic | None, to: Geodetic | None) -> np.ndarray:
     """Where `frm`'s ENU origin lies in `to`'s ENU frame (metres)."""
     if frm is None or to is None:
         return np.zeros(3)
@@ -338,7 +337,7 @@ class Airspace:
                                     vehicle_id)
 
     def hold(self, mission_id: str, vehicle_id: str, point_m: np.ndarray | Sequence[float],
-             radius_m: float, margin_m: float, origin: GeoPoint | None) -> None:
+             radius_m: float, margin_m: float, origin: Geodetic | None) -> None:
         """From now on the vehicle holds `point_m` (its mission ENU) until the claim ends."""
         now = self.now_s()
         rows = [r for r in self.store.reservations() if r["mission_id"] == mission_id

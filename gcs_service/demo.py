@@ -36,7 +36,6 @@ import numpy as np
 
 from gcs_service.embedded import EmbeddedServer
 from gcs_service.links.flavours import flavour_for
-from gcs_service.setpoints import GeoPoint
 from gcs_service.settings import Settings
 from planning_core.geodesy import geodetic_from_ned
 from planning_core.scenarios import load_scenario
@@ -110,11 +109,11 @@ def flight_separation(log_dir: Path, mission: dict) -> tuple[float, list[np.ndar
     station placed it). Returns (min distance, ENU tracks).
     """
     meta = json.loads((log_dir / "fleet.json").read_text())
-    origin = GeoPoint.from_json(mission["origin"])
+    origin = Geodetic.from_json(mission["origin"])
     tracks = []
     for vm in meta["vehicles"]:
         frame = flavour_for(vm.get("autopilot", "px4")).frame(origin,
-                                                              GeoPoint.from_json(vm["origin"]))
+                                                              Geodetic.from_json(vm["origin"]))
         with (log_dir / vm["log"]).open() as f:
             rows = [(float(r["north_m"]), float(r["east_m"]), float(r["down_m"]),
                      int(r["armed"])) for r in csv.DictReader(f)]

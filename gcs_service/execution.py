@@ -59,7 +59,6 @@ from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.pilot import AbortError, PilotConfig, VehicleRun
 from gcs_service.setpoints import (
-    GeoPoint,
     SetpointSampler,
     VehicleFrame,
     check_rate,
@@ -67,6 +66,7 @@ from gcs_service.setpoints import (
     ned_to_enu,
 )
 from gcs_service.vehicles import VehicleRegistry, VehicleState, telemetry_fields
+from planning_core.geodesy import Geodetic
 from planning_core.legs import chain, column_clearance_m
 from planning_core.mission import LinkSpec, Mission
 from planning_core.trajectory import PiecewisePolynomial
@@ -165,9 +165,9 @@ class MissionRun:
     started_wall: float = field(default_factory=time.time)
 
     @property
-    def origin(self) -> GeoPoint | None:
-        o = self.mission.origin
-        return None if o is None else GeoPoint(o.lat_deg, o.lon_deg, o.alt_m)
+    def origin(self) -> Geodetic | None:
+        """The mission's geodetic origin (None: the first vehicle's EKF origin is used)."""
+        return self.mission.origin
 
     def summary(self) -> dict:
         """The execution block stored in the mission metrics."""

@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
+from planning_core.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
 DEFAULT_RATE_HZ = 20.0
@@ -55,20 +55,6 @@ def ned_to_enu(v: Any) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class GeoPoint:
-    """A WGS-84 point: degrees, altitude AMSL in metres."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-    @classmethod
-    def from_json(cls, d: Mapping[str, Any]) -> GeoPoint:
-        """From the mission document's `origin` object."""
-        return cls(float(d["lat_deg"]), float(d["lon_deg"]), float(d["alt_m"]))
-
-
-@dataclass(frozen=True)
 class VehicleFrame:
     """Mission ENU → one vehicle's local NED: ``ned = enu_to_ned(enu) + offset_ned_m``.
 
@@ -77,10 +63,10 @@ class VehicleFrame:
     """
 
     offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mission_origin: GeoPoint | None = None
+    mission_origin: Geodetic | None = None
 
     @classmethod
-    def from_origins(cls, mission_origin: GeoPoint, vehicle_origin: GeoPoint) -> VehicleFrame:
+    def from_origins(cls, mission_origin: Geodetic, vehicle_origin: Geodetic) -> VehicleFrame:
         """The offset from the mission's geodetic origin and the vehicle's EKF origin."""
         n, e = ned_from_geodetic(mission_origin.lat_deg, mission_origin.lon_deg,
                                  vehicle_origin.lat_deg, vehicle_origin.lon_deg)

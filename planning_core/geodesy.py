@@ -13,6 +13,29 @@ simulated autopilots (sim_bridge) must project exactly as the firmware they spea
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Geodetic:
+    """A WGS-84 point: latitude and longitude in degrees, altitude AMSL in metres. The one
+    geodetic point type: a mission's origin, a vehicle's EKF origin and home, a ledger frame."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> Geodetic:
+        """From a document's ``{"lat_deg", "lon_deg", "alt_m"}`` object."""
+        return cls(float(d["lat_deg"]), float(d["lon_deg"]), float(d["alt_m"]))
+
+    def to_json(self) -> dict[str, float]:
+        """The document form."""
+        return {"lat_deg": self.lat_deg, "lon_deg": self.lon_deg, "alt_m": self.alt_m}
+
 
 EARTH_RADIUS_M = 6_371_000.0  # PX4
 ARDUPILOT_EARTH_RADIUS_M = 6_378_137.0  # ArduPilot LATLON_TO_M = this · π/180 · 1e-7

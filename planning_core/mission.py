@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from planning_core.errors import PlanningError
+from planning_core.geodesy import Geodetic
 
 MISSION_SCHEMA = "corridor-gcs/mission/v1"
 
@@ -82,15 +83,6 @@ class MapSpec:
     obstacles: tuple[Obstacle, ...] = ()
     points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     point_spacing_m: float = 0.0
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic point of the local ENU origin."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
 
 
 @dataclass(frozen=True)
@@ -164,7 +156,7 @@ class Mission:
     map: MapSpec
     vehicles: tuple[VehicleSpec, ...]
     planner: PlannerParams = PlannerParams()
-    origin: GeoOrigin | None = None
+    origin: Geodetic | None = None
 
 
 # ---------------------------------------------------------------- parsing helpers
@@ -489,7 +481,7 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
             raise MissionError("origin.lat_deg", "must lie in [-90, 90]")
         if not -180 <= lon <= 180:
             raise MissionError("origin.lon_deg", "must lie in [-180, 180]")
-        origin = GeoOrigin(lat, lon, _num(o.get("alt_m", 0.0), "origin.alt_m"))
+        origin = Geodetic(lat, lon, _num(o.get("alt_m", 0.0), "origin.alt_m"))
     mission_map = _parse_map(doc["map"], base_dir)
     planner_raw = doc.get("planner")
     planner = _parse_planner({} if planner_raw is None else planner_raw)

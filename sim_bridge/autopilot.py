@@ -30,7 +30,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
-from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
+from planning_core.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 
 from .dynamics import FleetDynamics
 from .signing import setup_signing, signing_key  # noqa: F401 (signing_key re-exported)
@@ -46,15 +46,6 @@ _LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MA
 _AMSL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
 _REL_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
-
-
-@dataclass(frozen=True)
-class Geodetic:
-    """WGS-84 point: latitude/longitude in degrees, altitude AMSL in metres."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
 
 
 @dataclass(frozen=True)

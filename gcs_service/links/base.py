@@ -18,7 +18,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from gcs_service.setpoints import GeoPoint, Setpoint
+from gcs_service.setpoints import Setpoint
+from planning_core.geodesy import Geodetic
 
 if TYPE_CHECKING:
     from gcs_service.links.flavours import Flavour
@@ -77,10 +78,10 @@ class Telemetry:
     position_ned_m: tuple[float, float, float] | None = None
     velocity_ned_m_s: tuple[float, float, float] | None = None
     position_s: float | None = None  # vehicle time of the position sample (time_boot_ms), s
-    origin: GeoPoint | None = None  # EKF origin (GPS_GLOBAL_ORIGIN)
-    home: GeoPoint | None = None
+    origin: Geodetic | None = None  # EKF origin (GPS_GLOBAL_ORIGIN)
+    home: Geodetic | None = None
     landed_state: int | None = None  # EXTENDED_SYS_STATE (None until one came)
-    global_position: GeoPoint | None = None  # GLOBAL_POSITION_INT (AMSL)
+    global_position: Geodetic | None = None  # GLOBAL_POSITION_INT (AMSL)
     relative_alt_m: float | None = None  # GLOBAL_POSITION_INT, above home
     gps_fix_type: int | None = None  # GPS_RAW_INT
     satellites: int | None = None
@@ -219,7 +220,7 @@ class VehicleLink(Protocol):
         """Queue one target without waiting (the streaming loop's path)."""
         ...
 
-    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+    def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """Send setpoints as GLOBAL_INT from ``mission_origin`` (None: LOCAL_NED)."""
         ...
 

@@ -23,10 +23,11 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
-from gcs_service.setpoints import GeoPoint, Setpoint, VehicleFrame
+from gcs_service.setpoints import Setpoint, VehicleFrame
 from planning_core.geodesy import (
     ARDUPILOT_EARTH_RADIUS_M,
     EARTH_RADIUS_M,
+    Geodetic,
     geodetic_from_ned,
     geodetic_from_ned_ap,
     ned_from_geodetic,
@@ -143,22 +144,22 @@ class Flavour:
         return self.landed_state(tel) == ON_GROUND
 
     # ------------------------------------------------------------------ frames
-    def ned_from_geodetic(self, point: GeoPoint, ref: GeoPoint) -> tuple[float, float]:
+    def ned_from_geodetic(self, point: Geodetic, ref: Geodetic) -> tuple[float, float]:
         """(north_m, east_m) of ``point`` from ``ref`` with this firmware's projection."""
         return ned_from_geodetic(point.lat_deg, point.lon_deg, ref.lat_deg, ref.lon_deg,
                                  self.earth_radius_m)
 
     def geodetic_from_ned(self, north_m: float, east_m: float,
-                          ref: GeoPoint) -> tuple[float, float]:
+                          ref: Geodetic) -> tuple[float, float]:
         """(lat_deg, lon_deg) of a local offset from ``ref`` with this firmware's projection."""
         return geodetic_from_ned(north_m, east_m, ref.lat_deg, ref.lon_deg, self.earth_radius_m)
 
-    def frame(self, mission_origin: GeoPoint, vehicle_origin: GeoPoint) -> VehicleFrame:
+    def frame(self, mission_origin: Geodetic, vehicle_origin: Geodetic) -> VehicleFrame:
         """Mission ENU → this vehicle's local NED, the offset computed as the firmware would."""
         n, e = self.ned_from_geodetic(mission_origin, vehicle_origin)
         return VehicleFrame((n, e, vehicle_origin.alt_m - mission_origin.alt_m), mission_origin)
 
-    def global_int(self, sp: Setpoint, mission_origin: GeoPoint) -> tuple[int, int, float]:
+    def global_int(self, sp: Setpoint, mission_origin: Geodetic) -> tuple[int, int, float]:
         """A setpoint's mission-ENU position → (lat 1e-7 deg, lon 1e-7 deg, alt AMSL m), with
         the projection the vehicle will invert."""
         e, n, u = sp.enu_m
@@ -253,12 +254,12 @@ class ArduPilotFlavour(Flavour):
         """ArduPilot takes the take-off altitude above home (GUIDED and armed, landed)."""
         return alt_rel_home_m
 
-    def ned_from_geodetic(self, point: GeoPoint, ref: GeoPoint) -> tuple[float, float]:
+    def ned_from_geodetic(self, point: Geodetic, ref: Geodetic) -> tuple[float, float]:
         return ned_from_geodetic_ap(point.lat_deg, point.lon_deg, ref.lat_deg, ref.lon_deg,
                                     self.earth_radius_m)
 
     def geodetic_from_ned(self, north_m: float, east_m: float,
-                          ref: GeoPoint) -> tuple[float, float]:
+                          ref: Geodetic) -> tuple[float, float]:
         return geodetic_from_ned_ap(north_m, east_m, ref.lat_deg, ref.lon_deg,
                                     self.earth_radius_m)
 

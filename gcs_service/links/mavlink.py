@@ -44,7 +44,8 @@ from gcs_service.links.base import (
 )
 from gcs_service.links.flavours import Flavour, flavour_for
 from gcs_service.links.streams import StreamKeeper
-from gcs_service.setpoints import GeoPoint, Setpoint
+from gcs_service.setpoints import Setpoint
+from planning_core.geodesy import Geodetic
 
 mav = mavutil.mavlink
 # ArduPilot's EKF_STATUS_REPORT (193) is in the ardupilotmega dialect only: decode it too (with
@@ -160,7 +161,7 @@ class MavlinkLink:
         self._hb_task: asyncio.Task | None = None
         self._keeper_task: asyncio.Task | None = None
         self._t0 = self.clock.now()
-        self.global_frame_origin: GeoPoint | None = None  # `use_global_setpoints`
+        self.global_frame_origin: Geodetic | None = None  # `use_global_setpoints`
         self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
                       "socket_errors": 0, "sent": 0, "foreign": 0, "unsigned_dropped": 0,
                       "bad_signature_dropped": 0}
@@ -251,7 +252,7 @@ class MavlinkLink:
     def _boot_ms(self) -> int:
         return int((self.clock.now() - self._t0) * 1000) & 0xFFFFFFFF
 
-    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+    def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """Send setpoints as GLOBAL_INT (lat/lon from ``mission_origin`` with the flavour's
         projection, AMSL altitude); None: LOCAL_NED."""
         self.global_frame_origin = mission_origin
@@ -414,15 +415,15 @@ class MavlinkLink:
                 t.velocity_ned_m_s = (m.vx, m.vy, m.vz)
                 t.note_position(m.time_boot_ms / 1000.0, now)
         elif mtype == "GLOBAL_POSITION_INT":
-            t.global_position = GeoPoint(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+            t.global_position = Geodetic(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
             t.relative_alt_m = m.relative_alt * 1e-3
             t.heading_deg = None if m.hdg == 65535 else m.hdg / 100.0
         elif mtype in ("EKF_STATUS_REPORT", "ESTIMATOR_STATUS"):
             t.ekf_flags = int(m.flags)
         elif mtype == "GPS_GLOBAL_ORIGIN":
-            t.origin = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+            t.origin = Geodetic(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         elif mtype == "HOME_POSITION":
-            t.home = GeoPoint(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+            t.home = Geodetic(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         elif mtype == "EXTENDED_SYS_STATE":
             t.landed_state = int(m.landed_state)
         elif mtype == "SYS_STATUS":

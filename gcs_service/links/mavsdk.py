@@ -43,7 +43,8 @@ from gcs_service.links.base import (
 )
 from gcs_service.links.flavours import Flavour, flavour_for
 from gcs_service.links.streams import StreamKeeper
-from gcs_service.setpoints import GeoPoint, Setpoint
+from gcs_service.setpoints import Setpoint
+from planning_core.geodesy import Geodetic
 
 log = logging.getLogger("gcs_service.links.mavsdk")
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
@@ -262,7 +263,7 @@ class MavsdkLink:
                 t.velocity_ned_m_s = (vals[3], vals[4], vals[5])
                 t.note_position(float(f["time_boot_ms"]) / 1000.0, now)
         elif name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
-            g = GeoPoint(float(f["latitude"]) * 1e-7, float(f["longitude"]) * 1e-7,
+            g = Geodetic(float(f["latitude"]) * 1e-7, float(f["longitude"]) * 1e-7,
                          float(f["altitude"]) * 1e-3)
             if name == "HOME_POSITION":
                 t.home = g
@@ -271,7 +272,7 @@ class MavsdkLink:
         elif name == "EXTENDED_SYS_STATE":
             t.landed_state = int(f["landed_state"])
         elif name == "GLOBAL_POSITION_INT":
-            t.global_position = GeoPoint(float(f["lat"]) * 1e-7, float(f["lon"]) * 1e-7,
+            t.global_position = Geodetic(float(f["lat"]) * 1e-7, float(f["lon"]) * 1e-7,
                                          float(f["alt"]) * 1e-3)
             t.relative_alt_m = float(f["relative_alt"]) * 1e-3
             hdg = int(f.get("hdg", 65535))
@@ -318,7 +319,7 @@ class MavsdkLink:
         self._offboard_active = False
         await self._call("return to launch", self._need(self._action).return_to_launch())
 
-    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+    def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """MAVSDK's Offboard plugin sends LOCAL_NED only: GLOBAL_INT is not offered here."""
         if mission_origin is not None:
             log.warning("%s: GLOBAL_INT setpoints are not available on MAVSDK links; "

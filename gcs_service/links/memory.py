@@ -29,9 +29,10 @@ import numpy as np
 
 from gcs_service.links.base import LOST_AFTER_S, Clock, CommandRefusedError, LinkError, Telemetry
 from gcs_service.links.flavours import IN_AIR, LANDING, ON_GROUND, TAKEOFF, Flavour, flavour_for
-from gcs_service.setpoints import GeoPoint, Setpoint
+from gcs_service.setpoints import Setpoint
+from planning_core.geodesy import Geodetic
 
-DEFAULT_ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
 ARDUPILOT_THROTTLE_MODES = ("LOITER", "POSHOLD", "ALT_HOLD")
 DENIED, TEMPORARILY_REJECTED, FAILED = 2, 1, 4
 
@@ -41,7 +42,7 @@ class MemoryLink:
 
     def __init__(self, vehicle_id: str, autopilot: str | Flavour = "px4",
                  clock: Clock | None = None, *, system_id: int = 1,
-                 origin: GeoPoint = DEFAULT_ORIGIN,
+                 origin: Geodetic = DEFAULT_ORIGIN,
                  start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  extended_sys_state: bool = True, speed_m_s: float = 4.0,
                  rate_hz: float = 50.0) -> None:
@@ -62,7 +63,7 @@ class MemoryLink:
         self.radio = True  # False: the vehicle goes silent (heartbeat loss)
         self.log: list[str] = []
         self.setpoints = 0
-        self.global_origin: GeoPoint | None = None
+        self.global_origin: Geodetic | None = None
         self._stream_start: float | None = None
         self._last_sp_s = -math.inf
         self._last_sp: Setpoint | None = None
@@ -124,7 +125,7 @@ class MemoryLink:
             self._refuse("arm", DENIED if self.flavour.name == "px4" else FAILED)
         self.armed = True
         self.launch_ned_m = self.pos.copy()
-        self.telemetry.home = GeoPoint(self.origin.lat_deg, self.origin.lon_deg,
+        self.telemetry.home = Geodetic(self.origin.lat_deg, self.origin.lon_deg,
                                        self.origin.alt_m - float(self.pos[2]))
 
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
@@ -193,7 +194,7 @@ class MemoryLink:
             self.target = np.array(sp.pos_ned_m)
             self.descend_m_s = None
 
-    def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
+    def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """Recorded; in memory the local position is used either way."""
         self.global_origin = mission_origin
 

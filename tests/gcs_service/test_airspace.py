@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from gcs_service.airspace import Airspace, Reservation, earliest_delay, first_conflict, hover
-from gcs_service.setpoints import GeoPoint
 from gcs_service.store import Store
+from planning_core.geodesy import Geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
-MUNICH = GeoPoint(48.1351, 11.582, 520.0)
+MUNICH = Geodetic(48.1351, 11.582, 520.0)
 
 
 def line(a, b, t0: float, duration: float = 10.0) -> PiecewisePolynomial:
@@ -53,7 +53,7 @@ def test_earliest_delay_is_the_first_separated_grid_point():
 
 
 def test_missions_are_placed_by_their_geodetic_origins():
-    east_100m = GeoPoint(MUNICH.lat_deg, MUNICH.lon_deg + 100.0 / (6_371_000.0 * np.pi / 180
+    east_100m = Geodetic(MUNICH.lat_deg, MUNICH.lon_deg + 100.0 / (6_371_000.0 * np.pi / 180
                                                                   * np.cos(np.radians(48.1351))),
                          MUNICH.alt_m)
     a = claim("A", "a0", hover((100.0, 5.0, 2.0), 0.0), t_end=50.0)

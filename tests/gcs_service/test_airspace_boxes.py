@@ -6,12 +6,12 @@ import numpy as np
 
 from gcs_service import airspace
 from gcs_service.airspace import Reservation, first_conflict
-from gcs_service.setpoints import GeoPoint
+from planning_core.geodesy import Geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
 
 def _random_claim(rng: np.random.Generator, mission: str, vid: str, spread_m: float,
-                  origin: GeoPoint | None = None) -> Reservation:
+                  origin: Geodetic | None = None) -> Reservation:
     n = int(rng.integers(1, 4))
     c = rng.normal(0.0, 1.0, (n, 3, 6)) * np.array([1.0, 1.0, 0.3, 0.05, 0.01, 0.002])
     c[:, :, 0] += rng.uniform(-spread_m, spread_m, 3)
@@ -31,7 +31,7 @@ def test_the_box_holds_every_point_of_the_claim() -> None:
 
 def test_the_prefilter_never_changes_the_answer(monkeypatch) -> None:
     rng = np.random.default_rng(11)
-    o1, o2 = GeoPoint(48.0, 11.0, 500.0), GeoPoint(48.00005, 11.00003, 501.0)
+    o1, o2 = Geodetic(48.0, 11.0, 500.0), Geodetic(48.00005, 11.00003, 501.0)
     cases = []
     for _ in range(60):
         cand = [_random_claim(rng, "new", f"c{j}", 6.0, o1) for j in range(2)]

@@ -15,12 +15,13 @@ from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, flavour_for
 from gcs_service.links.flavours import IN_AIR, ON_GROUND
 from gcs_service.links.memory import MemoryLink
-from gcs_service.setpoints import GeoPoint, VehicleFrame, hold_setpoint
+from gcs_service.setpoints import VehicleFrame, hold_setpoint
+from planning_core.geodesy import Geodetic
 from planning_core.mission import LinkSpec
 from planning_core.trajectory import PiecewisePolynomial
 
 SCALE = 5.0
-ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
 
 
 def line(a: tuple[float, float, float], b: tuple[float, float, float],
@@ -222,7 +223,7 @@ def test_landed_state_reported_or_inferred() -> None:
 
 
 def test_each_flavour_projects_with_its_firmwares_earth() -> None:
-    mission = GeoPoint(ORIGIN.lat_deg + 0.001, ORIGIN.lon_deg + 0.002, 490.0)
+    mission = Geodetic(ORIGIN.lat_deg + 0.001, ORIGIN.lon_deg + 0.002, 490.0)
     px4 = flavour_for("px4").frame(mission, ORIGIN)
     ap = flavour_for("ardupilot").frame(mission, ORIGIN)
     assert px4.offset_ned_m[2] == ap.offset_ned_m[2] == -2.0
@@ -234,7 +235,7 @@ def test_each_flavour_projects_with_its_firmwares_earth() -> None:
     for f in (flavour_for("px4"), flavour_for("ardupilot")):
         sp = hold_setpoint(f.frame(mission, ORIGIN), (30.0, -40.0, 5.0))
         lat, lon, alt = f.global_int(sp, mission)
-        n, e = f.ned_from_geodetic(GeoPoint(lat * 1e-7, lon * 1e-7, alt), ORIGIN)
+        n, e = f.ned_from_geodetic(Geodetic(lat * 1e-7, lon * 1e-7, alt), ORIGIN)
         assert abs(n - sp.pos_ned_m[0]) < 0.02 and abs(e - sp.pos_ned_m[1]) < 0.02
         assert alt == pytest.approx(ORIGIN.alt_m - sp.pos_ned_m[2])
 

@@ -10,7 +10,6 @@ import pytest
 from gcs_service.setpoints import (
     MASK_IGNORE_YAW_AND_RATE,
     MASK_WITH_YAW,
-    GeoPoint,
     SetpointSampler,
     VehicleFrame,
     check_rate,
@@ -19,10 +18,10 @@ from gcs_service.setpoints import (
     ned_to_enu,
     tick_times,
 )
-from planning_core.geodesy import geodetic_from_ned, ned_from_geodetic
+from planning_core.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 from planning_core.trajectory import PiecewisePolynomial
 
-ORIGIN = GeoPoint(48.1351, 11.582, 520.0)
+ORIGIN = Geodetic(48.1351, 11.582, 520.0)
 
 
 def line_trajectory(t0: float = 0.0) -> PiecewisePolynomial:
@@ -49,7 +48,7 @@ def test_geodetic_round_trip() -> None:
 def test_frame_from_origins_places_mission_origin_in_vehicle_ned() -> None:
     # the vehicle powered up 10 m east and 3 m north of the mission origin, 2 m higher
     lat, lon = geodetic_from_ned(3.0, 10.0, ORIGIN.lat_deg, ORIGIN.lon_deg)
-    frame = VehicleFrame.from_origins(ORIGIN, GeoPoint(lat, lon, ORIGIN.alt_m + 2.0))
+    frame = VehicleFrame.from_origins(ORIGIN, Geodetic(lat, lon, ORIGIN.alt_m + 2.0))
     assert frame.offset_ned_m == pytest.approx((-3.0, -10.0, 2.0), abs=1e-3)
     # its own home (10, 3, -2 in ENU) is its NED origin
     assert frame.to_ned([10.0, 3.0, 2.0]) == pytest.approx([0.0, 0.0, 0.0], abs=1e-3)

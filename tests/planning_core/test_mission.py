@@ -24,7 +24,7 @@ from planning_core.mission import (
     MISSION_SCHEMA,
     BoxObstacle,
     CylinderObstacle,
-    GeoOrigin,
+    Geodetic,
     LinkSpec,
     Mission,
     MissionError,
@@ -118,7 +118,7 @@ def test_valid_mission_round_trips_into_dataclasses() -> None:
     assert doc == before, "parse_mission must not mutate its input"
     assert isinstance(m, Mission)
     assert m.name == "test-mission"
-    assert m.origin == GeoOrigin(48.1351, 11.582, 520.0)
+    assert m.origin == Geodetic(48.1351, 11.582, 520.0)
     assert m.map.bounds.min_m == (0.0, 0.0, 0.0)
     assert m.map.bounds.max_m == (20.0, 10.0, 5.0)
     assert all(isinstance(v, float) for v in m.map.bounds.max_m)
