@@ -87,6 +87,7 @@ class ExecutionConfig:
     step_timeout_s: float = 40.0
     land_timeout_s: float = 120.0
     land_at_end: bool = False
+    tracking_params: bool = True  # set gcs_service.tuning's gains before take-off (pilot)
     max_approach_m: float = 100.0
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
     earliest_step_s: float = 1.0
@@ -108,7 +109,7 @@ class ExecutionConfig:
                  "max_tracking_error_m": "max_tracking_error_m", "land_at_end": "land_at_end",
                  "yaw_mode": "yaw_mode", "global_setpoints": "global_setpoints",
                  "vehicle_offsets_ned_m": "vehicle_offsets_ned_m", "instance": "instance",
-                 "max_approach_m": "max_approach_m"}
+                 "max_approach_m": "max_approach_m", "tracking_params": "tracking_params"}
         for src, dst in names.items():
             if hasattr(s, src):
                 kw[dst] = getattr(s, src)
@@ -120,7 +121,7 @@ class ExecutionConfig:
 
     def pilot(self) -> PilotConfig:
         return PilotConfig(self.start_tolerance_m, self.prestream_s, self.connect_timeout_s,
-                           self.step_timeout_s, self.land_timeout_s)
+                           self.step_timeout_s, self.land_timeout_s, self.tracking_params)
 
 
 @dataclass

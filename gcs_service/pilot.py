@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs_service.links import CommandRefusedError, LinkError, VehicleLink
+from gcs_service.links import CommandRefusedError, LinkError, ParamError, VehicleLink
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.setpoints import Setpoint, SetpointSampler, VehicleFrame, hold_setpoint
+from gcs_service.tuning import apply_tracking_params
 from planning_core.mission import VehicleSpec
 
 log = logging.getLogger("gcs_service.pilot")
@@ -38,13 +39,15 @@ class AbortError(Exception):
 
 @dataclass(frozen=True)
 class PilotConfig:
-    """The pilot's tolerances and limits (clock seconds, metres)."""
+    """The pilot's tolerances and limits (clock seconds, metres); ``tracking_params``: set
+    `gcs_service.tuning`'s position-controller gains before each take-off (PX4)."""
 
     at_point_tolerance_m: float = 0.3
     prestream_s: float = 1.5
     connect_timeout_s: float = 30.0
     step_timeout_s: float = 40.0
     land_timeout_s: float = 120.0
+    tracking_params: bool = True
 
 
 @dataclass
@@ -132,11 +135,26 @@ async def enter_setpoint_mode(v: VehicleRun, cfg: PilotConfig) -> None:
                 cfg.step_timeout_s)
 
 
+async def set_tracking_params(v: VehicleRun, cfg: PilotConfig) -> list[str]:
+    """Set the flavour's tracking gains (`gcs_service.tuning`, PX4 only) unless
+    ``cfg.tracking_params`` is off; AbortError naming the vehicle and the parameter when the
+    vehicle does not take one. Returns the names set."""
+    if not cfg.tracking_params:
+        return []
+    try:
+        return await apply_tracking_params(v.link)
+    except ParamError as exc:
+        raise AbortError(f"{exc} (tracking gains, gcs_service.tuning; GCS_TRACKING_PARAMS="
+                         "false flies with the vehicle's own)", f"vehicles.{v.id}") from exc
+
+
 async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
-    """Arm, take off (only from the ground) up the certified column to the take-off point,
-    enter the setpoint mode and wait there, still."""
+    """Set the tracking gains (`set_tracking_params`), arm, take off (only from the ground)
+    up the certified column to the take-off point, enter the setpoint mode and wait there,
+    still."""
     link, tel, frame, fl = v.link, v.link.telemetry, v.frame, v.link.flavour
     assert frame is not None and tel.origin is not None and v.takeoff_enu_m is not None
+    await set_tracking_params(v, cfg)
     top_ned = frame.to_ned(v.takeoff_enu_m)
     alt_amsl = tel.origin.alt_m - float(top_ned[2])
     alt_rel = alt_amsl - (tel.home or tel.origin).alt_m

@@ -124,6 +124,8 @@ class Settings(BaseSettings):
     heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle lost after this")
     max_tracking_error_m: float = Field(3.0, gt=0, description="abort beyond this distance")
     land_at_end: bool = False
+    tracking_params: bool = Field(True, description="set gcs_service.tuning's position-"
+                                  "controller gains (PX4) before each take-off")
     max_approach_m: float = Field(100.0, gt=0, description="execute refuses a vehicle farther "
                                   "than this from its start (m)")
     yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")

@@ -19,7 +19,9 @@ loopback) nor the SIH clock running 1.5–2 % slow (≈ 3 cm).
 defaults: nothing to set.
 
 `apply_tracking_params(link)` sets them through the link's ``set_param(name, value)`` (PARAM_SET,
-confirmed by the PARAM_VALUE echo), before arming. Parameters persist on the vehicle; the
+confirmed by the PARAM_VALUE echo); `gcs_service.pilot.climb_to_takeoff_point` calls it before
+every take-off (setting ``tracking_params`` / ``GCS_TRACKING_PARAMS=false`` turns that off, and
+the vehicle flies with its operator's gains). Parameters persist on the vehicle; the
 values are within PX4's documented ranges (MPC_XY_P 0–2, MPC_XY_VEL_P_ACC 1.2–5,
 MPC_XY_VEL_I_ACC 0–60, MPC_Z_P 0–1.5, MPC_Z_VEL_P_ACC 2–15, MPC_Z_VEL_I_ACC 0.2–3).
 """

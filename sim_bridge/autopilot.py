@@ -5,7 +5,9 @@ incoming datagrams (each datagram parsed on its own, bad CRC / garbage / truncat
 and counted), arming with the usual checks and auto-disarm, COMMAND_LONG / COMMAND_INT with a
 COMMAND_ACK for every command addressed to us (unknown ones get MAV_RESULT_UNSUPPORTED),
 SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520),
-REQUEST_DATA_STREAM (66, for flavours with stream groups), SET_MODE, TIMESYNC, setpoints
+REQUEST_DATA_STREAM (66, for flavours with stream groups), SET_MODE, TIMESYNC, the parameter
+protocol (PARAM_REQUEST_READ by name or index, PARAM_REQUEST_LIST, PARAM_SET answered by the
+PARAM_VALUE echo, as both firmwares do; an unknown name gets no answer), setpoints
 (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT with type_mask) and telemetry streams at rates in
 simulated time. The flavour subclass owns the modes, its default stream rates (what the firmware
 sends unasked), the messages it announces once when its EKF origin is set, and its flat-earth
@@ -21,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -45,6 +48,24 @@ _LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MA
 _AMSL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
 _REL_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+
+
+#: MAV_PARAM_TYPE INT8 / INT32 / REAL32
+PARAM_INT8, PARAM_INT32, PARAM_REAL32 = 2, 6, 9
+#: a few parameters of each firmware at its defaults (name → value, MAV_PARAM_TYPE); stored,
+#: echoed and listed — the simulated controllers do not read them
+PARAM_DEFAULTS: dict[str, dict[str, tuple[float, int]]] = {
+    "px4": {"MPC_XY_P": (0.95, PARAM_REAL32), "MPC_XY_VEL_P_ACC": (1.8, PARAM_REAL32),
+            "MPC_XY_VEL_I_ACC": (0.4, PARAM_REAL32), "MPC_XY_VEL_D_ACC": (0.2, PARAM_REAL32),
+            "MPC_Z_P": (1.0, PARAM_REAL32), "MPC_Z_VEL_P_ACC": (4.0, PARAM_REAL32),
+            "MPC_Z_VEL_I_ACC": (2.0, PARAM_REAL32), "COM_OF_LOSS_T": (1.0, PARAM_REAL32),
+            "MIS_TAKEOFF_ALT": (2.5, PARAM_REAL32), "COM_RC_IN_MODE": (3, PARAM_INT32),
+            "GF_ACTION": (1, PARAM_INT32)},
+    "ardupilot": {"ARMING_CHECK": (1, PARAM_INT32), "FENCE_ENABLE": (0, PARAM_INT8),
+                  "FS_GCS_ENABLE": (0, PARAM_INT8), "WPNAV_SPEED": (1000.0, PARAM_REAL32),
+                  "PSC_POSXY_P": (1.0, PARAM_REAL32)},
+}
+_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 
 
 @dataclass(frozen=True)
@@ -168,6 +189,7 @@ class Autopilot(TelemetryMixin):
                       "ignored_setpoints": 0, "local_setpoints": 0, "global_setpoints": 0,
                       "rejected_signature": 0}
         self.intervals = dict(self.default_intervals)
+        self.params: dict[str, tuple[float, int]] = dict(PARAM_DEFAULTS.get(self.flavour, {}))
         self._announced = False
         self._next_due = {m: now_s for m in self.intervals}
         self._emitters: dict[int, Callable[[], mav.MAVLink_message | None]] = {
@@ -326,9 +348,67 @@ class Autopilot(TelemetryMixin):
         elif mid == mav.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
             if m.target_system in (0, self.sysid) and m.target_component in (0, 1):
                 self.request_data_stream(m.req_stream_id, m.req_message_rate, m.start_stop)
+        elif mid in (mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mav.MAVLINK_MSG_ID_PARAM_SET,
+                     mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
+            if self._for_us(m):
+                self.handle_param(m)
         elif mid == mav.MAVLINK_MSG_ID_TIMESYNC and m.tc1 == 0:
             now_ns = int((self.now_s - self.boot_s) * 1e9)
             self._emit(self._enc.timesync_encode(now_ns, m.ts1))
+
+    # ------------------------------------------------------------------ parameters
+    def _param_wire(self, value: float, ptype: int) -> float:
+        """PX4 puts an integer's bytes in the float; ArduPilot casts it."""
+        fmt = _INT_FORMATS.get(ptype)
+        if fmt is None or self.flavour != "px4":
+            return float(value)
+        return float(struct.unpack("<f", struct.pack(fmt, int(value)).ljust(4, b"\0"))[0])
+
+    def _param_unwire(self, wire: float, ptype: int) -> float:
+        fmt = _INT_FORMATS.get(ptype)
+        if fmt is None:
+            return float(wire)
+        if self.flavour != "px4":
+            return float(int(wire)) if math.isfinite(wire) else 0.0
+        return float(struct.unpack(fmt, struct.pack("<f", wire)[:struct.calcsize(fmt)])[0])
+
+    def _param_value(self, name: str) -> None:
+        value, ptype = self.params[name]
+        index = list(self.params).index(name)
+        self._emit(self._enc.param_value_encode(name.encode(), self._param_wire(value, ptype),
+                                                ptype, len(self.params), index))
+
+    def handle_param(self, m: mav.MAVLink_message) -> None:
+        """PARAM_REQUEST_READ / PARAM_SET / PARAM_REQUEST_LIST → PARAM_VALUE (the current
+        value; for PARAM_SET after storing it, in the parameter's own type). Names the vehicle
+        lacks get no answer (both firmwares); a PARAM_SET of another type is ignored by PX4 and
+        cast by ArduPilot."""
+        names = list(self.params)
+        if m.get_msgId() == mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            for name in names:
+                self._param_value(name)
+            return
+        pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(
+            "ascii", "replace")
+        name = pid.rstrip("\x00")
+        if m.get_msgId() == mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            if m.param_index >= 0:
+                if m.param_index < len(names):
+                    self._param_value(names[m.param_index])
+                return
+            if name in self.params:
+                self._param_value(name)
+            return
+        if name not in self.params:
+            return
+        _, ptype = self.params[name]
+        if not math.isfinite(m.param_value) or (self.flavour == "px4"
+                                                and int(m.param_type) != ptype):
+            return
+        value = self._param_unwire(float(m.param_value), ptype) if self.flavour == "px4" else (
+            float(round(m.param_value)) if ptype in _INT_FORMATS else float(m.param_value))
+        self.params[name] = (value, ptype)  # ArduPilot casts whatever type came
+        self._param_value(name)
 
     def handle_set_mode(self, m: mav.MAVLink_message) -> None:
         """SET_MODE message: flavour decodes ``custom_mode``; the ack names DO_SET_MODE."""

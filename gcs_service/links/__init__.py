@@ -10,11 +10,18 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from gcs_service.links.base import Clock, CommandRefusedError, LinkError, Telemetry, VehicleLink
+from gcs_service.links.base import (
+    Clock,
+    CommandRefusedError,
+    LinkError,
+    ParamError,
+    Telemetry,
+    VehicleLink,
+)
 from gcs_service.links.flavours import ArduPilotFlavour, Flavour, Px4Flavour, flavour_for
 
 __all__ = ["ArduPilotFlavour", "Clock", "CommandRefusedError", "Flavour", "LinkError",
-           "Px4Flavour", "Telemetry", "VehicleLink", "flavour_for", "make_link"]
+           "ParamError", "Px4Flavour", "Telemetry", "VehicleLink", "flavour_for", "make_link"]
 
 
 def make_link(vehicle_id: str, link: Mapping[str, Any], clock: Clock, *,

@@ -65,6 +65,15 @@ class CommandRefusedError(LinkError):
         self.vehicle, self.command, self.result = vehicle, command, result
 
 
+class ParamError(LinkError):
+    """A firmware parameter that could not be read or set (``name``; ``reason`` says why:
+    no PARAM_VALUE answer, an unknown name, a value the vehicle did not take)."""
+
+    def __init__(self, vehicle: str, name: str, reason: str) -> None:
+        super().__init__(f"{vehicle}: parameter {name}: {reason}")
+        self.vehicle, self.name, self.reason = vehicle, name, reason
+
+
 @dataclass
 class Telemetry:
     """Latest state heard from one vehicle; NED in its local frame, times on the link's clock."""
@@ -161,6 +170,16 @@ class VehicleLink(Protocol):
 
     async def request_message(self, msg_id: int) -> None:
         """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN)."""
+        ...
+
+    async def get_param(self, name: str) -> float:
+        """A firmware parameter's value (PARAM_REQUEST_READ → PARAM_VALUE; integers as their
+        value); `ParamError` naming it when the vehicle does not answer."""
+        ...
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Set a firmware parameter (PARAM_SET in its own type) and confirm it by the
+        PARAM_VALUE echo; `ParamError` naming it when unknown, unanswered or not taken."""
         ...
 
     async def arm(self) -> None:

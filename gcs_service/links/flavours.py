@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
@@ -43,6 +44,9 @@ LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
 DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION = 2, 6
+# MAV_PARAM_TYPE: the integer types (struct format) and REAL32
+PARAM_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+PARAM_REAL32 = 9
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,32 @@ class Flavour:
     #: mode key → DO_SET_MODE (base_mode, custom main, custom sub)
     modes: ClassVar[dict[str, tuple[int, int]]] = {}
     streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
+    #: integer parameters travel as their bytes in PARAM_VALUE's float (PX4) or cast (ArduPilot)
+    param_bytewise: ClassVar[bool] = False
+
+    def param_to_wire(self, value: float, param_type: int) -> float:
+        """The ``param_value`` float of PARAM_SET for ``value`` of MAV_PARAM_TYPE ``param_type``
+        (ValueError for an integer type given a fraction or a value out of its range)."""
+        fmt = PARAM_INT_FORMATS.get(param_type)
+        if fmt is None:
+            return float(value)
+        if not float(value).is_integer():
+            raise ValueError(f"{value!r} for an integer parameter")
+        try:
+            raw = struct.pack(fmt, int(value))
+        except struct.error:
+            raise ValueError(f"{value!r} out of range for MAV_PARAM_TYPE {param_type}") from None
+        if not self.param_bytewise:
+            return float(int(value))
+        return float(struct.unpack("<f", raw.ljust(4, b"\0"))[0])
+
+    def param_from_wire(self, wire: float, param_type: int) -> float:
+        """The value of a PARAM_VALUE's ``param_value`` of MAV_PARAM_TYPE ``param_type``."""
+        fmt = PARAM_INT_FORMATS.get(param_type)
+        if fmt is None or not self.param_bytewise:
+            return float(wire)
+        raw = struct.pack("<f", wire)[:struct.calcsize(fmt)]
+        return float(struct.unpack(fmt, raw)[0])
 
     def mode_name(self, custom_mode: int) -> str:
         """Human name of a heartbeat ``custom_mode``."""
@@ -191,6 +221,7 @@ class Px4Flavour(Flavour):
     earth_radius_m = EARTH_RADIUS_M
     setpoint_mode = "offboard"
     needs_prestream = True
+    param_bytewise = True
     modes: ClassVar[dict[str, tuple[int, int]]] = {
         "offboard": (6, 0), "hold": (4, 3), "land": (4, 6), "rtl": (4, 5), "takeoff": (4, 2),
         "mission": (4, 4), "posctl": (3, 0)}

@@ -38,6 +38,7 @@ from gcs_service.links.base import (
     Clock,
     CommandRefusedError,
     LinkError,
+    ParamError,
     Telemetry,
     wait_ready,
 )
@@ -152,6 +153,8 @@ class MavlinkLink:
         self._peer: tuple[str, int] | None = (self.host, self.port) if self.mode_ == "out" \
             else None
         self._acks: dict[int, asyncio.Future[int]] = {}
+        #: parameter name → futures waiting for its next PARAM_VALUE (wire value, type)
+        self._param_waiters: dict[str, list[asyncio.Future[tuple[float, int]]]] = {}
         self._hb_task: asyncio.Task | None = None
         self._keeper_task: asyncio.Task | None = None
         self._t0 = self.clock.now()
@@ -316,6 +319,64 @@ class MavlinkLink:
         """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN, 242 HOME_POSITION)."""
         await self.command(mav.MAV_CMD_REQUEST_MESSAGE, float(msg_id), name=f"request {msg_id}")
 
+    async def _param_value(self, name: str, send: Any, timeout_s: float,
+                           accept: Any = None) -> tuple[float, int]:
+        """Send ``send`` (a message), resent every ``command_timeout_s``, until a PARAM_VALUE
+        for ``name`` satisfies ``accept(value, type)`` (any, without it) or ``timeout_s``
+        passes (clock s); ParamError then, saying whether any PARAM_VALUE came."""
+        loop = asyncio.get_running_loop()
+        deadline = self.clock.now() + timeout_s
+        heard: tuple[float, int] | None = None
+        while self.clock.now() < deadline:
+            self._send(send)
+            resend = min(deadline, self.clock.now() + self.command_timeout_s)
+            while self.clock.now() < resend:
+                fut: asyncio.Future[tuple[float, int]] = loop.create_future()
+                self._param_waiters.setdefault(name, []).append(fut)
+                try:
+                    heard = await asyncio.wait_for(
+                        fut, self.clock.to_wall(max(0.0, resend - self.clock.now())))
+                except TimeoutError:
+                    break
+                finally:
+                    waiting = self._param_waiters.get(name, [])
+                    if fut in waiting:
+                        waiting.remove(fut)
+                if accept is None or accept(*heard):
+                    return heard
+        if heard is None:
+            raise ParamError(self.vehicle_id, name, f"no PARAM_VALUE within {timeout_s:g} s "
+                             "(unknown to the firmware?)")
+        value = self.flavour.param_from_wire(*heard)
+        raise ParamError(self.vehicle_id, name, f"the vehicle kept {value:g}")
+
+    async def get_param(self, name: str, timeout_s: float = 3.0) -> float:
+        """PARAM_REQUEST_READ by name until PARAM_VALUE answers; its value (integers decoded
+        as the flavour encodes them)."""
+        return self.flavour.param_from_wire(*await self._read_param(name, timeout_s))
+
+    async def _read_param(self, name: str, timeout_s: float) -> tuple[float, int]:
+        if not 0 < len(name) <= 16:
+            raise ValueError(f"{self.vehicle_id}: parameter name {name!r}: 1 to 16 characters")
+        msg = self._enc.param_request_read_encode(self.system_id, 1, name.encode(), -1)
+        return await self._param_value(name, msg, timeout_s)
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        """PARAM_SET in the parameter's own type (read first), resent until the PARAM_VALUE
+        echo carries ``value``; ParamError naming the parameter otherwise."""
+        _, ptype = await self._read_param(name, timeout_s)
+        try:
+            wire = self.flavour.param_to_wire(value, ptype)
+        except ValueError as exc:
+            raise ParamError(self.vehicle_id, name, str(exc)) from None
+
+        def taken(w: float, t: int) -> bool:
+            return math.isclose(self.flavour.param_from_wire(w, t), value, rel_tol=1e-6,
+                                abs_tol=1e-6)
+
+        msg = self._enc.param_set_encode(self.system_id, 1, name.encode(), wire, ptype)
+        await self._param_value(name, msg, timeout_s, taken)
+
     async def arm(self) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1)."""
         await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, name="arm")
@@ -427,3 +488,9 @@ class MavlinkLink:
         elif mtype == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
             t.statustext.append(text.rstrip("\x00"))
+        elif mtype == "PARAM_VALUE":
+            pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(
+                "ascii", "replace")
+            for fut in self._param_waiters.pop(pid.rstrip("\x00"), []):
+                if not fut.done():
+                    fut.set_result((float(m.param_value), int(m.param_type)))

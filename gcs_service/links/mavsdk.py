@@ -30,14 +30,18 @@ from mavsdk.asyncio import Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+from mavsdk.plugins.param import ParamError as MavsdkParamError
+from mavsdk.plugins.param import ParamResult
 
 from gcs_service.links.base import (
     LOST_AFTER_S,
     Clock,
     CommandRefusedError,
     LinkError,
+    ParamError,
     Telemetry,
     wait_ready,
 )
@@ -119,6 +123,7 @@ class MavsdkLink:
         self._action: ActionAsync | None = None
         self._offboard: OffboardAsync | None = None
         self._direct: MavlinkDirectAsync | None = None
+        self._param: ParamAsync | None = None
         self._tasks: list[asyncio.Task] = []
         self._offboard_active = False
         self._yaw_deg = 0.0
@@ -149,6 +154,7 @@ class MavsdkLink:
         self._system = system
         self._action, self._offboard = ActionAsync(system), OffboardAsync(system)
         self._direct = MavlinkDirectAsync(system)
+        self._param = ParamAsync(system)
         for name in _WATCHED:
             self._tasks.append(asyncio.create_task(self._watch(name),
                                                    name=f"mavsdk-{self.vehicle_id}-{name}"))
@@ -198,6 +204,48 @@ class MavsdkLink:
         if result != 0:
             raise CommandRefusedError(self.vehicle_id, f"request {msg_id}", result)
 
+    async def _param_call(self, name: str, fn: Any, *args: Any) -> Any:
+        """One blocking Param plugin call in a daemon thread, under `COMMAND_DEADLINE_S`."""
+        try:
+            return await asyncio.wait_for(_in_daemon_thread(fn, name, *args),
+                                          self.clock.to_wall(COMMAND_DEADLINE_S))
+        except TimeoutError:
+            raise ParamError(self.vehicle_id, name, "no answer within "
+                             f"{COMMAND_DEADLINE_S:g} s") from None
+
+    async def _param_type(self, name: str) -> tuple[str, float]:
+        """("float" | "int", value): MAVSDK reads a float parameter with get_param_float and
+        answers WRONG_TYPE for an integer one."""
+        plugin = self._need(self._param)._plugin
+        try:
+            return "float", float(await self._param_call(name, plugin.get_param_float))
+        except MavsdkParamError as exc:
+            if exc.result != ParamResult.WRONG_TYPE:
+                raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+        try:
+            return "int", float(await self._param_call(name, plugin.get_param_int))
+        except MavsdkParamError as exc:
+            raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+
+    async def get_param(self, name: str) -> float:
+        """Param plugin: get_param_float, or get_param_int for an integer parameter."""
+        return (await self._param_type(name))[1]
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Param plugin: read the parameter's type first (PX4 ignores a PARAM_SET of another
+        type), then set_param_float / set_param_int; MAVSDK waits for the PARAM_VALUE echo."""
+        plugin = self._need(self._param)._plugin
+        kind, _ = await self._param_type(name)
+        if kind == "int" and not float(value).is_integer():
+            raise ParamError(self.vehicle_id, name, f"{value!r} for an integer parameter")
+        try:
+            if kind == "int":
+                await self._param_call(name, plugin.set_param_int, int(value))
+            else:
+                await self._param_call(name, plugin.set_param_float, float(value))
+        except MavsdkParamError as exc:
+            raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+
     async def close(self) -> None:
         """Cancel the subscriptions and destroy the plugins and the MAVSDK instance."""
         if self._sp_task is not None:
@@ -209,11 +257,11 @@ class MavsdkLink:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
-        for plugin in (self._offboard, self._action, self._direct):
+        for plugin in (self._offboard, self._action, self._direct, self._param):
             if plugin is not None:
                 with contextlib.suppress(Exception):
                     plugin.destroy()
-        self._offboard = self._action = self._direct = None
+        self._offboard = self._action = self._direct = self._param = None
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()

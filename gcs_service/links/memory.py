@@ -15,7 +15,9 @@ Rules kept (both as the real firmware, see `gcs_service.links.flavours`):
 - Both: RTL flies back over the point where it was armed, then lands.
 
 ``log`` records every command and mode change, e.g. ``["set_mode guided", "arm", "takeoff
-3.0", ...]``; ``setpoints`` counts targets received.
+3.0", "set_param MPC_XY_P 1.8", ...]``; ``setpoints`` counts targets received; ``params`` holds
+the vehicle's parameters (`DEFAULT_PARAMS` of its flavour unless given: an unknown name is a
+`ParamError`, as the firmware answers nothing for it).
 """
 
 from __future__ import annotations
@@ -27,13 +29,29 @@ import time
 
 import numpy as np
 
-from gcs_service.links.base import LOST_AFTER_S, Clock, CommandRefusedError, LinkError, Telemetry
+from gcs_service.links.base import (
+    LOST_AFTER_S,
+    Clock,
+    CommandRefusedError,
+    LinkError,
+    ParamError,
+    Telemetry,
+)
 from gcs_service.links.flavours import IN_AIR, LANDING, ON_GROUND, TAKEOFF, Flavour, flavour_for
 from gcs_service.setpoints import GeoPoint, Setpoint
 
 DEFAULT_ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 ARDUPILOT_THROTTLE_MODES = ("LOITER", "POSHOLD", "ALT_HOLD")
 DENIED, TEMPORARILY_REJECTED, FAILED = 2, 1, 4
+#: a few parameters each firmware has, at its defaults (PX4 main 2026-03, ArduCopter 4.8)
+DEFAULT_PARAMS: dict[str, dict[str, float]] = {
+    "px4": {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4,
+            "MPC_XY_VEL_D_ACC": 0.2, "MPC_Z_P": 1.0, "MPC_Z_VEL_P_ACC": 4.0,
+            "MPC_Z_VEL_I_ACC": 2.0, "COM_OF_LOSS_T": 1.0, "MIS_TAKEOFF_ALT": 2.5,
+            "GF_ACTION": 1.0, "COM_RC_IN_MODE": 3.0},
+    "ardupilot": {"ARMING_CHECK": 1.0, "FENCE_ENABLE": 0.0, "FS_GCS_ENABLE": 0.0,
+                  "WPNAV_SPEED": 1000.0, "PSC_POSXY_P": 1.0},
+}
 
 
 class MemoryLink:
@@ -44,7 +62,7 @@ class MemoryLink:
                  origin: GeoPoint = DEFAULT_ORIGIN,
                  start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  extended_sys_state: bool = True, speed_m_s: float = 4.0,
-                 rate_hz: float = 50.0) -> None:
+                 rate_hz: float = 50.0, params: dict[str, float] | None = None) -> None:
         self.flavour = flavour_for(autopilot)
         self.vehicle_id, self.system_id, self.autopilot = vehicle_id, system_id, \
             self.flavour.name
@@ -62,6 +80,8 @@ class MemoryLink:
         self.radio = True  # False: the vehicle goes silent (heartbeat loss)
         self.log: list[str] = []
         self.setpoints = 0
+        self.params = dict(DEFAULT_PARAMS.get(self.flavour.name, {}) if params is None
+                           else params)
         self.global_origin: GeoPoint | None = None
         self._stream_start: float | None = None
         self._last_sp_s = -math.inf
@@ -116,6 +136,18 @@ class MemoryLink:
     async def request_message(self, msg_id: int) -> None:
         """Answered at once (the origin is always known)."""
         self.log.append(f"request {msg_id}")
+
+    async def get_param(self, name: str) -> float:
+        """The parameter's value; ParamError for a name the vehicle lacks."""
+        if name not in self.params:
+            raise ParamError(self.vehicle_id, name, "no PARAM_VALUE (unknown to the firmware?)")
+        return self.params[name]
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Set an existing parameter (logged); ParamError for a name the vehicle lacks."""
+        await self.get_param(name)
+        self.log.append(f"set_param {name} {value:g}")
+        self.params[name] = float(value)
 
     async def arm(self) -> None:
         """Arm (PX4: not in Land; ArduPilot: not in LAND/BRAKE)."""

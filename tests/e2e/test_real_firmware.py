@@ -24,7 +24,6 @@ import pytest
 
 from gcs_service.demo import Server, free_port, wait_status
 from gcs_service.settings import Settings
-from gcs_service.tuning import tracking_params
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason
 from sim_bridge.observer import IN_AIR, ON_GROUND, FirmwareObserver
@@ -60,9 +59,8 @@ def fleet(request: pytest.FixtureRequest) -> Iterator[FirmwareFleet]:
     their working directories (console logs, observed tracks) are kept under
     ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``), out of pytest's rotation.
 
-    The vehicles carry `gcs_service.tuning`'s tracking parameters from boot, as an operator
-    would configure them (the links cannot set parameters yet; once they can, the execution
-    sets the same values itself)."""
+    The vehicles boot with their firmware's default parameters: the service sets
+    `gcs_service.tuning`'s tracking gains itself before take-off."""
     fw = request.param
     if find_firmware(fw) is None:
         pytest.skip(missing_reason(fw))
@@ -74,8 +72,7 @@ def fleet(request: pytest.FixtureRequest) -> Iterator[FirmwareFleet]:
                                / "corridor-sitl-logs"))
     logs.mkdir(parents=True, exist_ok=True)
     root = Path(tempfile.mkdtemp(prefix=f"{time.strftime('%Y%m%d-%H%M%S')}-{fw}-", dir=logs))
-    with FirmwareFleet(fw, homes_from_mission(MISSION), root=root,
-                       params=tracking_params(fw)) as f:
+    with FirmwareFleet(fw, homes_from_mission(MISSION), root=root) as f:
         f.wait_ready(240)
         yield f
 

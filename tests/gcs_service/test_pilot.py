@@ -15,6 +15,7 @@ from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, fl
 from gcs_service.links.flavours import IN_AIR, ON_GROUND
 from gcs_service.links.memory import MemoryLink
 from gcs_service.setpoints import GeoPoint, VehicleFrame, hold_setpoint
+from gcs_service.tuning import TRACKING_PARAMS
 from planning_core.trajectory import PiecewisePolynomial
 
 SCALE = 5.0
@@ -85,6 +86,10 @@ def test_pilot_sequence_and_end_hold() -> None:
             run = await asyncio.wait_for(ex.wait("m1"), 60)
             assert run.abort is None, run.abort and run.abort.message
             p, a = factory.links["p"], factory.links["a"]
+            gains = TRACKING_PARAMS["px4"]  # set before arming, each confirmed
+            assert p.log[:len(gains)] == [f"set_param {k} {v:g}" for k, v in gains.items()]
+            assert all(p.params[k] == v for k, v in gains.items())
+            p.log = p.log[len(gains):]
             assert p.log[0] == "arm" and p.log[1] == "takeoff 490.0"  # PX4: AMSL
             assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "set_mode hold"]
             assert a.log[:3] == ["set_mode guided", "arm", "takeoff 2.0"]  # above home
@@ -131,6 +136,40 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
                 await link.land()
             await p.clock.sleep(5.0)
             assert p.pos[2] == a.pos[2] == 0.0 and not p.armed and not a.armed
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_tracking_gains_can_be_left_to_the_operator() -> None:
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory, tracking_params=False)
+        try:
+            await ex.execute("m5", MISSION, PLAN)
+            r = await asyncio.wait_for(ex.wait("m5"), 60)
+            assert r.abort is None, r.abort and r.abort.message
+            p = factory.links["p"]
+            assert not any(e.startswith("set_param") for e in p.log), p.log
+            assert p.params["MPC_XY_P"] == 0.95  # the firmware's default, untouched
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_a_vehicle_without_the_gain_aborts_before_arming_naming_it() -> None:
+    async def run() -> None:
+        factory = Factory(params={"MPC_XY_P": 0.95})  # a firmware without the others
+        ex = _execution(factory)
+        try:
+            await ex.execute("m6", MISSION, PLAN)
+            r = await asyncio.wait_for(ex.wait("m6"), 60)
+            assert r.abort is not None and r.abort.field == "vehicles.p"
+            assert "MPC_XY_VEL_P_ACC" in r.abort.message, r.abort.message
+            assert "GCS_TRACKING_PARAMS" in r.abort.message
+            assert not factory.links["p"].armed and "arm" not in factory.links["p"].log
         finally:
             await ex.close()
 
