@@ -48,6 +48,7 @@ class PilotConfig:
     step_timeout_s: float = 40.0
     land_timeout_s: float = 120.0
     tracking_params: bool = True
+    hold_brake_m_s2: float = 2.0  # a hold in motion: where braking at this rate stops it
 
 
 @dataclass
@@ -162,6 +163,11 @@ async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
     await until(v, "a known landed state", lambda: fl.landed_state(tel) is not None,
                 cfg.step_timeout_s)
     on_ground = fl.can_take_off(tel)
+    if on_ground and not tel.armed and fl.ground_mode is not None \
+            and not fl.is_mode(tel.custom_mode, fl.ground_mode):
+        await link.set_mode(fl.ground_mode)  # e.g. PX4 left in OFFBOARD by its last landing
+        await until(v, fl.ground_mode.upper(),
+                    lambda: fl.is_mode(tel.custom_mode, fl.ground_mode or ""), cfg.step_timeout_s)
     if fl.setpoint_mode_before_arming:
         await link.set_mode(fl.setpoint_mode)
         await until(v, fl.setpoint_mode.upper(),
@@ -180,14 +186,30 @@ async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
                 cfg.step_timeout_s)
 
 
-async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0) -> np.ndarray | None:
-    """Stop streaming and hold where it is, pilotless (`VehicleLink.hold`); returns the held
-    point (mission ENU) or None (on the ground, or no position)."""
+def stopping_point(here_enu_m: np.ndarray, vel_ned_m_s: tuple[float, float, float] | None,
+                   brake_m_s2: float) -> np.ndarray:
+    """Where a vehicle at ``here_enu_m`` (3,) moving at ``vel_ned_m_s`` comes to rest braking
+    horizontally at ``brake_m_s2``: ``here + v |v| / (2 a)`` (altitude kept), mission ENU."""
+    if vel_ned_m_s is None:
+        return np.asarray(here_enu_m, float)
+    v_en = np.array([vel_ned_m_s[1], vel_ned_m_s[0]], float)
+    ahead = v_en * float(np.linalg.norm(v_en)) / (2.0 * brake_m_s2)
+    return np.asarray(here_enu_m, float) + np.array([ahead[0], ahead[1], 0.0])
+
+
+async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0,
+                    brake_m_s2: float = PilotConfig.hold_brake_m_s2) -> np.ndarray | None:
+    """Stop streaming and hold, pilotless (`VehicleLink.hold`), where the vehicle comes to rest
+    braking at ``brake_m_s2`` from where it is (`stopping_point`: a target behind a moving
+    vehicle would make it overshoot and fly back); returns that point (mission ENU) or None (on
+    the ground, or no position)."""
     v.streaming = False
     tel = v.link.telemetry
     here = v.position_enu_m()
     if v.link.flavour.landed_state(tel) == ON_GROUND:
         return None  # nothing to hold on the ground
+    if here is not None:
+        here = stopping_point(here, tel.velocity_ned_m_s, brake_m_s2)
     sp = hold_setpoint(v.frame, here) if here is not None and v.frame is not None else None
     try:
         await asyncio.wait_for(v.link.hold(sp), v.link.clock.to_wall(clock_wall_s))

@@ -20,6 +20,7 @@ each arming, as PX4 and ArduPilot do. All times are simulated seconds (``now_s``
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -190,6 +191,8 @@ class Autopilot(TelemetryMixin):
                       "rejected_signature": 0}
         self.intervals = dict(self.default_intervals)
         self.params: dict[str, tuple[float, int]] = dict(PARAM_DEFAULTS.get(self.flavour, {}))
+        if "MIS_TAKEOFF_ALT" in self.params:  # PX4's take-off height is the options'
+            self.params["MIS_TAKEOFF_ALT"] = (self.opt.takeoff_alt_m, PARAM_REAL32)
         self._announced = False
         self._next_due = {m: now_s for m in self.intervals}
         self._emitters: dict[int, Callable[[], mav.MAVLink_message | None]] = {
@@ -408,6 +411,8 @@ class Autopilot(TelemetryMixin):
         value = self._param_unwire(float(m.param_value), ptype) if self.flavour == "px4" else (
             float(round(m.param_value)) if ptype in _INT_FORMATS else float(m.param_value))
         self.params[name] = (value, ptype)  # ArduPilot casts whatever type came
+        if name == "MIS_TAKEOFF_ALT":
+            self.opt = dataclasses.replace(self.opt, takeoff_alt_m=value)
         self._param_value(name)
 
     def handle_set_mode(self, m: mav.MAVLink_message) -> None:

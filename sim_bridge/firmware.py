@@ -15,7 +15,9 @@ kept there), its own home, system id ``i + 1`` and UDP links (see ``../shared/si
 repository). `FirmwareFleet` starts the processes, waits until every vehicle is ready to arm
 (ArduCopter ≈ 40 s, PX4 a few seconds), and stops them (SIGTERM, then SIGKILL) — as a context
 manager, so a pytest fixture or the ``python -m sim_bridge fleet --firmware`` command never
-leaves a process behind.
+leaves a process behind; at interpreter exit too (``atexit``), and on Linux each process is
+also killed by the kernel when the thread that started it dies (``PR_SET_PDEATHSIG``), so not
+even a SIGKILLed test run leaves one.
 """
 
 from __future__ import annotations
@@ -192,7 +194,9 @@ class FirmwareProcess:
         try:
             self.proc = subprocess.Popen(argv, cwd=self.workdir, env=env, stdout=out,
                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                         start_new_session=True)
+                                         start_new_session=True,
+                                         preexec_fn=_die_with_parent if os.name == "posix"
+                                         and os.uname().sysname == "Linux" else None)
         finally:
             out.close()
         _LIVE.add(self)
@@ -229,6 +233,14 @@ class FirmwareProcess:
         except OSError:
             return ""
         return "\n".join(text.splitlines()[-lines:])
+
+
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGKILL when the parent thread dies."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def px4_bin_dir(binary: Path, root: Path) -> Path:

@@ -42,6 +42,7 @@ ON_GROUND, IN_AIR = 1, 2
 WINDOW_S = 2.0
 TRACK_COLUMNS = ["mono_s", "boot_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s",
                  "vd_m_s", "custom_mode", "armed"]
+TARGET_COLUMNS = ["mono_s", "boot_s", "north_m", "east_m", "down_m"]
 
 
 class FirmwareObserver:
@@ -91,7 +92,8 @@ class FirmwareObserver:
         return self
 
     def stop(self) -> None:
-        """Stop the thread, close the socket, write the track CSV (``log_path``)."""
+        """Stop the thread, close the socket, write the track CSV (``log_path``) and the
+    firmware's position targets beside it (``targets.csv``)."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(5.0)
@@ -103,6 +105,11 @@ class FirmwareObserver:
                     w = csv.writer(f)
                     w.writerow(TRACK_COLUMNS)
                     w.writerows(self.track_rows())
+                with self.log_path.with_name("targets.csv").open("w", newline="") as f:
+                    w = csv.writer(f)
+                    w.writerow(TARGET_COLUMNS)
+                    with self.lock:
+                        w.writerows(self.targets)
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()

@@ -3,7 +3,7 @@
 A `FirmwareObserver` records each vehicle's LOCAL_POSITION_NED with its own timestamps; these
 helpers put the samples on ``time.monotonic()`` (`FirmwareObserver.to_monotonic`), in mission
 ENU (through the vehicle's EKF origin and the mission's geodetic origin) and in mission time
-(``t = monotonic − t0``, with ``t0`` taken from the service's published setpoints), then
+(`SetpointClock.timeline_s`, from the service's published setpoints, pauses included), then
 measure tracking error, separation and holds. Distances in metres, times in seconds.
 """
 
@@ -25,13 +25,22 @@ from sim_bridge.observer import FirmwareObserver
 
 @dataclass
 class SetpointClock:
-    """Subscribes to the service's ``{prefix}/vehicles/*/setpoint`` samples and estimates the
-    monotonic time of mission time 0: ``min(received − t_s)`` over samples with ``t_s > 0``."""
+    """Subscribes to the service's ``{prefix}/vehicles/*/setpoint`` samples and maps our
+    ``time.monotonic()`` to the stream's timeline time ``t_s``.
+
+    The service pauses its timeline when its loop runs late (``stream_paused_s``: missed ticks
+    are skipped, not burst), so timeline 0 moves later with every pause; one offset for the
+    whole flight would count the pauses as tracking lag. `timeline_s` follows them: at each
+    instant, the least ``received − t_s`` among the samples received from then on (offsets
+    only grow, by whole stream periods, while the delivery jitter only adds to them). Only the
+    first sample of each ``t_s`` counts (a timeline clamped at its end repeats it)."""
 
     connect: list[str]
     prefix: str = "gcs"
     offsets: list[float] = field(default_factory=list)
+    received: list[float] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    _seen: set[float] = field(default_factory=set)
 
     def __enter__(self) -> SetpointClock:
         c = zenoh.Config()
@@ -46,16 +55,44 @@ class SetpointClock:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()
-        t_s = json.loads(sample.payload.to_bytes()).get("t_s") or 0.0
-        if t_s > 0:
-            with self.lock:
-                self.offsets.append(now - float(t_s))
+        t_s = float(json.loads(sample.payload.to_bytes()).get("t_s") or 0.0)
+        self.add(now, t_s)
+
+    def add(self, received_mono_s: float, t_s: float) -> None:
+        """One published setpoint of timeline time ``t_s`` received at ``received_mono_s``."""
+        if t_s <= 0:
+            return
+        with self.lock:
+            if t_s in self._seen:
+                return
+            self._seen.add(t_s)
+            self.received.append(received_mono_s)
+            self.offsets.append(received_mono_s - t_s)
 
     def t0_monotonic(self) -> float:
-        """Monotonic time of mission time 0 (s); AssertionError before any plan setpoint."""
+        """Monotonic time of timeline time 0 before any pause (s); AssertionError before any
+        plan setpoint."""
         with self.lock:
             assert self.offsets, "no setpoint of the plan was published"
             return min(self.offsets)
+
+    def timeline_s(self, mono_s: float | np.ndarray) -> np.ndarray:
+        """Timeline time (s) of monotonic instants, following the service's pauses."""
+        with self.lock:
+            assert self.offsets, "no setpoint of the plan was published"
+            recv, off = np.array(self.received), np.array(self.offsets)
+        order = np.argsort(recv, kind="stable")
+        recv, off = recv[order], off[order]
+        floor = np.minimum.accumulate(off[::-1])[::-1]  # least offset from each sample on
+        m = np.asarray(mono_s, dtype=float)
+        k = np.clip(np.searchsorted(recv, m, side="left"), 0, len(recv) - 1)
+        return m - floor[k]
+
+    def paused_s(self) -> float:
+        """How far timeline 0 moved over the flight (s): the service's stream pauses."""
+        with self.lock:
+            assert self.offsets, "no setpoint of the plan was published"
+            return float(np.min(self.offsets[-20:]) - np.min(self.offsets))
 
     def __exit__(self, *_exc: object) -> None:
         self._sub.undeclare()
@@ -71,10 +108,12 @@ def offset_ned(mission: dict, obs: FirmwareObserver) -> np.ndarray:
     return np.array([n, e, -(o["alt_m"] - alt)])
 
 
-def enu_track(mission: dict, obs: FirmwareObserver, t0_mono: float) -> np.ndarray:
-    """(M, 5) rows: mission time (s), east, north, up (m, mission ENU), armed (0/1)."""
+def enu_track(mission: dict, obs: FirmwareObserver, clock: SetpointClock,
+              offset_s: float = 0.0) -> np.ndarray:
+    """(M, 5) rows: plan time (s; the stream's timeline time − ``offset_s``, e.g. the approach's
+    duration for the mission plan), east, north, up (m, mission ENU), armed (0/1)."""
     a = obs.track_array()
-    t = obs.to_monotonic(a[:, 1]) - t0_mono
+    t = clock.timeline_s(obs.to_monotonic(a[:, 1])) - offset_s
     ned = a[:, 2:5] - offset_ned(mission, obs)
     return np.column_stack([t, ned[:, 1], ned[:, 0], -ned[:, 2], a[:, 9]])
 

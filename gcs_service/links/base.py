@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 HEARTBEAT_PERIOD_S = 1.0
 LOST_AFTER_S = 3.0
+KEEP_SETPOINT_HZ = 10.0  # a held target's re-send rate (PX4 OFFBOARD needs > 2 Hz)
 
 
 class Clock:
@@ -217,6 +218,11 @@ class VehicleLink(Protocol):
 
     def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
         """Send setpoints as GLOBAL_INT from ``mission_origin`` (None: LOCAL_NED)."""
+        ...
+
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Keep re-sending ``sp`` (`KEEP_SETPOINT_HZ`, clock) until the next setpoint sent,
+        mode change or close: the PX4 flavour's hold in OFFBOARD."""
         ...
 
 

@@ -7,8 +7,13 @@ ground-station side.
 
 Holding without a pilot (the abort and end-of-mission hold, `Flavour.hold`):
 
-- **PX4**: a last position target at the hold point (OFFBOARD holds on it), then AUTO.LOITER
-  ("Hold", main 4 / sub 3), which keeps position and altitude without RC.
+- **PX4**: in OFFBOARD, stay there on a position target at the hold point, which the link
+  itself keeps re-sending (`VehicleLink.keep_setpoint`, 10 Hz) until the next command or stream.
+  PX4's own Hold (AUTO.LOITER) is only the fallback outside OFFBOARD: on PX4 SITL (SIH, main
+  2026-03, issue 17) entering it from OFFBOARD once climbed 0.7 m before settling back, and it
+  wanders 0.3-0.6 m horizontally over 10 s, where the OFFBOARD position controller holds within
+  a few centimetres. Should the ground station go silent, PX4's offboard-loss failsafe
+  (``COM_OF_LOSS_T``, then ``COM_OBL_RC_ACT``) still takes over.
 - **ArduPilot Copter**: stay in (or enter) GUIDED and send a position target at the hold point;
   position targets never time out in GUIDED. If GUIDED is refused, BRAKE. **Never LOITER**:
   LOITER takes its climb rate from the throttle stick, which without RC sits at its minimum, so
@@ -96,6 +101,9 @@ class Flavour:
     setpoint_mode_before_arming: ClassVar[bool] = False
     #: setpoints must stream before `setpoint_mode` is granted (PX4: > 1 s at > 2 Hz)
     needs_prestream: ClassVar[bool] = False
+    #: the mode to arm and take off from on the ground (PX4 goes back to OFFBOARD when it
+    #: disarms after a landing, and refuses to arm there without a setpoint stream)
+    ground_mode: ClassVar[str | None] = None
     #: mode key → DO_SET_MODE (base_mode, custom main, custom sub)
     modes: ClassVar[dict[str, tuple[int, int]]] = {}
     streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
@@ -222,6 +230,7 @@ class Px4Flavour(Flavour):
     setpoint_mode = "offboard"
     needs_prestream = True
     param_bytewise = True
+    ground_mode = "hold"
     modes: ClassVar[dict[str, tuple[int, int]]] = {
         "offboard": (6, 0), "hold": (4, 3), "land": (4, 6), "rtl": (4, 5), "takeoff": (4, 2),
         "mission": (4, 4), "posctl": (3, 0)}
@@ -244,10 +253,12 @@ class Px4Flavour(Flavour):
         return alt_amsl_m
 
     async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
-        """A last target at ``sp`` (OFFBOARD holds on it), then Hold (AUTO.LOITER)."""
-        if sp is not None:
-            for _ in range(3):
-                await link.send_setpoint(sp)
+        """In OFFBOARD: a target at ``sp`` that the link keeps re-sending (OFFBOARD holds on
+        it); otherwise, or without a target, PX4's Hold (AUTO.LOITER)."""
+        if sp is not None and self.is_mode(link.telemetry.custom_mode, "offboard"):
+            await link.send_setpoint(sp)
+            link.keep_setpoint(sp)
+            return
         await link.set_mode("hold")
 
 

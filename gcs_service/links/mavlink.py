@@ -34,6 +34,7 @@ from pymavlink import mavutil
 
 from gcs_service.links.base import (
     HEARTBEAT_PERIOD_S,
+    KEEP_SETPOINT_HZ,
     LOST_AFTER_S,
     Clock,
     CommandRefusedError,
@@ -157,6 +158,7 @@ class MavlinkLink:
         self._param_waiters: dict[str, list[asyncio.Future[tuple[float, int]]]] = {}
         self._hb_task: asyncio.Task | None = None
         self._keeper_task: asyncio.Task | None = None
+        self._kept_task: asyncio.Task | None = None  # `keep_setpoint`'s re-sender
         self._t0 = self.clock.now()
         self.global_frame_origin: GeoPoint | None = None  # `use_global_setpoints`
         self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
@@ -192,7 +194,9 @@ class MavlinkLink:
         await wait_ready(self, self.keeper, timeout_s, self.url)
 
     async def close(self) -> None:
-        """Stop the heartbeat and the stream keeper, close the socket; idempotent."""
+        """Stop the heartbeat, the stream keeper and a kept setpoint, close the socket;
+        idempotent."""
+        self._stop_keeping()
         for task in (self._hb_task, self._keeper_task):
             if task is not None:
                 task.cancel()
@@ -260,7 +264,29 @@ class MavlinkLink:
         self.send_setpoint_nowait(sp)
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
-        """`send_setpoint` without the coroutine (the streaming loop's fast path)."""
+        """`send_setpoint` without the coroutine (the streaming loop's fast path); ends a kept
+        setpoint."""
+        self._stop_keeping()
+        self._send_setpoint(sp)
+
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Re-send ``sp`` at `KEEP_SETPOINT_HZ` until the next setpoint, mode change or close."""
+        self._stop_keeping()
+        self._kept_task = asyncio.ensure_future(self._keep(sp))
+
+    async def _keep(self, sp: Setpoint) -> None:
+        t_next = self.clock.now()
+        while True:
+            self._send_setpoint(sp)
+            t_next += 1.0 / KEEP_SETPOINT_HZ
+            await self.clock.sleep_until(t_next)
+
+    def _stop_keeping(self) -> None:
+        if self._kept_task is not None:
+            self._kept_task.cancel()
+            self._kept_task = None
+
+    def _send_setpoint(self, sp: Setpoint) -> None:
         yaw = 0.0 if math.isnan(sp.yaw_rad) else sp.yaw_rad
         (vn, ve, vd), (an, ae, ad) = sp.vel_ned_m_s, sp.acc_ned_m_s2
         if self.global_frame_origin is not None:
@@ -389,11 +415,13 @@ class MavlinkLink:
                            name="takeoff")
 
     async def set_mode(self, mode: str) -> None:
-        """DO_SET_MODE with the flavour's encoding of the mode key (`Flavour.modes`)."""
+        """DO_SET_MODE with the flavour's encoding of the mode key (`Flavour.modes`); ends a
+        kept setpoint."""
         try:
             params = self.flavour.mode_params(mode)
         except ValueError as exc:
             raise ValueError(f"{self.vehicle_id}: {exc}") from None
+        self._stop_keeping()
         await self.command(mav.MAV_CMD_DO_SET_MODE, *params, name=f"set mode {mode}")
 
     async def hold(self, sp: Setpoint | None) -> None:

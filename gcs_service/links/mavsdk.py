@@ -104,7 +104,7 @@ def _in_daemon_thread(fn: Any, *args: Any) -> asyncio.Future:
 
 
 class MavsdkLink:
-    """A `VehicleLink` over MAVSDK (PX4 flavour; ArduPilot works for arm/takeoff/guided)."""
+    """A `VehicleLink` over MAVSDK (PX4 and ArduPilot flavours)."""
 
     def __init__(self, vehicle_id: str, url: str, system_id: int = 1,
                  autopilot: str | Flavour = "px4", clock: Clock | None = None, *,
@@ -180,8 +180,11 @@ class MavsdkLink:
         """COMMAND_LONG through MavlinkDirect; the MAV_RESULT of its ACK, None without one."""
         direct = self._need(self._direct)
         p = [*params, *([0.0] * (7 - len(params)))]
+        # NaN ("not given", e.g. NAV_TAKEOFF's latitude) travels as JSON null: MavlinkDirect
+        # rejects a NaN token and puts null on the wire as NaN
         fields = {"target_system": self.system_id, "target_component": 1, "command": command,
-                  "confirmation": 0, **{f"param{i + 1}": float(v) for i, v in enumerate(p)}}
+                  "confirmation": 0, **{f"param{i + 1}": None if math.isnan(v) else float(v)
+                                        for i, v in enumerate(p)}}
         msg = MavlinkMessage("COMMAND_LONG", self.gcs_system_id, 190, self.system_id, 1,
                              json.dumps(fields))
         try:
@@ -364,27 +367,34 @@ class MavsdkLink:
                         "sending LOCAL_NED", self.vehicle_id)
 
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
-        """Action.takeoff() to the autopilot's own take-off altitude (MIS_TAKEOFF_ALT).
-
-        MAVSDK sets the altitude through a parameter (`set_takeoff_altitude`), which not every
-        autopilot (nor the simulator) offers; the execution flies to the start altitude in
-        OFFBOARD afterwards, so the take-off height only needs to be a safe one.
-        """
-        await self._call("takeoff", self._need(self._action).takeoff())
+        """MAV_CMD_NAV_TAKEOFF through MavlinkDirect, param 7 as the flavour takes it (PX4
+        AMSL, ArduPilot above home), as the pymavlink link sends it. (Action.takeoff() flies to
+        MIS_TAKEOFF_ALT, which MAVSDK's set_takeoff_altitude sets as a parameter: on PX4 SITL
+        those climbs ended 1.3-2.6 m up for targets of 1.5 and 2.5 m.)"""
+        alt = self.flavour.takeoff_param7(alt_amsl_m, alt_rel_home_m)
+        result = await self.command_long(22, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt)
+        if result != 0:
+            raise CommandRefusedError(self.vehicle_id, "takeoff", result,
+                                      self.telemetry.statustext[-1]
+                                      if self.telemetry.statustext else "")
 
     async def set_mode(self, mode: str) -> None:
-        """offboard/guided → Offboard.start(); hold → Offboard.stop() (→ Hold) and
-        Action.hold(); land → Action.land(); any other flavour mode → DO_SET_MODE."""
-        if mode == self.flavour.setpoint_mode:
+        """PX4: offboard → Offboard.start() (MAVSDK needs a setpoint first: the execution
+        streams before), hold → Offboard.stop() (→ Hold) and Action.hold(), land →
+        Action.land(). ArduPilot, and any other mode: DO_SET_MODE with the flavour's encoding —
+        GUIDED is entered before arming, when MAVSDK has no setpoint to start offboard with,
+        and follows the setpoints the Offboard plugin streams once the first is set."""
+        px4 = self.flavour.name == "px4"
+        if px4 and mode == "offboard":
             await self._call("offboard start", self._need(self._offboard).start())
             self._offboard_active = True
-        elif mode == "hold":
+        elif px4 and mode == "hold":
             if self._offboard_active:
                 self._offboard_active = False
                 with contextlib.suppress(CommandRefusedError):
                     await self._call("offboard stop", self._need(self._offboard).stop())
             await self._call("hold", self._need(self._action).hold())
-        elif mode == "land":
+        elif px4 and mode == "land":
             self._offboard_active = False
             await self._call("land", self._need(self._action).land())
         else:
@@ -396,6 +406,11 @@ class MavsdkLink:
             result = await self.command_long(MAV_CMD_DO_SET_MODE, *params)
             if result != 0:
                 raise CommandRefusedError(self.vehicle_id, f"set mode {mode}", result)
+
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """The Offboard plugin re-sends the last setpoint by itself (20 Hz) until offboard
+        stops: sending ``sp`` is enough."""
+        self.send_setpoint_nowait(sp)
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
         """Queue ``sp``; one send at a time, a newer setpoint replaces a queued one."""

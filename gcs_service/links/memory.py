@@ -7,8 +7,8 @@ towards its target at up to ``speed_m_s``; the ground is its origin's altitude (
 Rules kept (both as the real firmware, see `gcs_service.links.flavours`):
 
 - PX4: boots in Hold; OFFBOARD only after setpoints streamed > 1 s (else TEMPORARILY_REJECTED,
-  result 1) and Hold when they stop for 1 s; NAV_TAKEOFF (armed, landed) climbs to param 7
-  (AMSL), then Hold; Land descends and disarms.
+  result 1) and Hold when they stop for 1 s (`keep_setpoint` keeps them coming); NAV_TAKEOFF
+  (armed, landed) climbs to param 7 (AMSL), then Hold; Land descends and disarms.
 - ArduPilot: boots in STABILIZE; NAV_TAKEOFF only in GUIDED, armed and landed, param 7 above
   home; GUIDED follows position targets (forever); BRAKE holds; **LOITER, POSHOLD and ALT_HOLD
   descend at 2.5 m/s** (no RC throttle) and land; LAND descends and disarms.
@@ -86,6 +86,7 @@ class MemoryLink:
         self._stream_start: float | None = None
         self._last_sp_s = -math.inf
         self._last_sp: Setpoint | None = None
+        self.kept: Setpoint | None = None  # `keep_setpoint`: re-sent every step
         self._task: asyncio.Task | None = None
         self._t0 = self.clock.now()
 
@@ -181,6 +182,7 @@ class MemoryLink:
         self.flavour.mode_params(mode)  # ValueError for a mode the flavour lacks
         name = self.flavour.mode_name(self.flavour.custom_mode(mode))
         self.log.append(f"set_mode {mode}")
+        self.kept = None
         if name == "OFFBOARD" and not self._stream_ok():
             self._refuse(f"set mode {mode}", TEMPORARILY_REJECTED)
         self.mode = name
@@ -213,7 +215,17 @@ class MemoryLink:
         """Receive one target (followed in OFFBOARD / airborne GUIDED)."""
         self.send_setpoint_nowait(sp)
 
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Re-sent at every step until the next setpoint or mode change (logged "keep")."""
+        self.log.append("keep")
+        self.send_setpoint_nowait(sp)
+        self.kept = sp
+
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        self.kept = None
+        self._receive(sp)
+
+    def _receive(self, sp: Setpoint) -> None:
         now = self.clock.now()
         if now - self._last_sp_s > 0.5:
             self._stream_start = now
@@ -254,6 +266,8 @@ class MemoryLink:
     def step(self, dt_s: float) -> None:
         """Advance the vehicle by ``dt_s`` vehicle seconds."""
         now = self.clock.now()
+        if self.kept is not None:
+            self._receive(self.kept)
         if self.mode == "OFFBOARD" and now - self._last_sp_s > 1.0:
             self.mode, self.target = "HOLD", self.pos.copy()  # COM_OF_LOSS_T
         if not self.armed:

@@ -24,7 +24,7 @@ from gcs_service.demo import (
 )
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
-from sim_bridge import PX4_HOLD, Fleet
+from sim_bridge import PX4_HOLD, PX4_OFFBOARD, Fleet
 from tests.e2e.conftest import simulated_service
 
 TIME_SCALE = 2.0
@@ -64,11 +64,13 @@ def wait_until(pred, timeout_s: float, fleet: Fleet | None = None) -> None:
 
 
 def holding(fleet: Fleet, indices: list[int]) -> bool:
-    """Pilotless holds (PX4 HOLD, ArduPilot GUIDED on a position target — never LOITER, which
-    descends without RC), armed, airborne, nearly still."""
+    """Pilotless holds (PX4 OFFBOARD on a target the link keeps sending, or HOLD; ArduPilot
+    GUIDED on a position target — never LOITER, which descends without RC), armed, airborne,
+    nearly still."""
     for i in indices:
         s = fleet.vehicles[i].state
-        mode_ok = s.custom_mode == PX4_HOLD if s.autopilot == "px4" else s.mode == "GUIDED"
+        mode_ok = s.custom_mode in (PX4_HOLD, PX4_OFFBOARD) if s.autopilot == "px4" \
+            else s.mode == "GUIDED"
         if not (mode_ok and s.armed and s.in_air and np.linalg.norm(s.velocity_ned_m_s) < 0.3):
             return False
     return True
@@ -129,7 +131,8 @@ def test_abort_mid_flight_all_hold(server: Server, tmp_path: Path) -> None:
                                                   xs[i])) < 0.5
             assert c.post(f"/v1/missions/{mid}/abort").status_code == 409
             assert c.post(f"/v1/missions/{mid}/land").status_code == 202
-            assert wait_status(c, mid, ("landed", "aborted"), 60)["status"] == "landed"
+            end = wait_status(c, mid, ("landed", "aborted"), 60)
+            assert end["status"] == "landed", end.get("error")
 
 
 def test_heartbeat_loss_aborts_and_the_others_hold(server: Server, tmp_path: Path) -> None:

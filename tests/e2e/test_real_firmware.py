@@ -2,11 +2,21 @@
 narrow_passage on three real SITL vehicles — ArduCopter V4.8 (ArduPilot's physics) and PX4 (SIH)
 — over pymavlink and MAVSDK links on loopback UDP, in real time.
 
-Each vehicle powers up on the ground under its start (`homes_from_mission`). A second MAVLink
-link per vehicle (`sim_bridge.observer`) records the firmware's own positions, so tracking,
-separation and holds are measured from the firmware and not only from the service's figures.
-The binaries come from ``../shared/sitl/`` (or ``$CORRIDOR_ARDUPILOT_SITL`` /
-``$CORRIDOR_PX4_SITL``); without them these tests are skipped, saying so.
+A second MAVLink link per vehicle (`sim_bridge.observer`) records the firmware's own positions,
+so tracking, separation and holds are measured from the firmware and not only from the
+service's figures. The vehicles boot with their firmware's default parameters: the service asks
+for its telemetry and sets PX4's tracking gains itself.
+
+One fleet per firmware serves its three tests (ArduCopter takes ~40 s to boot): the vehicles
+power up on the ground under the mission's starts; a flight lands them at the goals, and the
+next flight is narrow_passage the other way (starts and goals swapped), from where they stand.
+Whenever the vehicles are not all on the ground at one end (an abort, a failed test), the next
+test gets a fresh fleet.
+
+Run in ``make test`` when the binaries are there (``../shared/sitl/`` or
+``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise;
+``CORRIDOR_SITL_TESTS=0`` turns them off. Consoles and observed tracks are kept under
+``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``).
 """
 
 from __future__ import annotations
@@ -32,58 +42,128 @@ from sim_bridge.tracks import (
     along_track_lag_s,
     enu_track,
     min_separation,
+    offset_ned,
     required_separation,
     rms,
     tracking_errors,
     window,
 )
-from tests.e2e.test_flight import in_plan_phase, wait_until
+from tests.e2e.test_flight import wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.sitl]
 MISSION = load_scenario("narrow_passage")
 MAX_RMS_M = 0.3
 HOLD_S = 10.0
 GOAL_TOL_M = 0.5  # where the vehicle stands when the mission completes (the hold tolerance)
-#: from the abort point to where the vehicle settles: PX4 Hold brakes jerk-limited to a stopping
-#: point 1.4-1.6 m ahead; ArduCopter overshoots ~1.4 m and flies back to its GUIDED hold target,
-#: the abort point itself.
+AT_END_M = 1.5  # a landed vehicle this close (horizontally) to every start or goal: reusable
+#: from the abort point to where the vehicle settles: the hold is where braking at 2 m/s²
+#: stops it (1 m ahead at 2 m/s), reached without overshoot on PX4 (OFFBOARD), with some on
+#: ArduCopter (GUIDED).
 MAX_BRAKING_M = 2.5
 ABORT_AT_S = 6.0  # mission time of the abort: every vehicle at cruise speed, before the passage
 
 
-@pytest.fixture(params=["px4", "ardupilot"])
-def fleet(request: pytest.FixtureRequest) -> Iterator[FirmwareFleet]:
-    """Three fresh real SITL vehicles of one firmware, ready to arm, on the ground under the
-    mission's starts (a fleet per test: a landed vehicle is at its goal, and the way back to a
-    start is not the planned one);
-    their working directories (console logs, observed tracks) are kept under
-    ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``), out of pytest's rotation.
+def reversed_mission(doc: dict) -> dict:
+    """narrow_passage the other way: each vehicle's start and goal swapped."""
+    out = copy.deepcopy(doc)
+    out["name"] = f"{doc.get('name', 'mission')}-back"
+    for v in out["vehicles"]:
+        v["start"], v["goal"] = v["goal"], v["start"]
+    return out
 
-    The vehicles boot with their firmware's default parameters: the service sets
-    `gcs_service.tuning`'s tracking gains itself before take-off."""
-    fw = request.param
+
+def skip_reason(fw: str) -> str | None:
+    """Why the real-firmware tests of ``fw`` do not run (None: they do)."""
+    if os.environ.get("CORRIDOR_SITL_TESTS", "1") == "0":
+        return "real-firmware tests turned off (CORRIDOR_SITL_TESTS=0)"
     if find_firmware(fw) is None:
-        pytest.skip(missing_reason(fw))
-    if os.environ.get("CORRIDOR_SITL_TESTS") != "1":
-        pytest.skip("real-firmware flights are opt-in until they pass on every firmware and "
-                    "link (issue 17: PX4 separation margin, ArduCopter over MAVSDK): set "
-                    "CORRIDOR_SITL_TESTS=1 to run them")
-    logs = Path(os.environ.get("CORRIDOR_SITL_LOGS", Path(tempfile.gettempdir())
-                               / "corridor-sitl-logs"))
-    logs.mkdir(parents=True, exist_ok=True)
-    root = Path(tempfile.mkdtemp(prefix=f"{time.strftime('%Y%m%d-%H%M%S')}-{fw}-", dir=logs))
-    with FirmwareFleet(fw, homes_from_mission(MISSION), root=root) as f:
-        f.wait_ready(240)
+        return missing_reason(fw)
+    return None
+
+
+class Fleets:
+    """The shared fleet of one firmware, replaced by a fresh one when it cannot be reused."""
+
+    def __init__(self, fw: str) -> None:
+        self.fw = fw
+        self.fleet: FirmwareFleet | None = None
+        self.logs = Path(os.environ.get("CORRIDOR_SITL_LOGS", Path(tempfile.gettempdir())
+                                        / "corridor-sitl-logs"))
+
+    def fresh(self) -> FirmwareFleet:
+        self.close()
+        self.logs.mkdir(parents=True, exist_ok=True)
+        root = Path(tempfile.mkdtemp(prefix=f"{time.strftime('%Y%m%d-%H%M%S')}-{self.fw}-",
+                                     dir=self.logs))
+        self.fleet = FirmwareFleet(self.fw, homes_from_mission(MISSION),  # type: ignore[arg-type]
+                                   root=root)
+        self.fleet.start()
+        self.fleet.wait_ready(240)
+        return self.fleet
+
+    def close(self) -> None:
+        if self.fleet is not None:
+            self.fleet.stop()
+            self.fleet = None
+
+
+def at_ends(fleet: FirmwareFleet, ends: list[list[float]]) -> bool:
+    """Every vehicle on the ground, disarmed, within `AT_END_M` of its point of ``ends``."""
+    for obs, end in zip(fleet.observers, ends, strict=True):
+        p = obs.position()
+        if p is None or obs.armed or obs.landed_state != ON_GROUND:
+            return False
+        east, north = mission_enu(obs, p)
+        if np.hypot(east - end[0], north - end[1]) > AT_END_M:
+            return False
+    return True
+
+
+def mission_enu(obs: FirmwareObserver, ned: tuple[float, float, float]) -> tuple[float, float]:
+    """A vehicle's local NED position → mission east, north (m), through its EKF origin."""
+    off = offset_ned(MISSION, obs)
+    return float(ned[1] - off[1]), float(ned[0] - off[0])
+
+
+def away_from_starts(c: httpx.Client, mission: dict, min_m: float = 5.0) -> bool:
+    """Every vehicle (the service's view) at least ``min_m`` along x from its start."""
+    vs = {v["id"]: v for v in c.get("/v1/vehicles").json()["vehicles"]}
+    return all(vs.get(m["id"], {}).get("position_enu_m")
+               and abs(vs[m["id"]]["position_enu_m"][0] - m["start"][0]) > min_m
+               for m in mission["vehicles"])
+
+
+@pytest.fixture(scope="module", params=["px4", "ardupilot"])
+def fleets(request: pytest.FixtureRequest) -> Iterator[Fleets]:
+    """One firmware's shared fleet for this module's tests (stopped at the end, even after a
+    failure)."""
+    why = skip_reason(request.param)
+    if why:
+        pytest.skip(why)
+    f = Fleets(request.param)
+    try:
         yield f
+    finally:
+        f.close()
 
 
-def land_all(fleet: FirmwareFleet, timeout_s: float = 90.0) -> None:
-    """LAND every vehicle that is armed, then wait until all are on the ground and disarmed."""
-    for obs in fleet.observers:
-        if obs.armed:
-            obs.land()
-    wait_until(lambda: all(not o.armed and o.landed_state == ON_GROUND
-                           for o in fleet.observers), timeout_s)
+@pytest.fixture
+def flight(fleets: Fleets) -> tuple[FirmwareFleet, dict]:
+    """A fleet ready to arm and the mission to fly from where it stands: narrow_passage when
+    the vehicles are on the ground at its starts, the reversed one when at its goals, and a
+    fresh fleet (at the starts) otherwise."""
+    back = reversed_mission(MISSION)
+    fleet = fleets.fleet
+    if fleet is not None:
+        for doc in (MISSION, back):
+            if at_ends(fleet, [v["start"] for v in doc["vehicles"]]):
+                if fleet.firmware == "ardupilot":  # PX4 sits in OFFBOARD after a landing:
+                    try:  # its pre-arm checks pass once the service sets Hold to arm
+                        fleet.wait_pending_checks(time.monotonic() + 30)
+                    except RuntimeError:
+                        break
+                return fleet, doc
+    return fleets.fresh(), MISSION
 
 
 @pytest.fixture
@@ -96,12 +176,12 @@ def server(tmp_path: Path) -> Iterator[Server]:
         yield srv
 
 
-def mission_for(fleet: FirmwareFleet, client: str) -> dict:
-    """narrow_passage with each vehicle linked to its SITL process."""
-    doc = copy.deepcopy(MISSION)
-    for v, link in zip(doc["vehicles"], fleet.links(client), strict=True):
+def linked(fleet: FirmwareFleet, doc: dict, client: str) -> dict:
+    """The mission with each vehicle linked to its SITL process."""
+    out = copy.deepcopy(doc)
+    for v, link in zip(out["vehicles"], fleet.links(client), strict=True):
         v["link"] = link
-    return doc
+    return out
 
 
 def plan_and_execute(c: httpx.Client, mission: dict) -> tuple[str, dict]:
@@ -117,29 +197,53 @@ def plan_and_execute(c: httpx.Client, mission: dict) -> tuple[str, dict]:
     return mid, plan
 
 
-def max_drift(fleet: FirmwareFleet, since: float, axis: slice = slice(0, 3)) -> list[float]:
-    """Per vehicle, the largest distance (m) from its first position received after ``since``
-    (only the components in ``axis``: ``slice(2, 3)`` = altitude)."""
+def land_through_the_service(c: httpx.Client, mid: str, fleet: FirmwareFleet) -> None:
+    """POST land; the mission ends "landed" and the firmware says: on the ground, disarmed."""
+    r = c.post(f"/v1/missions/{mid}/land")
+    assert r.status_code == 202, r.text
+    body = wait_status(c, mid, ("landed", "aborted"), 150)
+    assert body["status"] == "landed", body.get("error")
+    wait_until(lambda: all(not o.armed and o.landed_state == ON_GROUND
+                           for o in fleet.observers), 30)
+
+
+def hold_window(fleet: FirmwareFleet, since: float) -> list[np.ndarray]:
+    """Per vehicle, its local NED positions (M, 3) over the `HOLD_S` from ``since``."""
     out = []
     for obs in fleet.observers:
-        p = window(obs, since)[:, axis]
+        a = obs.track_array(since)
+        p = a[a[:, 0] <= since + HOLD_S, 2:5]
         assert len(p) > 10 * HOLD_S, f"vehicle {obs.sysid}: {len(p)} positions in the hold"
-        out.append(float(np.linalg.norm(p - p[0], axis=1).max()))
+        out.append(p)
     return out
 
 
+def hold_figures(windows: list[np.ndarray], axis: slice = slice(0, 3)) -> dict[str, list]:
+    """How well each vehicle held over its window (m; ``slice(2, 3)``: altitude only):
+    ``about_m`` — the largest distance from where it held (the window's mean position), which
+    the acceptance bounds ("holds ±x m"); ``from_first_m`` — from the window's first sample,
+    for the record (it counts one noisy sample's offset twice)."""
+    about, first = [], []
+    for p in windows:
+        q = p[:, axis]
+        about.append(round(float(np.linalg.norm(q - q.mean(axis=0), axis=1).max()), 3))
+        first.append(round(float(np.linalg.norm(q - q[0], axis=1).max()), 3))
+    return {"about_m": about, "from_first_m": first}
+
+
 def in_plan(clock: SetpointClock, t_s: float) -> bool:
-    """True once the plan has run for ``t_s`` seconds (mission time, from its setpoints)."""
+    """True once the stream's timeline has run for ``t_s`` seconds."""
     with clock.lock:
         started = bool(clock.offsets)
-    return started and time.monotonic() - clock.t0_monotonic() >= t_s
+    return started and float(clock.timeline_s(time.monotonic())) >= t_s
 
 
-def settled(obs: FirmwareObserver, over_s: float = 1.0, max_speed_m_s: float = 0.3) -> bool:
-    """True when the vehicle's own speed stayed below ``max_speed_m_s`` for the last ``over_s``
-    (a vehicle turning round after braking is momentarily still, not settled)."""
-    a = obs.track_array(time.monotonic() - over_s)
-    return len(a) > 5 and bool((np.linalg.norm(a[:, 5:8], axis=1) < max_speed_m_s).all())
+def settled(obs: FirmwareObserver, over_s: float = 1.5, within_m: float = 0.3) -> bool:
+    """True when the vehicle stayed within ``within_m`` of where it was ``over_s`` ago (its
+    position: the estimated velocity of a hovering vehicle is noisy; a vehicle turning round
+    after braking is momentarily still, but not for 1.5 s)."""
+    p = window(obs, time.monotonic() - over_s)
+    return len(p) > 10 and float(np.linalg.norm(p - p[0], axis=1).max()) < within_m
 
 
 def after_abort(fleet: FirmwareFleet, t_abort: float) -> list[list[tuple]]:
@@ -152,8 +256,10 @@ def after_abort(fleet: FirmwareFleet, t_abort: float) -> list[list[tuple]]:
 
 
 @pytest.mark.parametrize("client", ["pymavlink", "mavsdk"])
-def test_fleet_flies_narrow_passage(fleet: FirmwareFleet, server: Server, client: str) -> None:
-    mission = mission_for(fleet, client)
+def test_fleet_flies_narrow_passage(flight: tuple[FirmwareFleet, dict], server: Server,
+                                    client: str) -> None:
+    fleet, doc = flight
+    mission = linked(fleet, doc, client)
     with httpx.Client(base_url=server.url, timeout=30) as c, \
             SetpointClock(server.settings.zenoh_listen) as clock:
         mid, plan = plan_and_execute(c, mission)
@@ -161,38 +267,42 @@ def test_fleet_flies_narrow_passage(fleet: FirmwareFleet, server: Server, client
         assert body["status"] == "completed", body["error"]
         t_done = time.monotonic()
         time.sleep(HOLD_S)
-        # the stream's t = 0 is the approach's start; the mission plan starts approach_s later
-        t0 = clock.t0_monotonic() + body["metrics"]["execution"]["approach_s"]
+        # after the end every vehicle holds its altitude until told to land
+        held = hold_window(fleet, t_done)
+        states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
+        assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
+        land_through_the_service(c, mid, fleet)  # lands and disarms
 
-    # the service's own figure, the firmware's own positions against the plan, the separation
-    rms_service = body["metrics"]["execution"]["rms_tracking_error_m"]
+    # the plan's t = 0 is approach_s after the stream's; the stream's pauses are followed
+    execution = body["metrics"]["execution"]
+    approach_s = execution["approach_s"]
+    rms_service = execution["rms_tracking_error_m"]
     plans = {v["id"]: v for v in plan["vehicles"]}
-    tracks = [enu_track(mission, obs, t0) for obs in fleet.observers]
+    tracks = [enu_track(mission, obs, clock, approach_s) for obs in fleet.observers]
+    t_done_m = float(clock.timeline_s(t_done)) - approach_s
     firmware = {}
     for mv, tr in zip(mission["vehicles"], tracks, strict=True):
         _, err = tracking_errors(tr, plans[mv["id"]])
         assert len(err) > 100, (mv["id"], len(err))
         firmware[mv["id"]] = {"rms_m": round(rms(err), 3),
                               "lag_s": round(along_track_lag_s(tr, plans[mv["id"]]), 3)}
-    figures = {"service_rms_m": rms_service, "firmware": firmware}
+    altitude = hold_figures(held, slice(2, 3))
+    figures = {"service_rms_m": rms_service, "firmware": firmware,
+               "stream_paused_s": execution.get("stream_paused_s"), "hold_altitude_m": altitude}
+    print(figures)
     assert all(0 < e <= MAX_RMS_M for e in rms_service.values()), figures
     assert all(f["rms_m"] <= MAX_RMS_M for f in firmware.values()), figures
-    sep = min_separation(tracks, 0.0, t_done - t0)
+    sep = min_separation(tracks, 0.0, t_done_m)
     assert sep >= required_separation(mission), (sep, required_separation(mission))
-    for tr, mv in zip(tracks, mission["vehicles"], strict=True):  # everyone reached its goal
-        last = tr[tr[:, 0] <= t_done - t0][-1]
-        assert np.linalg.norm(last[1:4] - np.array(mv["goal"])) < GOAL_TOL_M, (mv["id"], last)
-
-    # after the end every vehicle holds its altitude until told to land
-    drift = max_drift(fleet, t_done, slice(2, 3))
-    assert all(d <= 0.3 for d in drift), ("altitude drift over the hold (m)", drift)
-    states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
-    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
-    land_all(fleet)  # lands and disarms
+    for tr, mv in zip(tracks, mission["vehicles"], strict=True):  # everyone holds at its goal
+        hold = tr[(tr[:, 0] >= t_done_m) & (tr[:, 0] <= t_done_m + HOLD_S), 1:4].mean(axis=0)
+        assert np.linalg.norm(hold - np.array(mv["goal"])) < GOAL_TOL_M, (mv["id"], hold)
+    assert all(d <= 0.3 for d in altitude["about_m"]), ("altitude over the hold", altitude)
 
 
-def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None:
-    mission = mission_for(fleet, "pymavlink")
+def test_abort_in_the_air_all_hold(flight: tuple[FirmwareFleet, dict], server: Server) -> None:
+    fleet, doc = flight
+    mission = linked(fleet, doc, "pymavlink")
     with httpx.Client(base_url=server.url, timeout=30) as c, \
             SetpointClock(server.settings.zenoh_listen) as clock:
         mid, _ = plan_and_execute(c, mission)
@@ -201,7 +311,7 @@ def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None
         wait_until(lambda: c.get(f"/v1/missions/{mid}").json()["status"] != "executing"
                    or in_plan(clock, ABORT_AT_S + approach_s), 180)
         assert c.get(f"/v1/missions/{mid}").json()["status"] == "executing"
-        assert in_plan_phase(c)  # past x = 7 m, flying at speed
+        assert away_from_starts(c, mission)  # flying at speed, before the passage
         t_abort = time.monotonic()
         at_abort = [np.array(o.position()) for o in fleet.observers]
         r = c.post(f"/v1/missions/{mid}/abort")
@@ -209,16 +319,17 @@ def test_abort_in_the_air_all_hold(fleet: FirmwareFleet, server: Server) -> None
         body = c.get(f"/v1/missions/{mid}").json()
         assert body["status"] == "aborted"
         assert body["error"]["message"] == "aborted by request"
-        wait_until(lambda: all(settled(o) for o in fleet.observers), 20)  # braking, return
+        wait_until(lambda: all(settled(o) for o in fleet.observers), 20)  # braking
         t_stopped = time.monotonic()
         time.sleep(HOLD_S)
-    stopped_at = [window(o, t_stopped)[0] for o in fleet.observers]
-    braking = [round(float(np.linalg.norm(s - a)), 2)
-               for s, a in zip(stopped_at, at_abort, strict=True)]
+        held = hold_window(fleet, t_stopped)
+        states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
+        assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
+        land_through_the_service(c, mid, fleet)  # lands and disarms
+    braking = [round(float(np.linalg.norm(p.mean(axis=0) - a)), 2)
+               for p, a in zip(held, at_abort, strict=True)]
+    hold = hold_figures(held)
+    print({"braking_m": braking, "hold_m": hold})
     assert all(b <= MAX_BRAKING_M for b in braking), (
         "distance from the abort point to the hold (m)", braking, after_abort(fleet, t_abort))
-    drift = max_drift(fleet, t_stopped)
-    assert all(d <= 0.5 for d in drift), ("3-D drift over the hold (m)", drift)
-    states = [(o.sysid, o.custom_mode, o.armed, o.landed_state) for o in fleet.observers]
-    assert all(o.armed and o.landed_state == IN_AIR for o in fleet.observers), states
-    land_all(fleet)  # lands and disarms
+    assert all(d <= 0.5 for d in hold["about_m"]), ("3-D, over the hold", hold)

@@ -91,10 +91,11 @@ def test_pilot_sequence_and_end_hold() -> None:
             assert all(p.params[k] == v for k, v in gains.items())
             p.log = p.log[len(gains):]
             assert p.log[0] == "arm" and p.log[1] == "takeoff 490.0"  # PX4: AMSL
-            assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "set_mode hold"]
+            # PX4 holds in OFFBOARD on a target the link keeps sending (its Hold wanders)
+            assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "keep"]
             assert a.log[:3] == ["set_mode guided", "arm", "takeoff 2.0"]  # above home
             assert a.log[-1] == "hold" and not any("loiter" in e for e in a.log)
-            assert p.mode == "HOLD" and a.mode == "GUIDED" and p.armed and a.armed
+            assert p.mode == "OFFBOARD" and a.mode == "GUIDED" and p.armed and a.armed
             for link, goal in ((p, (0.0, 4.0, -2.0)), (a, (3.0, 4.0, -2.0))):
                 assert math.dist(link.pos, goal) < 0.05
                 assert await _altitude_kept(link, 5.0) < 0.05
@@ -125,7 +126,7 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
             assert r.abort is not None and r.abort.message == "aborted by request"
             p, a = factory.links["p"], factory.links["a"]
             assert a.mode == "GUIDED" and not any("loiter" in e for e in a.log)
-            assert p.mode == "HOLD"
+            assert p.mode == "OFFBOARD" and p.log[-1] == "keep"
             assert 0.3 < a.pos[1] < 3.7  # stopped mid-plan, where it was
             here = a.pos.copy()
             assert await _altitude_kept(a, 5.0) < 0.05 and math.dist(a.pos, here) < 0.3
