@@ -8,6 +8,9 @@
   position target and BRAKE hold their altitude.
 - PX4 streams by default but sends GPS_GLOBAL_ORIGIN once, then only on REQUEST_MESSAGE 49.
 - Each flavour's GLOBAL_POSITION_INT uses its firmware's projection.
+- Parameters: PARAM_SET is answered by the PARAM_VALUE echo in the parameter's own type (PX4
+  puts an integer's bytes in the float, ArduPilot casts it); an unknown name gets no answer; a
+  PARAM_SET of the wrong type is ignored by PX4 and cast by ArduPilot.
 
 Deterministic: frames go straight into the autopilot, simulated time runs unpaced.
 """
@@ -164,5 +167,53 @@ def test_global_position_uses_the_firmwares_projection(flavour: str, project) ->
         other = ned_from_geodetic_ap if project is ned_from_geodetic else ned_from_geodetic
         n2, e2 = other(g.lat * 1e-7, g.lon * 1e-7, o.lat_deg, o.lon_deg)
         assert math.hypot(n2 - 300.0, e2 - 400.0) > 0.3  # the two differ by 0.11 %
+    finally:
+        fleet.stop()
+
+
+def _param_values(link: InProcLink) -> list:
+    return [m for m in link.out if m.get_type() == "PARAM_VALUE"]
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_parameters_are_echoed_like_the_firmware(flavour: str) -> None:
+    import struct
+
+    fleet = Fleet(1, 0, autopilot=flavour, options=OPTS)
+    try:
+        link = _listening(fleet)
+        link.run(1.0)
+        name, ptype, new = (("MPC_XY_P", 9, 1.8) if flavour == "px4"
+                            else ("WPNAV_SPEED", 9, 500.0))
+        link.out.clear()
+        link.send(link.enc.param_request_read_encode(1, 1, name.encode(), -1))
+        (pv,) = _param_values(link)
+        assert pv.param_id == name and pv.param_type == ptype
+        count = pv.param_count
+        link.out.clear()
+        link.send(link.enc.param_set_encode(1, 1, name.encode(), new, ptype))
+        (pv,) = _param_values(link)
+        assert pv.param_value == pytest.approx(new) and pv.param_count == count
+        link.out.clear()
+        link.send(link.enc.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, 9))
+        link.send(link.enc.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1))
+        assert _param_values(link) == []  # nothing answers an unknown name
+        # an integer parameter: PX4 bytewise (and a REAL32 PARAM_SET of it ignored), ArduPilot
+        # casting whatever type comes
+        iname = "COM_RC_IN_MODE" if flavour == "px4" else "ARMING_CHECK"
+        link.out.clear()
+        link.send(link.enc.param_set_encode(1, 1, iname.encode(), 4.0, 9))
+        if flavour == "px4":
+            assert _param_values(link) == []
+            wire = struct.unpack("<f", struct.pack("<i", 4))[0]
+            link.send(link.enc.param_set_encode(1, 1, iname.encode(), wire, 6))
+            (pv,) = _param_values(link)
+            assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+        else:
+            (pv,) = _param_values(link)
+            assert pv.param_value == 4.0 and pv.param_type == 6
+        link.out.clear()
+        link.send(link.enc.param_request_list_encode(1, 1))
+        assert len(_param_values(link)) == count
     finally:
         fleet.stop()
