@@ -337,15 +337,23 @@ class MavsdkLink:
             raise LinkError(f"{self.vehicle_id}: link not open")
         return plugin
 
-    async def _call(self, what: str, coro: Any) -> None:
+    async def _call(self, what: str, plugin: Any, method: str) -> None:
+        """One blocking Action/Offboard call (``plugin._plugin.<method>()``) in a daemon thread
+        under `COMMAND_DEADLINE_S` (see `command_long`); its failure (ActionError,
+        OffboardError, no answer) is a `CommandRefusedError` carrying the reason."""
+        fn = getattr(self._need(plugin)._plugin, method)
         try:
-            await coro
+            await asyncio.wait_for(_in_daemon_thread(fn),
+                                   self.clock.to_wall(COMMAND_DEADLINE_S))
+        except TimeoutError:
+            raise CommandRefusedError(self.vehicle_id, what, None,
+                                      f"no answer within {COMMAND_DEADLINE_S:g} s") from None
         except Exception as exc:  # ActionError / OffboardError carry the reason
             raise CommandRefusedError(self.vehicle_id, what, None, str(exc)) from exc
 
     async def arm(self) -> None:
         """Action.arm()."""
-        await self._call("arm", self._need(self._action).arm())
+        await self._call("arm", self._action, "arm")
 
     async def hold(self, sp: Setpoint | None) -> None:
         """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
@@ -358,7 +366,7 @@ class MavsdkLink:
     async def return_home(self) -> None:
         """Action.return_to_launch()."""
         self._offboard_active = False
-        await self._call("return to launch", self._need(self._action).return_to_launch())
+        await self._call("return to launch", self._action, "return_to_launch")
 
     def use_global_setpoints(self, mission_origin: GeoPoint | None) -> None:
         """MAVSDK's Offboard plugin sends LOCAL_NED only: GLOBAL_INT is not offered here."""
@@ -386,17 +394,17 @@ class MavsdkLink:
         and follows the setpoints the Offboard plugin streams once the first is set."""
         px4 = self.flavour.name == "px4"
         if px4 and mode == "offboard":
-            await self._call("offboard start", self._need(self._offboard).start())
+            await self._call("offboard start", self._offboard, "start")
             self._offboard_active = True
         elif px4 and mode == "hold":
             if self._offboard_active:
                 self._offboard_active = False
                 with contextlib.suppress(CommandRefusedError):
-                    await self._call("offboard stop", self._need(self._offboard).stop())
-            await self._call("hold", self._need(self._action).hold())
+                    await self._call("offboard stop", self._offboard, "stop")
+            await self._call("hold", self._action, "hold")
         elif px4 and mode == "land":
             self._offboard_active = False
-            await self._call("land", self._need(self._action).land())
+            await self._call("land", self._action, "land")
         else:
             try:
                 params = self.flavour.mode_params(mode)
