@@ -17,7 +17,8 @@ in the airspace ledger (`gcs_service.airspace`) before the first command:
    take-off point in the flavour's setpoint mode (`gcs_service.pilot`); at the reserved
    instant ``t0`` one loop streams every vehicle's timeline on absolute deadlines
    ``t0 + k / rate``; when the loop is late, the missed ticks are skipped (never burst) and
-   the whole fleet's timeline pauses by as much (``stream_paused_s``), so no setpoint ever
+   the whole fleet's timeline pauses by as much beyond ``stall_grace_s`` (``stream_paused_s``;
+   the vehicles coast a shorter stall on the velocity feed-forward), so no setpoint ever
    jumps ahead of a vehicle and makes it sprint to catch up.
 3. After the mission, ``after``: "hold" (pilotless hold at the goal, the spot stays reserved),
    "land" (down its goal's column, which is checked first) or "return" (a planned, certified,
@@ -88,6 +89,7 @@ class ExecutionConfig:
     land_timeout_s: float = 120.0
     land_at_end: bool = False
     tracking_params: bool = True  # set gcs_service.tuning's gains before take-off (pilot)
+    stall_grace_s: float = 0.3  # a stream stall up to this long does not pause the timeline
     max_approach_m: float = 100.0
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
     earliest_step_s: float = 1.0
@@ -764,9 +766,10 @@ class MavlinkExecution:
             late = int((now - base) / period) - k
             if late > 0:
                 k += late  # skip missed deadlines rather than burst
-                if now > t0:  # and pause the timeline: no setpoint jumps ahead of a vehicle
-                    run.t0_s = t0 = t0 + late * period
-                    run.paused_s += late * period
+                pause = late * period - self.config.stall_grace_s  # issue 17: the vehicles
+                if now > t0 and pause > 0:  # coast a short stall on the velocity feed-forward;
+                    run.t0_s = t0 = t0 + pause  # a longer one pauses the timeline
+                    run.paused_s += pause
             if now > t0 + run.t_end_s + self.config.settle_s:
                 return
             if run.timeline_phase == "mission" and now >= t0:
