@@ -287,13 +287,15 @@ def test_fleet_flies_narrow_passage(flight: tuple[FirmwareFleet, dict], server: 
         firmware[mv["id"]] = {"rms_m": round(rms(err), 3),
                               "lag_s": round(along_track_lag_s(tr, plans[mv["id"]]), 3)}
     altitude = hold_figures(held, slice(2, 3))
+    # separation in flight: the approach, the mission and the hold after it (firmware positions)
+    sep = min_separation(tracks, -approach_s, t_done_m + HOLD_S)
     figures = {"service_rms_m": rms_service, "firmware": firmware,
-               "stream_paused_s": execution.get("stream_paused_s"), "hold_altitude_m": altitude}
+               "stream_paused_s": execution.get("stream_paused_s"), "hold_altitude_m": altitude,
+               "min_separation_m": round(sep, 3)}
     print(figures)
     assert all(0 < e <= MAX_RMS_M for e in rms_service.values()), figures
     assert all(f["rms_m"] <= MAX_RMS_M for f in firmware.values()), figures
-    sep = min_separation(tracks, 0.0, t_done_m)
-    assert sep >= required_separation(mission), (sep, required_separation(mission))
+    assert sep >= required_separation(mission), (sep, required_separation(mission), figures)
     for tr, mv in zip(tracks, mission["vehicles"], strict=True):  # everyone holds at its goal
         hold = tr[(tr[:, 0] >= t_done_m) & (tr[:, 0] <= t_done_m + HOLD_S), 1:4].mean(axis=0)
         assert np.linalg.norm(hold - np.array(mv["goal"])) < GOAL_TOL_M, (mv["id"], hold)
