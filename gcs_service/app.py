@@ -24,11 +24,12 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from gcs_service.authority import flight_clearance
+from gcs_service.authority import flight_clearance, plan_with_flight
 from gcs_service.bus import ZenohBus, bus_limits
 from gcs_service.errors import ServiceError, to_service_error
 from gcs_service.guard import RequestGuard, json_media_type
 from gcs_service.jobs import WorkerPool
+from gcs_service.lease import Lease, OwnedStore, fenced_link_factory
 from gcs_service.logs import install_redaction
 from gcs_service.mission_schema import mission_json_schema
 from gcs_service.missions import EventHub, MissionService, token_ok
@@ -46,7 +47,8 @@ from gcs_service.schemas import (
     decode_json_object,
 )
 from gcs_service.settings import Settings
-from gcs_service.store import MissionRecord, Store
+from gcs_service.store import MissionRecord, open_store
+from gcs_service.takeover import Takeover
 from gcs_service.vehicles import ExecutionBackend, VehicleRegistry
 from gcs_service.zenoh_auth import service_auth
 
@@ -174,7 +176,8 @@ def create_app(settings: Settings) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = Store.open(settings.data_dir)
+        store = open_store(settings.database_url, settings.data_dir,
+                           pool_size=settings.database_pool_size)
         pool = WorkerPool(settings.worker_count, settings.planner_function, settings.warmup)
         hub = EventHub(replay=settings.sse_replay_events)
         bus = (ZenohBus(settings.zenoh_prefix, settings.instance, settings.zenoh_listen,
@@ -186,13 +189,20 @@ def create_app(settings: Settings) -> FastAPI:
         registry.listeners.append(lambda s: hub.publish({"type": "vehicle", "data": s.view()}))
         app.state.store, app.state.pool, app.state.bus = store, pool, bus
         app.state.hub, app.state.missions = hub, service
+        lease = Lease(store, settings.instance, settings.lease_s)  # several instances
         if settings.execution_enabled and app.state.execution is None:
             from gcs_service.execution import ExecutionConfig, MavlinkExecution
-            app.state.execution = MavlinkExecution(ExecutionConfig.from_settings(settings),
-                                                   registry, store=store, hub=hub, bus=bus)
+            from gcs_service.links import make_link
+            app.state.execution = MavlinkExecution(
+                ExecutionConfig.from_settings(settings), registry, store=OwnedStore(store, lease),
+                hub=hub, bus=bus, link_factory=fenced_link_factory(lease, make_link))
+        takeover = Takeover(store, lease, app.state.execution
+                            if hasattr(app.state.execution, "airspace") else None)
+        app.state.takeover = takeover
         try:
             pool.start()
             await service.start()
+            await takeover.start()  # the lease, before recover takes this instance's flights
             if app.state.execution is not None and hasattr(app.state.execution, "recover"):
                 await app.state.execution.recover()  # missions a dead service left flying
             if bus is not None:
@@ -201,12 +211,14 @@ def create_app(settings: Settings) -> FastAPI:
             log.info("service started", extra={"fields": {
                 "host": settings.host, "port": settings.port, "data_dir": str(settings.data_dir),
                 "workers": pool.size, "auth": settings.token is not None,
-                "schema_version": store.schema_version()}})
+                "schema_version": store.schema_version(), "database": store.url,
+                "lease_epoch": lease.epoch}})
             yield
         finally:
             execution = app.state.execution
             if execution is not None and hasattr(execution, "close"):
                 await execution.close()
+            await takeover.stop()
             hub.close()
             if bus is not None:
                 await bus.close()
@@ -296,14 +308,15 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/v1/missions/{mission_id}/plan",
              dependencies=read_auth, tags=["missions"], responses=_ERRORS)
     async def get_plan(request: Request, mission_id: str) -> JSONResponse:
-        """The plan document (`corridor-gcs/plan/v1`); 409 until the mission is planned."""
+        """The plan document (`corridor-gcs/plan/v1`); once flown, with a ``flight`` block:
+        every vehicle's take-off column, approach and return legs. 409 until planned."""
         rec = _get(request, mission_id)
         plan = _state(request).store.plan(mission_id)
         if plan is None:
             why = f": {rec.error['message']}" if rec.status == "failed" and rec.error else ""
             raise ServiceError(409, f"mission {mission_id} has no plan (status {rec.status}{why})",
                                "status")
-        return JSONResponse(plan)
+        return JSONResponse(plan_with_flight(plan, (rec.summary or {}).get("execution")))
 
     @app.delete("/v1/missions/{mission_id}", status_code=204, dependencies=auth,
                 tags=["missions"], responses=_ERRORS)
@@ -362,9 +375,9 @@ def create_app(settings: Settings) -> FastAPI:
         vehicles are are planned and certified, the flight is checked against and reserved in
         the airspace ledger — or 409 naming what fails, with nothing armed."""
         backend, doc, plan = _backend(request, mission_id)
-        await flight_clearance(mission_id, doc, plan)  # 409 naming what fails; nothing armed
+        cleared = await flight_clearance(mission_id, doc, plan)  # 409 naming what fails
         req = body or ExecuteRequest()
-        await backend.execute(mission_id, doc, plan, launch=req.launch, after=req.after)
+        await backend.execute(cleared, launch=req.launch, after=req.after)
         return JSONResponse({"id": mission_id, "status": "executing"}, status_code=202)
 
     def _execution(request: Request, mission_id: str) -> ExecutionBackend:

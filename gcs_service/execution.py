@@ -37,17 +37,19 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from gcs_service import pilot
-from gcs_service.airspace import Airspace, Reservation, first_conflict
-from gcs_service.authority import parse_stored_mission, plan_return, plan_timeline
+from gcs_service.airspace import Airspace, Reservation, column_claims, first_conflict
+from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
+from gcs_service.lease import FencedError
 from gcs_service.links import Clock, CommandRefusedError, LinkError, VehicleLink, make_link
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.pilot import AbortError, PilotConfig, VehicleRun
@@ -61,7 +63,7 @@ from gcs_service.setpoints import (
 )
 from gcs_service.vehicles import VehicleRegistry, VehicleState
 from planning_core.legs import chain, column_clearance_m
-from planning_core.mission import Mission
+from planning_core.mission import LinkSpec, Mission
 from planning_core.trajectory import PiecewisePolynomial
 
 log = logging.getLogger("gcs_service.execution")
@@ -91,6 +93,7 @@ class ExecutionConfig:
     tracking_params: bool = True  # set gcs_service.tuning's gains before take-off (pilot)
     stall_grace_s: float = 0.3  # a stream stall up to this long does not pause the timeline
     max_approach_m: float = 100.0
+    leg_margin_m: float = 0.1  # approach and return keep radius + this from obstacles
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
     earliest_step_s: float = 1.0
     earliest_horizon_s: float = 600.0
@@ -111,7 +114,8 @@ class ExecutionConfig:
                  "max_tracking_error_m": "max_tracking_error_m", "land_at_end": "land_at_end",
                  "yaw_mode": "yaw_mode", "global_setpoints": "global_setpoints",
                  "vehicle_offsets_ned_m": "vehicle_offsets_ned_m", "instance": "instance",
-                 "max_approach_m": "max_approach_m", "tracking_params": "tracking_params"}
+                 "max_approach_m": "max_approach_m", "leg_margin_m": "leg_margin_m",
+                 "tracking_params": "tracking_params"}
         for src, dst in names.items():
             if hasattr(s, src):
                 kw[dst] = getattr(s, src)
@@ -143,6 +147,9 @@ class MissionRun:
     t_end_s: float = 0.0
     mission_offset_s: float = 0.0
     timeline_phase: str = "mission"  # "mission" (approach then mission) or "return"
+    #: every vehicle is at its timeline's start and t0_s is booked for good: until then the
+    #: stream sends each vehicle its hold setpoint, whatever the clock says
+    timeline_ready: bool = False
     trajectories: dict[str, PiecewisePolynomial] = field(default_factory=dict)
     #: vehicle id → {"approach": trajectory JSON or None, "return": ...}: the legs flown besides
     #: the mission (timeline seconds from each leg's own t = 0), for the dashboard and the record
@@ -185,15 +192,19 @@ def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_sta
                    now_s: float, delay_s: float) -> list[Reservation]:
     """The run's claims: each timeline starting at ledger time `t_start_s`, each vehicle
     holding its first point from now (in the air) or from its delayed launch (on the ground:
-    it waits there, claiming nothing), and its last point after (open)."""
+    it waits there, claiming nothing), and its last point after (open); a vehicle on the ground
+    also claims its whole take-off column from its launch until `t_start_s`."""
     out = []
+    margin = run.mission.planner.safety_margin_m
     for v in run.vehicles:
         tr = trajs[v.id]
         placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, t_start_s)
-        out.append(Reservation(run.mission_id, v.id, v.spec.radius_m,
-                               run.mission.planner.safety_margin_m, run.origin,
-                               chain([placed], min(now_s + (0.0 if v.airborne else delay_s),
-                                                   t_start_s)), None))
+        launch_s = min(now_s + (0.0 if v.airborne else delay_s), t_start_s)
+        out.append(Reservation(run.mission_id, v.id, v.spec.radius_m, margin, run.origin,
+                               chain([placed], launch_s), None))
+        if not v.airborne and v.launch_enu_m is not None:
+            out += column_claims(run.mission_id, v.id, v.spec.radius_m, margin, run.origin,
+                                 v.launch_enu_m, tr.start_m, launch_s, t_start_s)
     return out
 
 
@@ -227,10 +238,14 @@ class MavlinkExecution:
         self._pending: set[asyncio.Task] = set()
 
     # ------------------------------------------------------------------ ExecutionBackend
-    async def execute(self, mission_id: str, mission_doc: dict, plan_doc: dict, *,
-                      launch: str = "now", after: str | None = None) -> None:
-        """Certify and reserve the whole flight, mark it ``executing`` and fly it in the
-        background; ServiceError (409 naming the vehicle or the other mission) otherwise."""
+    async def execute(self, plan: CertifiedPlan, *, launch: str = "now",
+                      after: str | None = None) -> None:
+        """Certify and reserve the whole flight of a plan the gate certified
+        (`authority.flight_clearance`), mark it ``executing`` and fly it in the background;
+        ServiceError (409 naming the vehicle or the other mission) otherwise."""
+        if not isinstance(plan, CertifiedPlan) or not plan.verdict.ok:
+            raise ServiceError(409, "only a plan certified by the execution gate can fly", "plan")
+        mission_id, mission = plan.mission_id, plan.mission
         after = after or ("land" if self.config.land_at_end else "hold")
         if launch not in LAUNCH or after not in AFTER:
             raise ServiceError(422, f"launch must be one of {LAUNCH} and after one of {AFTER}",
@@ -238,15 +253,14 @@ class MavlinkExecution:
         old = self.runs.get(mission_id)
         if old is not None and not old.done:
             raise ServiceError(409, f"mission {mission_id} is already executing", "status")
-        mission = parse_stored_mission(mission_doc)
-        run = self._new_run(mission_id, mission, mission_doc, plan_doc, after)
+        run = self._new_run(mission_id, mission, set(plan.trajectories), after)
         self.runs[mission_id] = run
         self._ensure_telemetry()
         try:
-            await self._connect_all(run, mission_doc)
+            await self._connect_all(run)
             positions = self._positions(run)
-            timeline = await plan_timeline(mission, plan_doc, positions,
-                                           self.config.max_approach_m, self.config.settle_s)
+            timeline = await plan_timeline(plan, positions, self.config.max_approach_m,
+                                           self.config.settle_s, self.config.leg_margin_m)
             for v in run.vehicles:
                 v.launch_enu_m = np.asarray(positions[v.id], float)
                 v.airborne = v.link.flavour.landed_state(v.link.telemetry) not in (ON_GROUND,
@@ -304,30 +318,37 @@ class MavlinkExecution:
                                f"vehicles.{missing[0]}")
         positions = self._positions(run)
         targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-        trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+        trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
+                                  self.config.leg_margin_m)
         t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
         self._install(run, trajs, t0_clock, "return")
         await self._status(mission_id, "returning")
         run.task = asyncio.create_task(self._fly_return(run), name=f"return-{mission_id}")
 
-    async def recover(self) -> list[str]:
+    async def recover(self, reason: str = "the service restarted during the flight",
+                      only: Collection[str] | None = None) -> list[str]:
         """At start: take back every mission found executing (a dead service's), hold every
-        vehicle where it is, mark the mission ``interrupted``. Returns their ids."""
+        vehicle where it is, mark the mission ``interrupted``. Returns their ids.
+        ``only``: just these missions (a takeover, `gcs_service.takeover`); else those owned by
+        no other instance (several instances on one database)."""
         if self.store is None:
             return []
         taken = []
         for rec in self.store.list(limit=1000):
             if rec.status not in ("executing", "returning", "landing"):
                 continue
+            if (rec.id not in only) if only is not None else \
+                    getattr(rec, "owner", None) not in (None, self.config.instance):
+                continue  # another live instance flies it (gcs_service.takeover)
             taken.append(rec.id)
             try:
                 run = await self._resume(rec.id, allow=(rec.status,))
                 await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
                 run.phase, run.done = "holding", True
-                why = f"the service restarted during the flight ({rec.status}); every " \
+                why = f"{reason} ({rec.status}); every " \
                     "vehicle was told to hold where it is"
             except (ServiceError, AbortError, LinkError) as exc:
-                why = f"the service restarted during the flight and could not reach the " \
+                why = f"{reason} and could not reach the " \
                     f"fleet: {getattr(exc, 'message', exc)}"
             log.warning("mission %s interrupted: %s", rec.id, why)
             await self._status(rec.id, "interrupted", error={"field": "status", "message": why})
@@ -363,23 +384,23 @@ class MavlinkExecution:
         return self.config.prestream_s + 4.0
 
     # ------------------------------------------------------------------ building a run
-    def _new_run(self, mission_id: str, mission: Mission, mission_doc: dict,
-                 plan_doc: dict | None, after: str) -> MissionRun:
-        planned = {v["id"] for v in (plan_doc or {}).get("vehicles", [])}
+    def _new_run(self, mission_id: str, mission: Mission, planned: set[str] | None,
+                 after: str) -> MissionRun:
+        """The run of `mission`'s vehicles (each with its link); `planned`: the vehicle ids
+        the plan has trajectories for (None: no plan, e.g. after a restart)."""
         busy = {id(v.link) for r in self.runs.values() if not r.done and r.mission_id !=
                 mission_id for v in r.vehicles}
         vehicles = []
-        for i, (spec, mv) in enumerate(zip(mission.vehicles, mission_doc["vehicles"],
-                                           strict=True)):
-            if not isinstance(mv.get("link"), dict):
+        for i, spec in enumerate(mission.vehicles):
+            if spec.link is None:
                 raise ServiceError(409, f"vehicle {spec.id} has no link; add "
                                    "{\"url\", \"system_id\", \"autopilot\"} to fly it",
                                    f"vehicles[{i}].link")
-            if plan_doc is not None and spec.id not in planned:
+            if planned is not None and spec.id not in planned:
                 raise ServiceError(409, f"the plan has no trajectory for {spec.id}",
                                    f"vehicles[{i}]")
             try:
-                link = self._link(spec.id, mv["link"])
+                link = self._link(spec.id, spec.link)
             except ValueError as exc:
                 raise ServiceError(422, str(exc), f"vehicles[{i}].link.url") from exc
             if id(link) in busy:
@@ -405,7 +426,7 @@ class MavlinkExecution:
         if run is None:
             assert rec is not None
             mission = parse_stored_mission(rec.document)
-            run = self._new_run(mission_id, mission, rec.document, None, "hold")
+            run = self._new_run(mission_id, mission, None, "hold")
             ex = (rec.summary or {}).get("execution") or {}
             for v in run.vehicles:
                 for key, attr in (("launch_enu_m", "launch_enu_m"),
@@ -417,26 +438,27 @@ class MavlinkExecution:
         run.done, run.abort, run.task = False, None, None
         self._ensure_telemetry()
         try:
-            await self._connect_all(run, rec.document if rec is not None else {})
+            await self._connect_all(run)
         except BaseException:
             run.done = True
             raise
         return run
 
-    async def _connect_all(self, run: MissionRun, mission_doc: dict) -> None:
+    async def _connect_all(self, run: MissionRun) -> None:
         run.phase = "connecting"
         try:
             await asyncio.gather(*(pilot.connect(v, self.pilot_cfg) for v in run.vehicles))
         except AbortError as exc:
             raise ServiceError(409, f"cannot reach the fleet: {exc.message}", exc.field) \
                 from None
-        self._frames(run, mission_doc)
+        self._frames(run)
 
-    def _frames(self, run: MissionRun, mission_doc: dict) -> None:
-        origin_doc = mission_doc.get("origin")
+    def _frames(self, run: MissionRun) -> None:
+        """Each vehicle's frame: the mission's origin (else the first vehicle's EKF origin)
+        against its own EKF origin, by its firmware's projection."""
         first = run.vehicles[0].link.telemetry.origin
         assert first is not None
-        origin = GeoPoint.from_json(origin_doc) if origin_doc else first
+        origin = run.origin or first
         for v in run.vehicles:
             off = self.config.vehicle_offsets_ned_m.get(v.id)
             if off is not None:
@@ -445,8 +467,8 @@ class MavlinkExecution:
                 assert v.link.telemetry.origin is not None
                 v.frame = v.link.flavour.frame(origin, v.link.telemetry.origin)
             self.frames[v.id] = v.frame  # the registry shows positions in the newest frame
-            v.link.use_global_setpoints(origin if self.config.global_setpoints and origin_doc
-                                        else None)
+            v.link.use_global_setpoints(origin if self.config.global_setpoints
+                                        and run.origin is not None else None)
 
     def _positions(self, run: MissionRun) -> dict[str, np.ndarray]:
         out = {}
@@ -465,7 +487,7 @@ class MavlinkExecution:
         lead = self.config.start_lead_s + climb_s
         if self.airspace is None:
             return self.clock.now() + lead
-        async with self._lock:
+        async with self._lock, self.airspace.decision():  # the ledger, all instances
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
@@ -500,6 +522,7 @@ class MavlinkExecution:
             v.sampler = SetpointSampler(trajs[v.id], v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
             v.last_pos_s = None
         run.t0_s = t0_clock
+        run.timeline_ready = False
         run.t_end_s = max(t.end_time_s for t in trajs.values())
         run.timeline_phase = phase
         run.trajectories = dict(trajs)
@@ -538,12 +561,49 @@ class MavlinkExecution:
         """Start the stream (the hold setpoint until t0), run `step` on every vehicle, check
         it ended before t0 (else AbortError `late`), then stream the timeline to its end."""
         streamer = asyncio.create_task(self._stream_timeline(run))
+        steps = asyncio.ensure_future(asyncio.gather(*(step(v, self.pilot_cfg)
+                                                       for v in run.vehicles)))
         try:
-            await asyncio.gather(*(step(v, self.pilot_cfg) for v in run.vehicles))
+            assert run.t0_s is not None
+            budget = max(0.0, self.clock.to_wall(run.t0_s - self.clock.now()))
+            done, _ = await asyncio.wait({steps}, timeout=budget)
+            if not done:  # past the booked start: claim only where each vehicle waits
+                self._claim_waiting_points(run)
+            await steps
             await self._rebook(run, late)
+            run.timeline_ready = True
             await streamer
         finally:
+            steps.cancel()
             streamer.cancel()
+
+    def _claim_landing_columns(self, run: MissionRun) -> None:
+        """Before landing: each vehicle also claims the column below it (open, until it has
+        landed and its claims end)."""
+        if self.airspace is None:
+            return
+        ground = float(run.mission.map.bounds.min_m[2])
+        now = self.airspace.now_s()
+        for v in run.vehicles:
+            here = v.position_enu_m()
+            if here is None:
+                continue
+            cols = column_claims(run.mission_id, v.id, v.spec.radius_m,
+                                 run.mission.planner.safety_margin_m, run.origin,
+                                 (here[0], here[1], ground), here, now, math.inf)
+            self.airspace.add(run.mission_id, v.id, [replace(c, t_end_s=None) for c in cols])
+
+    def _claim_waiting_points(self, run: MissionRun) -> None:
+        """The fleet is not ready at its booked start: from now on each vehicle's claim is the
+        point it waits at (its timeline's start), open, until `_rebook` books the timeline
+        again — not the timeline it is not flying."""
+        if self.airspace is None:
+            return
+        for v in run.vehicles:
+            tr = run.trajectories.get(v.id)
+            if tr is not None:
+                self.airspace.hold(run.mission_id, v.id, tr.start_m, v.spec.radius_m,
+                                   run.mission.planner.safety_margin_m, run.origin)
 
     async def _rebook(self, run: MissionRun, late: str) -> None:
         """Every vehicle is ready: start the timeline `start_lead_s` from now if the ledger
@@ -556,7 +616,7 @@ class MavlinkExecution:
         if self.airspace is None:
             run.t0_s = self.clock.now() + lead
             return
-        async with self._lock:
+        async with self._lock, self.airspace.decision():  # the ledger, all instances
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
             others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
@@ -580,9 +640,14 @@ class MavlinkExecution:
 
     async def _after(self, run: MissionRun, what: str) -> None:
         if what == "return":
+            # the stream has ended: hold each vehicle explicitly (pilotless) while the way
+            # back is planned, rather than leave it to the autopilot's setpoint-loss failsafe
+            run.phase = "holding"
+            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.vehicles))
             positions = self._positions(run)
             targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-            trajs = await plan_return(run.mission, positions, targets)  # type: ignore[arg-type]
+            trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
+                                  self.config.leg_margin_m)
             t0 = await self._reserve(run, trajs, "earliest", self._mode_lead_s())
             self._install(run, trajs, t0, "return")
             run.phase = "return"
@@ -591,6 +656,7 @@ class MavlinkExecution:
             what = "land"
         if what == "land":
             run.phase = "landing"
+            self._claim_landing_columns(run)
             failed = await pilot.land_all(run.vehicles, self.pilot_cfg)
             for v in run.vehicles:
                 if v.id not in failed and self.airspace is not None:
@@ -611,6 +677,8 @@ class MavlinkExecution:
             run.done = True
             final_status = "landed" if run.phase == "landed" else final
             await self._status(run.mission_id, final_status, execution=run.summary())
+        except FencedError as exc:  # another instance took the mission over: hands off
+            _fenced(run, exc)
         except (asyncio.CancelledError, AbortError, LinkError, TimeoutError) as exc:
             if isinstance(exc, AbortError):
                 run.abort = exc
@@ -630,7 +698,10 @@ class MavlinkExecution:
     async def _abort_all(self, run: MissionRun) -> None:
         assert run.abort is not None
         log.warning("mission %s aborted: %s", run.mission_id, run.abort.message)
-        await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+        try:
+            await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
+        except FencedError as exc:  # taken over meanwhile: the new owner holds them
+            return _fenced(run, exc)
         run.done = True
         run.phase = "holding"
         await self._status(run.mission_id, "aborted",
@@ -649,8 +720,8 @@ class MavlinkExecution:
                                run.mission.planner.safety_margin_m, run.origin)
 
     # ------------------------------------------------------------------ links and status
-    def _link(self, vehicle_id: str, spec: dict) -> VehicleLink:
-        key = (str(spec["url"]), int(spec.get("system_id", 1)))
+    def _link(self, vehicle_id: str, spec: LinkSpec) -> VehicleLink:
+        key = (spec.url, spec.system_id)
         if key not in self.links:
             self.links[key] = self.link_factory(vehicle_id, spec, self.clock,
                                                 gcs_system_id=self.config.gcs_system_id,
@@ -763,28 +834,29 @@ class MavlinkExecution:
         while True:
             await self.clock.sleep_until(base + k * period)
             now, t0 = self.clock.now(), run.t0_s  # t0 may move until the fleet is ready
+            started = run.timeline_ready and now >= t0
             late = int((now - base) / period) - k
             if late > 0:
                 k += late  # skip missed deadlines rather than burst
                 pause = late * period - self.config.stall_grace_s  # issue 17: the vehicles
-                if now > t0 and pause > 0:  # coast a short stall on the velocity feed-forward;
+                if started and pause > 0:  # coast a short stall on the velocity feed-forward;
                     run.t0_s = t0 = t0 + pause  # a longer one pauses the timeline
                     run.paused_s += pause
-            if now > t0 + run.t_end_s + self.config.settle_s:
+            if started and now > t0 + run.t_end_s + self.config.settle_s:
                 return
-            if run.timeline_phase == "mission" and now >= t0:
+            if run.timeline_phase == "mission" and started:
                 run.phase = "mission" if now - t0 >= run.mission_offset_s else "approach"
             for v in run.vehicles:
                 if not v.streaming or v.sampler is None:
                     continue
-                sp = v.hold_sp if now < t0 else v.sampler.at(now - t0)
+                sp = v.sampler.at(now - t0) if started else v.hold_sp
                 if sp is None:
                     continue
                 v.last_sp = sp
                 v.link.send_setpoint_nowait(sp)
                 if k % pub_every == 0:
                     self._publish(f"vehicles/{v.id}/setpoint", {"id": v.id, **sp.view()})
-                if now >= t0:
+                if started:
                     self._track(run, v, t0)
             k += 1
 
@@ -809,6 +881,13 @@ class MavlinkExecution:
             self._fail(run, AbortError(f"{v.id}: {err:.2f} m from its setpoint (limit "
                                        f"{self.config.max_tracking_error_m} m)",
                                        f"vehicles.{v.id}"))
+
+
+def _fenced(run: MissionRun, exc: FencedError) -> None:
+    """The run after its instance lost the lease (gcs_service.lease): nothing more is sent or
+    written; the instance that took the mission over flies it."""
+    run.done, run.phase = True, "fenced"
+    log.warning("mission %s: handed off: %s", run.mission_id, exc)
 
 
 def _head_json(traj: PiecewisePolynomial, t_end_s: float) -> dict | None:

@@ -218,15 +218,26 @@ async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0,
     return here
 
 
-async def hold_at_end(v: VehicleRun) -> None:
-    """After a timeline: hold at its last setpoint (pilotless)."""
+async def hold_at_end(v: VehicleRun, confirm_s: float = 5.0) -> None:
+    """After a timeline: hold at its last setpoint (pilotless). Wait up to `confirm_s` (clock
+    s) until the heartbeat shows the mode the flavour holds in (PX4: OFFBOARD on a kept target,
+    or Hold; ArduPilot: GUIDED or BRAKE), so a later `enter_setpoint_mode` does not mistake a
+    stale mode for the setpoint mode."""
     v.streaming = False
     goal = v.last_sp.enu_m if v.last_sp is not None else None
     sp = hold_setpoint(v.frame, goal) if goal is not None and v.frame else None
     try:
-        await v.link.hold(sp)
+        mode = await v.link.hold(sp)
     except CommandRefusedError as exc:
         log.warning("%s: end-of-flight hold refused: %s", v.id, exc)
+        return
+    tel, fl = v.link.telemetry, v.link.flavour
+    if mode in fl.modes:
+        try:
+            await until(v, str(mode).upper(), lambda: fl.is_mode(tel.custom_mode, str(mode)),
+                        confirm_s)
+        except AbortError as exc:
+            log.warning("%s: hold not seen in the heartbeat: %s", v.id, exc.message)
 
 
 async def land(v: VehicleRun, cfg: PilotConfig) -> None:

@@ -195,8 +195,9 @@ class VehicleLink(Protocol):
         """A flavour mode key ("offboard", "hold", "guided", "brake", "land", "rtl", …)."""
         ...
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold position without a pilot at ``sp`` (None: where it is), the flavour's way."""
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold position without a pilot at ``sp`` (None: where it is), the flavour's way;
+        the mode key it holds in (`Flavour.hold`)."""
         ...
 
     async def land(self) -> None:

@@ -204,8 +204,9 @@ class Flavour:
         return round(lat * 1e7), round(lon * 1e7), mission_origin.alt_m + u
 
     # ------------------------------------------------------------------ pilot actions
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
-        """Hold position without a pilot at ``sp`` (None: where it is)."""
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+        """Hold position without a pilot at ``sp`` (None: where it is); returns the mode key
+        the vehicle holds in (what its heartbeat will show)."""
         raise NotImplementedError
 
     async def land(self, link: VehicleLink) -> None:
@@ -252,14 +253,15 @@ class Px4Flavour(Flavour):
         """PX4 takes the take-off altitude AMSL."""
         return alt_amsl_m
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
         """In OFFBOARD: a target at ``sp`` that the link keeps re-sending (OFFBOARD holds on
         it); otherwise, or without a target, PX4's Hold (AUTO.LOITER)."""
         if sp is not None and self.is_mode(link.telemetry.custom_mode, "offboard"):
             await link.send_setpoint(sp)
             link.keep_setpoint(sp)
-            return
+            return "offboard"
         await link.set_mode("hold")
+        return "hold"
 
 
 class ArduPilotFlavour(Flavour):
@@ -298,7 +300,7 @@ class ArduPilotFlavour(Flavour):
         return geodetic_from_ned_ap(north_m, east_m, ref.lat_deg, ref.lon_deg,
                                     self.earth_radius_m)
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
         """GUIDED with a position target at ``sp``; BRAKE if GUIDED is refused or there is no
         target to give. Never LOITER (it descends without a pilot's throttle)."""
         from gcs_service.links.base import CommandRefusedError
@@ -306,17 +308,18 @@ class ArduPilotFlavour(Flavour):
         tel = link.telemetry
         if sp is None:
             await link.set_mode("brake")
-            return
+            return "brake"
         if not self.is_mode(tel.custom_mode, "guided"):
             try:
                 await link.set_mode("guided")
             except CommandRefusedError as exc:
                 log.warning("%s: GUIDED refused for the hold (%s); BRAKE", link.vehicle_id, exc)
                 await link.set_mode("brake")
-                return
+                return "brake"
         for _ in range(3):  # UDP may drop one; the last one received is the target
             await link.send_setpoint(sp)
             await asyncio.sleep(0.02)
+        return "guided"
 
 
 FLAVOURS: dict[str, type[Flavour]] = {"px4": Px4Flavour, "ardupilot": ArduPilotFlavour}

@@ -424,9 +424,9 @@ class MavlinkLink:
         self._stop_keeping()
         await self.command(mav.MAV_CMD_DO_SET_MODE, *params, name=f"set mode {mode}")
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
-        await self.flavour.hold(self, sp)
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`); the mode it holds in."""
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """Land where it is (`Flavour.land`)."""

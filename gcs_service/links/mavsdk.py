@@ -355,9 +355,9 @@ class MavsdkLink:
         """Action.arm()."""
         await self._call("arm", self._action, "arm")
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
-        await self.flavour.hold(self, sp)
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`); the mode it holds in."""
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """Land where it is (`Flavour.land`)."""

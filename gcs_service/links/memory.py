@@ -198,10 +198,10 @@ class MemoryLink:
         elif name == "RTL":
             self.target = np.array([*self.launch_ned_m[:2], self.pos[2]])
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """The flavour's pilotless hold."""
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """The flavour's pilotless hold; the mode it holds in."""
         self.log.append("hold")
-        await self.flavour.hold(self, sp)
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """The flavour's landing."""

@@ -10,12 +10,14 @@ import math
 import numpy as np
 import pytest
 
+from gcs_service.authority import flight_clearance
 from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, flavour_for
 from gcs_service.links.flavours import IN_AIR, ON_GROUND
 from gcs_service.links.memory import MemoryLink
 from gcs_service.setpoints import GeoPoint, VehicleFrame, hold_setpoint
 from gcs_service.tuning import TRACKING_PARAMS
+from planning_core.mission import LinkSpec
 from planning_core.trajectory import PiecewisePolynomial
 
 SCALE = 5.0
@@ -24,10 +26,14 @@ ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 
 def line(a: tuple[float, float, float], b: tuple[float, float, float],
          duration_s: float) -> dict:
-    """A rest-to-rest cubic from ``a`` to ``b`` (mission ENU), as the plan document has it."""
-    pa, d = np.array(a), np.subtract(b, a)
-    coef = np.stack([pa, 0 * d, 3 * d / duration_s**2, -2 * d / duration_s**3], axis=1)
-    return PiecewisePolynomial(np.array([duration_s]), coef[None]).to_json()
+    """A plan document's vehicle entry: the rest-to-rest minimum-jerk line from ``a`` to ``b``
+    (mission ENU) in one box around it (0.5 m each side)."""
+    pa, d, T = np.array(a), np.subtract(b, a), duration_s
+    coef = np.stack([pa, 0 * d, 0 * d, 10 * d / T**3, -15 * d / T**4, 6 * d / T**5], axis=1)
+    lo, hi = np.minimum(a, b) - 0.5, np.maximum(a, b) + 0.5
+    box = {"A": np.vstack([np.eye(3), -np.eye(3)]).tolist(), "b": [*hi, *(-lo)]}
+    return {"trajectory": PiecewisePolynomial(np.array([T]), coef[None]).to_json(),
+            "corridor": [box], "segment_corridor": [0]}
 
 
 def _vehicle(vid: str, y: float, system_id: int, autopilot: str) -> dict:
@@ -40,8 +46,8 @@ MISSION = {"schema": "corridor-gcs/mission/v1", "name": "pilot",
            "map": {"bounds": {"min": [-2, -2, 0], "max": [8, 6, 5]}, "resolution_m": 0.25,
                    "obstacles": []},
            "vehicles": [_vehicle("p", 0.0, 1, "px4"), _vehicle("a", 3.0, 2, "ardupilot")]}
-PLAN = {"vehicles": [{"id": "p", "trajectory": line((0, 0, 2), (4, 0, 2), 4.0)},
-                     {"id": "a", "trajectory": line((0, 3, 2), (4, 3, 2), 4.0)}]}
+PLAN = {"vehicles": [{"id": "p", **line((0, 0, 2), (4, 0, 2), 4.0)},
+                     {"id": "a", **line((0, 3, 2), (4, 3, 2), 4.0)}]}
 STARTS_NED = {"p": (0.0, 0.0, 0.0), "a": (3.0, 0.0, 0.0)}
 
 
@@ -52,8 +58,8 @@ class Factory:
         self.links: dict[str, MemoryLink] = {}
         self.kw = kw
 
-    def __call__(self, vehicle_id: str, spec: dict, clock: Clock, **_: object) -> MemoryLink:
-        link = MemoryLink(vehicle_id, spec["autopilot"], clock, system_id=spec["system_id"],
+    def __call__(self, vehicle_id: str, spec: LinkSpec, clock: Clock, **_: object) -> MemoryLink:
+        link = MemoryLink(vehicle_id, spec.autopilot, clock, system_id=spec.system_id,
                           start_ned_m=STARTS_NED[vehicle_id], rate_hz=25.0,
                           **self.kw)  # type: ignore[arg-type]
         self.links[vehicle_id] = link
@@ -82,7 +88,7 @@ def test_pilot_sequence_and_end_hold() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m1", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m1", MISSION, PLAN))
             run = await asyncio.wait_for(ex.wait("m1"), 60)
             assert run.abort is None, run.abort and run.abort.message
             p, a = factory.links["p"], factory.links["a"]
@@ -118,7 +124,7 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m2", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m2", MISSION, PLAN))
             r = ex.runs["m2"]
             while r.t0_s is None or ex.clock.now() < r.t0_s + 1.5:
                 await asyncio.sleep(0.01)
@@ -148,7 +154,7 @@ def test_tracking_gains_can_be_left_to_the_operator() -> None:
         factory = Factory()
         ex = _execution(factory, tracking_params=False)
         try:
-            await ex.execute("m5", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m5", MISSION, PLAN))
             r = await asyncio.wait_for(ex.wait("m5"), 60)
             assert r.abort is None, r.abort and r.abort.message
             p = factory.links["p"]
@@ -165,7 +171,7 @@ def test_a_vehicle_without_the_gain_aborts_before_arming_naming_it() -> None:
         factory = Factory(params={"MPC_XY_P": 0.95})  # a firmware without the others
         ex = _execution(factory)
         try:
-            await ex.execute("m6", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m6", MISSION, PLAN))
             r = await asyncio.wait_for(ex.wait("m6"), 60)
             assert r.abort is not None and r.abort.field == "vehicles.p"
             assert "MPC_XY_VEL_P_ACC" in r.abort.message, r.abort.message
@@ -184,11 +190,11 @@ def test_no_takeoff_for_a_vehicle_already_in_the_air() -> None:
         mission = {**MISSION, "vehicles": [MISSION["vehicles"][1]]}
         plan = {"vehicles": [PLAN["vehicles"][1]]}
         try:
-            ex._link("a", mission["vehicles"][0]["link"])
+            ex._link("a", LinkSpec(**mission["vehicles"][0]["link"]))
             a = factory.links["a"]
             a.armed, a.mode = True, "GUIDED"
             a.pos = a.target = np.array([3.0, 0.0, -2.0])
-            await ex.execute("m3", mission, plan)
+            await ex.execute(await flight_clearance("m3", mission, plan))
             r = await asyncio.wait_for(ex.wait("m3"), 60)
             assert r.abort is None, r.abort and r.abort.message
             assert not any(e.startswith("takeoff") for e in a.log), a.log
@@ -203,7 +209,7 @@ def test_heartbeat_loss_aborts_and_the_others_hold() -> None:
         factory = Factory()
         ex = _execution(factory)
         try:
-            await ex.execute("m4", MISSION, PLAN)
+            await ex.execute(await flight_clearance("m4", MISSION, PLAN))
             r = ex.runs["m4"]
             while r.t0_s is None or ex.clock.now() < r.t0_s + 1.0:
                 await asyncio.sleep(0.01)
@@ -271,3 +277,63 @@ def test_each_flavour_projects_with_its_firmwares_earth() -> None:
         n, e = f.ned_from_geodetic(GeoPoint(lat * 1e-7, lon * 1e-7, alt), ORIGIN)
         assert abs(n - sp.pos_ned_m[0]) < 0.02 and abs(e - sp.pos_ned_m[1]) < 0.02
         assert alt == pytest.approx(ORIGIN.alt_m - sp.pos_ned_m[2])
+
+
+def test_execute_takes_only_a_plan_the_gate_certified() -> None:
+    """A dict, or a `CertifiedPlan` whose verdict failed, is refused before any link opens."""
+    from gcs_service.authority import CertifiedPlan
+    from gcs_service.errors import ServiceError
+    from planning_core.mission import parse_mission
+    from planning_core.verify import PlanVerdict
+
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory)
+        bad = PlanVerdict(True, False, ("p and a: 0.1 m apart",), 0.1)
+        try:
+            for plan in (PLAN, CertifiedPlan("m5", parse_mission(MISSION), {}, bad)):
+                with pytest.raises(ServiceError, match="certified by the execution gate"):
+                    await ex.execute(plan)  # type: ignore[arg-type]
+            assert factory.links == {}
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_a_take_off_past_its_budget_claims_only_the_waiting_points(tmp_path) -> None:
+    """The climb overruns its reserved budget: from the booked start until the fleet is ready,
+    the ledger holds each vehicle's waiting point (not the timeline it is not flying); then
+    the timeline is booked again and flown."""
+    from gcs_service.store import Store
+
+    async def run() -> None:
+        store = Store.open(tmp_path / "data")
+        mid = store.create_mission("slow", MISSION, "d", "test", None)[0].id
+        factory = Factory(speed_m_s=0.3)  # 2 m of climb: ~7 s against a 1 s budget
+        config = ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0, step_timeout_s=30.0,
+                                 climb_budget_s=1.0)
+        ex = MavlinkExecution(config, link_factory=factory, store=store)
+        try:
+            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
+            r = ex.runs[mid]
+            booked = r.t0_s
+            assert booked is not None
+            while ex.clock.now() < booked + 1.0:
+                await asyncio.sleep(0.02)
+            assert r.phase == "take-off"  # still climbing, past the booked start
+            rows = {row["vehicle_id"]: row for row in store.reservations()}
+            for vid, y in (("p", 0.0), ("a", 3.0)):
+                claim = PiecewisePolynomial.from_json(rows[vid]["trajectory"])
+                assert claim.num_pieces == 1 and rows[vid]["t_end"] is None
+                np.testing.assert_allclose(claim.start_m, (0.0, y, 2.0), atol=1e-9)
+            done = await asyncio.wait_for(ex.wait(mid), 90)
+            assert done.abort is None, done.abort and done.abort.message
+            rows = {row["vehicle_id"]: row for row in store.reservations()}
+            assert all(PiecewisePolynomial.from_json(row["trajectory"]).num_pieces > 1
+                       for row in rows.values())
+        finally:
+            await ex.close()
+            store.close()
+
+    asyncio.run(run())
