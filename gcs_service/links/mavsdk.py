@@ -127,8 +127,7 @@ class MavsdkLink:
         self._tasks: list[asyncio.Task] = []
         self._offboard_active = False
         self._yaw_deg = 0.0
-        self._pending_sp: Setpoint | None = None
-        self._sp_task: asyncio.Task | None = None
+        self._sender: _SetpointSender | None = None
         self.stats = {"sent": 0, "frames": 0, "errors": 0}
         self.keeper = StreamKeeper(vehicle_id, self.flavour.streams, self.clock.now,
                                    self._keeper_command, None,
@@ -251,9 +250,9 @@ class MavsdkLink:
 
     async def close(self) -> None:
         """Cancel the subscriptions and destroy the plugins and the MAVSDK instance."""
-        if self._sp_task is not None:
-            self._tasks.append(self._sp_task)
-            self._sp_task = None
+        if self._sender is not None:
+            self._sender.close()
+            self._sender = None
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -421,28 +420,66 @@ class MavsdkLink:
         self.send_setpoint_nowait(sp)
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
-        """Queue ``sp``; one send at a time, a newer setpoint replaces a queued one."""
-        self._pending_sp = sp
-        if self._sp_task is None or self._sp_task.done():
-            self._sp_task = asyncio.ensure_future(self._drain_setpoints())
-
-    async def _drain_setpoints(self) -> None:
-        while self._pending_sp is not None:
-            sp, self._pending_sp = self._pending_sp, None
-            await self.send_setpoint(sp)
+        """Hand ``sp`` to the link's setpoint thread (`_SetpointSender`): one send at a time,
+        a newer setpoint replaces one not yet sent; never blocks the event loop."""
+        off = self._need(self._offboard)
+        if self._sender is None:
+            self._sender = _SetpointSender(off._plugin, self.stats, f"mavsdk-sp-{self.vehicle_id}")
+        if not math.isnan(sp.yaw_rad):
+            self._yaw_deg = math.degrees(sp.yaw_rad)
+        self._sender.put(sp, self._yaw_deg)
 
     async def send_setpoint(self, sp: Setpoint) -> None:
         """Offboard.set_position_velocity_acceleration_ned (yaw in degrees; MAVSDK always
-        commands yaw, so an uncommanded yaw holds the last heading sent)."""
-        off = self._need(self._offboard)
-        if not math.isnan(sp.yaw_rad):
-            self._yaw_deg = math.degrees(sp.yaw_rad)
-        yaw = self._yaw_deg
-        (n, e, d), (vn, ve, vd), (an, ae, ad) = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
-        try:
-            await off.set_position_velocity_acceleration_ned(
-                PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
-                AccelerationNed(an, ae, ad))
-            self.stats["sent"] += 1
-        except Exception:
-            self.stats["errors"] += 1
+        commands yaw, so an uncommanded yaw holds the last heading sent), from the link's own
+        thread (`send_setpoint_nowait`)."""
+        self.send_setpoint_nowait(sp)
+
+
+class _SetpointSender:
+    """A daemon thread that sends the newest setpoint given to it through the Offboard plugin.
+
+    The plugin's calls block; on the asyncio default executor they queued behind the service's
+    other blocking work (ledger transactions, certification), and on PX4 SITL one link's
+    setpoints stopped for 3 s while the others flew on (issue 17): the vehicle held its last
+    target until the tracking watchdog aborted the flight. A thread of its own per link."""
+
+    def __init__(self, offboard: Any, stats: dict, name: str) -> None:
+        self._offboard, self._stats = offboard, stats
+        self._cv = threading.Condition()
+        self._next: tuple[Setpoint, float] | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, sp: Setpoint, yaw_deg: float) -> None:
+        """Send ``sp`` next (replacing one not yet sent)."""
+        with self._cv:
+            self._next = (sp, yaw_deg)
+            self._cv.notify()
+
+    def close(self, wait_s: float = 1.0) -> None:
+        """Stop the thread after its current send (waited for up to ``wait_s``, so the plugin
+        is not destroyed under it)."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        self._thread.join(wait_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._next is None and not self._closed:
+                    self._cv.wait()
+                if self._closed:
+                    return
+                assert self._next is not None
+                (sp, yaw), self._next = self._next, None
+            (n, e, d), (vn, ve, vd), (an, ae, ad) = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
+            try:
+                self._offboard.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
+                    AccelerationNed(an, ae, ad))
+                self._stats["sent"] += 1
+            except Exception:
+                self._stats["errors"] += 1
