@@ -17,7 +17,8 @@ in the airspace ledger (`gcs_service.airspace`) before the first command:
    take-off point in the flavour's setpoint mode (`gcs_service.pilot`); at the reserved
    instant ``t0`` one loop streams every vehicle's timeline on absolute deadlines
    ``t0 + k / rate``; when the loop is late, the missed ticks are skipped (never burst) and
-   the whole fleet's timeline pauses by as much (``stream_paused_s``), so no setpoint ever
+   the whole fleet's timeline pauses by as much beyond ``stall_grace_s`` (``stream_paused_s``;
+   the vehicles coast a shorter stall on the velocity feed-forward), so no setpoint ever
    jumps ahead of a vehicle and makes it sprint to catch up.
 3. After the mission, ``after``: "hold" (pilotless hold at the goal, the spot stays reserved),
    "land" (down its goal's column, which is checked first) or "return" (a planned, certified,
@@ -95,6 +96,8 @@ class ExecutionConfig:
     step_timeout_s: float = 40.0
     land_timeout_s: float = 120.0
     land_at_end: bool = False
+    tracking_params: bool = True  # set gcs_service.tuning's gains before take-off (pilot)
+    stall_grace_s: float = 0.3  # a stream stall up to this long does not pause the timeline
     max_approach_m: float = 100.0
     leg_margin_m: float = 0.1  # approach and return keep radius + this from obstacles
     climb_budget_s: float = 45.0  # reserved for arming and take-off before the approach
@@ -117,7 +120,8 @@ class ExecutionConfig:
                  "max_tracking_error_m": "max_tracking_error_m", "land_at_end": "land_at_end",
                  "yaw_mode": "yaw_mode", "global_setpoints": "global_setpoints",
                  "vehicle_offsets_ned_m": "vehicle_offsets_ned_m", "instance": "instance",
-                 "max_approach_m": "max_approach_m", "leg_margin_m": "leg_margin_m"}
+                 "max_approach_m": "max_approach_m", "leg_margin_m": "leg_margin_m",
+                 "tracking_params": "tracking_params"}
         for src, dst in names.items():
             if hasattr(s, src):
                 kw[dst] = getattr(s, src)
@@ -129,7 +133,7 @@ class ExecutionConfig:
 
     def pilot(self) -> PilotConfig:
         return PilotConfig(self.start_tolerance_m, self.prestream_s, self.connect_timeout_s,
-                           self.step_timeout_s, self.land_timeout_s)
+                           self.step_timeout_s, self.land_timeout_s, self.tracking_params)
 
 
 @dataclass
@@ -846,9 +850,10 @@ class MavlinkExecution:
             late = int((now - base) / period) - k
             if late > 0:
                 k += late  # skip missed deadlines rather than burst
-                if started:  # and pause the timeline: no setpoint jumps ahead of a vehicle
-                    run.t0_s = t0 = t0 + late * period
-                    run.paused_s += late * period
+                pause = late * period - self.config.stall_grace_s  # issue 17: the vehicles
+                if started and pause > 0:  # coast a short stall on the velocity feed-forward;
+                    run.t0_s = t0 = t0 + pause  # a longer one pauses the timeline
+                    run.paused_s += pause
             if started and now > t0 + run.t_end_s + self.config.settle_s:
                 return
             if run.timeline_phase == "mission" and started:

@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs_service.links import CommandRefusedError, LinkError, VehicleLink
+from gcs_service.links import CommandRefusedError, LinkError, ParamError, VehicleLink
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.setpoints import Setpoint, SetpointSampler, VehicleFrame, hold_setpoint
+from gcs_service.tuning import apply_tracking_params
 from planning_core.mission import VehicleSpec
 
 log = logging.getLogger("gcs_service.pilot")
@@ -38,13 +39,16 @@ class AbortError(Exception):
 
 @dataclass(frozen=True)
 class PilotConfig:
-    """The pilot's tolerances and limits (clock seconds, metres)."""
+    """The pilot's tolerances and limits (clock seconds, metres); ``tracking_params``: set
+    `gcs_service.tuning`'s position-controller gains before each take-off (PX4)."""
 
     at_point_tolerance_m: float = 0.3
     prestream_s: float = 1.5
     connect_timeout_s: float = 30.0
     step_timeout_s: float = 40.0
     land_timeout_s: float = 120.0
+    tracking_params: bool = True
+    hold_brake_m_s2: float = 2.0  # a hold in motion: where braking at this rate stops it
 
 
 @dataclass
@@ -132,11 +136,26 @@ async def enter_setpoint_mode(v: VehicleRun, cfg: PilotConfig) -> None:
                 cfg.step_timeout_s)
 
 
+async def set_tracking_params(v: VehicleRun, cfg: PilotConfig) -> list[str]:
+    """Set the flavour's tracking gains (`gcs_service.tuning`, PX4 only) unless
+    ``cfg.tracking_params`` is off; AbortError naming the vehicle and the parameter when the
+    vehicle does not take one. Returns the names set."""
+    if not cfg.tracking_params:
+        return []
+    try:
+        return await apply_tracking_params(v.link)
+    except ParamError as exc:
+        raise AbortError(f"{exc} (tracking gains, gcs_service.tuning; GCS_TRACKING_PARAMS="
+                         "false flies with the vehicle's own)", f"vehicles.{v.id}") from exc
+
+
 async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
-    """Arm, take off (only from the ground) up the certified column to the take-off point,
-    enter the setpoint mode and wait there, still."""
+    """Set the tracking gains (`set_tracking_params`), arm, take off (only from the ground)
+    up the certified column to the take-off point, enter the setpoint mode and wait there,
+    still."""
     link, tel, frame, fl = v.link, v.link.telemetry, v.frame, v.link.flavour
     assert frame is not None and tel.origin is not None and v.takeoff_enu_m is not None
+    await set_tracking_params(v, cfg)
     top_ned = frame.to_ned(v.takeoff_enu_m)
     alt_amsl = tel.origin.alt_m - float(top_ned[2])
     alt_rel = alt_amsl - (tel.home or tel.origin).alt_m
@@ -144,6 +163,11 @@ async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
     await until(v, "a known landed state", lambda: fl.landed_state(tel) is not None,
                 cfg.step_timeout_s)
     on_ground = fl.can_take_off(tel)
+    if on_ground and not tel.armed and fl.ground_mode is not None \
+            and not fl.is_mode(tel.custom_mode, fl.ground_mode):
+        await link.set_mode(fl.ground_mode)  # e.g. PX4 left in OFFBOARD by its last landing
+        await until(v, fl.ground_mode.upper(),
+                    lambda: fl.is_mode(tel.custom_mode, fl.ground_mode or ""), cfg.step_timeout_s)
     if fl.setpoint_mode_before_arming:
         await link.set_mode(fl.setpoint_mode)
         await until(v, fl.setpoint_mode.upper(),
@@ -162,14 +186,30 @@ async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
                 cfg.step_timeout_s)
 
 
-async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0) -> np.ndarray | None:
-    """Stop streaming and hold where it is, pilotless (`VehicleLink.hold`); returns the held
-    point (mission ENU) or None (on the ground, or no position)."""
+def stopping_point(here_enu_m: np.ndarray, vel_ned_m_s: tuple[float, float, float] | None,
+                   brake_m_s2: float) -> np.ndarray:
+    """Where a vehicle at ``here_enu_m`` (3,) moving at ``vel_ned_m_s`` comes to rest braking
+    horizontally at ``brake_m_s2``: ``here + v |v| / (2 a)`` (altitude kept), mission ENU."""
+    if vel_ned_m_s is None:
+        return np.asarray(here_enu_m, float)
+    v_en = np.array([vel_ned_m_s[1], vel_ned_m_s[0]], float)
+    ahead = v_en * float(np.linalg.norm(v_en)) / (2.0 * brake_m_s2)
+    return np.asarray(here_enu_m, float) + np.array([ahead[0], ahead[1], 0.0])
+
+
+async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0,
+                    brake_m_s2: float = PilotConfig.hold_brake_m_s2) -> np.ndarray | None:
+    """Stop streaming and hold, pilotless (`VehicleLink.hold`), where the vehicle comes to rest
+    braking at ``brake_m_s2`` from where it is (`stopping_point`: a target behind a moving
+    vehicle would make it overshoot and fly back); returns that point (mission ENU) or None (on
+    the ground, or no position)."""
     v.streaming = False
     tel = v.link.telemetry
     here = v.position_enu_m()
     if v.link.flavour.landed_state(tel) == ON_GROUND:
         return None  # nothing to hold on the ground
+    if here is not None:
+        here = stopping_point(here, tel.velocity_ned_m_s, brake_m_s2)
     sp = hold_setpoint(v.frame, here) if here is not None and v.frame is not None else None
     try:
         await asyncio.wait_for(v.link.hold(sp), v.link.clock.to_wall(clock_wall_s))
@@ -179,21 +219,23 @@ async def hold_here(v: VehicleRun, clock_wall_s: float = 4.0) -> np.ndarray | No
 
 
 async def hold_at_end(v: VehicleRun, confirm_s: float = 5.0) -> None:
-    """After a timeline: hold at its last setpoint (pilotless). Where the flavour's hold is a
-    mode of its own (PX4 Hold), wait up to `confirm_s` (clock s) until the heartbeat shows it,
-    so a later `enter_setpoint_mode` does not mistake the stale mode for the setpoint mode."""
+    """After a timeline: hold at its last setpoint (pilotless). Wait up to `confirm_s` (clock
+    s) until the heartbeat shows the mode the flavour holds in (PX4: OFFBOARD on a kept target,
+    or Hold; ArduPilot: GUIDED or BRAKE), so a later `enter_setpoint_mode` does not mistake a
+    stale mode for the setpoint mode."""
     v.streaming = False
     goal = v.last_sp.enu_m if v.last_sp is not None else None
     sp = hold_setpoint(v.frame, goal) if goal is not None and v.frame else None
     try:
-        await v.link.hold(sp)
+        mode = await v.link.hold(sp)
     except CommandRefusedError as exc:
         log.warning("%s: end-of-flight hold refused: %s", v.id, exc)
         return
     tel, fl = v.link.telemetry, v.link.flavour
-    if "hold" in fl.modes:
+    if mode in fl.modes:
         try:
-            await until(v, "HOLD", lambda: fl.is_mode(tel.custom_mode, "hold"), confirm_s)
+            await until(v, str(mode).upper(), lambda: fl.is_mode(tel.custom_mode, str(mode)),
+                        confirm_s)
         except AbortError as exc:
             log.warning("%s: hold not seen in the heartbeat: %s", v.id, exc.message)
 

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 HEARTBEAT_PERIOD_S = 1.0
 LOST_AFTER_S = 3.0
+KEEP_SETPOINT_HZ = 10.0  # a held target's re-send rate (PX4 OFFBOARD needs > 2 Hz)
 
 
 class Clock:
@@ -64,6 +65,15 @@ class CommandRefusedError(LinkError):
         what = "no COMMAND_ACK" if result is None else f"MAV_RESULT {result}"
         super().__init__(f"{vehicle}: {command} refused ({what}){': ' + detail if detail else ''}")
         self.vehicle, self.command, self.result = vehicle, command, result
+
+
+class ParamError(LinkError):
+    """A firmware parameter that could not be read or set (``name``; ``reason`` says why:
+    no PARAM_VALUE answer, an unknown name, a value the vehicle did not take)."""
+
+    def __init__(self, vehicle: str, name: str, reason: str) -> None:
+        super().__init__(f"{vehicle}: parameter {name}: {reason}")
+        self.vehicle, self.name, self.reason = vehicle, name, reason
 
 
 @dataclass
@@ -187,6 +197,16 @@ class VehicleLink(Protocol):
         """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN)."""
         ...
 
+    async def get_param(self, name: str) -> float:
+        """A firmware parameter's value (PARAM_REQUEST_READ → PARAM_VALUE; integers as their
+        value); `ParamError` naming it when the vehicle does not answer."""
+        ...
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Set a firmware parameter (PARAM_SET in its own type) and confirm it by the
+        PARAM_VALUE echo; `ParamError` naming it when unknown, unanswered or not taken."""
+        ...
+
     async def arm(self) -> None:
         """Arm the motors."""
         ...
@@ -199,8 +219,9 @@ class VehicleLink(Protocol):
         """A flavour mode key ("offboard", "hold", "guided", "brake", "land", "rtl", …)."""
         ...
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold position without a pilot at ``sp`` (None: where it is), the flavour's way."""
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold position without a pilot at ``sp`` (None: where it is), the flavour's way;
+        the mode key it holds in (`Flavour.hold`)."""
         ...
 
     async def land(self) -> None:
@@ -222,6 +243,11 @@ class VehicleLink(Protocol):
 
     def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """Send setpoints as GLOBAL_INT from ``mission_origin`` (None: LOCAL_NED)."""
+        ...
+
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Keep re-sending ``sp`` (`KEEP_SETPOINT_HZ`, clock) until the next setpoint sent,
+        mode change or close: the PX4 flavour's hold in OFFBOARD."""
         ...
 
 

@@ -7,8 +7,13 @@ ground-station side.
 
 Holding without a pilot (the abort and end-of-mission hold, `Flavour.hold`):
 
-- **PX4**: a last position target at the hold point (OFFBOARD holds on it), then AUTO.LOITER
-  ("Hold", main 4 / sub 3), which keeps position and altitude without RC.
+- **PX4**: in OFFBOARD, stay there on a position target at the hold point, which the link
+  itself keeps re-sending (`VehicleLink.keep_setpoint`, 10 Hz) until the next command or stream.
+  PX4's own Hold (AUTO.LOITER) is only the fallback outside OFFBOARD: on PX4 SITL (SIH, main
+  2026-03, issue 17) entering it from OFFBOARD once climbed 0.7 m before settling back, and it
+  wanders 0.3-0.6 m horizontally over 10 s, where the OFFBOARD position controller holds within
+  a few centimetres. Should the ground station go silent, PX4's offboard-loss failsafe
+  (``COM_OF_LOSS_T``, then ``COM_OBL_RC_ACT``) still takes over.
 - **ArduPilot Copter**: stay in (or enter) GUIDED and send a position target at the hold point;
   position targets never time out in GUIDED. If GUIDED is refused, BRAKE. **Never LOITER**:
   LOITER takes its climb rate from the throttle stick, which without RC sits at its minimum, so
@@ -20,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
@@ -44,6 +50,9 @@ LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
 DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION, DATA_STREAM_EXTRA3 = 2, 6, 12
+# MAV_PARAM_TYPE: the integer types (struct format) and REAL32
+PARAM_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+PARAM_REAL32 = 9
 
 
 @dataclass(frozen=True)
@@ -93,9 +102,38 @@ class Flavour:
     setpoint_mode_before_arming: ClassVar[bool] = False
     #: setpoints must stream before `setpoint_mode` is granted (PX4: > 1 s at > 2 Hz)
     needs_prestream: ClassVar[bool] = False
+    #: the mode to arm and take off from on the ground (PX4 goes back to OFFBOARD when it
+    #: disarms after a landing, and refuses to arm there without a setpoint stream)
+    ground_mode: ClassVar[str | None] = None
     #: mode key → DO_SET_MODE (base_mode, custom main, custom sub)
     modes: ClassVar[dict[str, tuple[int, int]]] = {}
     streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
+    #: integer parameters travel as their bytes in PARAM_VALUE's float (PX4) or cast (ArduPilot)
+    param_bytewise: ClassVar[bool] = False
+
+    def param_to_wire(self, value: float, param_type: int) -> float:
+        """The ``param_value`` float of PARAM_SET for ``value`` of MAV_PARAM_TYPE ``param_type``
+        (ValueError for an integer type given a fraction or a value out of its range)."""
+        fmt = PARAM_INT_FORMATS.get(param_type)
+        if fmt is None:
+            return float(value)
+        if not float(value).is_integer():
+            raise ValueError(f"{value!r} for an integer parameter")
+        try:
+            raw = struct.pack(fmt, int(value))
+        except struct.error:
+            raise ValueError(f"{value!r} out of range for MAV_PARAM_TYPE {param_type}") from None
+        if not self.param_bytewise:
+            return float(int(value))
+        return float(struct.unpack("<f", raw.ljust(4, b"\0"))[0])
+
+    def param_from_wire(self, wire: float, param_type: int) -> float:
+        """The value of a PARAM_VALUE's ``param_value`` of MAV_PARAM_TYPE ``param_type``."""
+        fmt = PARAM_INT_FORMATS.get(param_type)
+        if fmt is None or not self.param_bytewise:
+            return float(wire)
+        raw = struct.pack("<f", wire)[:struct.calcsize(fmt)]
+        return float(struct.unpack(fmt, raw)[0])
 
     def mode_name(self, custom_mode: int) -> str:
         """Human name of a heartbeat ``custom_mode``."""
@@ -167,8 +205,9 @@ class Flavour:
         return round(lat * 1e7), round(lon * 1e7), mission_origin.alt_m + u
 
     # ------------------------------------------------------------------ pilot actions
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
-        """Hold position without a pilot at ``sp`` (None: where it is)."""
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+        """Hold position without a pilot at ``sp`` (None: where it is); returns the mode key
+        the vehicle holds in (what its heartbeat will show)."""
         raise NotImplementedError
 
     async def land(self, link: VehicleLink) -> None:
@@ -195,6 +234,8 @@ class Px4Flavour(Flavour):
     earth_radius_m = EARTH_RADIUS_M
     setpoint_mode = "offboard"
     needs_prestream = True
+    param_bytewise = True
+    ground_mode = "hold"
     modes: ClassVar[dict[str, tuple[int, int]]] = {
         "offboard": (6, 0), "hold": (4, 3), "land": (4, 6), "rtl": (4, 5), "takeoff": (4, 2),
         "mission": (4, 4), "posctl": (3, 0)}
@@ -216,12 +257,15 @@ class Px4Flavour(Flavour):
         """PX4 takes the take-off altitude AMSL."""
         return alt_amsl_m
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
-        """A last target at ``sp`` (OFFBOARD holds on it), then Hold (AUTO.LOITER)."""
-        if sp is not None:
-            for _ in range(3):
-                await link.send_setpoint(sp)
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+        """In OFFBOARD: a target at ``sp`` that the link keeps re-sending (OFFBOARD holds on
+        it); otherwise, or without a target, PX4's Hold (AUTO.LOITER)."""
+        if sp is not None and self.is_mode(link.telemetry.custom_mode, "offboard"):
+            await link.send_setpoint(sp)
+            link.keep_setpoint(sp)
+            return "offboard"
         await link.set_mode("hold")
+        return "hold"
 
 
 class ArduPilotFlavour(Flavour):
@@ -263,7 +307,7 @@ class ArduPilotFlavour(Flavour):
         return geodetic_from_ned_ap(north_m, east_m, ref.lat_deg, ref.lon_deg,
                                     self.earth_radius_m)
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> None:
+    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
         """GUIDED with a position target at ``sp``; BRAKE if GUIDED is refused or there is no
         target to give. Never LOITER (it descends without a pilot's throttle)."""
         from gcs_service.links.base import CommandRefusedError
@@ -271,17 +315,18 @@ class ArduPilotFlavour(Flavour):
         tel = link.telemetry
         if sp is None:
             await link.set_mode("brake")
-            return
+            return "brake"
         if not self.is_mode(tel.custom_mode, "guided"):
             try:
                 await link.set_mode("guided")
             except CommandRefusedError as exc:
                 log.warning("%s: GUIDED refused for the hold (%s); BRAKE", link.vehicle_id, exc)
                 await link.set_mode("brake")
-                return
+                return "brake"
         for _ in range(3):  # UDP may drop one; the last one received is the target
             await link.send_setpoint(sp)
             await asyncio.sleep(0.02)
+        return "guided"
 
 
 FLAVOURS: dict[str, type[Flavour]] = {"px4": Px4Flavour, "ardupilot": ArduPilotFlavour}

@@ -35,10 +35,12 @@ from pymavlink.dialects.v20 import ardupilotmega as _apm
 
 from gcs_service.links.base import (
     HEARTBEAT_PERIOD_S,
+    KEEP_SETPOINT_HZ,
     LOST_AFTER_S,
     Clock,
     CommandRefusedError,
     LinkError,
+    ParamError,
     Telemetry,
     wait_ready,
 )
@@ -158,8 +160,11 @@ class MavlinkLink:
         self._peer: tuple[str, int] | None = (self.host, self.port) if self.mode_ == "out" \
             else None
         self._acks: dict[int, asyncio.Future[int]] = {}
+        #: parameter name → futures waiting for its next PARAM_VALUE (wire value, type)
+        self._param_waiters: dict[str, list[asyncio.Future[tuple[float, int]]]] = {}
         self._hb_task: asyncio.Task | None = None
         self._keeper_task: asyncio.Task | None = None
+        self._kept_task: asyncio.Task | None = None  # `keep_setpoint`'s re-sender
         self._t0 = self.clock.now()
         self.global_frame_origin: Geodetic | None = None  # `use_global_setpoints`
         self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
@@ -195,7 +200,9 @@ class MavlinkLink:
         await wait_ready(self, self.keeper, timeout_s, self.url)
 
     async def close(self) -> None:
-        """Stop the heartbeat and the stream keeper, close the socket; idempotent."""
+        """Stop the heartbeat, the stream keeper and a kept setpoint, close the socket;
+        idempotent."""
+        self._stop_keeping()
         for task in (self._hb_task, self._keeper_task):
             if task is not None:
                 task.cancel()
@@ -263,7 +270,29 @@ class MavlinkLink:
         self.send_setpoint_nowait(sp)
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
-        """`send_setpoint` without the coroutine (the streaming loop's fast path)."""
+        """`send_setpoint` without the coroutine (the streaming loop's fast path); ends a kept
+        setpoint."""
+        self._stop_keeping()
+        self._send_setpoint(sp)
+
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Re-send ``sp`` at `KEEP_SETPOINT_HZ` until the next setpoint, mode change or close."""
+        self._stop_keeping()
+        self._kept_task = asyncio.ensure_future(self._keep(sp))
+
+    async def _keep(self, sp: Setpoint) -> None:
+        t_next = self.clock.now()
+        while True:
+            self._send_setpoint(sp)
+            t_next += 1.0 / KEEP_SETPOINT_HZ
+            await self.clock.sleep_until(t_next)
+
+    def _stop_keeping(self) -> None:
+        if self._kept_task is not None:
+            self._kept_task.cancel()
+            self._kept_task = None
+
+    def _send_setpoint(self, sp: Setpoint) -> None:
         yaw = 0.0 if math.isnan(sp.yaw_rad) else sp.yaw_rad
         (vn, ve, vd), (an, ae, ad) = sp.vel_ned_m_s, sp.acc_ned_m_s2
         if self.global_frame_origin is not None:
@@ -322,6 +351,64 @@ class MavlinkLink:
         """MAV_CMD_REQUEST_MESSAGE (e.g. 49 GPS_GLOBAL_ORIGIN, 242 HOME_POSITION)."""
         await self.command(mav.MAV_CMD_REQUEST_MESSAGE, float(msg_id), name=f"request {msg_id}")
 
+    async def _param_value(self, name: str, send: Any, timeout_s: float,
+                           accept: Any = None) -> tuple[float, int]:
+        """Send ``send`` (a message), resent every ``command_timeout_s``, until a PARAM_VALUE
+        for ``name`` satisfies ``accept(value, type)`` (any, without it) or ``timeout_s``
+        passes (clock s); ParamError then, saying whether any PARAM_VALUE came."""
+        loop = asyncio.get_running_loop()
+        deadline = self.clock.now() + timeout_s
+        heard: tuple[float, int] | None = None
+        while self.clock.now() < deadline:
+            self._send(send)
+            resend = min(deadline, self.clock.now() + self.command_timeout_s)
+            while self.clock.now() < resend:
+                fut: asyncio.Future[tuple[float, int]] = loop.create_future()
+                self._param_waiters.setdefault(name, []).append(fut)
+                try:
+                    heard = await asyncio.wait_for(
+                        fut, self.clock.to_wall(max(0.0, resend - self.clock.now())))
+                except TimeoutError:
+                    break
+                finally:
+                    waiting = self._param_waiters.get(name, [])
+                    if fut in waiting:
+                        waiting.remove(fut)
+                if accept is None or accept(*heard):
+                    return heard
+        if heard is None:
+            raise ParamError(self.vehicle_id, name, f"no PARAM_VALUE within {timeout_s:g} s "
+                             "(unknown to the firmware?)")
+        value = self.flavour.param_from_wire(*heard)
+        raise ParamError(self.vehicle_id, name, f"the vehicle kept {value:g}")
+
+    async def get_param(self, name: str, timeout_s: float = 3.0) -> float:
+        """PARAM_REQUEST_READ by name until PARAM_VALUE answers; its value (integers decoded
+        as the flavour encodes them)."""
+        return self.flavour.param_from_wire(*await self._read_param(name, timeout_s))
+
+    async def _read_param(self, name: str, timeout_s: float) -> tuple[float, int]:
+        if not 0 < len(name) <= 16:
+            raise ValueError(f"{self.vehicle_id}: parameter name {name!r}: 1 to 16 characters")
+        msg = self._enc.param_request_read_encode(self.system_id, 1, name.encode(), -1)
+        return await self._param_value(name, msg, timeout_s)
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> None:
+        """PARAM_SET in the parameter's own type (read first), resent until the PARAM_VALUE
+        echo carries ``value``; ParamError naming the parameter otherwise."""
+        _, ptype = await self._read_param(name, timeout_s)
+        try:
+            wire = self.flavour.param_to_wire(value, ptype)
+        except ValueError as exc:
+            raise ParamError(self.vehicle_id, name, str(exc)) from None
+
+        def taken(w: float, t: int) -> bool:
+            return math.isclose(self.flavour.param_from_wire(w, t), value, rel_tol=1e-6,
+                                abs_tol=1e-6)
+
+        msg = self._enc.param_set_encode(self.system_id, 1, name.encode(), wire, ptype)
+        await self._param_value(name, msg, timeout_s, taken)
+
     async def arm(self) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1)."""
         await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, name="arm")
@@ -334,16 +421,18 @@ class MavlinkLink:
                            name="takeoff")
 
     async def set_mode(self, mode: str) -> None:
-        """DO_SET_MODE with the flavour's encoding of the mode key (`Flavour.modes`)."""
+        """DO_SET_MODE with the flavour's encoding of the mode key (`Flavour.modes`); ends a
+        kept setpoint."""
         try:
             params = self.flavour.mode_params(mode)
         except ValueError as exc:
             raise ValueError(f"{self.vehicle_id}: {exc}") from None
+        self._stop_keeping()
         await self.command(mav.MAV_CMD_DO_SET_MODE, *params, name=f"set mode {mode}")
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
-        await self.flavour.hold(self, sp)
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`); the mode it holds in."""
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """Land where it is (`Flavour.land`)."""
@@ -440,3 +529,9 @@ class MavlinkLink:
             text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
             t.statustext.append(text.rstrip("\x00"))
             t.statustext_log.append((time.time(), int(m.severity), text.rstrip("\x00")))
+        elif mtype == "PARAM_VALUE":
+            pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(
+                "ascii", "replace")
+            for fut in self._param_waiters.pop(pid.rstrip("\x00"), []):
+                if not fut.done():
+                    fut.set_result((float(m.param_value), int(m.param_type)))

@@ -30,14 +30,18 @@ from mavsdk.asyncio import Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+from mavsdk.plugins.param import ParamError as MavsdkParamError
+from mavsdk.plugins.param import ParamResult
 
 from gcs_service.links.base import (
     LOST_AFTER_S,
     Clock,
     CommandRefusedError,
     LinkError,
+    ParamError,
     Telemetry,
     wait_ready,
 )
@@ -102,7 +106,7 @@ def _in_daemon_thread(fn: Any, *args: Any) -> asyncio.Future:
 
 
 class MavsdkLink:
-    """A `VehicleLink` over MAVSDK (PX4 flavour; ArduPilot works for arm/takeoff/guided)."""
+    """A `VehicleLink` over MAVSDK (PX4 and ArduPilot flavours)."""
 
     def __init__(self, vehicle_id: str, url: str, system_id: int = 1,
                  autopilot: str | Flavour = "px4", clock: Clock | None = None, *,
@@ -121,11 +125,11 @@ class MavsdkLink:
         self._action: ActionAsync | None = None
         self._offboard: OffboardAsync | None = None
         self._direct: MavlinkDirectAsync | None = None
+        self._param: ParamAsync | None = None
         self._tasks: list[asyncio.Task] = []
         self._offboard_active = False
         self._yaw_deg = 0.0
-        self._pending_sp: Setpoint | None = None
-        self._sp_task: asyncio.Task | None = None
+        self._sender: _SetpointSender | None = None
         self.stats = {"sent": 0, "frames": 0, "errors": 0}
         self.keeper = StreamKeeper(vehicle_id, self.flavour.streams, self.clock.now,
                                    self._keeper_command, None,
@@ -151,6 +155,7 @@ class MavsdkLink:
         self._system = system
         self._action, self._offboard = ActionAsync(system), OffboardAsync(system)
         self._direct = MavlinkDirectAsync(system)
+        self._param = ParamAsync(system)
         for name in _WATCHED:
             self._tasks.append(asyncio.create_task(self._watch(name),
                                                    name=f"mavsdk-{self.vehicle_id}-{name}"))
@@ -176,8 +181,11 @@ class MavsdkLink:
         """COMMAND_LONG through MavlinkDirect; the MAV_RESULT of its ACK, None without one."""
         direct = self._need(self._direct)
         p = [*params, *([0.0] * (7 - len(params)))]
+        # NaN ("not given", e.g. NAV_TAKEOFF's latitude) travels as JSON null: MavlinkDirect
+        # rejects a NaN token and puts null on the wire as NaN
         fields = {"target_system": self.system_id, "target_component": 1, "command": command,
-                  "confirmation": 0, **{f"param{i + 1}": float(v) for i, v in enumerate(p)}}
+                  "confirmation": 0, **{f"param{i + 1}": None if math.isnan(v) else float(v)
+                                        for i, v in enumerate(p)}}
         msg = MavlinkMessage("COMMAND_LONG", self.gcs_system_id, 190, self.system_id, 1,
                              json.dumps(fields))
         try:
@@ -200,22 +208,64 @@ class MavsdkLink:
         if result != 0:
             raise CommandRefusedError(self.vehicle_id, f"request {msg_id}", result)
 
+    async def _param_call(self, name: str, fn: Any, *args: Any) -> Any:
+        """One blocking Param plugin call in a daemon thread, under `COMMAND_DEADLINE_S`."""
+        try:
+            return await asyncio.wait_for(_in_daemon_thread(fn, name, *args),
+                                          self.clock.to_wall(COMMAND_DEADLINE_S))
+        except TimeoutError:
+            raise ParamError(self.vehicle_id, name, "no answer within "
+                             f"{COMMAND_DEADLINE_S:g} s") from None
+
+    async def _param_type(self, name: str) -> tuple[str, float]:
+        """("float" | "int", value): MAVSDK reads a float parameter with get_param_float and
+        answers WRONG_TYPE for an integer one."""
+        plugin = self._need(self._param)._plugin
+        try:
+            return "float", float(await self._param_call(name, plugin.get_param_float))
+        except MavsdkParamError as exc:
+            if exc.result != ParamResult.WRONG_TYPE:
+                raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+        try:
+            return "int", float(await self._param_call(name, plugin.get_param_int))
+        except MavsdkParamError as exc:
+            raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+
+    async def get_param(self, name: str) -> float:
+        """Param plugin: get_param_float, or get_param_int for an integer parameter."""
+        return (await self._param_type(name))[1]
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Param plugin: read the parameter's type first (PX4 ignores a PARAM_SET of another
+        type), then set_param_float / set_param_int; MAVSDK waits for the PARAM_VALUE echo."""
+        plugin = self._need(self._param)._plugin
+        kind, _ = await self._param_type(name)
+        if kind == "int" and not float(value).is_integer():
+            raise ParamError(self.vehicle_id, name, f"{value!r} for an integer parameter")
+        try:
+            if kind == "int":
+                await self._param_call(name, plugin.set_param_int, int(value))
+            else:
+                await self._param_call(name, plugin.set_param_float, float(value))
+        except MavsdkParamError as exc:
+            raise ParamError(self.vehicle_id, name, f"MAVSDK {exc.result.name}") from None
+
     async def close(self) -> None:
         """Cancel the subscriptions and destroy the plugins and the MAVSDK instance."""
-        if self._sp_task is not None:
-            self._tasks.append(self._sp_task)
-            self._sp_task = None
+        if self._sender is not None:
+            self._sender.close()
+            self._sender = None
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
-        for plugin in (self._offboard, self._action, self._direct):
+        for plugin in (self._offboard, self._action, self._direct, self._param):
             if plugin is not None:
                 with contextlib.suppress(Exception):
                     plugin.destroy()
-        self._offboard = self._action = self._direct = None
+        self._offboard = self._action = self._direct = self._param = None
         if self._mavsdk is not None:
             with contextlib.suppress(Exception):
                 self._mavsdk.destroy()
@@ -296,19 +346,27 @@ class MavsdkLink:
             raise LinkError(f"{self.vehicle_id}: link not open")
         return plugin
 
-    async def _call(self, what: str, coro: Any) -> None:
+    async def _call(self, what: str, plugin: Any, method: str) -> None:
+        """One blocking Action/Offboard call (``plugin._plugin.<method>()``) in a daemon thread
+        under `COMMAND_DEADLINE_S` (see `command_long`); its failure (ActionError,
+        OffboardError, no answer) is a `CommandRefusedError` carrying the reason."""
+        fn = getattr(self._need(plugin)._plugin, method)
         try:
-            await coro
+            await asyncio.wait_for(_in_daemon_thread(fn),
+                                   self.clock.to_wall(COMMAND_DEADLINE_S))
+        except TimeoutError:
+            raise CommandRefusedError(self.vehicle_id, what, None,
+                                      f"no answer within {COMMAND_DEADLINE_S:g} s") from None
         except Exception as exc:  # ActionError / OffboardError carry the reason
             raise CommandRefusedError(self.vehicle_id, what, None, str(exc)) from exc
 
     async def arm(self) -> None:
         """Action.arm()."""
-        await self._call("arm", self._need(self._action).arm())
+        await self._call("arm", self._action, "arm")
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """Hold without a pilot, the flavour's way (`Flavour.hold`)."""
-        await self.flavour.hold(self, sp)
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """Hold without a pilot, the flavour's way (`Flavour.hold`); the mode it holds in."""
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """Land where it is (`Flavour.land`)."""
@@ -317,7 +375,7 @@ class MavsdkLink:
     async def return_home(self) -> None:
         """Action.return_to_launch()."""
         self._offboard_active = False
-        await self._call("return to launch", self._need(self._action).return_to_launch())
+        await self._call("return to launch", self._action, "return_to_launch")
 
     def use_global_setpoints(self, mission_origin: Geodetic | None) -> None:
         """MAVSDK's Offboard plugin sends LOCAL_NED only: GLOBAL_INT is not offered here."""
@@ -326,29 +384,36 @@ class MavsdkLink:
                         "sending LOCAL_NED", self.vehicle_id)
 
     async def takeoff(self, alt_amsl_m: float, alt_rel_home_m: float) -> None:
-        """Action.takeoff() to the autopilot's own take-off altitude (MIS_TAKEOFF_ALT).
-
-        MAVSDK sets the altitude through a parameter (`set_takeoff_altitude`), which not every
-        autopilot (nor the simulator) offers; the execution flies to the start altitude in
-        OFFBOARD afterwards, so the take-off height only needs to be a safe one.
-        """
-        await self._call("takeoff", self._need(self._action).takeoff())
+        """MAV_CMD_NAV_TAKEOFF through MavlinkDirect, param 7 as the flavour takes it (PX4
+        AMSL, ArduPilot above home), as the pymavlink link sends it. (Action.takeoff() flies to
+        MIS_TAKEOFF_ALT, which MAVSDK's set_takeoff_altitude sets as a parameter: on PX4 SITL
+        those climbs ended 1.3-2.6 m up for targets of 1.5 and 2.5 m.)"""
+        alt = self.flavour.takeoff_param7(alt_amsl_m, alt_rel_home_m)
+        result = await self.command_long(22, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt)
+        if result != 0:
+            raise CommandRefusedError(self.vehicle_id, "takeoff", result,
+                                      self.telemetry.statustext[-1]
+                                      if self.telemetry.statustext else "")
 
     async def set_mode(self, mode: str) -> None:
-        """offboard/guided → Offboard.start(); hold → Offboard.stop() (→ Hold) and
-        Action.hold(); land → Action.land(); any other flavour mode → DO_SET_MODE."""
-        if mode == self.flavour.setpoint_mode:
-            await self._call("offboard start", self._need(self._offboard).start())
+        """PX4: offboard → Offboard.start() (MAVSDK needs a setpoint first: the execution
+        streams before), hold → Offboard.stop() (→ Hold) and Action.hold(), land →
+        Action.land(). ArduPilot, and any other mode: DO_SET_MODE with the flavour's encoding —
+        GUIDED is entered before arming, when MAVSDK has no setpoint to start offboard with,
+        and follows the setpoints the Offboard plugin streams once the first is set."""
+        px4 = self.flavour.name == "px4"
+        if px4 and mode == "offboard":
+            await self._call("offboard start", self._offboard, "start")
             self._offboard_active = True
-        elif mode == "hold":
+        elif px4 and mode == "hold":
             if self._offboard_active:
                 self._offboard_active = False
                 with contextlib.suppress(CommandRefusedError):
-                    await self._call("offboard stop", self._need(self._offboard).stop())
-            await self._call("hold", self._need(self._action).hold())
-        elif mode == "land":
+                    await self._call("offboard stop", self._offboard, "stop")
+            await self._call("hold", self._action, "hold")
+        elif px4 and mode == "land":
             self._offboard_active = False
-            await self._call("land", self._need(self._action).land())
+            await self._call("land", self._action, "land")
         else:
             try:
                 params = self.flavour.mode_params(mode)
@@ -359,29 +424,72 @@ class MavsdkLink:
             if result != 0:
                 raise CommandRefusedError(self.vehicle_id, f"set mode {mode}", result)
 
-    def send_setpoint_nowait(self, sp: Setpoint) -> None:
-        """Queue ``sp``; one send at a time, a newer setpoint replaces a queued one."""
-        self._pending_sp = sp
-        if self._sp_task is None or self._sp_task.done():
-            self._sp_task = asyncio.ensure_future(self._drain_setpoints())
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """The Offboard plugin re-sends the last setpoint by itself (20 Hz) until offboard
+        stops: sending ``sp`` is enough."""
+        self.send_setpoint_nowait(sp)
 
-    async def _drain_setpoints(self) -> None:
-        while self._pending_sp is not None:
-            sp, self._pending_sp = self._pending_sp, None
-            await self.send_setpoint(sp)
+    def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        """Hand ``sp`` to the link's setpoint thread (`_SetpointSender`): one send at a time,
+        a newer setpoint replaces one not yet sent; never blocks the event loop."""
+        off = self._need(self._offboard)
+        if self._sender is None:
+            self._sender = _SetpointSender(off._plugin, self.stats, f"mavsdk-sp-{self.vehicle_id}")
+        if not math.isnan(sp.yaw_rad):
+            self._yaw_deg = math.degrees(sp.yaw_rad)
+        self._sender.put(sp, self._yaw_deg)
 
     async def send_setpoint(self, sp: Setpoint) -> None:
         """Offboard.set_position_velocity_acceleration_ned (yaw in degrees; MAVSDK always
-        commands yaw, so an uncommanded yaw holds the last heading sent)."""
-        off = self._need(self._offboard)
-        if not math.isnan(sp.yaw_rad):
-            self._yaw_deg = math.degrees(sp.yaw_rad)
-        yaw = self._yaw_deg
-        (n, e, d), (vn, ve, vd), (an, ae, ad) = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
-        try:
-            await off.set_position_velocity_acceleration_ned(
-                PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
-                AccelerationNed(an, ae, ad))
-            self.stats["sent"] += 1
-        except Exception:
-            self.stats["errors"] += 1
+        commands yaw, so an uncommanded yaw holds the last heading sent), from the link's own
+        thread (`send_setpoint_nowait`)."""
+        self.send_setpoint_nowait(sp)
+
+
+class _SetpointSender:
+    """A daemon thread that sends the newest setpoint given to it through the Offboard plugin.
+
+    The plugin's calls block; on the asyncio default executor they queued behind the service's
+    other blocking work (ledger transactions, certification), and on PX4 SITL one link's
+    setpoints stopped for 3 s while the others flew on (issue 17): the vehicle held its last
+    target until the tracking watchdog aborted the flight. A thread of its own per link."""
+
+    def __init__(self, offboard: Any, stats: dict, name: str) -> None:
+        self._offboard, self._stats = offboard, stats
+        self._cv = threading.Condition()
+        self._next: tuple[Setpoint, float] | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, sp: Setpoint, yaw_deg: float) -> None:
+        """Send ``sp`` next (replacing one not yet sent)."""
+        with self._cv:
+            self._next = (sp, yaw_deg)
+            self._cv.notify()
+
+    def close(self, wait_s: float = 1.0) -> None:
+        """Stop the thread after its current send (waited for up to ``wait_s``, so the plugin
+        is not destroyed under it)."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        self._thread.join(wait_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._next is None and not self._closed:
+                    self._cv.wait()
+                if self._closed:
+                    return
+                assert self._next is not None
+                (sp, yaw), self._next = self._next, None
+            (n, e, d), (vn, ve, vd), (an, ae, ad) = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
+            try:
+                self._offboard.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
+                    AccelerationNed(an, ae, ad))
+                self._stats["sent"] += 1
+            except Exception:
+                self._stats["errors"] += 1

@@ -7,15 +7,17 @@ towards its target at up to ``speed_m_s``; the ground is its origin's altitude (
 Rules kept (both as the real firmware, see `gcs_service.links.flavours`):
 
 - PX4: boots in Hold; OFFBOARD only after setpoints streamed > 1 s (else TEMPORARILY_REJECTED,
-  result 1) and Hold when they stop for 1 s; NAV_TAKEOFF (armed, landed) climbs to param 7
-  (AMSL), then Hold; Land descends and disarms.
+  result 1) and Hold when they stop for 1 s (`keep_setpoint` keeps them coming); NAV_TAKEOFF
+  (armed, landed) climbs to param 7 (AMSL), then Hold; Land descends and disarms.
 - ArduPilot: boots in STABILIZE; NAV_TAKEOFF only in GUIDED, armed and landed, param 7 above
   home; GUIDED follows position targets (forever); BRAKE holds; **LOITER, POSHOLD and ALT_HOLD
   descend at 2.5 m/s** (no RC throttle) and land; LAND descends and disarms.
 - Both: RTL flies back over the point where it was armed, then lands.
 
 ``log`` records every command and mode change, e.g. ``["set_mode guided", "arm", "takeoff
-3.0", ...]``; ``setpoints`` counts targets received.
+3.0", "set_param MPC_XY_P 1.8", ...]``; ``setpoints`` counts targets received; ``params`` holds
+the vehicle's parameters (`DEFAULT_PARAMS` of its flavour unless given: an unknown name is a
+`ParamError`, as the firmware answers nothing for it).
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ import time
 
 import numpy as np
 
-from gcs_service.links.base import LOST_AFTER_S, Clock, CommandRefusedError, LinkError, Telemetry
+from gcs_service.links.base import (
+    LOST_AFTER_S,
+    Clock,
+    CommandRefusedError,
+    LinkError,
+    ParamError,
+    Telemetry,
+)
 from gcs_service.links.flavours import IN_AIR, LANDING, ON_GROUND, TAKEOFF, Flavour, flavour_for
 from gcs_service.setpoints import Setpoint
 from planning_core.geodesy import Geodetic
@@ -35,6 +44,15 @@ from planning_core.geodesy import Geodetic
 DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
 ARDUPILOT_THROTTLE_MODES = ("LOITER", "POSHOLD", "ALT_HOLD")
 DENIED, TEMPORARILY_REJECTED, FAILED = 2, 1, 4
+#: a few parameters each firmware has, at its defaults (PX4 main 2026-03, ArduCopter 4.8)
+DEFAULT_PARAMS: dict[str, dict[str, float]] = {
+    "px4": {"MPC_XY_P": 0.95, "MPC_XY_VEL_P_ACC": 1.8, "MPC_XY_VEL_I_ACC": 0.4,
+            "MPC_XY_VEL_D_ACC": 0.2, "MPC_Z_P": 1.0, "MPC_Z_VEL_P_ACC": 4.0,
+            "MPC_Z_VEL_I_ACC": 2.0, "COM_OF_LOSS_T": 1.0, "MIS_TAKEOFF_ALT": 2.5,
+            "GF_ACTION": 1.0, "COM_RC_IN_MODE": 3.0},
+    "ardupilot": {"ARMING_CHECK": 1.0, "FENCE_ENABLE": 0.0, "FS_GCS_ENABLE": 0.0,
+                  "WPNAV_SPEED": 1000.0, "PSC_POSXY_P": 1.0},
+}
 
 
 class MemoryLink:
@@ -45,7 +63,7 @@ class MemoryLink:
                  origin: Geodetic = DEFAULT_ORIGIN,
                  start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  extended_sys_state: bool = True, speed_m_s: float = 4.0,
-                 rate_hz: float = 50.0) -> None:
+                 rate_hz: float = 50.0, params: dict[str, float] | None = None) -> None:
         self.flavour = flavour_for(autopilot)
         self.vehicle_id, self.system_id, self.autopilot = vehicle_id, system_id, \
             self.flavour.name
@@ -63,10 +81,13 @@ class MemoryLink:
         self.radio = True  # False: the vehicle goes silent (heartbeat loss)
         self.log: list[str] = []
         self.setpoints = 0
+        self.params = dict(DEFAULT_PARAMS.get(self.flavour.name, {}) if params is None
+                           else params)
         self.global_origin: Geodetic | None = None
         self._stream_start: float | None = None
         self._last_sp_s = -math.inf
         self._last_sp: Setpoint | None = None
+        self.kept: Setpoint | None = None  # `keep_setpoint`: re-sent every step
         self._task: asyncio.Task | None = None
         self._t0 = self.clock.now()
 
@@ -118,6 +139,18 @@ class MemoryLink:
         """Answered at once (the origin is always known)."""
         self.log.append(f"request {msg_id}")
 
+    async def get_param(self, name: str) -> float:
+        """The parameter's value; ParamError for a name the vehicle lacks."""
+        if name not in self.params:
+            raise ParamError(self.vehicle_id, name, "no PARAM_VALUE (unknown to the firmware?)")
+        return self.params[name]
+
+    async def set_param(self, name: str, value: float) -> None:
+        """Set an existing parameter (logged); ParamError for a name the vehicle lacks."""
+        await self.get_param(name)
+        self.log.append(f"set_param {name} {value:g}")
+        self.params[name] = float(value)
+
     async def arm(self) -> None:
         """Arm (PX4: not in Land; ArduPilot: not in LAND/BRAKE)."""
         self.log.append("arm")
@@ -150,6 +183,7 @@ class MemoryLink:
         self.flavour.mode_params(mode)  # ValueError for a mode the flavour lacks
         name = self.flavour.mode_name(self.flavour.custom_mode(mode))
         self.log.append(f"set_mode {mode}")
+        self.kept = None
         if name == "OFFBOARD" and not self._stream_ok():
             self._refuse(f"set mode {mode}", TEMPORARILY_REJECTED)
         self.mode = name
@@ -165,10 +199,10 @@ class MemoryLink:
         elif name == "RTL":
             self.target = np.array([*self.launch_ned_m[:2], self.pos[2]])
 
-    async def hold(self, sp: Setpoint | None) -> None:
-        """The flavour's pilotless hold."""
+    async def hold(self, sp: Setpoint | None) -> str | None:
+        """The flavour's pilotless hold; the mode it holds in."""
         self.log.append("hold")
-        await self.flavour.hold(self, sp)
+        return await self.flavour.hold(self, sp)
 
     async def land(self) -> None:
         """The flavour's landing."""
@@ -182,7 +216,17 @@ class MemoryLink:
         """Receive one target (followed in OFFBOARD / airborne GUIDED)."""
         self.send_setpoint_nowait(sp)
 
+    def keep_setpoint(self, sp: Setpoint) -> None:
+        """Re-sent at every step until the next setpoint or mode change (logged "keep")."""
+        self.log.append("keep")
+        self.send_setpoint_nowait(sp)
+        self.kept = sp
+
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
+        self.kept = None
+        self._receive(sp)
+
+    def _receive(self, sp: Setpoint) -> None:
         now = self.clock.now()
         if now - self._last_sp_s > 0.5:
             self._stream_start = now
@@ -223,6 +267,8 @@ class MemoryLink:
     def step(self, dt_s: float) -> None:
         """Advance the vehicle by ``dt_s`` vehicle seconds."""
         now = self.clock.now()
+        if self.kept is not None:
+            self._receive(self.kept)
         if self.mode == "OFFBOARD" and now - self._last_sp_s > 1.0:
             self.mode, self.target = "HOLD", self.pos.copy()  # COM_OF_LOSS_T
         if not self.armed:

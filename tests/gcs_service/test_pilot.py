@@ -16,6 +16,7 @@ from gcs_service.links import ArduPilotFlavour, Clock, Px4Flavour, Telemetry, fl
 from gcs_service.links.flavours import IN_AIR, ON_GROUND
 from gcs_service.links.memory import MemoryLink
 from gcs_service.setpoints import VehicleFrame, hold_setpoint
+from gcs_service.tuning import TRACKING_PARAMS
 from planning_core.geodesy import Geodetic
 from planning_core.mission import LinkSpec
 from planning_core.trajectory import PiecewisePolynomial
@@ -92,11 +93,16 @@ def test_pilot_sequence_and_end_hold() -> None:
             run = await asyncio.wait_for(ex.wait("m1"), 60)
             assert run.abort is None, run.abort and run.abort.message
             p, a = factory.links["p"], factory.links["a"]
+            gains = TRACKING_PARAMS["px4"]  # set before arming, each confirmed
+            assert p.log[:len(gains)] == [f"set_param {k} {v:g}" for k, v in gains.items()]
+            assert all(p.params[k] == v for k, v in gains.items())
+            p.log = p.log[len(gains):]
             assert p.log[0] == "arm" and p.log[1] == "takeoff 490.0"  # PX4: AMSL
-            assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "set_mode hold"]
+            # PX4 holds in OFFBOARD on a target the link keeps sending (its Hold wanders)
+            assert "set_mode offboard" in p.log and p.log[-2:] == ["hold", "keep"]
             assert a.log[:3] == ["set_mode guided", "arm", "takeoff 2.0"]  # above home
             assert a.log[-1] == "hold" and not any("loiter" in e for e in a.log)
-            assert p.mode == "HOLD" and a.mode == "GUIDED" and p.armed and a.armed
+            assert p.mode == "OFFBOARD" and a.mode == "GUIDED" and p.armed and a.armed
             for link, goal in ((p, (0.0, 4.0, -2.0)), (a, (3.0, 4.0, -2.0))):
                 assert math.dist(link.pos, goal) < 0.05
                 assert await _altitude_kept(link, 5.0) < 0.05
@@ -127,7 +133,7 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
             assert r.abort is not None and r.abort.message == "aborted by request"
             p, a = factory.links["p"], factory.links["a"]
             assert a.mode == "GUIDED" and not any("loiter" in e for e in a.log)
-            assert p.mode == "HOLD"
+            assert p.mode == "OFFBOARD" and p.log[-1] == "keep"
             assert 0.3 < a.pos[1] < 3.7  # stopped mid-plan, where it was
             here = a.pos.copy()
             assert await _altitude_kept(a, 5.0) < 0.05 and math.dist(a.pos, here) < 0.3
@@ -138,6 +144,40 @@ def test_abort_holds_in_guided_not_loiter_and_land_lands() -> None:
                 await link.land()
             await p.clock.sleep(5.0)
             assert p.pos[2] == a.pos[2] == 0.0 and not p.armed and not a.armed
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_tracking_gains_can_be_left_to_the_operator() -> None:
+    async def run() -> None:
+        factory = Factory()
+        ex = _execution(factory, tracking_params=False)
+        try:
+            await ex.execute(await flight_clearance("m5", MISSION, PLAN))
+            r = await asyncio.wait_for(ex.wait("m5"), 60)
+            assert r.abort is None, r.abort and r.abort.message
+            p = factory.links["p"]
+            assert not any(e.startswith("set_param") for e in p.log), p.log
+            assert p.params["MPC_XY_P"] == 0.95  # the firmware's default, untouched
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_a_vehicle_without_the_gain_aborts_before_arming_naming_it() -> None:
+    async def run() -> None:
+        factory = Factory(params={"MPC_XY_P": 0.95})  # a firmware without the others
+        ex = _execution(factory)
+        try:
+            await ex.execute(await flight_clearance("m6", MISSION, PLAN))
+            r = await asyncio.wait_for(ex.wait("m6"), 60)
+            assert r.abort is not None and r.abort.field == "vehicles.p"
+            assert "MPC_XY_VEL_P_ACC" in r.abort.message, r.abort.message
+            assert "GCS_TRACKING_PARAMS" in r.abort.message
+            assert not factory.links["p"].armed and "arm" not in factory.links["p"].log
         finally:
             await ex.close()
 
