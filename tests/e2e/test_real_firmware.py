@@ -74,8 +74,13 @@ def reversed_mission(doc: dict) -> dict:
 
 def skip_reason(fw: str) -> str | None:
     """Why the real-firmware tests of ``fw`` do not run (None: they do)."""
-    if os.environ.get("CORRIDOR_SITL_TESTS", "1") == "0":
+    switch = os.environ.get("CORRIDOR_SITL_TESTS", "")
+    if switch == "0":
         return "real-firmware tests turned off (CORRIDOR_SITL_TESTS=0)"
+    if fw == "px4" and switch != "1":
+        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): on a quiet fresh-clone "
+                "run the first flight of a fresh PX4 fleet failed once while the next two "
+                "passed (issue 17)")
     if find_firmware(fw) is None:
         return missing_reason(fw)
     return None
