@@ -26,17 +26,17 @@ import numpy as np
 from planning_core.assignment import meets_matrix, search_assignment
 from planning_core.compare import QP_TIME_FACTORS
 from planning_core.miqp import (
-    MIQP_TIGHTEN,
-    MiqpResult,
     miqp_from_sto,
     solve_miqp,
     uniform_durations,
 )
+from planning_core.miqp_model import MIQP_TIGHTEN, MiqpResult
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_vehicle
-from planning_core.qp import _spline_space_cached, solve_fixed_assignment_qp
+from planning_core.qp import solve_fixed_assignment_qp
 from planning_core.scenarios import load_scenario
 from planning_core.socp import _time_blocks, solve_fixed_assignment_socp
+from planning_core.spline_space import _spline_space_cached
 
 
 def log(msg: str) -> None:

@@ -20,9 +20,10 @@ import numpy as np
 from planning_core.certify import TrajectoryCertificate
 from planning_core.mission import Mission
 from planning_core.occupancy import build_occupancy
-from planning_core.pipeline import VehiclePlan, plan_vehicle
+from planning_core.pipeline import plan_vehicle
 from planning_core.sto import StoParams
 from planning_core.trajectory import PiecewisePolynomial
+from planning_core.vehicle_plan import VehiclePlan
 
 QP_TIME_FACTORS = (1.0, 1.05, 1.1, 1.2, 1.35, 1.5)
 COLUMNS = ("runtime_s", "jerk_cost", "total_time_s", "max_velocity_violation",
@@ -47,9 +48,9 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
     one, and "plan" the STO-L2 VehiclePlan, for figures.
     """
+    from planning_core.fixed_time import FixedTimeProblem
     from planning_core.miqp import MIQP_WALL_CLOCK_S, miqp_from_sto
-    from planning_core.qp import solve_fixed_assignment_qp
-    from planning_core.socp import solve_fixed_assignment_socp
+    from planning_core.solve import solve
 
     say = progress or (lambda _msg: None)
     vehicle = mission.vehicles[0]
@@ -79,9 +80,9 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     found["plan"] = vp
     found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
     say("compare: sto-l2+socp ...")
-    socp = solve_fixed_assignment_socp(vp.problem.start_m, vp.problem.goal_m, polys,
-                                       vp.segment_corridor, vp.sto.durations_s, vehicle.v_max,
-                                       vehicle.a_max)
+    fixed = FixedTimeProblem(vp.problem.start_m, vp.problem.goal_m, polys, vp.sto.durations_s,
+                             vehicle.v_max, vehicle.a_max, vp.segment_corridor)
+    socp = solve(fixed, "socp")
     rows.append({
         "method": "sto-l2+socp", "runtime_s": vp.sto.runtime_s + socp.runtime_s,
         "jerk_cost": socp.jerk_cost if socp.success else None,
@@ -99,9 +100,8 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
     qp_runtime = 0.0
     for factor in QP_TIME_FACTORS:
         durations = vp.sto.durations_s * factor
-        qp = solve_fixed_assignment_qp(vp.problem.start_m, vp.problem.goal_m, polys,
-                                       vp.segment_corridor, durations, vehicle.v_max,
-                                       vehicle.a_max, vp.sto.waypoints_m)
+        qp = solve(replace(fixed, durations_s=durations), "qp",
+                   warm_waypoints=vp.sto.waypoints_m)
         qp_runtime += qp.runtime_s
         if qp.success:
             break
@@ -113,7 +113,7 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         "time_factor": factor, "certified_after_repair": bool(qp.success),
     })
     if qp.success:
-        assert qp.coefficients is not None  # a successful QpResult carries its coefficients
+        assert qp.coefficients is not None  # a successful result carries its coefficients
         found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
     if include_miqp:
         limit_s = MIQP_WALL_CLOCK_S if miqp_time_limit_s is None else miqp_time_limit_s
@@ -128,14 +128,16 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
             rows.append({
                 "method": name, "runtime_s": res.runtime_s,
                 "jerk_cost": res.jerk_cost if res.success else None,
-                "total_time_s": float(np.sum(res.durations_s)),
+                "total_time_s": float(np.sum(res.durations_s if res.durations_s is not None
+                                             else np.nan)),
                 **_violations(res.certificate if res.success else None),
                 "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
                 "window": res.window,
                 "certified_after_repair": bool(res.success),
             })
-            if res.success and res.coefficients is not None:
-                found[name] = PiecewisePolynomial(res.durations_s, res.coefficients, vehicle.t0_s)
+            traj = res.trajectory(vehicle.t0_s)
+            if res.success and traj is not None:
+                found[name] = traj
     return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
              for k, v in row.items()} for row in rows]
 

@@ -36,14 +36,33 @@ import numpy as np
 from planning_core.certify import min_separation
 from planning_core.errors import InternalPlanningError, PlanningError
 from planning_core.mission import PlannerParams
-from planning_core.pipeline import (
-    Conflict,
-    DeconflictionReport,
-    VehiclePlan,
-    metrics_of,
-    optimise_and_certify,
-)
+from planning_core.refine import optimise_and_certify
 from planning_core.trajectory import PiecewisePolynomial
+from planning_core.vehicle_plan import VehiclePlan, metrics_of
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """Two vehicles closer than required: minimum distance and when it happens."""
+
+    vehicle_a: str
+    vehicle_b: str
+    min_distance_m: float
+    required_m: float
+    time_s: float
+
+
+@dataclass(frozen=True)
+class DeconflictionReport:
+    """Rounds of the deconfliction loop and the exact separation certificate after it."""
+
+    rounds: tuple[dict, ...] = ()
+    min_separation_m: float = float("inf")
+    conflict_free: bool = True
+    conflicts: tuple[Conflict, ...] = ()
+    runtime_s: float = 0.0
+    initial_min_separation_m: float = float("inf")
+    initial_conflicts: tuple[Conflict, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -505,10 +524,10 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
     separating planes, the fixed-assignment SOCP, the exact certificate. None if no lattice
     route (arriving by `arrive_by_s`, when given: the search's horizon), no separable pieces
     or no certified SOCP solution within the budgets."""
-    from planning_core.pipeline import _certify
     from planning_core.separation import build_pieces
     from planning_core.socp import solve_fixed_assignment_socp
     from planning_core.spacetime import space_time_search, steps_to
+    from planning_core.vehicle_plan import certify_on_corridor
 
     v = plan.vehicle
     grid = ctx.grids.get(v.radius_m)
@@ -542,7 +561,7 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
         if not res.success or res.coefficients is None:
             continue
         traj = PiecewisePolynomial(pieces.durations_s, res.coefficients, pieces.t0_s)
-        cert = _certify(traj, pieces.corridor, sigma, v)
+        cert = certify_on_corridor(traj, pieces.corridor, sigma, v)
         if not cert.feasible:
             continue
         note = (f"re-routed in space and time ({len(sigma)} pieces, lattice "

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
-from planning_core.pipeline import Conflict, Plan, VehiclePlan
+from planning_core.deconflict import Conflict
+from planning_core.pipeline import Plan
+from planning_core.vehicle_plan import VehiclePlan
 
 PLAN_SCHEMA = "corridor-gcs/plan/v1"
 

@@ -1,7 +1,7 @@
 """The seed's MIQP (§4.3) with SCIP: corridor assignment as binaries, fixed times, hard limits.
 
 Variables: the Bernstein control points of every piece (the same sparse spline space as the QP,
-`planning_core.qp.spline_space`, C⁴ joints = the MINCO image of the waypoints), bounded by the
+`planning_core.spline_space`, C⁴ joints = the MINCO image of the waypoints), bounded by the
 bounding box of the corridor (every feasible control point lies in some polytope), and binaries
 z_{i,p} for the polytopes p allowed for piece i (all, or a window around a reference σ).
 - Σ_p z_{i,p} = 1 (set partitioning; equivalent to the seed's ≥ 1 since dropping a surplus
@@ -30,12 +30,10 @@ here (N = 16: 11.9 s against 6.0 s to optimality), so it is not offered.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
-from functools import partial
+from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
-from pyscipopt import Model, Variable, quicksum
-from scipy.optimize import linprog
 
 from planning_core.assignment import (
     covering_assignment,
@@ -43,36 +41,42 @@ from planning_core.assignment import (
     resample_assignment,
     search_assignment,
 )
-from planning_core.certify import TrajectoryCertificate, certify_trajectory
-from planning_core.minco import minco_trajectory
-from planning_core.polytope import Polytopes, axis_bounds, unit_rows
-from planning_core.qp import (
-    CERT_TOL,
-    SplineSpace,
-    inscribed_ball_polytope,
-    jerk_factor,
-    spline_space,
-    waypoints_to_control_points,
+from planning_core.miqp_gurobi import solve_prepared_gurobi
+from planning_core.miqp_model import (
+    MIQP_TIGHTEN,
+    MiqpOptions,
+    MiqpResult,
+    PreparedMiqp,
+    no_solution,
+    prepare_miqp,
 )
+from planning_core.miqp_scip import solve_prepared_scip
+from planning_core.polytope import Polytopes, unit_rows
 from planning_core.socp import SocpResult, solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
 
 __all__ = [
+    "MIQP_BACKENDS",
     "MiqpResult",
-    "PreparedMiqp",
     "miqp_from_sto",
     "pieces_for_miqp",
     "solve_miqp",
     "uniform_durations",
 ]
 
-MIQP_TIGHTEN = 2e-5
 # Deterministic budgets (the answer is a function of the input, not of the machine's load):
 MIQP_SEARCH_SOLVES = 400  # SOCP solves the incumbent's assignment search may make
 MIQP_NODE_LIMIT = 2000  # SCIP branch-and-bound nodes
 # The outer wall-clock net: only when it, not a budget, ends a solve does the result depend
 # on the machine — and its status says so ("time_limit", the search's stop "wall_clock").
 MIQP_WALL_CLOCK_S = 120.0
+
+#: the MIQP's backends by name: (prepared model, v_max, a_max, options, t0) → result
+MIQP_BACKENDS: dict[str, Callable[[PreparedMiqp, float, float, MiqpOptions, float],
+                                  MiqpResult]] = {
+    "scip": solve_prepared_scip,
+    "gurobi": solve_prepared_gurobi,
+}
 
 
 def uniform_durations(total_time_s: float, n: int) -> np.ndarray:
@@ -89,77 +93,6 @@ def pieces_for_miqp(num_polytopes: int, per_polytope: float = 2.0, minimum: int 
     cruise (issue 3's probe); two per polytope leave room to accelerate inside each box.
     """
     return max(int(minimum), int(np.ceil(per_polytope * num_polytopes)))
-
-
-@dataclass(frozen=True, eq=False)
-class MiqpResult:
-    """Outcome of `solve_miqp`; the arrays are None when no solution was found.
-
-    status: "optimal", "node_limit" (the node budget ended it: an incumbent, with its gap),
-    "node_limit_no_solution", "time_limit" / "time_limit_no_solution" (the outer wall-clock
-    net ended it: machine-dependent),
-    "infeasible", "not_certified" (SCIP's solution fails the exact certificate) or SCIP's own
-    status string. success: a plan came back and passes the exact certificate (tol 1e-6).
-    gap: SCIP's relative primal-dual gap (inf without a solution); objective: SCIP's Σ t_i;
-    jerk_cost: exact ∫‖p'''‖² of the returned spline, m²/s⁵; sigma (N,) the chosen polytopes;
-    runtime_s wall time including model build (and, from `miqp_from_sto`, the incumbent
-    search, heuristic_s alone); build_s the build alone; nodes B&B nodes. window: the ±window
-    of polytopes around the reference σ the search was restricted to (None: every polytope),
-    so "optimal" and the gap are relative to that restriction. search_stop: how the
-    incumbent's assignment search ended (`AssignmentSearch.stop`; None when not run).
-    """
-
-    status: str
-    success: bool
-    optimal: bool
-    gap: float
-    objective: float
-    jerk_cost: float
-    waypoints_m: np.ndarray | None
-    coefficients: np.ndarray | None
-    sigma: np.ndarray | None
-    runtime_s: float
-    nodes: int
-    durations_s: np.ndarray
-    build_s: float = 0.0
-    dual_bound: float = float("nan")
-    incumbent_accepted: bool | None = None
-    certificate: TrajectoryCertificate | None = None
-    heuristic_s: float = 0.0
-    window: int | None = None
-    search_stop: str | None = None
-
-    def trajectory(self, t0_s: float = 0.0) -> PiecewisePolynomial | None:
-        """The result as a trajectory starting at mission time `t0_s`."""
-        if self.coefficients is None:
-            return None
-        return PiecewisePolynomial(self.durations_s, self.coefficients, t0_s)
-
-
-def _intersects(p: tuple[np.ndarray, np.ndarray], q: tuple[np.ndarray, np.ndarray],
-                box_p: tuple[np.ndarray, np.ndarray], box_q: tuple[np.ndarray, np.ndarray],
-                is_box: bool) -> bool:
-    if np.any(np.maximum(box_p[0], box_q[0]) > np.minimum(box_p[1], box_q[1]) + 1e-9):
-        return False
-    if is_box:
-        return True
-    res = linprog(np.zeros(3), A_ub=np.vstack((p[0], q[0])), b_ub=np.concatenate((p[1], q[1])),
-                  bounds=[(None, None)] * 3, method="highs")
-    return res.status == 0
-
-
-def _allowed(n: int, n_poly: int, polys: list, start: np.ndarray, goal: np.ndarray,
-             window: int | None, reference: np.ndarray | None) -> list[list[int]]:
-    if window is None:
-        allowed = [list(range(n_poly)) for _ in range(n)]
-    else:
-        ref = (np.asarray(reference, dtype=np.int64) if reference is not None
-               else (np.arange(n) * n_poly) // n)
-        allowed = [[p for p in range(n_poly) if abs(p - int(ref[i])) <= window]
-                   for i in range(n)]
-    for i, point in ((0, start), (n - 1, goal)):
-        allowed[i] = [p for p in allowed[i] if np.all(polys[p][0] @ point <= polys[p][1] + 1e-9)]
-    return allowed
 
 
 def solve_miqp(
@@ -192,231 +125,18 @@ def solve_miqp(
             `planning_core.miqp_gurobi` for its licence limits).
     """
     t0 = time.perf_counter()
-    if solver not in ("scip", "gurobi"):
-        raise ValueError(f"solver: 'scip' or 'gurobi', got {solver!r}")
+    if solver not in MIQP_BACKENDS:
+        raise ValueError(f"solver: {' or '.join(map(repr, MIQP_BACKENDS))}, got {solver!r}")
     if dynamics not in ("soc", "polytope"):
         raise ValueError(f"dynamics: 'soc' or 'polytope', got {dynamics!r}")
-    prep = _prepare(start_m, goal_m, polytopes, durations_s, window, reference_sigma, bounds_m)
-    T = prep.durations_s
+    prep = prepare_miqp(start_m, goal_m, polytopes, durations_s, window, reference_sigma,
+                        bounds_m)
     if any(not a for a in prep.allowed):
-        elapsed = time.perf_counter() - t0
-        return MiqpResult("infeasible", False, False, float("inf"), float("nan"), float("nan"),
-                          None, None, None, elapsed, 0, T, elapsed)
-    if solver == "gurobi":
-        from planning_core.miqp_gurobi import solve_prepared_gurobi
-
-        return solve_prepared_gurobi(prep, v_max, a_max, t0=t0, time_limit_s=time_limit_s,
-                                     node_limit=node_limit,
-                                     threads=threads, incumbent=incumbent, dynamics=dynamics,
-                                     n_facets=n_facets, gap_limit=gap_limit, verbose=verbose)
-    start, goal, polys, n = prep.start_m, prep.goal_m, prep.polys, T.size
-    allowed, space = prep.allowed, prep.space
-    offset, lo_s, hi_s = prep.offset, prep.lo_s, prep.hi_s
-
-    m = Model("miqp")
-    if not verbose:
-        m.hideOutput()
-    x = [m.addVar(f"r{j}", lb=lo_s[(j % 18) // 6], ub=hi_s[(j % 18) // 6]) for j in range(18 * n)]
-    e = space.eq_rhs(start - offset, goal - offset)
-    E = space.E.tocsr()
-    for r in range(E.shape[0]):
-        sl = slice(E.indptr[r], E.indptr[r + 1])
-        m.addCons(quicksum(float(v) * x[c] for c, v in zip(E.indices[sl], E.data[sl],
-                                                           strict=True)) == float(e[r]))
-    z: dict[tuple[int, int], Variable] = {}
-    for i in range(n):
-        for p in allowed[i]:
-            z[i, p] = m.addVar(f"z{i}_{p}", vtype="B")
-        m.addCons(quicksum(z[i, p] for p in allowed[i]) == 1)
-        for p in allowed[i]:
-            A, b = polys[p]
-            b_s = b - A @ offset - MIQP_TIGHTEN
-            big = np.maximum(A, 0) @ hi_s + np.minimum(A, 0) @ lo_s - b_s
-            single = len(allowed[i]) == 1
-            for h in range(A.shape[0]):
-                if big[h] <= 0:
-                    continue
-                nz = np.flatnonzero(A[h])
-                for k in range(6):
-                    lhs = quicksum(float(A[h, a]) * x[18 * i + 6 * a + k] for a in nz)
-                    if single:
-                        m.addCons(lhs <= float(b_s[h]))
-                    else:
-                        m.addCons(lhs <= float(b_s[h]) + float(big[h]) * (1 - z[i, p]))
-    for i, p, q in prep.disjoint_successions():
-        m.addCons(z[i, p] + z[i + 1, q] <= 1)
-    aux: list[tuple[Variable, np.ndarray]] = []  # (variable, row over x) for the incumbent
-    for D, keep, limit in ((space.vel, space.vel_keep, v_max), (space.acc, space.acc_keep, a_max)):
-        lim = limit * (1.0 - MIQP_TIGHTEN)
-        Dr = D.tocsr()
-        Nf, hf = inscribed_ball_polytope(n_facets)
-        for pt in np.flatnonzero(keep):
-            exprs = []
-            for a in range(3):
-                sl = slice(Dr.indptr[3 * pt + a], Dr.indptr[3 * pt + a + 1])
-                exprs.append(quicksum(float(v) * x[c] for c, v in
-                                      zip(Dr.indices[sl], Dr.data[sl], strict=True)))
-            if dynamics == "soc":
-                u = [m.addVar(f"u{len(aux) + a}", lb=-lim, ub=lim) for a in range(3)]
-                for a in range(3):
-                    m.addCons(u[a] == exprs[a])
-                    aux.append((u[a], Dr[3 * pt + a].toarray().ravel()))
-                m.addCons(quicksum(ua * ua for ua in u) <= lim * lim)
-            else:
-                for f in range(Nf.shape[0]):
-                    m.addCons(quicksum(float(Nf[f, a]) * exprs[a] for a in range(3))
-                              <= float(hf[f] * lim))
-    epi = []
-    epi_rows: list[list[np.ndarray]] = []  # per piece: the rows of its nine y variables
-    for i in range(n):
-        F = jerk_factor(T[i])
-        ys = []
-        rows_i: list[np.ndarray] = []
-        for a in range(3):
-            for j in range(3):
-                y = m.addVar(f"y{i}_{a}_{j}", lb=None, ub=None)
-                row = np.zeros(18 * n)
-                row[18 * i + 6 * a: 18 * i + 6 * a + 6] = F[j]
-                m.addCons(y == quicksum(float(F[j, k]) * x[18 * i + 6 * a + k] for k in range(6)))
-                aux.append((y, row))
-                ys.append(y)
-                rows_i.append(row)
-        t_i = m.addVar(f"t{i}", lb=0.0, ub=None)
-        m.addCons(quicksum(y * y for y in ys) <= t_i)
-        epi.append(t_i)
-        epi_rows.append(rows_i)
-    m.setObjective(quicksum(epi), "minimize")
-    m.setParam("limits/time", float(time_limit_s))
-    if node_limit is not None:
-        m.setParam("limits/nodes", int(node_limit))
-    m.setParam("limits/gap", float(gap_limit))
-    m.setParam("numerics/feastol", 1e-7)
-    m.setParam("heuristics/nlpdiving/freq", -1)
-    m.setParam("heuristics/mpec/freq", -1)
-    m.setParam("parallel/maxnthreads", int(threads))
-    accepted = None
-    if incumbent is not None:
-        wps, sig = incumbent
-        sig = np.asarray(sig, dtype=np.int64)
-        if all(int(sig[i]) in allowed[i] for i in range(n)):
-            xv = waypoints_to_control_points(start, goal, wps, T)
-            xv = (xv.reshape(-1, 3, 6) - offset[None, :, None]).ravel()
-            sol = m.createSol()
-            for j in range(18 * n):
-                m.setSolVal(sol, x[j], float(xv[j]))
-            for (i, p), var in z.items():
-                m.setSolVal(sol, var, 1.0 if sig[i] == p else 0.0)
-            for var, row in aux:
-                m.setSolVal(sol, var, float(row @ xv))
-            for i, t_i in enumerate(epi):
-                ti = sum(float(row @ xv) ** 2 for row in epi_rows[i])
-                m.setSolVal(sol, t_i, ti * (1 + 1e-9) + 1e-12)
-            accepted = bool(m.checkSol(sol, printreason=False, completely=True, original=True))
-            if accepted:
-                m.addSol(sol, free=True)
-            else:
-                m.freeSol(sol)
-        else:
-            accepted = False
-    build_s = time.perf_counter() - t0
-    m.optimize()
-    scip_status = m.getStatus()
-    nodes = int(m.getNNodes())
-    n_sols = m.getNSols()
-    gap = float(m.getGap()) if n_sols else float("inf")
-    dual = float(m.getDualbound())
-    if n_sols == 0:
-        status = {"timelimit": "time_limit_no_solution", "infeasible": "infeasible",
-                  "nodelimit": "node_limit_no_solution"}.get(scip_status, scip_status)
-        return MiqpResult(status, False, False, gap, float("nan"), float("nan"), None, None,
-                          None, time.perf_counter() - t0, nodes, T, build_s, dual, accepted)
-    best = m.getBestSol()
-    xv = np.array([m.getSolVal(best, v) for v in x])
-
-    def z_value(i: int, p: int) -> float:
-        return m.getSolVal(best, z[i, p])
-
-    sigma = np.array([max(allowed[i], key=partial(z_value, i)) for i in range(n)],
-                     dtype=np.int64)
-    status = {"optimal": "optimal", "gaplimit": "optimal", "timelimit": "time_limit",
-              "nodelimit": "node_limit"}.get(scip_status, scip_status)
-    return _finish(prep, v_max, a_max, xv, sigma, status, gap, float(m.getSolObjVal(best)), t0,
-                   nodes, build_s, dual, accepted)
-
-
-@dataclass(frozen=True, eq=False)
-class PreparedMiqp:
-    """What every MIQP backend builds on: unit-row polytopes `polys` with their bounding
-    `boxes` and `is_box` flags, the control-point box (lo_s, hi_s) (3,) in coordinates shifted
-    by `offset` (3,), the sparse `space` of the fixed `durations_s` (N,), and per piece the
-    `allowed` polytopes."""
-
-    start_m: np.ndarray
-    goal_m: np.ndarray
-    durations_s: np.ndarray
-    polys: list[tuple[np.ndarray, np.ndarray]]
-    boxes: list[tuple[np.ndarray, np.ndarray]]
-    is_box: list[bool]
-    offset: np.ndarray
-    lo_s: np.ndarray
-    hi_s: np.ndarray
-    space: SplineSpace
-    allowed: list[list[int]]
-
-    def disjoint_successions(self) -> list[tuple[int, int, int]]:
-        """(i, p, q) for every allowed piece i in p followed by piece i+1 in q where p and q
-        do not intersect: consecutive pieces share a control point, so z_{i,p} + z_{i+1,q}
-        ≤ 1 is a valid cut (each pair of polytopes is tested once)."""
-        meets: dict[tuple[int, int], bool] = {}
-        out = []
-        for i in range(self.durations_s.size - 1):
-            for p in self.allowed[i]:
-                for q in self.allowed[i + 1]:
-                    key = (min(p, q), max(p, q))
-                    if key not in meets:
-                        meets[key] = p == q or _intersects(
-                            self.polys[p], self.polys[q], self.boxes[p], self.boxes[q],
-                            self.is_box[p] and self.is_box[q])
-                    if not meets[key]:
-                        out.append((i, p, q))
-        return out
-
-
-def _prepare(start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes,
-             durations_s: np.ndarray, window: int | None, reference_sigma: np.ndarray | None,
-             bounds_m: tuple[np.ndarray, np.ndarray] | None) -> PreparedMiqp:
-    start = np.asarray(start_m, float)
-    goal = np.asarray(goal_m, float)
-    T = np.asarray(durations_s, float)
-    polys = unit_rows(polytopes)
-    boxes = [axis_bounds(p) for p in polys]
-    is_box = [bool(np.all(np.count_nonzero(p[0], axis=1) == 1)) for p in polys]
-    lo = np.min([bx[0] for bx in boxes], axis=0)
-    hi = np.max([bx[1] for bx in boxes], axis=0)
-    if bounds_m is not None:
-        lo, hi = np.maximum(lo, bounds_m[0]), np.minimum(hi, bounds_m[1])
-    offset = 0.5 * (lo + hi)
-    allowed = _allowed(T.size, len(polys), polys, start, goal, window, reference_sigma)
-    return PreparedMiqp(start, goal, T, polys, boxes, is_box, offset, lo - offset, hi - offset,
-                        spline_space(T, 4), allowed)
-
-
-def _finish(prep: PreparedMiqp, v_max: float, a_max: float, xv: np.ndarray, sigma: np.ndarray,
-            status: str, gap: float, objective: float, t0: float, nodes: int, build_s: float,
-            dual: float, accepted: bool | None) -> MiqpResult:
-    """MiqpResult from a solver's shifted control points xv (18N,): the spline rebuilt by MINCO
-    through their waypoints, then certified exactly ("not_certified" if it fails)."""
-    T = prep.durations_s
-    wps = xv.reshape(-1, 3, 6)[:-1, :, 5] + prep.offset
-    res = minco_trajectory(prep.start_m, prep.goal_m, wps, T)
-    cert = certify_trajectory(PiecewisePolynomial(T, res.coefficients), prep.polys, sigma, v_max,
-                              a_max, tol=CERT_TOL)
-    optimal = status == "optimal"
-    if not cert.feasible:
-        status = "not_certified"
-    return MiqpResult(status, bool(cert.feasible), optimal, gap, objective, float(res.jerk_cost),
-                      wps, res.coefficients, sigma, time.perf_counter() - t0, nodes, T, build_s,
-                      dual, accepted, cert)
+        return no_solution(prep, "infeasible", t0, f"miqp-{solver}",
+                           build_s=time.perf_counter() - t0)
+    opts = MiqpOptions(time_limit_s, node_limit, threads, incumbent, dynamics, n_facets,
+                       gap_limit, verbose)
+    return MIQP_BACKENDS[solver](prep, v_max, a_max, opts, t0)
 
 
 def miqp_from_sto(

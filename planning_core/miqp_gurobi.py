@@ -20,8 +20,15 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from planning_core.miqp import MIQP_TIGHTEN, MiqpResult, PreparedMiqp, _finish
-from planning_core.qp import inscribed_ball_polytope, waypoints_to_control_points
+from planning_core.miqp_model import (
+    MIQP_TIGHTEN,
+    MiqpOptions,
+    MiqpResult,
+    PreparedMiqp,
+    finish_miqp,
+    no_solution,
+)
+from planning_core.spline_space import inscribed_ball_polytope, waypoints_to_control_points
 
 __all__ = ["LICENCE_LIMIT_ERROR", "solve_prepared_gurobi"]
 
@@ -29,11 +36,10 @@ __all__ = ["LICENCE_LIMIT_ERROR", "solve_prepared_gurobi"]
 LICENCE_LIMIT_ERROR = 10010
 
 
-def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0: float,
-                          time_limit_s: float, node_limit: int | None, threads: int,
-                          incumbent: tuple[np.ndarray, np.ndarray] | None, dynamics: str,
-                          n_facets: int, gap_limit: float, verbose: bool) -> MiqpResult:
-    """Build and solve a `PreparedMiqp` on Gurobi; returns a `MiqpResult` (see `solve_miqp`)."""
+def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, opts: MiqpOptions,
+                          t0: float) -> MiqpResult:
+    """Build and solve a `PreparedMiqp` on Gurobi; `t0` the caller's perf_counter at its
+    start. Returns a `MiqpResult` (see `planning_core.miqp.solve_miqp`)."""
     try:
         import gurobipy as gp
         from gurobipy import GRB
@@ -45,13 +51,9 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
     polys, allowed, space = prep.polys, prep.allowed, prep.space
     offset, lo_s, hi_s = prep.offset, prep.lo_s, prep.hi_s
 
-    def failed(status: str, build_s: float = 0.0) -> MiqpResult:
-        return MiqpResult(status, False, False, float("inf"), float("nan"), float("nan"), None,
-                          None, None, time.perf_counter() - t0, 0, T, build_s)
-
     try:
         env = gp.Env(empty=True)
-        env.setParam("OutputFlag", 1 if verbose else 0)
+        env.setParam("OutputFlag", 1 if opts.verbose else 0)
         env.start()
         m = gp.Model("miqp", env=env)
         lb = np.tile(np.repeat(lo_s, 6), n)
@@ -77,26 +79,26 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
                         m.addConstr(lhs <= rhs)
         for i, p, q in prep.disjoint_successions():
             m.addConstr(z[i, p] + z[i + 1, q] <= 1)
-        Nf, hf = inscribed_ball_polytope(n_facets)
+        Nf, hf = inscribed_ball_polytope(opts.n_facets)
         for D, keep, limit in ((space.vel, space.vel_keep, v_max),
                                (space.acc, space.acc_keep, a_max)):
             lim = limit * (1.0 - MIQP_TIGHTEN)
             Dr = sp.csr_matrix(D)
             for pt in np.flatnonzero(keep):
                 Dk = Dr[3 * pt: 3 * pt + 3]
-                if dynamics == "soc":
+                if opts.dynamics == "soc":
                     m.addConstr(x @ sp.csr_matrix(Dk.T @ Dk) @ x <= lim * lim)
                 else:
                     m.addConstr(sp.csr_matrix(Nf @ Dk.toarray()) @ x <= hf * lim)
         m.setObjective(x @ sp.csr_matrix(space.H) @ x, GRB.MINIMIZE)
-        m.Params.TimeLimit = float(time_limit_s)
-        if node_limit is not None:
-            m.Params.NodeLimit = float(node_limit)
-        m.Params.MIPGap = float(gap_limit)
+        m.Params.TimeLimit = float(opts.time_limit_s)
+        if opts.node_limit is not None:
+            m.Params.NodeLimit = float(opts.node_limit)
+        m.Params.MIPGap = float(opts.gap_limit)
         m.Params.FeasibilityTol = 1e-7
-        m.Params.Threads = int(threads)
-        if incumbent is not None:
-            wps, sig = incumbent
+        m.Params.Threads = int(opts.threads)
+        if opts.incumbent is not None:
+            wps, sig = opts.incumbent
             sig = np.asarray(sig, dtype=np.int64)
             xv = waypoints_to_control_points(prep.start_m, prep.goal_m, wps, T)
             x.Start = (xv.reshape(-1, 3, 6) - offset[None, :, None]).ravel()
@@ -106,16 +108,16 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
         m.optimize()
     except gp.GurobiError as exc:
         if getattr(exc, "errno", None) == LICENCE_LIMIT_ERROR:
-            return failed("licence_limit", time.perf_counter() - t0)
+            return no_solution(prep, "licence_limit", t0, "miqp-gurobi",
+                               build_s=time.perf_counter() - t0)
         raise
     nodes = int(m.NodeCount)
     if m.SolCount == 0:
         status = {GRB.TIME_LIMIT: "time_limit_no_solution", GRB.INFEASIBLE: "infeasible",
                   GRB.INF_OR_UNBD: "infeasible", GRB.NODE_LIMIT: "node_limit_no_solution"
                   }.get(m.Status, f"gurobi_status_{m.Status}")
-        out = failed(status, build_s)
-        return MiqpResult(out.status, False, False, out.gap, out.objective, out.jerk_cost, None,
-                          None, None, out.runtime_s, nodes, T, build_s, float(m.ObjBound))
+        return no_solution(prep, status, t0, "miqp-gurobi", nodes=nodes, build_s=build_s,
+                           dual_bound=float(m.ObjBound))
     xv = np.asarray(x.X, float)
     z_value = {key: float(var.X) for key, var in z.items()}
     sigma = np.array([allowed[i][int(np.argmax([z_value[i, p] for p in allowed[i]]))]
@@ -124,5 +126,5 @@ def solve_prepared_gurobi(prep: PreparedMiqp, v_max: float, a_max: float, *, t0:
               GRB.NODE_LIMIT: "node_limit"}.get(
         m.Status, f"gurobi_status_{m.Status}")
     # Gurobi reports no flag for an accepted MIP start: incumbent_accepted stays None
-    return _finish(prep, v_max, a_max, xv, sigma, status, float(m.MIPGap), float(m.ObjVal), t0,
-                   nodes, build_s, float(m.ObjBound), None)
+    return finish_miqp(prep, v_max, a_max, xv, sigma, status, float(m.MIPGap), float(m.ObjVal),
+                       t0, nodes, build_s, float(m.ObjBound), None, "miqp-gurobi")

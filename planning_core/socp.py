@@ -28,10 +28,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from planning_core.certify import certify_trajectory
+from planning_core.fixed_time import CERT_TOL, FixedTimeResult
 from planning_core.polytope import Polytopes
-from planning_core.qp import (
-    CERT_TOL,
-    QpResult,
+from planning_core.spline_space import (
     coefficient_basis,
     finish_solution,
     fixed_assignment_inputs,
@@ -56,8 +55,9 @@ _STATUS = {
 
 
 @dataclass(frozen=True, eq=False)
-class SocpResult(QpResult):
-    """`QpResult` of the SOCP, plus `slack_m` (N,): per-piece corridor slack (zeros when hard).
+class SocpResult(FixedTimeResult):
+    """`FixedTimeResult` of the SOCP, plus `slack_m` (N,): per-piece corridor slack (zeros
+    when hard).
 
     Statuses: "solved", "solved_inaccurate", "infeasible", "max_iter", "time_limit",
     "not_certified" (solved, but the exact certificate still fails) or "unsolved".
@@ -164,13 +164,14 @@ def solve_fixed_assignment_socp(
         status = _STATUS.get(str(sol.status), "unsolved")
         if status not in ("solved", "solved_inaccurate"):
             return SocpResult(status, False, None, None, float("nan"),
-                              time.perf_counter() - t_start, int(sol.iterations), None, T)
+                              time.perf_counter() - t_start, int(sol.iterations), None, T,
+                              sigma, "socp")
         xs = np.asarray(sol.x)
         wps, coeffs, jerk = finish_solution(xs[:nx], offset, start, goal, T, 4, space)
         if soft or not certify:
             slack = np.maximum(xs[nx:], 0.0) if soft else np.zeros(n)
             return SocpResult(status, True, wps, coeffs, jerk, time.perf_counter() - t_start,
-                              int(sol.iterations), None, T, slack)
+                              int(sol.iterations), None, T, sigma, "socp", slack_m=slack)
         cert = certify_trajectory(PiecewisePolynomial(T, coeffs), polytope_list, sigma, v_max,
                                   a_max, tol=CERT_TOL)
         if cert.feasible or attempt == max_retries:
@@ -179,7 +180,7 @@ def solve_fixed_assignment_socp(
                             cert.max_acceleration_violation) + 1e-6
     return SocpResult(status if cert.feasible else "not_certified", bool(cert.feasible), wps,
                       coeffs, jerk, time.perf_counter() - t_start, int(sol.iterations), cert, T,
-                      np.zeros(n))
+                      sigma, "socp", slack_m=np.zeros(n))
 
 
 def _piece_of_rows(polytopes: Polytopes, sigma: np.ndarray) -> np.ndarray:

@@ -11,9 +11,9 @@ from planning_core.miqp import (
     solve_miqp,
     uniform_durations,
 )
-from planning_core.qp import (
+from planning_core.qp import solve_fixed_assignment_qp
+from planning_core.spline_space import (
     inscribed_ball_polytope,
-    solve_fixed_assignment_qp,
     spline_space,
     waypoints_to_control_points,
 )
@@ -68,7 +68,7 @@ def test_known_optimum_straight_wide_corridor():
     assert mi.success and mi.optimal
     np.testing.assert_allclose(mi.coefficients, expected.coefficients, atol=1e-4)
     assert mi.jerk_cost == pytest.approx(expected.jerk_cost, rel=1e-4)
-    assert mi.sigma[0] == 0 and mi.sigma[-1] == 1
+    assert mi.segment_corridor[0] == 0 and mi.segment_corridor[-1] == 1
 
 
 def test_infeasible_for_its_fixed_time():
@@ -98,10 +98,10 @@ def test_miqp_l_shape_picks_assignment_and_certifies():
     T = uniform_durations(14.0, 6)
     mi = solve_miqp(L_START, L_GOAL, L_BOXES, T, 2.0, 2.0, time_limit_s=20.0)
     assert mi.success and mi.optimal, mi.status
-    assert mi.sigma[0] == 0 and mi.sigma[-1] == 1
-    assert np.all(np.diff(mi.sigma) >= 0)
-    assert _certify(mi, L_BOXES, mi.sigma, 2.0, 2.0).feasible
-    qp = solve_fixed_assignment_qp(L_START, L_GOAL, L_BOXES, mi.sigma, T, 2.0, 2.0, None)
+    assert mi.segment_corridor[0] == 0 and mi.segment_corridor[-1] == 1
+    assert np.all(np.diff(mi.segment_corridor) >= 0)
+    assert _certify(mi, L_BOXES, mi.segment_corridor, 2.0, 2.0).feasible
+    qp = solve_fixed_assignment_qp(L_START, L_GOAL, L_BOXES, mi.segment_corridor, T, 2.0, 2.0, None)
     assert mi.jerk_cost <= qp.jerk_cost * (1 + 1e-3)  # SOC limits are looser than polytopes
 
 

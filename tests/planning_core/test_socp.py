@@ -20,9 +20,10 @@ from planning_core.miqp import (
 )
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_vehicle
-from planning_core.qp import inscribed_ball_polytope, solve_fixed_assignment_qp
+from planning_core.qp import solve_fixed_assignment_qp
 from planning_core.scenarios import load_scenario
 from planning_core.socp import solve_fixed_assignment_socp
+from planning_core.spline_space import inscribed_ball_polytope
 from planning_core.sto import StoParams
 from planning_core.trajectory import PiecewisePolynomial
 from tests.planning_core.corridors import GOAL, L_BOXES, L_GOAL, L_START, START, WIDE, box
