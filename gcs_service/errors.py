@@ -6,15 +6,9 @@ planning_core errors become 422 with the field they name; nothing else leaks a s
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 from planning_core.errors import PlanningError
-from planning_core.mission import MissionError
-
-# "vehicles[1] (uav_1): no path ..." or "planner.method: 'miqp' is not available"
-_FIELD_PREFIX = re.compile(r"^(?P<field>[A-Za-z_][A-Za-z0-9_]*(?:\[\d+\]|\.[A-Za-z0-9_]+)*)"
-                           r"(?: \([^)]*\))?: ")
 
 
 class ServiceError(Exception):
@@ -54,13 +48,10 @@ def error_body(field: str | None, message: str) -> dict:
 
 
 def planning_error_info(exc: BaseException) -> ErrorInfo:
-    """The field and message of a planning_core error (or of an unexpected exception)."""
-    if isinstance(exc, MissionError):
-        return ErrorInfo(exc.field or None, str(exc))
+    """The field and message of a planning_core error (or of an unexpected exception): the
+    error carries its field (`PlanningError.field`); nothing is parsed out of the text."""
     if isinstance(exc, PlanningError):
-        text = str(exc)
-        m = _FIELD_PREFIX.match(text)
-        return ErrorInfo(m.group("field") if m else None, text)
+        return ErrorInfo(exc.field, str(exc))
     return ErrorInfo(None, f"internal planner error ({type(exc).__name__}); see the service log")
 
 

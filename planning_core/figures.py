@@ -66,7 +66,7 @@ def _vehicles(mission: Mission, plan_doc: Any, progress: Callable[[str], None]) 
             initial = PiecewisePolynomial.from_json(initial) if initial else None
             path, astar = _polyline(vd.get("path")), _polyline(vd.get("astar_path"))
         except (PlanningError, AttributeError, TypeError, ValueError) as exc:
-            raise PlanningError(f"plan.vehicles[{k}] ({vid}): {exc}") from None
+            raise PlanningError(str(exc), field=f"plan.vehicles[{k}]", vehicle=vid) from None
         verts = []
         for j, poly in enumerate(vd.get("corridor") or []):
             try:

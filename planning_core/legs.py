@@ -75,8 +75,7 @@ class LegError(PlanningError):
     """A leg cannot be planned or certified; `vehicle` names it (None: the whole fleet)."""
 
     def __init__(self, vehicle: str | None, message: str) -> None:
-        self.vehicle = vehicle
-        super().__init__(f"{vehicle}: {message}" if vehicle else message)
+        super().__init__(message, vehicle=vehicle)
 
 
 @dataclass(frozen=True, eq=False)

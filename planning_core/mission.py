@@ -27,9 +27,7 @@ class MissionError(PlanningError):
     """A mission document is malformed or cannot be planned; `field` names the culprit."""
 
     def __init__(self, field_path: str, message: str) -> None:
-        self.field = field_path
-        self.reason = message
-        super().__init__(f"{field_path}: {message}" if field_path else message)
+        super().__init__(message, field=field_path or None)
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,7 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     plans: list[VehiclePlan] = []
     for k, (vehicle, res) in enumerate(zip(mission.vehicles, results, strict=True)):
         if isinstance(res, PlanningError):
-            raise type(res)(f"vehicles[{k}] ({vehicle.id}): {res}")
+            raise res.located(f"vehicles[{k}]", vehicle.id)
         plans.append(res)
     warnings = _map_warnings(mission)
     if len(plans) < 2:
