@@ -1,7 +1,11 @@
 """The service's error tree and the one place that maps errors to HTTP codes and Zenoh replies.
 
-Every error a user sees has one JSON shape: `{"error": {"field": str | None, "message": str}}`.
-planning_core errors become 422 with the field they name; nothing else leaks a stack trace.
+Every error the service raises on purpose derives from `GcsError`, whose `http_status` says what
+a request that meets it answers (`ServiceError` per instance; `StoreError` 503, `LinkError` 502,
+`FencedError` and `AbortError` 409, a planner worker's death 500) and whose `field` names the
+field or vehicle at fault. Every error a user sees has one JSON shape:
+`{"error": {"field": str | None, "message": str}}`. planning_core errors become 422 with the
+field they carry; anything else is a 500 that leaks no stack trace.
 """
 
 from __future__ import annotations
@@ -11,12 +15,19 @@ from dataclasses import dataclass
 from planning_core.errors import PlanningError
 
 
-class ServiceError(Exception):
+class GcsError(Exception):
+    """Root of the service's errors: `http_status` (class-wide) and `field` (None: no field)."""
+
+    http_status = 500
+    field: str | None = None
+
+
+class ServiceError(GcsError):
     """An error with an HTTP status, the field at fault (or None) and a user-facing message."""
 
     def __init__(self, status: int, message: str, field: str | None = None) -> None:
         super().__init__(message)
-        self.status = status
+        self.status = self.http_status = status
         self.field = field
         self.message = message
 
@@ -59,6 +70,8 @@ def to_service_error(exc: BaseException) -> ServiceError:
     """Map any error to a ServiceError: the single mapping of errors to HTTP status codes."""
     if isinstance(exc, ServiceError):
         return exc
+    if isinstance(exc, GcsError):
+        return ServiceError(exc.http_status, str(exc), exc.field)
     if isinstance(exc, PlanningError):
         info = planning_error_info(exc)
         return ServiceError(422, info.message, info.field)

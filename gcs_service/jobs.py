@@ -28,7 +28,7 @@ from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import Any
 
-from gcs_service.errors import ErrorInfo, planning_error_info
+from gcs_service.errors import ErrorInfo, GcsError, planning_error_info
 
 log = logging.getLogger("gcs_service.jobs")
 
@@ -134,7 +134,7 @@ def _worker_main(conn: Connection, planner_function: str, warmup: bool, parent_p
             return
 
 
-class _WorkerDiedError(Exception):
+class _WorkerDiedError(GcsError):
     def __init__(self, exitcode: int | None) -> None:
         super().__init__(f"exit code {exitcode}")
         self.exitcode = exitcode

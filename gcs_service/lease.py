@@ -47,7 +47,9 @@ COMMANDS = frozenset({"arm", "takeoff", "set_mode", "hold", "land", "return_home
 
 class FencedError(LinkError):
     """This instance no longer holds its lease: another took its missions over (or the
-    database could not confirm the lease). Nothing was sent."""
+    database could not confirm the lease). Nothing was sent (409: not this instance's)."""
+
+    http_status = 409
 
 
 class Lease:

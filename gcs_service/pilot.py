@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs_service.errors import GcsError
 from gcs_service.links import CommandRefusedError, LinkError, ParamError, VehicleLink
 from gcs_service.links.flavours import ON_GROUND
 from gcs_service.setpoints import Setpoint, SetpointSampler, VehicleFrame, hold_setpoint
@@ -29,8 +30,10 @@ TEMPORARILY_REJECTED = 1
 PHASES = ("approach", "mission", "return")
 
 
-class AbortError(Exception):
+class AbortError(GcsError):
     """A watchdog or a refused command ends the flight; ``field`` names the vehicle."""
+
+    http_status = 409
 
     def __init__(self, message: str, field: str | None = None) -> None:
         super().__init__(message)

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from gcs_service.errors import GcsError
+
 log = logging.getLogger("gcs_service.store")
 
 DB_FILE = "gcs.sqlite3"
@@ -120,8 +122,10 @@ _MIGRATIONS: tuple[str, ...] = (
 SCHEMA_VERSION = len(_MIGRATIONS)
 
 
-class StoreError(Exception):
-    """The database cannot be opened, or holds a schema newer than this code."""
+class StoreError(GcsError):
+    """The database cannot be opened, or holds a schema newer than this code (503)."""
+
+    http_status = 503
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+from gcs_service.errors import GcsError
 from gcs_service.setpoints import Setpoint
 from planning_core.geodesy import Geodetic
 
@@ -54,8 +55,10 @@ class Clock:
         await asyncio.sleep(max(0.0, t_s - self.now()) / self.time_scale)
 
 
-class LinkError(Exception):
-    """A link problem: cannot open, not connected."""
+class LinkError(GcsError):
+    """A link problem: cannot open, not connected (502: the vehicle is the upstream)."""
+
+    http_status = 502
 
 
 class CommandRefusedError(LinkError):
