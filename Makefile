@@ -37,7 +37,7 @@ postgres:
 
 test: $(STAMP) browser postgres
 	$(VPY) -m ruff check .
-	$(VPY) -m mypy planning_core
+	$(VPY) -m mypy  # planning_core, gcs_service and sim_bridge (pyproject.toml)
 	@echo "pytest: every test file in turn, each test named as it runs (the end-to-end flights take minutes)"
 	$(VPY) -m pytest -v -o console_output_style=count
 

@@ -14,7 +14,7 @@ import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import fastapi_offline
 from fastapi import Depends, FastAPI, Header, Query, Request
@@ -71,9 +71,9 @@ WEB_DIR = Path(__file__).parent / "web"  # the dashboard (index.html, app.js, st
 DOCS_ASSETS_DIR = Path(fastapi_offline.__file__).parent / "static"
 
 _bearer = HTTPBearer(auto_error=False, description="the API token (setting api_token)")
-_ERRORS = {code: {"model": ErrorResponse}
-           for code in (400, 401, 403, 404, 409, 413, 415, 421, 422)}
-_SUBMIT_ERRORS = {**_ERRORS, 503: {"model": ErrorResponse}}
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorResponse} for code in (400, 401, 403, 404, 409, 413, 415, 421, 422)}
+_SUBMIT_ERRORS: dict[int | str, dict[str, Any]] = {**_ERRORS, 503: {"model": ErrorResponse}}
 
 
 def _mission_body(settings: Settings) -> dict:

@@ -369,7 +369,8 @@ def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: di
             att = parse_attachment(_bytes_of(r.ok.attachment))
             return PlanReply(True, json.loads(_bytes_of(r.ok.payload)),
                              att.get("instance", instance))
-        return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+        if r.err is not None:
+            return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
     return None
 
 

@@ -490,7 +490,7 @@ class SqlStore:
             gone = c.execute("DELETE FROM missions WHERE id = ?", (mission_id,)).rowcount
         return gone > 0
 
-    def list(self, limit: int = 100, status: str | None = None) -> list[MissionRecord]:
+    def list(self, limit: int = 100, status: str | None = None) -> builtins.list[MissionRecord]:
         """Missions, newest first."""
         sql = f"SELECT {_COLUMNS} FROM missions"
         args: tuple = ()
@@ -502,7 +502,7 @@ class SqlStore:
             rows = c.execute(sql, (*args, limit)).fetchall()
         return [_record(r) for r in rows]
 
-    def unfinished(self, instance: str | None = None) -> list[MissionRecord]:
+    def unfinished(self, instance: str | None = None) -> builtins.list[MissionRecord]:
         """Missions left queued or planning (by a crash or a stop), oldest first. With
         `instance`: queued ones, and those planning by it, by no one or by an instance whose
         lease expired (another live instance's are its own business)."""
@@ -559,7 +559,7 @@ class SqlStore:
             c.execute("UPDATE instances SET heartbeat_at = 0 WHERE instance = ? AND epoch = ?",
                       (instance, int(epoch)))
 
-    def instances(self) -> list[dict]:
+    def instances(self) -> builtins.list[dict]:
         """Every instance's lease: instance, epoch, heartbeat_at, lease_s, started_at,
         expired (by the database clock), oldest first."""
         with self._read() as c:
@@ -570,7 +570,7 @@ class SqlStore:
                  "lease_s": float(r[3]), "started_at": float(r[4]),
                  "expired": float(r[2]) + float(r[3]) < now} for r in rows]
 
-    def orphaned_flights(self) -> list[tuple[str, str, int]]:
+    def orphaned_flights(self) -> builtins.list[tuple[str, str, int]]:
         """(mission id, owner, owner's epoch) of flying missions whose owner's lease expired."""
         with self._read() as c:
             now = self._now(c)
@@ -594,7 +594,8 @@ class SqlStore:
                 f"ORDER BY created_at, {self._ORDER}", (instance, now)).fetchall()
         return [(r[0], r[1], r[2]) for r in rows]
 
-    def take_over(self, dead: str, dead_epoch: int, instance: str, epoch: int) -> list[str]:
+    def take_over(self, dead: str, dead_epoch: int, instance: str,
+                  epoch: int) -> builtins.list[str]:
         """Fence `dead` (its lease of `dead_epoch` expired: its epoch moves on, so nothing it
         writes is accepted any more) and make `instance` (epoch) the owner of every flying
         mission it owned, in one transaction; returns their ids ([] if its lease is not
@@ -718,7 +719,7 @@ class SqlStore:
         with self._tx() as c:
             c.execute(q, args)
 
-    def events(self, mission_id: str) -> list[dict]:
+    def events(self, mission_id: str) -> builtins.list[dict]:
         """The mission's event log, oldest first."""
         with self._read() as c:
             rows = c.execute(

@@ -56,7 +56,10 @@ class Takeover:
             if airspace is not None:
                 airspace.epoch = epoch
             loop = asyncio.get_running_loop()
-            lease.on_fenced.append(lambda: loop.call_soon_threadsafe(self._drop_runs))
+            def drop_runs() -> None:  # called from the lease's thread
+                loop.call_soon_threadsafe(self._drop_runs)
+
+            lease.on_fenced.append(drop_runs)
         self._tasks = [asyncio.create_task(lease.run(), name="lease")]
         if self.shared and (self.execution is not None or self.missions is not None):
             self._tasks.append(asyncio.create_task(self._watch(), name="takeover"))

@@ -279,11 +279,11 @@ class Autopilot(TelemetryMixin):
         return VehicleState(
             sysid=self.sysid, autopilot=self.flavour, mode=self.mode_name(),
             custom_mode=self.custom_mode, armed=self.armed, landed_state=self.landed_state(),
-            position_ned_m=tuple(float(x) for x in d.pos_ned_m[self.i]),
-            velocity_ned_m_s=tuple(float(x) for x in d.vel_ned_m_s[self.i]),
+            position_ned_m=_vec3(d.pos_ned_m[self.i]),
+            velocity_ned_m_s=_vec3(d.vel_ned_m_s[self.i]),
             attitude_rad=(float(d.roll_rad[self.i]), float(d.pitch_rad[self.i]),
                           float(d.yaw_rad[self.i])),
-            target_pos_ned_m=tuple(float(x) for x in d.target_pos_ned_m[self.i]),
+            target_pos_ned_m=_vec3(d.target_pos_ned_m[self.i]),
             position=self.position_geodetic(), origin=self.origin, home=self.home,
             setpoints_received=self.setpoints_received, sim_time_s=self.now_s)
 
@@ -608,6 +608,11 @@ class Autopilot(TelemetryMixin):
     def statustext(self, severity: int, text: str) -> None:
         log.info("sys %d: %s", self.sysid, text)
         self._emit(self._enc.statustext_encode(severity, text.encode()[:50]))
+
+def _vec3(v: np.ndarray) -> tuple[float, float, float]:
+    """A (3,) array as a tuple of three floats."""
+    return float(v[0]), float(v[1]), float(v[2])
+
 
 def _masked(m: mav.MAVLink_message) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """Position, velocity, acceleration (NaN where masked or non-finite), yaw, yaw rate."""

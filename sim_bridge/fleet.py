@@ -41,7 +41,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from planning_core.geodesy import geodetic_from_ned
 
@@ -183,7 +183,7 @@ class Fleet:
         except BaseException:
             self.close()
             raise
-        self._logs: list[tuple[IO[str], csv.writer]] = []
+        self._logs: list[tuple[IO[str], Any]] = []  # (file, csv writer)
         self.log_dir = Path(log_dir) if log_dir else None
         if self.log_dir:
             self._open_logs()
@@ -319,9 +319,10 @@ class Fleet:
     def _open_logs(self) -> None:
         assert self.log_dir is not None
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        meta = {"frame": "local NED (north, east, down) about each vehicle's origin, metres",
-                "time": "simulated seconds since fleet start", "time_scale": self.time_scale,
-                "vehicles": []}
+        meta: dict[str, Any] = {
+            "frame": "local NED (north, east, down) about each vehicle's origin, metres",
+            "time": "simulated seconds since fleet start", "time_scale": self.time_scale,
+            "vehicles": []}
         for v in self.vehicles:
             f = (self.log_dir / f"vehicle_{v.sysid}.csv").open("w", newline="")
             w = csv.writer(f)

@@ -532,6 +532,6 @@ class MavlinkLink:
         elif mtype == "PARAM_VALUE":
             pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(
                 "ascii", "replace")
-            for fut in self._param_waiters.pop(pid.rstrip("\x00"), []):
-                if not fut.done():
-                    fut.set_result((float(m.param_value), int(m.param_type)))
+            for waiter in self._param_waiters.pop(pid.rstrip("\x00"), []):
+                if not waiter.done():
+                    waiter.set_result((float(m.param_value), int(m.param_type)))
