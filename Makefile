@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 # The main job: the service and a simulated fleet on loopback; narrow_passage is submitted,
 # planned, deconflicted, executed and flown; figures go to var/demo. Last stdout line: summary.
 demo: $(STAMP)
-	$(VPY) -m gcs_service.demo --out var/demo
+	$(VPY) -m corridor_gcs.demo --out var/demo
 
 # The browser test drives Debian's Chromium through Playwright (never `playwright install`).
 browser:
@@ -37,7 +37,7 @@ postgres:
 
 test: $(STAMP) browser postgres
 	$(VPY) -m ruff check .
-	$(VPY) -m mypy  # planning_core, gcs_service and sim_bridge (pyproject.toml)
+	$(VPY) -m mypy  # every package (the files in pyproject.toml)
 	@echo "pytest: every test file in turn, each test named as it runs (the end-to-end flights take minutes)"
 	$(VPY) -m pytest -v -o console_output_style=count
 

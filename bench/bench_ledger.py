@@ -110,7 +110,7 @@ def ledger(url: str, instances: int, launches: int, window: int) -> dict:
 def takeover(url: str, lease_s: float, tmp: Path) -> dict:
     import httpx
 
-    from gcs_service.demo import make_fleet, wait_status
+    from corridor_gcs.harness import make_fleet, wait_status
     from tests.e2e.stations import Station, crossing, homes, link
 
     a = Station(url, "bench-a", tmp, lease_s=lease_s)

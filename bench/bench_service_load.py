@@ -21,7 +21,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,13 +29,9 @@ from pathlib import Path
 
 import httpx
 
+from corridor_gcs.harness import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -138,7 +133,7 @@ def main() -> int:
     from planning_core.scenarios import load_scenario
 
     doc = load_scenario("narrow_passage")
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "serve.log"
@@ -146,7 +141,7 @@ def main() -> int:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "gcs_service", "serve", "--port", str(port), "--data-dir",
                  str(Path(tmp) / "data"), "--workers", str(args.workers), "--log-level",
-                 "warning", "--zenoh-listen", f"tcp/127.0.0.1:{_free_port()}"],
+                 "warning", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"],
                 cwd=ROOT, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=f)
         try:
             t0 = time.perf_counter()

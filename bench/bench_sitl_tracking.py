@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from _machine import machine  # noqa: E402
 
-from gcs_service.demo import Server, free_port, wait_status  # noqa: E402
+from corridor_gcs.harness import Server, free_port, wait_status  # noqa: E402
 from gcs_service.settings import Settings  # noqa: E402
 from sim_bridge.firmware import FirmwareFleet, homes_from_mission  # noqa: E402
 from sim_bridge.tracks import (  # noqa: E402

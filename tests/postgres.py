@@ -13,11 +13,12 @@ import atexit
 import glob
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import uuid
 from pathlib import Path
+
+from corridor_gcs.harness import free_port
 
 SKIP_REASON = ("PostgreSQL server binaries (initdb, pg_ctl) not found on PATH or under "
                "/usr/lib/postgresql/*/bin; `make postgres` installs Debian's postgresql")
@@ -37,12 +38,6 @@ def find_bin_dir() -> Path | None:
     return None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class PostgresServer:
     """One server; `start()`, `url(db)`, `create_database()`, `stop()` (idempotent)."""
 
@@ -51,7 +46,7 @@ class PostgresServer:
         self.root = Path(tempfile.mkdtemp(prefix="corridor-pg-"))
         self.data = self.root / "data"
         self.log = self.root / "server.log"
-        self.port = _free_port()
+        self.port = free_port()
         self.running = False
         self._as_root = os.geteuid() == 0
 

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from gcs_service.demo import Server, free_port
+from corridor_gcs.harness import Server, free_port
 from gcs_service.settings import Settings
 
 

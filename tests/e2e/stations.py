@@ -16,7 +16,7 @@ from pathlib import Path
 import httpx
 from pymavlink.dialects.v20 import common as mav
 
-from gcs_service.demo import free_port, homes_at
+from corridor_gcs.harness import free_port, homes_at
 
 ROOT = Path(__file__).resolve().parents[2]
 TIME_SCALE = 2.0

@@ -24,7 +24,7 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, Dialog, Page, expect, sync_playwright
 
-from gcs_service.demo import Server, free_port, make_fleet, with_links
+from corridor_gcs.harness import Server, free_port, make_fleet, with_links
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 

@@ -14,7 +14,7 @@ import httpx
 import numpy as np
 import pytest
 
-from gcs_service.demo import (
+from corridor_gcs.harness import (
     Server,
     flight_separation,
     free_port,

@@ -32,7 +32,7 @@ import httpx
 import numpy as np
 import pytest
 
-from gcs_service.demo import Server, free_port, wait_status
+from corridor_gcs.harness import Server, free_port, wait_status
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason

@@ -20,7 +20,7 @@ import httpx
 import numpy as np
 import pytest
 
-from gcs_service.demo import free_port, make_fleet, wait_status, with_links
+from corridor_gcs.harness import free_port, make_fleet, wait_status, with_links
 from planning_core.scenarios import load_scenario
 
 TIME_SCALE = 2.0

@@ -25,8 +25,8 @@ import httpx
 import numpy as np
 import pytest
 
+from corridor_gcs.harness import flight_separation, make_fleet, wait_status
 from gcs_service.airspace import Reservation, first_conflict
-from gcs_service.demo import flight_separation, make_fleet, wait_status
 from gcs_service.store_postgres import PostgresStore
 from tests.e2e.stations import (
     MARGIN_M,

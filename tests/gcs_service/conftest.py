@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,6 +18,7 @@ import httpx
 import pytest
 import zenoh
 
+from corridor_gcs.harness import free_port
 from gcs_service.bus import make_config
 from gcs_service.embedded import EmbeddedServer
 from gcs_service.settings import Settings
@@ -27,13 +27,6 @@ from planning_core.scenarios import load_scenario
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 FAULTY = "tests.gcs_service.faulty:plan_job"
-
-
-def free_port() -> int:
-    """A TCP port that was free a moment ago on 127.0.0.1."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def narrow_passage(name: str | None = None) -> dict:
@@ -59,21 +52,6 @@ def small_mission(name: str = "small", blocked: bool = False) -> dict:
 
 ServerThread = EmbeddedServer
 
-
-
-def wait_status(client: httpx.Client, mission_id: str, want: tuple[str, ...] = (
-        "planned", "failed"), timeout_s: float = 60.0) -> dict:
-    """Poll GET /v1/missions/{id} until its status is one of `want`."""
-    deadline = time.monotonic() + timeout_s
-    body: dict = {}
-    while time.monotonic() < deadline:
-        r = client.get(f"/v1/missions/{mission_id}")
-        assert r.status_code == 200, r.text
-        body = r.json()
-        if body["status"] in want:
-            return body
-        time.sleep(0.05)
-    raise AssertionError(f"mission {mission_id} still {body.get('status')} after {timeout_s} s")
 
 
 def make_settings(tmp: Path, **kw: object) -> Settings:

@@ -7,13 +7,13 @@ from pathlib import Path
 import httpx
 import pytest
 
+from corridor_gcs.harness import wait_status
 from tests.gcs_service.conftest import (
     FAULTY,
     ServerThread,
     make_settings,
     narrow_passage,
     small_mission,
-    wait_status,
 )
 
 

@@ -139,15 +139,15 @@ def test_service_refuses_busy_ports_before_saying_it_started(tmp_path: Path) -> 
 
 def test_console_command_dispatches_to_each_part(tmp_path: Path) -> None:
     out = tmp_path / "wg.json"
-    proc = run("gcs_service.cli", "scenario", "wall_gap", "--vehicles", "4", "-o", str(out))
+    proc = run("corridor_gcs.cli", "scenario", "wall_gap", "--vehicles", "4", "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     assert len(json.loads(out.read_text())["vehicles"]) == 4
     for cmd, word in (("serve", "--data-dir"), ("fleet", "--base-port"), ("plan", "--method")):
-        h = run("gcs_service.cli", cmd, "--help")
+        h = run("corridor_gcs.cli", cmd, "--help")
         assert h.returncode == 0 and word in h.stdout, (cmd, h.stderr)
-    top = run("gcs_service.cli")
+    top = run("corridor_gcs.cli")
     assert top.returncode == 2 and "serve" in top.stdout and "fleet" in top.stdout
-    one_clear_line(run("gcs_service.cli", "fly-me-to-the-moon"), "unknown command")
+    one_clear_line(run("corridor_gcs.cli", "fly-me-to-the-moon"), "unknown command")
     # and the installed script (pip install -e . puts it beside the interpreter)
     script = Path(PY).with_name("corridor-gcs")
     if script.exists():

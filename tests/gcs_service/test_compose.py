@@ -223,8 +223,8 @@ def test_the_fleets_health_file_beats_while_it_runs(tmp_path):
     import sys
     import time
 
+    from corridor_gcs.harness import free_port
     from gcs_service.__main__ import health_file_fresh
-    from gcs_service.demo import free_port
 
     f = tmp_path / "fleet.alive"
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "fleet", "--base-port",

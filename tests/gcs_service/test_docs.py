@@ -63,4 +63,4 @@ def test_licence_and_console_command() -> None:
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
     assert meta["license"] == "MIT"
     assert (ROOT / "LICENSE").read_text(encoding="utf-8").startswith("MIT License")
-    assert meta["scripts"]["corridor-gcs"] == "gcs_service.cli:main"
+    assert meta["scripts"]["corridor-gcs"] == "corridor_gcs.cli:main"

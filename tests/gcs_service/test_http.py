@@ -9,13 +9,8 @@ import uuid
 
 import httpx
 
-from tests.gcs_service.conftest import (
-    AUTH,
-    ServerThread,
-    narrow_passage,
-    small_mission,
-    wait_status,
-)
+from corridor_gcs.harness import wait_status
+from tests.gcs_service.conftest import AUTH, ServerThread, narrow_passage, small_mission
 
 
 def test_health_ready_and_docs(client: httpx.Client) -> None:

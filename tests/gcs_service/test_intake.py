@@ -12,13 +12,8 @@ import httpx
 import pytest
 import zenoh
 
-from tests.gcs_service.conftest import (
-    TOKEN,
-    Collector,
-    ServerThread,
-    small_mission,
-    wait_status,
-)
+from corridor_gcs.harness import wait_status
+from tests.gcs_service.conftest import TOKEN, Collector, ServerThread, small_mission
 
 
 def _raw(doc: dict) -> str:

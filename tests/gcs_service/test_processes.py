@@ -15,9 +15,10 @@ from pathlib import Path
 import httpx
 import pytest
 
+from corridor_gcs.harness import free_port, wait_status
 from gcs_service.bus import PlannerClient
 from gcs_service.embedded import wait_ready
-from tests.gcs_service.conftest import FAULTY, free_port, small_mission, wait_status
+from tests.gcs_service.conftest import FAULTY, small_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 

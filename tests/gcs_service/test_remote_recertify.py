@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from corridor_gcs.harness import wait_status
 from gcs_service.bus import make_config
 from gcs_service.zenoh_auth import PLANNER_USER, ZenohAuth
 from planning_core.document import plan_document
@@ -32,7 +33,6 @@ from tests.gcs_service.conftest import (
     ServerThread,
     make_settings,
     small_mission,
-    wait_status,
 )
 
 PLANNER_TOKEN = "planner-token-456"

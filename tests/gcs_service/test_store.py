@@ -185,7 +185,7 @@ def test_database_url_setting() -> None:
 
 def test_unreachable_postgres_is_a_clear_error(tmp_path: Path) -> None:
     pytest.importorskip("psycopg")
-    from tests.gcs_service.conftest import free_port
+    from corridor_gcs.harness import free_port
 
     url = f"postgresql://gcs:secret-pw@127.0.0.1:{free_port()}/gcs"
     with pytest.raises(StoreError, match=r"cannot open database postgresql://gcs:\*\*\*@") as e:

@@ -11,8 +11,9 @@ import httpx
 import psycopg
 import pytest
 
+from corridor_gcs.harness import free_port, wait_status
 from gcs_service.embedded import wait_ready
-from tests.gcs_service.conftest import free_port, small_mission, wait_status
+from tests.gcs_service.conftest import small_mission
 from tests.gcs_service.test_processes import _spawn, _stop
 
 

@@ -7,12 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from gcs_service.errors import planning_error_info, to_service_error
 from gcs_service.schemas import validate_mission_document, voxel_count
 from gcs_service.settings import Settings, is_loopback_host
 from gcs_service.store import SCHEMA_VERSION, Store, StoreError
-from planning_core.errors import NoPathError, PlanningError
-from planning_core.mission import MissionError, parse_mission
+from planning_core.mission import parse_mission
 from tests.gcs_service.conftest import narrow_passage, small_mission
 
 
@@ -76,17 +74,6 @@ def test_voxel_count_and_limits() -> None:
     assert voxel_count(parse_mission(narrow_passage())) == 200 * 100 * 30
     valid = validate_mission_document(small_mission(), Settings())
     assert valid.mission.vehicles[0].id == "solo" and len(valid.digest) == 64
-
-
-def test_planning_errors_map_to_422_naming_the_field() -> None:
-    info = planning_error_info(NoPathError("vehicles[2] (uav_2): no collision-free path"))
-    assert info.field == "vehicles[2]"
-    assert planning_error_info(PlanningError("planner.method: 'miqp' is not available")).field \
-        == "planner.method"
-    err = to_service_error(MissionError("vehicles[0].goal", "inside obstacle 0"))
-    assert (err.status, err.field) == (422, "vehicles[0].goal")
-    hidden = to_service_error(KeyError("secret"))
-    assert hidden.status == 500 and "secret" not in hidden.message
 
 
 def test_event_hub_keeps_the_last_events_for_replay() -> None:

@@ -8,7 +8,8 @@ import uuid
 import httpx
 import zenoh
 
-from tests.gcs_service.conftest import TOKEN, Collector, ServerThread, small_mission, wait_status
+from corridor_gcs.harness import wait_status
+from tests.gcs_service.conftest import TOKEN, Collector, ServerThread, small_mission
 
 
 def _att(**kw: str) -> bytes:

@@ -9,6 +9,7 @@ from pathlib import Path
 import httpx
 import zenoh
 
+from corridor_gcs.harness import wait_status
 from gcs_service.bus import make_config
 from gcs_service.zenoh_auth import CLIENT_USER, PLANNER_USER, ZenohAuth
 from tests.gcs_service.conftest import (
@@ -18,7 +19,6 @@ from tests.gcs_service.conftest import (
     ServerThread,
     make_settings,
     small_mission,
-    wait_status,
 )
 
 

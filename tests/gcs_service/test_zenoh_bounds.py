@@ -13,15 +13,9 @@ import httpx
 import pytest
 import zenoh
 
+from corridor_gcs.harness import wait_status
 from gcs_service.bus import make_config
-from tests.gcs_service.conftest import (
-    FAULTY,
-    Collector,
-    ServerThread,
-    make_settings,
-    small_mission,
-    wait_status,
-)
+from tests.gcs_service.conftest import FAULTY, Collector, ServerThread, make_settings, small_mission
 
 BIG = 10_600_000  # bytes: the size of the puts in the issue
 

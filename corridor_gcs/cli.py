@@ -3,7 +3,7 @@
     corridor-gcs scenario|plan|compare|report ...   = python -m planning_core ...
     corridor-gcs serve|worker ...                   = python -m gcs_service ...
     corridor-gcs fleet|bench ...                    = python -m sim_bridge ...
-    corridor-gcs demo ...                           = python -m gcs_service.demo ...
+    corridor-gcs demo ...                           = python -m corridor_gcs.demo ...
 
 Each subcommand keeps its own options, help (`corridor-gcs plan --help`), output and exit
 status.
@@ -35,7 +35,7 @@ simulator (python -m sim_bridge):
   fleet               simulated PX4/ArduPilot autopilots on loopback UDP (or real SITL)
   bench               the simulator's real-time factor
 
-demo (python -m gcs_service.demo):
+demo (python -m corridor_gcs.demo):
   demo                the whole job: service + fleet, plan, fly, figures
 
 `corridor-gcs COMMAND --help` gives each command's options.
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args else 2
     command, rest = args[0], args[1:]
     if command == "demo":
-        from gcs_service.demo import main as demo_main
+        from corridor_gcs.demo import main as demo_main
 
         return int(demo_main(rest) or 0)
     entry = _entry(command)
