@@ -150,7 +150,7 @@ def test_worker_crash_and_hang_fail_the_mission_and_the_service_lives(tmp_path: 
             h = wait_status(client, hang, timeout_s=30)
             assert h["status"] == "failed" and "time limit of 2 s" in h["error"]["message"]
             assert wait_status(client, after, timeout_s=60)["status"] == "planned"
-            stats = srv.app.state.pool.stats
+            stats = srv.app.state.service.pool.stats
             assert (stats.crashed, stats.timed_out, stats.started) == (1, 1, 3)
             assert client.get("/healthz").status_code == 200
             assert client.get("/readyz").status_code == 200

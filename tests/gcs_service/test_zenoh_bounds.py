@@ -174,9 +174,9 @@ def test_abandoned_plan_queries_are_dropped_and_do_not_starve_stored_missions(
             assert done["status"] == "planned"
         waited = time.monotonic() - t0
         deadline = time.monotonic() + 60
-        while srv.app.state.pool.stats.timed_out < 1 and time.monotonic() < deadline:
+        while srv.app.state.service.pool.stats.timed_out < 1 and time.monotonic() < deadline:
             time.sleep(0.2)
-        stats = srv.app.state.pool.stats
+        stats = srv.app.state.service.pool.stats
         print(f"stored mission planned {waited:.1f} s after six abandoned queries; "
               f"queries stopped at their deadline: {stats.timed_out}")
         assert stats.timed_out >= 1  # a hanging plan was stopped at its deadline
