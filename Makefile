@@ -38,8 +38,10 @@ postgres:
 test: $(STAMP) browser postgres
 	$(VPY) -m ruff check .
 	$(VPY) -m mypy  # every package (the files in pyproject.toml)
-	@echo "pytest: every test file in turn, each test named as it runs (the end-to-end flights take minutes)"
-	$(VPY) -m pytest -v -o console_output_style=count
+	@echo "pytest: every test file in turn, each test named as it runs, with line coverage"
+	$(VPY) -m pytest -v -o console_output_style=count --ignore=tests/e2e --cov --cov-report=term
+	@echo "pytest: the end-to-end flights (minutes; not traced for coverage: tracing would slow the simulated fleet's real-time loops)"
+	$(VPY) -m pytest -v -o console_output_style=count tests/e2e
 
 bench: $(STAMP)
 	$(VPY) bench/bench_single_vehicle.py
