@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from planning_core.document import plan_document
-from planning_core.figures import _critical_instant, _polytope_edges, _vehicles, write_report
+from planning_core.figures import write_report
+from planning_core.figures.fleet import critical_instant
+from planning_core.figures.scene import plotted_vehicles, polytope_edges
 from planning_core.mission import Mission, parse_mission
 from planning_core.pipeline import plan_mission
 
@@ -135,17 +137,17 @@ def test_critical_instant_is_the_conflict_time(double: tuple[dict, Mission, dict
     dec = plan["deconfliction"]
     conflicts = (dec.get("initial_conflicts") if before else dec["conflicts"]) or []
     assert conflicts, "the crossing mission should conflict before deconfliction"
-    vehicles = _vehicles(mission, plan, lambda _m: None)
-    t = _critical_instant(vehicles, mission.planner.safety_margin_m, before=before)
+    vehicles = plotted_vehicles(mission, plan, lambda _m: None)
+    t = critical_instant(vehicles, mission.planner.safety_margin_m, before=before)
     assert t == pytest.approx(conflicts[0]["time_s"], abs=1e-6)
 
 
 def test_polytope_edges_general_polytope() -> None:
     cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
-    assert len(_polytope_edges(cube)) == 12
+    assert len(polytope_edges(cube)) == 12
     # a cube with one corner cut off: 7 old vertices + 3 new, 12 - 3 + 3 + 3 = 15 edges
     cut = np.vstack([cube[:-1], [[1, 1, 0.5], [1, 0.5, 1], [0.5, 1, 1]]])
-    assert len(_polytope_edges(cut)) == 15
+    assert len(polytope_edges(cut)) == 15
 
 
 def test_cli_report_prints_files(single: tuple[dict, Mission, dict], tmp_path: Path) -> None:
@@ -198,7 +200,7 @@ def test_compare_figures_name_each_method_once_and_never_in_red(
     overlays the methods, and no curve takes the limit lines' red."""
     from matplotlib.colors import to_hex
 
-    from planning_core.figures import _fig_3d, _fig_orthogonal, _fig_profiles
+    from planning_core.figures.single import fig_3d, fig_orthogonal, fig_profiles
 
     _, mission, plan = single
     doc = copy.deepcopy(plan)
@@ -208,8 +210,8 @@ def test_compare_figures_name_each_method_once_and_never_in_red(
     doc["comparison"] = [{"method": "sto-l2", "trajectory": own},
                          {"method": "sto-l2+qp", "trajectory": other},
                          {"method": "miqp-sto-times", "trajectory": other}]
-    vehicles = _vehicles(mission, doc, lambda _m: None)
-    fig = _fig_profiles(mission, doc, vehicles)
+    vehicles = plotted_vehicles(mission, doc, lambda _m: None)
+    fig = fig_profiles(mission, doc, vehicles)
     labels = _texts(fig)
     assert not any(lb.startswith(("sto-l2", "miqp-sto")) for lb in labels), labels
     assert sum("STO (L2 corridor penalty)" in lb for lb in labels) == 2  # once per panel
@@ -220,16 +222,16 @@ def test_compare_figures_name_each_method_once_and_never_in_red(
         for line in ax.get_lines():
             if not line.get_label().startswith("$"):  # the limit lines are v_max / a_max
                 assert to_hex(line.get_color()) != red, line.get_label()
-    labels3d = _texts(_fig_3d(mission, vehicles, doc))
+    labels3d = _texts(fig_3d(mission, vehicles, doc))
     assert any("STO + QP" in lb for lb in labels3d) and any("other methods" in lb
                                                              for lb in labels3d)
-    assert any("STO + QP" in lb for lb in _texts(_fig_orthogonal(mission, doc, vehicles)))
+    assert any("STO + QP" in lb for lb in _texts(fig_orthogonal(mission, doc, vehicles)))
 
 
 def test_side_views_fade_far_obstacles_and_stay_readable() -> None:
     """5.4 on a flat forest: the XZ/YZ strips are at least a third of the XY view's height, and
     trees far from the trajectory are faint (not one solid wall)."""
-    from planning_core.figures import _fig_orthogonal
+    from planning_core.figures.single import fig_orthogonal
     from planning_core.scenarios import load_scenario
 
     doc = load_scenario("forest")
@@ -237,7 +239,7 @@ def test_side_views_fade_far_obstacles_and_stay_readable() -> None:
     tr = {"t0_s": 0.0, "durations_s": [10.0],
           "coefficients": [[[2, 4.6, 0, 0, 0, 0], [2, 4.6, 0, 0, 0, 0], [1.5, 0, 0, 0, 0, 0]]]}
     plan = {"vehicles": [{"id": "uav_0", "trajectory": tr}]}
-    fig = _fig_orthogonal(mission, plan, _vehicles(mission, plan, lambda _m: None))
+    fig = fig_orthogonal(mission, plan, plotted_vehicles(mission, plan, lambda _m: None))
     xy, xz, _yz = fig.axes[:3]
     h = [ax.get_position().height for ax in (xy, xz)]
     assert h[1] > h[0] / 3.5, h
@@ -248,11 +250,11 @@ def test_side_views_fade_far_obstacles_and_stay_readable() -> None:
 
 def test_snapshot_after_states_the_separation_achieved(
         double: tuple[dict, Mission, dict]) -> None:
-    from planning_core.figures import _fig_snapshot
+    from planning_core.figures.fleet import fig_snapshot
 
     _, mission, plan = double
-    vehicles = _vehicles(mission, plan, lambda _m: None)
-    t = _critical_instant(vehicles, mission.planner.safety_margin_m, before=False)
-    texts = _texts(_fig_snapshot(mission, vehicles, mission.planner.safety_margin_m, t, False))
+    vehicles = plotted_vehicles(mission, plan, lambda _m: None)
+    t = critical_instant(vehicles, mission.planner.safety_margin_m, before=False)
+    texts = _texts(fig_snapshot(mission, vehicles, mission.planner.safety_margin_m, t, False))
     box = [x for x in texts if "separation kept" in x]
     assert box and "uav_0 – uav_1" in box[0] and "required" in box[0], texts
