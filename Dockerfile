@@ -12,6 +12,7 @@ COPY planning_core ./planning_core
 COPY gcs_service ./gcs_service
 COPY sim_bridge ./sim_bridge
 COPY corridor_gcs ./corridor_gcs
+COPY mavlink_edge ./mavlink_edge
 RUN pip install --no-cache-dir . \
     && useradd --system --uid 10001 --home-dir /app gcs \
     && mkdir -p /data && chown gcs /data

@@ -34,10 +34,10 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
+from mavlink_edge.signing import setup_signing, signing_key  # noqa: F401 (signing_key re-exported)
 from planning_core.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 
 from .dynamics import FleetDynamics
-from .signing import setup_signing, signing_key  # noqa: F401 (signing_key re-exported)
 from .telemetry import TelemetryMixin
 
 log = logging.getLogger("sim_bridge")

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import logging
 import math
 import os
@@ -47,6 +46,7 @@ from gcs_service.links.base import (
 from gcs_service.links.flavours import Flavour, flavour_for
 from gcs_service.links.streams import StreamKeeper
 from gcs_service.setpoints import Setpoint
+from mavlink_edge.signing import setup_signing, signing_key
 from planning_core.geodesy import Geodetic
 
 mav = mavutil.mavlink
@@ -57,9 +57,6 @@ mav.mavlink_map.setdefault(_apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 log = logging.getLogger("gcs_service.links.mavlink")
 
 MAX_DATAGRAM = 4096
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink 2 signing timestamp epoch
-
-
 def parse_udp_url(url: str) -> tuple[str, str, int]:
     """``udpout:H:P`` / ``udpin:H:P`` / ``udp:H:P`` → (mode "out"|"in", host, port)."""
     scheme, _, rest = url.partition(":")
@@ -68,41 +65,6 @@ def parse_udp_url(url: str) -> tuple[str, str, int]:
     if scheme not in modes or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"link url {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
     return modes[scheme], host, int(port)
-
-
-def signing_key(secret: str) -> bytes:
-    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed."""
-    try:
-        raw = bytes.fromhex(secret)
-        if len(raw) == 32:
-            return raw
-    except ValueError:
-        pass
-    return hashlib.sha256(secret.encode()).digest()
-
-
-def guard_replay_window(dec: Any) -> None:
-    """Make a forged frame unable to move the replay window of a pymavlink decoder.
-
-    pymavlink's ``check_signature`` records a frame's signing timestamp for its stream *before*
-    it checks the signature, so one wrongly signed frame with a future timestamp would make every
-    genuine frame after it a "replay" — a stranger could blind the link. The timestamp is put back
-    when the check fails.
-    """
-    check = dec.check_signature
-
-    def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        key = (msgbuf[-13], src_system, src_component)
-        before = dec.signing.stream_timestamps.get(key)
-        ok = bool(check(msgbuf, src_system, src_component))
-        if not ok:
-            if before is None:
-                dec.signing.stream_timestamps.pop(key, None)
-            else:
-                dec.signing.stream_timestamps[key] = before
-        return ok
-
-    dec.check_signature = checked
 
 
 class _Proto(asyncio.DatagramProtocol):
@@ -148,14 +110,8 @@ class MavlinkLink:
         self._dec.robust_parsing = True
         self.signing = bool(signing_secret)
         if signing_secret:
-            key = signing_key(signing_secret)
-            for m in (self._enc, self._dec):
-                m.signing.secret_key = key
-                m.signing.link_id = system_id & 0xFF
-                m.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-            self._enc.signing.sign_outgoing = True
-            self._dec.signing.allow_unsigned_callback = (lambda _m, _id: accept_unsigned)
-            guard_replay_window(self._dec)
+            setup_signing(self._enc, self._dec, signing_key(signing_secret), system_id & 0xFF,
+                          accept_unsigned)
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[str, int] | None = (self.host, self.port) if self.mode_ == "out" \
             else None

@@ -11,10 +11,10 @@ import time
 import pytest
 
 from gcs_service.links import Clock, CommandRefusedError, LinkError, make_link
-from gcs_service.links.mavlink import MavlinkLink, parse_udp_url, signing_key
+from gcs_service.links.mavlink import MavlinkLink, parse_udp_url
 from gcs_service.setpoints import VehicleFrame, hold_setpoint
+from mavlink_edge.signing import signing_key
 from sim_bridge import PX4_OFFBOARD, AutopilotOptions, Fleet
-from sim_bridge import signing_key as sim_signing_key
 
 SCALE = 2.0
 OPTS = AutopilotOptions(ekf_init_s=0.5)
@@ -104,11 +104,6 @@ def test_link_survives_hostile_bytes_and_the_simulator_too() -> None:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
 
 
-def test_signing_keys_agree_between_ground_station_and_simulator() -> None:
-    for secret in ("corridor-test-key", "ab" * 32, "AB" * 32, "ab" * 31, "zz" * 32, ""):
-        assert sim_signing_key(secret) == signing_key(secret), secret
-
-
 SECRET = "corridor-test-key"
 
 
@@ -147,7 +142,7 @@ def test_signed_link_flies_a_verifying_autopilot_and_others_are_refused() -> Non
             finally:
                 await rogue.close()
 
-    key = sim_signing_key(SECRET)
+    key = signing_key(SECRET)
     opts = AutopilotOptions(ekf_init_s=0.5, signing_key=key)
     with Fleet(2, 0, time_scale=SCALE, options=opts) as fleet:
         asyncio.run(asyncio.wait_for(run(fleet), 60))

@@ -14,7 +14,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.links import Clock
-from gcs_service.links.mavlink import SIGNING_EPOCH_S, MavlinkLink, signing_key
+from gcs_service.links.mavlink import MavlinkLink
+from mavlink_edge.signing import SIGNING_EPOCH_S, signing_key
 from planning_core.mission import LinkSpec
 from sim_bridge import AutopilotOptions, Fleet
 

@@ -1,6 +1,7 @@
-"""MAVLink 2 signing of the emulated autopilot: the key derivation (the ground station derives
-it the same way; a test checks that they agree) and the set-up of a pymavlink encoder/decoder
-pair, with the replay window guarded against forged frames."""
+"""MAVLink 2 signing, one implementation for both ends of a link: the key derivation from a
+secret, and the set-up of a pymavlink encoder/decoder pair (outgoing frames signed; incoming
+frames unsigned or wrongly signed dropped), with the replay window guarded against forged
+frames."""
 
 from __future__ import annotations
 
@@ -15,8 +16,7 @@ SIGNING_EPOCH_S = 1420070400  # 2015-01-01, the MAVLink 2 signing timestamp epoc
 
 
 def signing_key(secret: str) -> bytes:
-    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed
-    (the ground station derives it the same way; a test checks that they agree)."""
+    """The 32-byte MAVLink 2 signing key: 64 hex digits as is, anything else SHA-256 hashed."""
     try:
         raw = bytes.fromhex(secret)
         if len(raw) == 32:
@@ -27,9 +27,13 @@ def signing_key(secret: str) -> bytes:
 
 
 def guard_replay_window(dec: mav.MAVLink) -> None:
-    """pymavlink records a frame's signing timestamp before checking its signature: one forged
-    frame with a future timestamp would make the genuine ground station's frames "replays". Put
-    the timestamp back when the check fails."""
+    """Make a forged frame unable to move the replay window of a pymavlink decoder.
+
+    pymavlink's ``check_signature`` records a frame's signing timestamp for its stream *before*
+    it checks the signature, so one wrongly signed frame with a future timestamp would make every
+    genuine frame after it a "replay" — a stranger could blind the link. The timestamp is put back
+    when the check fails.
+    """
     check = dec.check_signature
 
     def checked(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
