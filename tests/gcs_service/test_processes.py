@@ -44,10 +44,11 @@ def _spawn(args: list[str], log: Path, env: dict[str, str] | None = None) -> sub
                                 env=_env(env), stdout=subprocess.DEVNULL, stderr=f)
 
 
-def _serve(data: Path, log: Path) -> tuple[subprocess.Popen, str]:
+def _serve(data: Path, log: Path, extra: list[str] | None = None
+           ) -> tuple[subprocess.Popen, str]:
     port = free_port()
     proc = _spawn(["serve", "--port", str(port), "--data-dir", str(data), "--workers", "1",
-                   "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"], log)
+                   "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", *(extra or [])], log)
     return proc, f"http://127.0.0.1:{port}"
 
 
@@ -61,12 +62,31 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(5)
 
 
+def _statuses(database_url: str, data: Path) -> dict[str, str]:
+    """Mission id → status, read from the database itself (not through the service)."""
+    if database_url.startswith("sqlite"):
+        db = sqlite3.connect(data / "gcs.sqlite3")
+        try:
+            return dict(db.execute("SELECT id, status FROM missions").fetchall())
+        finally:
+            db.close()
+    import psycopg
+
+    with psycopg.connect(database_url) as pg:
+        return dict(pg.execute("SELECT id, status FROM missions").fetchall())
+
+
 @pytest.mark.slow
-def test_kill_9_mid_planning_then_restart_finishes_every_mission(tmp_path: Path) -> None:
+def test_kill_9_mid_planning_then_restart_finishes_every_mission(tmp_path: Path,
+                                                                 database_url: str) -> None:
+    """On either back-end: kill -9 mid-planning loses nothing, and the restarted instance
+    finishes every mission (the interrupted one planned twice, its events in order)."""
     data, log = tmp_path / "data", tmp_path / "serve.log"
-    proc, url = _serve(data, log)
+    sqlite = database_url.startswith("sqlite")
+    extra = [] if sqlite else ["--database-url", database_url, "--instance", "station-a"]
+    proc, url = _serve(data, log, extra)
     try:
-        wait_ready(url, 60)
+        wait_ready(url, 180)
         with httpx.Client(base_url=url, timeout=10) as c:
             ids = [c.post("/v1/missions", json=small_mission(f"slow-{k}")).json()["id"]
                    for k in range(4)]
@@ -75,14 +95,13 @@ def test_kill_9_mid_planning_then_restart_finishes_every_mission(tmp_path: Path)
         proc.wait(10)
     finally:
         _stop(proc)
-    db = sqlite3.connect(data / "gcs.sqlite3")
-    before = dict(db.execute("SELECT id, status FROM missions").fetchall())
-    db.close()
+    before = _statuses(database_url, data)
     assert set(before) == set(ids)
     assert "planning" in before.values() and "queued" in before.values(), before
-    proc, url = _serve(data, log)
+    assert sqlite or not (data / "gcs.sqlite3").exists()  # nothing went to SQLite
+    proc, url = _serve(data, log, extra)  # the same instance, restarted
     try:
-        wait_ready(url, 60)
+        wait_ready(url, 180)
         with httpx.Client(base_url=url, timeout=10) as c:
             final = [wait_status(c, mid, timeout_s=60) for mid in ids]
             assert [f["status"] for f in final] == ["planned"] * 4, final
@@ -91,6 +110,7 @@ def test_kill_9_mid_planning_then_restart_finishes_every_mission(tmp_path: Path)
             events = c.get(f"/v1/missions/{interrupted[0]['id']}/events").json()["events"]
             assert [e["data"]["status"] for e in events] == [
                 "queued", "planning", "queued", "planning", "planned"]
+            assert sqlite or all(f["owner"] == "station-a" for f in final)
     finally:
         _stop(proc)
     # uvicorn re-raises SIGTERM after its graceful shutdown: -15 is a clean stop

@@ -92,6 +92,8 @@ def test_idempotency_keys_expire_after_their_ttl(database_url: str, tmp_path: Pa
     assert created_fresh and fresh.id != first.id and fresh.idempotency_key == "key"
     old = store.get(first.id)
     assert old is not None and old.idempotency_key is None  # kept, without the key
+    forever, made = store.create_mission("m", {"a": 2}, "d2", "http", "key", None)
+    assert not made and forever.id == fresh.id  # no TTL: the key never expires
     store.close()
 
 

@@ -94,26 +94,6 @@ def test_event_hub_keeps_the_last_events_for_replay() -> None:
     assert hub.since(f"{hub.epoch}-x") is None
 
 
-def test_idempotency_keys_expire_after_their_ttl(tmp_path: Path, monkeypatch) -> None:
-    import gcs_service.store as store_module
-
-    store = Store.open(tmp_path)
-    clock = {"now": 1000.0}
-    monkeypatch.setattr(store_module.time, "time", lambda: clock["now"])
-    first, created = store.create_mission("m", {"a": 1}, "d1", "http", "key", 60.0)
-    clock["now"] += 59.0
-    again, created_again = store.create_mission("m", {"a": 1}, "d1", "http", "key", 60.0)
-    assert created and not created_again and again.id == first.id
-    clock["now"] += 2.0  # 61 s after the first
-    fresh, created_fresh = store.create_mission("m", {"a": 2}, "d2", "http", "key", 60.0)
-    assert created_fresh and fresh.id != first.id and fresh.idempotency_key == "key"
-    old = store.get(first.id)
-    assert old is not None and old.idempotency_key is None  # kept, without the key
-    forever, made = store.create_mission("m", {"a": 2}, "d2", "http", "key", None)
-    assert not made and forever.id == fresh.id
-    store.close()
-
-
 def test_protect_reads_needs_a_token(tmp_path: Path) -> None:
     bare = Settings(data_dir=tmp_path, protect_reads=True)
     problem = bare.exposure_problem()
