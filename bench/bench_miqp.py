@@ -25,6 +25,7 @@ import numpy as np
 
 from planning_core.assignment import meets_matrix, search_assignment
 from planning_core.compare import QP_TIME_FACTORS
+from planning_core.fixed_time import FixedTimeProblem
 from planning_core.miqp import (
     miqp_from_sto,
     solve_miqp,
@@ -132,9 +133,10 @@ def main() -> None:
         # the same, seeded: the assignment search's incumbent, SCIP within ±2 of it
         t = time.perf_counter()
         ref = (np.arange(n) * k) // n
-        found = search_assignment(v.start_m, goal, polys[:k], T, v.v_max, v.a_max, ref,
-                                  meets_matrix(polys[:k], 4 * MIQP_TIGHTEN),
-                                  margin_m=2 * MIQP_TIGHTEN, limit_margin=2 * MIQP_TIGHTEN)
+        problem = FixedTimeProblem(np.asarray(v.start_m), np.asarray(goal), polys[:k], T,
+                                   v.v_max, v.a_max, ref, margin_m=2 * MIQP_TIGHTEN,
+                                   limit_margin=2 * MIQP_TIGHTEN)
+        found = search_assignment(problem, meets_matrix(polys[:k], 4 * MIQP_TIGHTEN))
         inc = (found.result.waypoints_m, found.sigma) if found.result is not None else None
         r = solve_miqp(v.start_m, goal, polys[:k], T, v.v_max, v.a_max, window=2,
                        reference_sigma=found.sigma if inc else None, time_limit_s=limit,

@@ -39,12 +39,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
+from planning_core.fixed_time import FixedTimeProblem
 from planning_core.polytope import Polytopes, axis_bounds, unit_rows
 from planning_core.socp import SocpResult, solve_fixed_assignment_socp
 from planning_core.trajectory import PiecewisePolynomial
 
 __all__ = [
     "AssignmentSearch",
+    "SearchOptions",
     "covering_assignment",
     "meets_matrix",
     "resample_assignment",
@@ -180,116 +182,146 @@ class _Budget:
         return time.perf_counter() - self.t0
 
 
-def search_assignment(
-    start_m: np.ndarray, goal_m: np.ndarray, polytopes: Polytopes, durations_s: np.ndarray,
-    v_max: float, a_max: float, initial_sigma: np.ndarray, meets: np.ndarray, *,
-    window: int | None = 3, max_rounds: int = 10,
-    weights: Sequence[float] = (1.0, 10.0, 100.0, 1e3), max_moves: int = 12,
-    max_solves: int | None = 400, time_budget_s: float = float("inf"),
-    accept_ratio: float = 0.5, margin_m: float = 0.0, limit_margin: float = 0.0,
-) -> AssignmentSearch:
-    """Alternate soft SOCP and DP re-assignment from `initial_sigma` (N,) until no slack.
+@dataclass(frozen=True)
+class SearchOptions:
+    """The search's knobs (see `search_assignment`)."""
 
-    Args:
-        polytopes: P × (A (m, 3), b (m,)) with unit-norm rows, metres.
-        durations_s: (N,) fixed seconds. meets: (P, P) bool, polytopes p, q intersect
-            (a piece may follow p with q). window: piece i may use polytopes within ±window
-            of `initial_sigma[i]` (None: any).
-        weights: L1 slack weights of the alternation, in order (a continuation: a light
-            penalty lets the curve find its way, a heavy one pushes it inside).
-        max_rounds: alternation rounds per weight; max_moves: local-search steps after it
-            (each tries every one-move neighbour of σ near the pieces with slack, keeps the
-            best: a piece changes polytope, or a polytope gains a piece that another run
-            loses, shifting the pieces between — the move that redistributes time).
-        margin_m, limit_margin: passed to the SOCPs (the MIQP's tightening).
-        max_solves: the search's budget, in SOCP solves (None: unbounded). Deterministic.
-        time_budget_s: outer wall-clock safety net; when it ends the search, `stop` says
-            "wall_clock".
-        accept_ratio: a local-search step takes the first move that cuts the total slack to
-            this fraction, else the best of all moves.
-    """
-    budget = _Budget(max_solves, time_budget_s)
-    start = np.asarray(start_m, float)
-    goal = np.asarray(goal_m, float)
-    T = np.asarray(durations_s, float)
-    n, P = T.size, len(polytopes)
-    ref = np.asarray(initial_sigma, dtype=np.int64)
-    allowed = [[p for p in range(P) if window is None or abs(p - int(ref[i])) <= window]
-               for i in range(n)]
-    for i, point in ((0, start), (n - 1, goal)):
-        allowed[i] = [p for p in allowed[i]
-                      if np.all(np.asarray(polytopes[p][0]) @ point <= polytopes[p][1] + 1e-9)]
+    window: int | None = 3
+    max_rounds: int = 10
+    weights: Sequence[float] = (1.0, 10.0, 100.0, 1e3)
+    max_moves: int = 12
+    max_solves: int | None = 400
+    time_budget_s: float = float("inf")
+    accept_ratio: float = 0.5
 
-    def solve(sig: np.ndarray, weight: float | None) -> SocpResult:
-        budget.solves += 1
-        if weight is None:
-            return solve_fixed_assignment_socp(start, goal, polytopes, sig, T, v_max, a_max,
-                                               margin_m=margin_m, limit_margin=limit_margin)
-        return solve_fixed_assignment_socp(start, goal, polytopes, sig, T, v_max, a_max,
-                                           margin_m=margin_m, limit_margin=limit_margin,
-                                           soft_corridor_weight=weight, certify=False)
 
-    def soft_slack(sig: np.ndarray, weight: float) -> tuple[float, np.ndarray] | None:
+class _Search:
+    """One search's state: the problem, the allowed polytopes, the budget, the slack history."""
+
+    def __init__(self, problem: FixedTimeProblem, meets: np.ndarray,
+                 opts: SearchOptions) -> None:
+        self.problem, self.meets, self.opts = problem, meets, opts
+        self.budget = _Budget(opts.max_solves, opts.time_budget_s)
+        self.history: list[float] = []
+        polytopes = problem.polytopes
+        n, P = np.size(problem.durations_s), len(polytopes)
+        ref = np.asarray(problem.segment_corridor, dtype=np.int64)
+        self.allowed = [[p for p in range(P)
+                         if opts.window is None or abs(p - int(ref[i])) <= opts.window]
+                        for i in range(n)]
+        for i, point in ((0, problem.start_m), (n - 1, problem.goal_m)):
+            self.allowed[i] = [p for p in self.allowed[i] if np.all(
+                np.asarray(polytopes[p][0]) @ np.asarray(point, float)
+                <= polytopes[p][1] + 1e-9)]
+
+    def solve(self, sig: np.ndarray, weight: float | None) -> SocpResult:
+        """The hard SOCP on σ (weight None), or the soft one with that slack weight."""
+        self.budget.solves += 1
+        p = self.problem
+        return solve_fixed_assignment_socp(p.start_m, p.goal_m, p.polytopes, sig,
+                                           p.durations_s, p.v_max_mps, p.a_max_mps2,
+                                           margin_m=p.margin_m, limit_margin=p.limit_margin,
+                                           soft_corridor_weight=weight,
+                                           certify=weight is None)
+
+    def soft_slack(self, sig: np.ndarray, weight: float) -> tuple[float, np.ndarray] | None:
         """(Σ slack, slack (N,)) of the soft SOCP on σ, or None if it does not solve."""
-        soft = solve(sig, weight)
+        soft = self.solve(sig, weight)
         if not soft.success or soft.slack_m is None:
             return None
         return float(np.sum(soft.slack_m)), soft.slack_m
 
-    def done(success: bool, sig: np.ndarray, result: SocpResult | None,
+    def done(self, success: bool, sig: np.ndarray, result: SocpResult | None,
              stop: str) -> AssignmentSearch:
-        return AssignmentSearch(success, sig, result, len(history), tuple(history),
-                                budget.elapsed_s(), budget.solves, stop)
+        return AssignmentSearch(success, sig, result, len(self.history), tuple(self.history),
+                                self.budget.elapsed_s(), self.budget.solves, stop)
 
-    sigma = ref.copy()
-    history: list[float] = []
-    for weight in weights:
-        seen: set[bytes] = set()
-        for _ in range(max_rounds):
-            if (why := budget.spent()) is not None:
-                return done(False, sigma, None, why)
-            seen.add(sigma.tobytes())
-            soft = solve(sigma, weight)
-            if not soft.success or soft.coefficients is None or soft.slack_m is None:
+    def alternate(self, sigma: np.ndarray) -> tuple[np.ndarray, AssignmentSearch | None]:
+        """Soft SOCP ↔ DP re-assignment at each weight in turn; (σ, a final answer or None
+        when the alternation cycles and the local search should take over)."""
+        T = np.asarray(self.problem.durations_s, float)
+        for weight in self.opts.weights:
+            seen: set[bytes] = set()
+            for _ in range(self.opts.max_rounds):
+                if (why := self.budget.spent()) is not None:
+                    return sigma, self.done(False, sigma, None, why)
+                seen.add(sigma.tobytes())
+                soft = self.solve(sigma, weight)
+                if not soft.success or soft.coefficients is None or soft.slack_m is None:
+                    break
+                self.history.append(float(np.max(soft.slack_m)))
+                if self.history[-1] <= SLACK_TOL_M:
+                    hard = self.solve(sigma, None)
+                    if hard.success:
+                        return sigma, self.done(True, sigma, hard, "found")
+                ctrl = PiecewisePolynomial(T, soft.coefficients).bezier_control_points()
+                new = _best_sequence(_violations(ctrl, self.problem.polytopes, self.allowed),
+                                     self.meets, sigma)
+                if new.tobytes() in seen:
+                    break
+                sigma = new
+        return sigma, None
+
+    def local_search(self, sigma: np.ndarray) -> AssignmentSearch:
+        """One-move neighbours of σ near the pieces that still need slack, the best kept."""
+        last_weight = self.opts.weights[-1]
+        if (why := self.budget.spent()) is not None:
+            return self.done(False, sigma, None, why)
+        best = self.soft_slack(sigma, last_weight)
+        for _ in range(self.opts.max_moves):
+            if best is None:
                 break
-            history.append(float(np.max(soft.slack_m)))
-            if history[-1] <= SLACK_TOL_M:
-                hard = solve(sigma, None)
+            total, slack = best
+            self.history.append(float(np.max(slack)))
+            if self.history[-1] <= SLACK_TOL_M:
+                hard = self.solve(sigma, None)
                 if hard.success:
-                    return done(True, sigma, hard, "found")
-            ctrl = PiecewisePolynomial(T, soft.coefficients).bezier_control_points()
-            cost = _violations(ctrl, polytopes, allowed)
-            new = _best_sequence(cost, meets, sigma)
-            if new.tobytes() in seen:
+                    return self.done(True, sigma, hard, "found")
                 break
-            sigma = new
-    # the alternation cycles: local search on σ near the pieces that still need slack
-    if (why := budget.spent()) is not None:
-        return done(False, sigma, None, why)
-    best = soft_slack(sigma, weights[-1])
-    for _ in range(max_moves):
-        if best is None:
-            break
-        total, slack = best
-        history.append(float(np.max(slack)))
-        if history[-1] <= SLACK_TOL_M:
-            hard = solve(sigma, None)
-            if hard.success:
-                return done(True, sigma, hard, "found")
-            break
-        move = None
-        for cand in _neighbours(sigma, np.flatnonzero(slack > SLACK_TOL_M), allowed, meets):
-            if (why := budget.spent()) is not None:
-                return done(False, sigma, None, why)
-            got = soft_slack(cand, weights[-1])
-            if got is not None and got[0] < total - 1e-9 and (move is None or got[0] < move[1][0]):
-                move = (cand, got)
-                if got[0] <= accept_ratio * total:
-                    break  # good enough: take it without trying the rest
-        if move is None:
-            break
-        sigma, best = move
-    return done(False, sigma, None, "exhausted")
+            move = None
+            for cand in _neighbours(sigma, np.flatnonzero(slack > SLACK_TOL_M), self.allowed,
+                                    self.meets):
+                if (why := self.budget.spent()) is not None:
+                    return self.done(False, sigma, None, why)
+                got = self.soft_slack(cand, last_weight)
+                if got is not None and got[0] < total - 1e-9 and (
+                        move is None or got[0] < move[1][0]):
+                    move = (cand, got)
+                    if got[0] <= self.opts.accept_ratio * total:
+                        break  # good enough: take it without trying the rest
+            if move is None:
+                break
+            sigma, best = move
+        return self.done(False, sigma, None, "exhausted")
+
+
+def search_assignment(problem: FixedTimeProblem, meets: np.ndarray,
+                      options: SearchOptions = SearchOptions()) -> AssignmentSearch:
+    """Alternate soft SOCP and DP re-assignment from the problem's σ until no slack is left.
+
+    Args:
+        problem: the fixed-time problem; its polytopes with unit-norm rows (metres), its
+            `segment_corridor` (N,) the initial σ, its margins passed to every SOCP (the
+            MIQP's tightening).
+        meets: (P, P) bool, polytopes p, q intersect (a piece may follow p with q).
+        options.window: piece i may use polytopes within ±window of the initial σ(i) (None:
+            any). options.weights: L1 slack weights of the alternation, in order (a
+            continuation: a light penalty lets the curve find its way, a heavy one pushes it
+            inside). options.max_rounds: alternation rounds per weight; options.max_moves:
+            local-search steps after it (each tries every one-move neighbour of σ near the
+            pieces with slack, keeps the best: a piece changes polytope, or a polytope gains a
+            piece that another run loses, shifting the pieces between — the move that
+            redistributes time). options.max_solves: the budget, in SOCP solves (None:
+            unbounded; deterministic). options.time_budget_s: the outer wall-clock net; when
+            it ends the search, `stop` says "wall_clock". options.accept_ratio: a local-search
+            step takes the first move that cuts the total slack to this fraction, else the
+            best of all moves.
+    """
+    if problem.segment_corridor is None:
+        raise ValueError("segment_corridor: the search starts from an assignment")
+    search = _Search(problem, meets, options)
+    sigma, answer = search.alternate(np.asarray(problem.segment_corridor, dtype=np.int64).copy())
+    return answer if answer is not None else search.local_search(sigma)
 
 
 def _neighbours(sigma: np.ndarray, bad: np.ndarray, allowed: list[list[int]],

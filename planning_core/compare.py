@@ -19,7 +19,7 @@ import numpy as np
 
 from planning_core.certify import TrajectoryCertificate
 from planning_core.mission import Mission
-from planning_core.occupancy import build_occupancy
+from planning_core.occupancy import VoxelGrid, build_occupancy
 from planning_core.pipeline import plan_vehicle
 from planning_core.sto import StoParams
 from planning_core.trajectory import PiecewisePolynomial
@@ -40,25 +40,11 @@ def _violations(cert: TrajectoryCertificate | None) -> dict:
             "max_corridor_violation_m": cert.max_corridor_violation_m}
 
 
-def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
-                    miqp_time_limit_s: float | None = None, include_miqp: bool = True,
-                    trajectories: dict | None = None) -> list[dict]:
-    """One row per method on the mission's first vehicle.
-
-    `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
-    one, and "plan" the STO-L2 VehiclePlan, for figures.
-    """
-    from planning_core.fixed_time import FixedTimeProblem
-    from planning_core.miqp import MIQP_WALL_CLOCK_S, miqp_from_sto
-    from planning_core.solve import solve
-
-    say = progress or (lambda _msg: None)
+def _sto_rows(mission: Mission, grid: VoxelGrid) -> tuple[list[dict], dict[str, VehiclePlan]]:
+    """The three STO rows (L2, L1, log penalties, the seed's settings, unrepaired)."""
     vehicle = mission.vehicles[0]
-    grid = build_occupancy(mission.map, vehicle.radius_m)
-    rows = []
-    plans: dict[str, VehiclePlan] = {}
+    rows, plans = [], {}
     for penalty in ("l2", "l1", "log"):
-        say(f"compare: sto-{penalty} ...")
         planner = replace(mission.planner, corridor_penalty=penalty, refine="none")
         # the seed's STO settings (limit margin 0.03, weight 1, 4 m pieces), not the pipeline's
         vp = plan_vehicle(mission.map, vehicle, planner, StoParams(penalty=penalty), grid=grid)
@@ -73,30 +59,29 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
             "certified_after_repair": bool(vp.certificate.feasible),
             "repairs": list(vp.repairs),
         })
-    vp = plans["l2"]
+    return rows, plans
+
+
+def _fixed_time_rows(vp: VehiclePlan, found: dict) -> list[dict]:
+    """STO-L2's σ and times with the SOCP, then with the QP (its times stretched by the first
+    factor of QP_TIME_FACTORS at which it is feasible: its Bézier bounds are conservative)."""
+    from planning_core.fixed_time import FixedTimeProblem
+    from planning_core.solve import solve
+
     assert vp.problem is not None  # plan_vehicle always records its STO problem
-    polys = vp.corridor.halfspace_list()
-    found = trajectories if trajectories is not None else {}
-    found["plan"] = vp
-    found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
-    say("compare: sto-l2+socp ...")
-    fixed = FixedTimeProblem(vp.problem.start_m, vp.problem.goal_m, polys, vp.sto.durations_s,
-                             vehicle.v_max, vehicle.a_max, vp.segment_corridor)
+    vehicle = vp.vehicle
+    fixed = FixedTimeProblem(vp.problem.start_m, vp.problem.goal_m, vp.corridor.halfspace_list(),
+                             vp.sto.durations_s, vehicle.v_max, vehicle.a_max, vp.segment_corridor)
     socp = solve(fixed, "socp")
-    rows.append({
+    rows = [{
         "method": "sto-l2+socp", "runtime_s": vp.sto.runtime_s + socp.runtime_s,
         "jerk_cost": socp.jerk_cost if socp.success else None,
         "total_time_s": float(vp.sto.durations_s.sum()),
         **_violations(socp.certificate if socp.success else None), "status": socp.status,
         "certified_after_repair": bool(socp.success),
-    })
-    if socp.success:
-        assert socp.coefficients is not None  # a successful result carries its coefficients
-        found["sto-l2+socp"] = PiecewisePolynomial(vp.sto.durations_s, socp.coefficients,
-                                                   vehicle.t0_s)
-    say("compare: sto-l2+qp ...")
-    # the QP's Bézier bounds are conservative: at STO's near-limit times it may be infeasible,
-    # so STO's times are stretched by the first factor that makes it feasible (reported)
+    }]
+    if socp.success and (traj := socp.trajectory(vehicle.t0_s)) is not None:
+        found["sto-l2+socp"] = traj
     qp_runtime = 0.0
     for factor in QP_TIME_FACTORS:
         durations = vp.sto.durations_s * factor
@@ -112,32 +97,64 @@ def compare_methods(mission: Mission, progress: Callable[[str], None] | None = N
         **_violations(qp.certificate if qp.success else None), "status": qp.status,
         "time_factor": factor, "certified_after_repair": bool(qp.success),
     })
-    if qp.success:
-        assert qp.coefficients is not None  # a successful result carries its coefficients
-        found["sto-l2+qp"] = PiecewisePolynomial(durations, qp.coefficients, vehicle.t0_s)
+    if qp.success and (traj := qp.trajectory(vehicle.t0_s)) is not None:
+        found["sto-l2+qp"] = traj
+    return rows
+
+
+def _miqp_rows(vp: VehiclePlan, solver: str, limit_s: float, found: dict,
+               say: Callable[[str], None]) -> list[dict]:
+    """The MIQP on the seed's setup (STO's total time, uniform) and with STO's own times."""
+    from planning_core.miqp import miqp_from_sto
+
+    assert vp.problem is not None  # plan_vehicle always records its STO problem
+    vehicle = vp.vehicle
+    rows = []
+    for name, keep in (("miqp", False), ("miqp-sto-times", True)):
+        say(f"compare: {name} ({solver}, {limit_s:g} s wall-clock net) ...")
+        res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m,
+                               vp.corridor.halfspace_list(), vp.sto.durations_s,
+                               vp.segment_corridor, vp.sto.coefficients, vehicle.v_max,
+                               vehicle.a_max, keep_sto_times=keep, time_limit_s=limit_s,
+                               solver=solver)
+        rows.append({
+            "method": name, "runtime_s": res.runtime_s,
+            "jerk_cost": res.jerk_cost if res.success else None,
+            "total_time_s": float(np.sum(res.durations_s if res.durations_s is not None
+                                         else np.nan)),
+            **_violations(res.certificate if res.success else None),
+            "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
+            "window": res.window,
+            "certified_after_repair": bool(res.success),
+        })
+        if res.success and (traj := res.trajectory(vehicle.t0_s)) is not None:
+            found[name] = traj
+    return rows
+
+
+def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
+                    miqp_time_limit_s: float | None = None, include_miqp: bool = True,
+                    trajectories: dict | None = None) -> list[dict]:
+    """One row per method on the mission's first vehicle.
+
+    `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
+    one, and "plan" the STO-L2 VehiclePlan, for figures.
+    """
+    from planning_core.miqp import MIQP_WALL_CLOCK_S
+
+    say = progress or (lambda _msg: None)
+    vehicle = mission.vehicles[0]
+    say("compare: sto-l2, sto-l1, sto-log ...")
+    rows, plans = _sto_rows(mission, build_occupancy(mission.map, vehicle.radius_m))
+    vp = plans["l2"]
+    found = trajectories if trajectories is not None else {}
+    found["plan"] = vp
+    found["sto-l2"] = PiecewisePolynomial(vp.sto.durations_s, vp.sto.coefficients, vehicle.t0_s)
+    say("compare: sto-l2+socp, sto-l2+qp ...")
+    rows += _fixed_time_rows(vp, found)
     if include_miqp:
         limit_s = MIQP_WALL_CLOCK_S if miqp_time_limit_s is None else miqp_time_limit_s
-        for name, keep in (("miqp", False), ("miqp-sto-times", True)):
-            say(f"compare: {name} ({mission.planner.miqp_solver}, {limit_s:g} s "
-                "wall-clock net) ...")
-            res, _ = miqp_from_sto(vp.problem.start_m, vp.problem.goal_m, polys,
-                                   vp.sto.durations_s, vp.segment_corridor,
-                                   vp.sto.coefficients, vehicle.v_max, vehicle.a_max,
-                                   keep_sto_times=keep, time_limit_s=limit_s,
-                                   solver=mission.planner.miqp_solver)
-            rows.append({
-                "method": name, "runtime_s": res.runtime_s,
-                "jerk_cost": res.jerk_cost if res.success else None,
-                "total_time_s": float(np.sum(res.durations_s if res.durations_s is not None
-                                             else np.nan)),
-                **_violations(res.certificate if res.success else None),
-                "status": res.status, "gap": res.gap, "optimal": bool(res.optimal),
-                "window": res.window,
-                "certified_after_repair": bool(res.success),
-            })
-            traj = res.trajectory(vehicle.t0_s)
-            if res.success and traj is not None:
-                found[name] = traj
+        rows += _miqp_rows(vp, mission.planner.miqp_solver, limit_s, found, say)
     return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
              for k, v in row.items()} for row in rows]
 

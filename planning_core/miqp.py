@@ -36,11 +36,13 @@ from dataclasses import replace
 import numpy as np
 
 from planning_core.assignment import (
+    SearchOptions,
     covering_assignment,
     meets_matrix,
     resample_assignment,
     search_assignment,
 )
+from planning_core.fixed_time import FixedTimeProblem
 from planning_core.miqp_gurobi import solve_prepared_gurobi
 from planning_core.miqp_model import (
     MIQP_TIGHTEN,
@@ -178,10 +180,11 @@ def miqp_from_sto(
                                        margin_m=margin, limit_margin=margin)
     search_stop = None
     if not seed.success and search:
-        found = search_assignment(start_m, goal_m, polys, T, v_max, a_max, sigma,
-                                  meets_matrix(polys, 2 * margin), max_solves=search_solves,
-                                  time_budget_s=time_limit_s, margin_m=margin,
-                                  limit_margin=margin)
+        problem = FixedTimeProblem(np.asarray(start_m, float), np.asarray(goal_m, float), polys,
+                                   T, v_max, a_max, sigma, margin_m=margin,
+                                   limit_margin=margin)
+        found = search_assignment(problem, meets_matrix(polys, 2 * margin), SearchOptions(
+            max_solves=search_solves, time_budget_s=time_limit_s))
         search_stop = found.stop
         if found.success and found.result is not None:
             sigma, seed = found.sigma, found.result

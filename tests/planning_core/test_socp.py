@@ -8,12 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planning_core.assignment import (
+    SearchOptions,
     _best_sequence,
     meets_matrix,
     resample_assignment,
     search_assignment,
 )
 from planning_core.certify import certify_trajectory
+from planning_core.fixed_time import FixedTimeProblem
 from planning_core.miqp import (
     miqp_from_sto,
     uniform_durations,
@@ -109,7 +111,7 @@ def test_search_moves_pieces_until_no_slack():
     T = uniform_durations(14.0, 6)
     bad = np.array([0, 0, 0, 0, 0, 1])  # too few pieces for the second leg
     meets = meets_matrix(L_BOXES)
-    found = search_assignment(L_START, L_GOAL, L_BOXES, T, 2.0, 2.0, bad, meets)
+    found = search_assignment(FixedTimeProblem(L_START, L_GOAL, L_BOXES, T, 2.0, 2.0, bad), meets)
     assert found.success and found.result is not None
     assert _cert(found.result, L_BOXES, found.sigma, 2.0, 2.0).feasible
     assert found.sigma[0] == 0 and found.sigma[-1] == 1
@@ -139,8 +141,9 @@ def test_forest_uniform_times_search_finds_a_certified_assignment(forest):
     v = vp.vehicle
     T = uniform_durations(float(vp.sto.durations_s.sum()), vp.sto.durations_s.size)
     ref = resample_assignment(vp.sto.durations_s, vp.segment_corridor, T)
-    found = search_assignment(v.start_m, v.goal_m, polys, T, v.v_max, v.a_max, ref,
-                              meets_matrix(polys, 1e-4), margin_m=4e-5, limit_margin=4e-5)
+    problem = FixedTimeProblem(np.asarray(v.start_m), np.asarray(v.goal_m), polys, T, v.v_max,
+                               v.a_max, ref, margin_m=4e-5, limit_margin=4e-5)
+    found = search_assignment(problem, meets_matrix(polys, 1e-4))
     assert found.success and found.result is not None
     cert = _cert(found.result, polys, found.sigma, v.v_max, v.a_max)
     assert cert.feasible and cert.max_velocity_violation == 0.0
@@ -195,8 +198,8 @@ def test_random_box_chains_give_a_status_and_certified_plans_only(n_boxes, n_pie
                                    atol=1e-6)
     else:
         assert res.coefficients is None
-    found = search_assignment(start, goal, boxes, T, 2.0, 2.0, sigma, meets_matrix(boxes),
-                              max_solves=60)
+    found = search_assignment(FixedTimeProblem(start, goal, boxes, T, 2.0, 2.0, sigma),
+                              meets_matrix(boxes), SearchOptions(max_solves=60))
     assert found.stop in ("found", "exhausted", "solve_budget") and found.solves <= 60
     if found.success:
         assert found.result is not None
