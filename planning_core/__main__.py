@@ -8,6 +8,7 @@ status 2 (bad input) or 3 (a defect), never a traceback.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING, Any
 
 # One BLAS/OpenMP thread (before numpy loads): the matrices here are small, and OpenBLAS's
 # default spinning threads only compete with the planner (and its worker processes) for cores.
@@ -24,12 +25,16 @@ from pathlib import Path
 from planning_core.errors import PlanningError
 from planning_core.mission import load_mission
 
+if TYPE_CHECKING:  # the pipeline is imported only by the commands that plan
+    from planning_core.mission import Mission
+    from planning_core.pipeline import Plan
+
 
 def _err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _write_json(path: str | None, doc: dict) -> None:
+def _write_json(path: str | None, doc: dict[str, Any]) -> None:
     text = json.dumps(doc, indent=1, allow_nan=False)
     if path is None or path == "-":
         print(text)
@@ -100,7 +105,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
-def format_rounds(plan) -> str:
+def format_rounds(plan: Plan) -> str:
     """The seed's Table 5.5: one line per resolved conflict, then the exact verdict."""
     rep = plan.deconfliction
     lines = [f"deconfliction: {len(rep.rounds)} delay(s), "
@@ -126,7 +131,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     mission = _mission(args.mission)
     _warm_note()
-    found: dict = {}
+    found: dict[str, Any] = {}
     rows = compare_methods(mission, progress=_err, miqp_time_limit_s=args.miqp_time_limit,
                            include_miqp=not args.no_miqp, trajectories=found)
     _err(format_table(rows))
@@ -172,7 +177,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _mission(path: str):
+def _mission(path: str) -> Mission:
     """The mission at `path`; a missing or unreadable file is a one-line error (status 2)."""
     from planning_core.mission import MissionError
 
@@ -196,7 +201,7 @@ def _warm_note() -> None:
         _err("compiling the numba kernels (first run on this machine, ~30-60 s; cached after)")
 
 
-def plan_mismatch(mission, plan_doc: dict) -> str | None:
+def plan_mismatch(mission: Mission, plan_doc: dict[str, Any]) -> str | None:
     """Why `plan_doc` does not belong to `mission` (None when it does): its mission name,
     vehicle ids and each trajectory's start must match the mission's."""
     if not isinstance(plan_doc, dict) or not isinstance(plan_doc.get("vehicles"), list):

@@ -85,7 +85,7 @@ def resample_assignment(durations_from_s: np.ndarray, sigma_from: np.ndarray,
     b_to = np.concatenate(([0.0], np.cumsum(durations_to_s)))
     mids = 0.5 * (b_to[:-1] + b_to[1:]) * b_from[-1] / b_to[-1]
     idx = np.clip(np.searchsorted(b_from, mids, side="right") - 1, 0, len(sigma_from) - 1)
-    return np.asarray(sigma_from, dtype=np.int64)[idx]
+    return np.asarray(np.asarray(sigma_from, dtype=np.int64)[idx])
 
 
 def covering_assignment(traj: PiecewisePolynomial, T: np.ndarray, guess: np.ndarray,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ COLUMNS = ("runtime_s", "jerk_cost", "total_time_s", "max_velocity_violation",
            "max_acceleration_violation", "max_jerk_violation", "max_corridor_violation_m")
 
 
-def _violations(cert: TrajectoryCertificate | None) -> dict:
+def _violations(cert: TrajectoryCertificate | None) -> dict[str, Any]:
     if cert is None:
         return {"max_velocity_violation": None, "max_acceleration_violation": None,
                 "max_jerk_violation": None, "max_corridor_violation_m": None}
@@ -40,7 +41,8 @@ def _violations(cert: TrajectoryCertificate | None) -> dict:
             "max_corridor_violation_m": cert.max_corridor_violation_m}
 
 
-def _sto_rows(mission: Mission, grid: VoxelGrid) -> tuple[list[dict], dict[str, VehiclePlan]]:
+def _sto_rows(mission: Mission, grid: VoxelGrid
+              ) -> tuple[list[dict[str, Any]], dict[str, VehiclePlan]]:
     """The three STO rows (L2, L1, log penalties, the seed's settings, unrepaired)."""
     vehicle = mission.vehicles[0]
     rows, plans = [], {}
@@ -62,7 +64,7 @@ def _sto_rows(mission: Mission, grid: VoxelGrid) -> tuple[list[dict], dict[str, 
     return rows, plans
 
 
-def _fixed_time_rows(vp: VehiclePlan, found: dict) -> list[dict]:
+def _fixed_time_rows(vp: VehiclePlan, found: dict[str, Any]) -> list[dict[str, Any]]:
     """STO-L2's σ and times with the SOCP, then with the QP (its times stretched by the first
     factor of QP_TIME_FACTORS at which it is feasible: its Bézier bounds are conservative)."""
     from planning_core.fixed_time import FixedTimeProblem
@@ -102,8 +104,8 @@ def _fixed_time_rows(vp: VehiclePlan, found: dict) -> list[dict]:
     return rows
 
 
-def _miqp_rows(vp: VehiclePlan, solver: str, limit_s: float, found: dict,
-               say: Callable[[str], None]) -> list[dict]:
+def _miqp_rows(vp: VehiclePlan, solver: str, limit_s: float, found: dict[str, Any],
+               say: Callable[[str], None]) -> list[dict[str, Any]]:
     """The MIQP on the seed's setup (STO's total time, uniform) and with STO's own times."""
     from planning_core.miqp import miqp_from_sto
 
@@ -134,7 +136,7 @@ def _miqp_rows(vp: VehiclePlan, solver: str, limit_s: float, found: dict,
 
 def compare_methods(mission: Mission, progress: Callable[[str], None] | None = None,
                     miqp_time_limit_s: float | None = None, include_miqp: bool = True,
-                    trajectories: dict | None = None) -> list[dict]:
+                    trajectories: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """One row per method on the mission's first vehicle.
 
     `trajectories`, when given, receives {"method": PiecewisePolynomial} of every row that has
@@ -171,7 +173,7 @@ _LABELS = ("runtime s", "jerk cost", "total T s", "vel viol", "acc viol", "jerk 
            "corr viol m")
 
 
-def format_table(rows: list[dict]) -> str:
+def format_table(rows: list[dict[str, Any]]) -> str:
     """A readable fixed-width table of the rows."""
     head = f"{'method':<22}" + "".join(f"{c:>12}" for c in _LABELS) + f"{'certified':>11}"
     lines = [head, "-" * len(head)]

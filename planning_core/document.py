@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from planning_core.deconflict import Conflict
 from planning_core.pipeline import Plan
@@ -15,7 +16,7 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def vehicle_document(vp: VehiclePlan) -> dict:
+def vehicle_document(vp: VehiclePlan) -> dict[str, Any]:
     """One entry of the plan's `vehicles` list."""
     cert = vp.certificate
     return {
@@ -38,12 +39,12 @@ def vehicle_document(vp: VehiclePlan) -> dict:
     }
 
 
-def _conflicts(conflicts: tuple[Conflict, ...]) -> list[dict]:
+def _conflicts(conflicts: tuple[Conflict, ...]) -> list[dict[str, Any]]:
     return [{"pair": [c.vehicle_a, c.vehicle_b], "min_distance_m": c.min_distance_m,
              "required_m": c.required_m, "time_s": c.time_s} for c in conflicts]
 
 
-def plan_document(plan: Plan) -> dict:
+def plan_document(plan: Plan) -> dict[str, Any]:
     """The whole plan document; JSON-serialisable (no NaN or infinity)."""
     rep = plan.deconfliction
     vehicles = [vehicle_document(v) for v in plan.vehicles]
@@ -75,7 +76,7 @@ def plan_document(plan: Plan) -> dict:
     }
 
 
-def plan_summary(plan: Plan) -> dict:
+def plan_summary(plan: Plan) -> dict[str, Any]:
     """The last stdout line of `plan`: vehicles, runtime, feasibility and per-vehicle metrics."""
     return {
         "vehicles": len(plan.vehicles),
@@ -86,7 +87,7 @@ def plan_summary(plan: Plan) -> dict:
     }
 
 
-def document_summary(plan_doc: dict) -> dict:
+def document_summary(plan_doc: dict[str, Any]) -> dict[str, Any]:
     """`plan_summary` rebuilt from a plan document (e.g. one a remote planner sent back)."""
     return {
         "vehicles": len(plan_doc["vehicles"]),

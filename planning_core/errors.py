@@ -43,7 +43,7 @@ class PlanningError(Exception):
         PlanningError.__init__(exc, str(self), field=field, vehicle=vehicle)
         return exc
 
-    def __reduce__(self) -> tuple:
+    def __reduce__(self) -> tuple[object, ...]:
         return (_rebuild, (type(self), self.reason, self.field, self.vehicle))
 
 

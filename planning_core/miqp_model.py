@@ -94,10 +94,11 @@ def _intersects(p: tuple[np.ndarray, np.ndarray], q: tuple[np.ndarray, np.ndarra
         return True
     res = linprog(np.zeros(3), A_ub=np.vstack((p[0], q[0])), b_ub=np.concatenate((p[1], q[1])),
                   bounds=[(None, None)] * 3, method="highs")
-    return res.status == 0
+    return bool(res.status == 0)
 
 
-def _allowed(n: int, n_poly: int, polys: list, start: np.ndarray, goal: np.ndarray,
+def _allowed(n: int, n_poly: int, polys: list[tuple[np.ndarray, np.ndarray]],
+             start: np.ndarray, goal: np.ndarray,
              window: int | None, reference: np.ndarray | None) -> list[list[int]]:
     if window is None:
         allowed = [list(range(n_poly)) for _ in range(n)]

@@ -33,9 +33,11 @@ __all__ = ["solve_prepared_scip"]
 
 #: (variable, row over x) pairs: how an auxiliary variable follows from the control points x
 _Aux = list[tuple[Variable, np.ndarray]]
+#: the assignment binaries z[(piece, polytope)]
+_Binaries = dict[tuple[int, int], Variable]
 
 
-def _add_positions(m: Model, prep: PreparedMiqp) -> tuple[list[Variable], dict]:
+def _add_positions(m: Model, prep: PreparedMiqp) -> tuple[list[Variable], _Binaries]:
     """Control-point variables x (18N), the boundary/continuity equalities, the assignment
     binaries z[i, p] with their big-M position rows, and the disjoint-succession cuts."""
     n = prep.durations_s.size
@@ -47,7 +49,7 @@ def _add_positions(m: Model, prep: PreparedMiqp) -> tuple[list[Variable], dict]:
         sl = slice(E.indptr[r], E.indptr[r + 1])
         m.addCons(quicksum(float(v) * x[c] for c, v in zip(E.indices[sl], E.data[sl],
                                                            strict=True)) == float(e[r]))
-    z: dict[tuple[int, int], Variable] = {}
+    z: _Binaries = {}
     for i in range(n):
         allowed = prep.allowed[i]
         for p in allowed:
@@ -137,7 +139,7 @@ def _set_parameters(m: Model, opts: MiqpOptions) -> None:
     m.setParam("parallel/maxnthreads", int(opts.threads))
 
 
-def _give_incumbent(m: Model, prep: PreparedMiqp, x: list[Variable], z: dict, aux: _Aux,
+def _give_incumbent(m: Model, prep: PreparedMiqp, x: list[Variable], z: _Binaries, aux: _Aux,
                     epi: list[Variable], epi_rows: list[list[np.ndarray]],
                     incumbent: tuple[np.ndarray, np.ndarray]) -> bool:
     """Add the start solution (waypoints (N-1, 3), σ (N,)) if SCIP accepts it; returns that."""

@@ -164,7 +164,7 @@ def _type_name(value: Any) -> str:
     return "null" if value is None else type(value).__name__
 
 
-def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict:
+def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise MissionError(where, f"expected an object, got {_type_name(value)}")
     for key in sorted(required):
@@ -253,7 +253,7 @@ def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None
     return _point_cloud_points(raw, where, base_dir), spacing
 
 
-def _point_cloud_points(raw: dict, where: str, base_dir: Path | None) -> np.ndarray:
+def _point_cloud_points(raw: dict[str, Any], where: str, base_dir: Path | None) -> np.ndarray:
     from planning_core.pointcloud import PointCloudError, read_point_cloud
 
     if ("path" in raw) == ("points" in raw):

@@ -123,7 +123,8 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
 
 
 
-def _plan_one(args: tuple) -> VehiclePlan | PlanningError:
+def _plan_one(args: tuple[MapSpec, VehicleSpec, PlannerParams, StoParams | None, VoxelGrid]
+              ) -> VehiclePlan | PlanningError:
     """Process-pool entry: plan one vehicle, returning (not raising) planning errors."""
     mission_map, vehicle, planner, sto_params, grid = args
     try:

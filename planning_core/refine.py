@@ -38,7 +38,8 @@ class CertifiedTrajectory:
 
 def _refine_fixed_assignment(problem: StoProblem, corridor: Corridor, sigma: np.ndarray,
                              vehicle: VehicleSpec, sto: StoResult, start_time: float,
-                             free_waypoints: np.ndarray | None):
+                             free_waypoints: np.ndarray | None
+                             ) -> tuple[PiecewisePolynomial, TrajectoryCertificate, str] | None:
     """Hard fixed-assignment refinement with STO's times and σ: the SOCP (the seed's exact
     control-point cones), else the QP (inscribed polytopes). None when both fail or a
     waypoint is frozen. Returns (trajectory, certificate, label)."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import clarabel
 import numpy as np
@@ -80,7 +81,8 @@ def _soc_rows(D: sp.csr_matrix, keep: np.ndarray, limit: float
 
 
 @lru_cache(maxsize=32)
-def _time_blocks(durations: tuple[float, ...], v_lim: float, a_lim: float) -> tuple:
+def _time_blocks(durations: tuple[float, ...], v_lim: float, a_lim: float
+                 ) -> tuple[Any, ...]:
     """Everything that depends on the times and limits only, reused across assignments:
     (space, S, E S, [Av; Aa] S, b_dyn, K_dyn, 2 Sᵀ H S)."""
     T = np.asarray(durations)

@@ -70,12 +70,12 @@ def _jerk_gram_factor() -> np.ndarray:
 def jerk_hessian(duration_s: float) -> np.ndarray:
     """H (6, 6) with ∫₀ᵀ ‖p'''‖² dt = Σ_axis rᵀ H r for one axis' six control points r (m)."""
     F = _jerk_gram_factor() @ _diff(3)
-    return (F.T @ F) * duration_s ** -5.0
+    return np.asarray((F.T @ F) * duration_s ** -5.0)
 
 
 def jerk_factor(duration_s: float) -> np.ndarray:
     """F (3, 6) with ∫₀ᵀ (p_axis''')² dt = ‖F r‖² for one axis: the Cholesky-factored jerk."""
-    return _jerk_gram_factor() @ _diff(3) * duration_s ** -2.5
+    return np.asarray(_jerk_gram_factor() @ _diff(3) * duration_s ** -2.5)
 
 
 @lru_cache(maxsize=8)
@@ -241,7 +241,7 @@ def control_points_to_coefficients(x: np.ndarray, durations_s: np.ndarray) -> np
     T = np.asarray(durations_s, float)
     r = np.asarray(x, float).reshape(-1, 3, 6)
     a = np.einsum("jk,nak->naj", np.linalg.inv(power_to_bernstein(5)), r)
-    return a / T[:, None, None] ** np.arange(6)
+    return np.asarray(a / T[:, None, None] ** np.arange(6))
 
 
 def polytope_rows(polytopes: Polytopes, sigma: np.ndarray, margin: float,

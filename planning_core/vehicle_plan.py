@@ -8,6 +8,7 @@ and measures a trajectory, so they live beside it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ class VehicleMetrics:
     max_acceleration_violation: float
     max_corridor_violation_m: float
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
 

@@ -74,7 +74,7 @@ def fig_xy(mission: Mission, vehicles: list[PlottedVehicle], what: str) -> Any:
 # ----------------------------------------------------------------------------- profiles, 3-D
 
 
-def comparison_trajectories(plan_doc: dict, vehicles: Sequence[PlottedVehicle] = ()
+def comparison_trajectories(plan_doc: dict[str, Any], vehicles: Sequence[PlottedVehicle] = ()
                 ) -> list[tuple[str, PiecewisePolynomial]]:
     """The optional top-level `comparison` trajectories [(legend name, trajectory)]; bad ones
     skipped, and so are those identical to a vehicle's own trajectory (drawn once, as the plan)."""
@@ -90,7 +90,7 @@ def comparison_trajectories(plan_doc: dict, vehicles: Sequence[PlottedVehicle] =
     return out
 
 
-def plan_label(mission: Mission, plan_doc: dict, v: PlottedVehicle, compare: bool) -> str:
+def plan_label(mission: Mission, plan_doc: dict[str, Any], v: PlottedVehicle, compare: bool) -> str:
     """A vehicle's trajectory in a legend: with the method that made it in a comparison."""
     if not compare:
         return v.id
@@ -101,7 +101,7 @@ def plan_label(mission: Mission, plan_doc: dict, v: PlottedVehicle, compare: boo
     return f"{what}: the plan ({v.id})"
 
 
-def same_json(raw: dict, traj: PiecewisePolynomial) -> bool:
+def same_json(raw: dict[str, Any], traj: PiecewisePolynomial) -> bool:
     try:
         return same_trajectory(PiecewisePolynomial.from_json(raw), traj)
     except (PlanningError, KeyError, TypeError, ValueError):
@@ -111,7 +111,7 @@ def same_json(raw: dict, traj: PiecewisePolynomial) -> bool:
 STYLES = ("-.", "--", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)))
 
 
-def fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[PlottedVehicle]) -> Any:
+def fig_profiles(mission: Mission, plan_doc: dict[str, Any], vehicles: list[PlottedVehicle]) -> Any:
     """Figure 5.2: ‖v‖ and ‖a‖ against time with v_max, a_max; comparison trajectories overlaid
     (each method once, by its name; the limits alone in red)."""
     extra = comparison_trajectories(plan_doc, vehicles)
@@ -144,7 +144,8 @@ def fig_profiles(mission: Mission, plan_doc: dict, vehicles: list[PlottedVehicle
     return fig
 
 
-def fig_3d(mission: Mission, vehicles: list[PlottedVehicle], plan_doc: dict | None = None) -> Any:
+def fig_3d(mission: Mission, vehicles: list[PlottedVehicle],
+           plan_doc: dict[str, Any] | None = None) -> Any:
     """Figure 5.3: isometric 3-D view, trajectories coloured by speed; in compare mode the other
     methods' trajectories overlaid."""
     from matplotlib.colors import Normalize
@@ -226,7 +227,8 @@ def fig_3d(mission: Mission, vehicles: list[PlottedVehicle], plan_doc: dict | No
     return fig
 
 
-def fig_orthogonal(mission: Mission, plan_doc: dict, vehicles: list[PlottedVehicle]) -> Any:
+def fig_orthogonal(mission: Mission, plan_doc: dict[str, Any],
+                   vehicles: list[PlottedVehicle]) -> Any:
     """Figure 5.4: XY, XZ and YZ projections of trajectories, corridors and obstacles.
 
     The XZ and YZ strips get at least a third of the XY view's height (z stretched, said in

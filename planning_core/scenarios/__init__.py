@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from importlib import resources
+from typing import Any
 
 from planning_core.scenarios.bench_maps import (
     bug_trap,
@@ -21,7 +22,7 @@ from planning_core.scenarios.generators import (
     wall_gap,
 )
 
-GENERATORS: dict[str, Callable[..., dict]] = {
+GENERATORS: dict[str, Callable[..., dict[str, Any]]] = {
     "forest": forest,
     "narrow_passage": narrow_passage,
     "wall_gap": wall_gap,
@@ -41,12 +42,13 @@ def scenario_names() -> list[str]:
     return sorted(GENERATORS)
 
 
-def load_scenario(name: str, **kwargs: int) -> dict:
+def load_scenario(name: str, **kwargs: int) -> dict[str, Any]:
     """The mission document of a built-in scenario (the committed file when one exists)."""
     if name not in GENERATORS:
         raise KeyError(f"unknown scenario {name!r}; choose from {', '.join(scenario_names())}")
     if not kwargs:
         ref = resources.files("planning_core.scenarios").joinpath(f"{name}.json")
         if ref.is_file():
-            return json.loads(ref.read_text(encoding="utf-8"))
+            doc: dict[str, Any] = json.loads(ref.read_text(encoding="utf-8"))
+            return doc
     return GENERATORS[name](**kwargs)
