@@ -62,7 +62,7 @@ def planning_error_info(exc: BaseException) -> ErrorInfo:
     """The field and message of a planning_core error (or of an unexpected exception): the
     error carries its field (`PlanningError.field`); nothing is parsed out of the text."""
     if isinstance(exc, PlanningError):
-        return ErrorInfo(exc.field, str(exc))
+        return ErrorInfo(exc.field or None, str(exc))
     return ErrorInfo(None, f"internal planner error ({type(exc).__name__}); see the service log")
 
 

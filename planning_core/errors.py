@@ -29,7 +29,7 @@ class PlanningError(Exception):
     def __init__(self, reason: str = "", *, field: str | None = None,
                  vehicle: str | None = None) -> None:
         self.reason = reason
-        self.field = field or None
+        self.field = field
         self.vehicle = vehicle
         where = self.field or ""
         if vehicle is not None:

@@ -27,7 +27,7 @@ class MissionError(PlanningError):
     """A mission document is malformed or cannot be planned; `field` names the culprit."""
 
     def __init__(self, field_path: str, message: str) -> None:
-        super().__init__(message, field=field_path or None)
+        super().__init__(message, field=field_path)  # "" is the document itself
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,8 @@ def test_field_and_vehicle_are_attributes_and_lead_the_message():
     m = MissionError("map.resolution_m", "must be positive")
     assert m.field == "map.resolution_m" and m.reason == "must be positive"
     assert str(m) == "map.resolution_m: must be positive"
-    assert MissionError("", "empty document").field is None
+    assert MissionError("", "expected an object").field == ""  # the document itself
+    assert str(MissionError("", "expected an object")) == "expected an object"
 
 
 def test_located_keeps_the_class_and_wraps_the_text():
