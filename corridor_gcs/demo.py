@@ -57,7 +57,7 @@ def run(time_scale: float = 1.0, out_dir: Path | None = None, workers: int = 1) 
     fleet = make_fleet(mission0, time_scale, out / "flight_logs").start()
     mission = with_links(mission0, fleet.ports)
     (out / "narrow_passage.json").write_text(json.dumps(mission, indent=1))
-    settings = Settings(port=free_port(), data_dir=tmp / "data", workers=workers,
+    settings = Settings(port=0, data_dir=tmp / "data", workers=workers,
                         zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"], time_scale=time_scale,
                         instance=f"demo{free_port()}")
     progress("starting the service")

@@ -5,6 +5,7 @@ Used by the demo and the tests, which need a real server on 127.0.0.1 without a 
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 
@@ -32,16 +33,27 @@ def wait_ready(url: str, timeout_s: float = 60.0) -> None:
 
 
 class EmbeddedServer:
-    """uvicorn serving create_app(settings) on 127.0.0.1:settings.port in a daemon thread."""
+    """uvicorn serving create_app(settings) on 127.0.0.1:settings.port in a daemon thread.
+
+    The listening socket is bound here, before the thread starts, and handed to uvicorn: with
+    port 0 the system picks a free port (`url` and `settings.port` say which), so no caller
+    has to guess one that another process may take first.
+    """
 
     def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        self.app = create_app(settings)
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=settings.port, log_config=None,
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.socket.bind(("127.0.0.1", settings.port))
+        port = int(self.socket.getsockname()[1])
+        self.settings = settings if port == settings.port else settings.model_copy(
+            update={"port": port})
+        self.app = create_app(self.settings)
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=port, log_config=None,
                                 lifespan="on", timeout_graceful_shutdown=2)
         self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.url = f"http://127.0.0.1:{settings.port}"
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.socket]},
+                                       daemon=True)
+        self.url = f"http://127.0.0.1:{port}"
 
     def start(self, ready_timeout_s: float = 90.0) -> EmbeddedServer:
         """Start serving and return once /readyz says ready."""
@@ -53,6 +65,7 @@ class EmbeddedServer:
         """Ask uvicorn to exit and wait for the thread (30 s at most)."""
         self.server.should_exit = True
         self.thread.join(30)
+        self.socket.close()
 
     def __enter__(self) -> EmbeddedServer:
         return self

@@ -14,7 +14,7 @@ from gcs_service.settings import Settings
 def simulated_service(data_dir: Path, time_scale: float, name: str) -> Iterator[Server]:
     """The real service (uvicorn, SQLite in `data_dir`, Zenoh on a free port, one planner
     worker) for flights of the simulated fleet at `time_scale`."""
-    settings = Settings(port=free_port(), data_dir=data_dir, workers=1,
+    settings = Settings(port=0, data_dir=data_dir, workers=1,
                         zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"], time_scale=time_scale,
                         instance=f"{name}{free_port()}")
     srv = Server(settings).start()

@@ -157,7 +157,7 @@ def test_heartbeat_loss_aborts_and_the_others_hold(server: Server, tmp_path: Pat
 def test_fleet_flies_on_global_int_setpoints(tmp_path: Path) -> None:
     """The same flight with SET_POSITION_TARGET_GLOBAL_INT (lat/lon from the mission's origin,
     AMSL altitude): every vehicle on pymavlink, PX4, PX4 and ArduPilot."""
-    settings = Settings(port=free_port(), data_dir=tmp_path / "data", workers=1,
+    settings = Settings(port=0, data_dir=tmp_path / "data", workers=1,
                         zenoh_enabled=False, time_scale=TIME_SCALE, global_setpoints=True,
                         instance=f"glob{free_port()}")
     pymavlink_only = ("pymavlink", "pymavlink", "pymavlink")

@@ -57,7 +57,7 @@ ServerThread = EmbeddedServer
 def make_settings(tmp: Path, **kw: object) -> Settings:
     """Settings for a test server: free ports, a tmp data dir, small limits."""
     base: dict = {
-        "port": free_port(), "data_dir": tmp / "data",
+        "port": 0, "data_dir": tmp / "data",  # the server binds a free port itself
         "zenoh_listen": [f"tcp/127.0.0.1:{free_port()}"], "workers": 2,
         "instance": f"test{free_port()}",
     }
