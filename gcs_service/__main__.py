@@ -3,6 +3,8 @@
 serve   the whole service: HTTP API, Zenoh intake and queryable, SQLite store, planner workers.
 worker  a planner node only: answers `p/plan` (and `p/planners/{instance}/plan`) over Zenoh with
         its own worker processes; no HTTP, no database. Run several to scale out.
+router  a Zenoh router that several stations and planner nodes connect to (`--zenoh-mode
+        client`), authenticating each (gcs_service.router).
 
 Command-line flags override `GCS_*` environment variables. Exit status 2 on a refused
 configuration (e.g. bound beyond loopback without a token) or a busy port, with one line saying
@@ -20,6 +22,7 @@ import os
 import signal
 import socket
 import sys
+import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -34,6 +37,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable), e.g. tcp/zenohd:7447")
     p.add_argument("--zenoh-prefix", help="key prefix (default gcs)")
+    p.add_argument("--zenoh-mode", choices=("peer", "client"),
+                   help="peer (default) or client: connect to a Zenoh router only (several "
+                   "stations; see `router`)")
     p.add_argument("--instance", help="name on the Zenoh network (default host-pid)")
     p.add_argument("--workers", type=int, help="planner processes (default: one per core)")
     p.add_argument("--plan-timeout", dest="plan_timeout_s", type=float,
@@ -73,12 +79,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allowed-host", dest="allowed_hosts", action="append", metavar="NAME",
                    help="a Host header name to answer to (repeatable; default: loopback names, "
                    "the bind address and this machine's name)")
+    p.add_argument("--station-token-file", metavar="FILE",
+                   help="read the station credential (GCS_STATION_TOKEN, Zenoh user "
+                   "'station' on a router) from FILE's first line")
     _common(p)
     p = sub.add_parser("worker", help="run a planner node that answers gcs/plan over Zenoh")
     p.add_argument("--health-file", metavar="FILE",
                    help="touch FILE every 5 s while the node is healthy (workers warm, Zenoh "
                    "session up), for a container healthcheck: it has no HTTP")
     _common(p)
+    p = sub.add_parser("router", help="run a Zenoh router for several stations and planner "
+                       "nodes (they connect with --zenoh-mode client)")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-prefix", help="key prefix of the access rules (default gcs)")
+    p.add_argument("--api-token-file", metavar="FILE",
+                   help="admit Zenoh user 'client' with the API token in FILE")
+    p.add_argument("--planner-token-file", metavar="FILE",
+                   help="admit Zenoh user 'planner' with the planner token in FILE")
+    p.add_argument("--station-token-file", metavar="FILE",
+                   help="admit Zenoh user 'station' with the station token in FILE")
+    p.add_argument("--allow-remote-without-token", action="store_true", default=None,
+                   help="listen beyond loopback with no token: anyone may join (unsafe)")
+    p.add_argument("--health-file", metavar="FILE",
+                   help="touch FILE every 5 s while the router is open (container healthcheck)")
+    p.add_argument("--log-level", help="debug, info, warning, error")
     return parser
 
 
@@ -102,7 +127,7 @@ def _settings(args: argparse.Namespace) -> Settings | None:
 
     keys = ("host", "port", "data_dir", "database_url", "lease_s", "zenoh_enabled",
             "zenoh_listen", "zenoh_connect", "zenoh_prefix", "instance", "workers",
-            "plan_timeout_s", "api_token",
+            "plan_timeout_s", "api_token", "zenoh_mode", "station_token_file",
             "api_token_file", "planner_token_file", "allowed_hosts",
             "allow_remote_without_token", "log_level", "remote_planners", "protect_reads")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
@@ -177,6 +202,17 @@ def cmd_serve(settings: Settings) -> int:
     return 0 if server.started else 1
 
 
+def _mission_name(payload: bytes) -> str | None:
+    """The `name` of a mission document in a query's payload, for the log (None if unread)."""
+    import json
+
+    try:
+        name = json.loads(payload).get("name")
+    except (ValueError, AttributeError):
+        return None
+    return name if isinstance(name, str) else None
+
+
 async def _planner_node(settings: Settings, health_file: str | None = None) -> None:
     from gcs_service.bus import ZenohBus, bus_limits
     from gcs_service.jobs import WorkerPool
@@ -196,7 +232,14 @@ async def _planner_node(settings: Settings, health_file: str | None = None) -> N
         await pool.wait_warm(300.0)
 
         async def on_plan(payload: bytes, attachment: dict) -> tuple[bool, dict]:
-            return await plan_query(settings, pool, payload, attachment)
+            name = await asyncio.to_thread(_mission_name, payload)
+            log.info("plan query received", extra={"fields": {"mission": name}})
+            t0 = time.perf_counter()
+            ok, body = await plan_query(settings, pool, payload, attachment)
+            log.info("plan query answered", extra={"fields": {
+                "mission": name, "ok": ok, "plan_s": round(time.perf_counter() - t0, 3),
+                "error": None if ok else body.get("error", {}).get("message")}})
+            return ok, body
 
         await bus.open(on_plan=on_plan, role="planner")
         log.info("planner node ready", extra={"fields": {
@@ -245,7 +288,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: refusing to start: {problem}", file=sys.stderr)
             return 2
         return cmd_serve(settings)
-    asyncio.run(_planner_node(settings, getattr(args, "health_file", None)))
+    if args.command == "router":
+        from gcs_service.router import run_router
+
+        try:
+            check_zenoh_endpoints(list(settings.zenoh_listen))
+        except PortBusyError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return run_router(settings, args.health_file)
+    try:
+        asyncio.run(_planner_node(settings, getattr(args, "health_file", None)))
+    except ConnectionError as exc:  # no router, or it refused our credentials
+        log.error(str(exc))
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

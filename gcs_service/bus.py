@@ -10,7 +10,8 @@ Keys (prefix `p`, default `gcs`; CONTRACTS.md §5):
 
 With `remote_planners`, the service also follows the planners' liveliness tokens and sends
 stored missions to the other planners' `p/planners/{instance}/plan` (`watch_planners`,
-`plan_on`).
+`plan_on`). A station's own planner token is not a planner node's: on a shared router the other
+stations' (those that also hold `p/alive/service/{instance}`) are left out.
 
 Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
 token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
@@ -81,11 +82,12 @@ def _is_text(value: str) -> bool:
     return True
 
 
-def bus_limits(settings: Settings) -> dict[str, int]:
-    """ZenohBus's intake bounds from the settings (payload size, submissions, queries)."""
+def bus_limits(settings: Settings) -> dict[str, Any]:
+    """ZenohBus's options from the settings: intake bounds (payload size, submissions,
+    queries) and the Zenoh mode (peer, or client of a router)."""
     return {"max_payload_bytes": settings.max_body_bytes,
             "max_submissions": settings.zenoh_max_inflight,
-            "max_queries": settings.max_plan_queries}
+            "max_queries": settings.max_plan_queries, "mode": settings.zenoh_mode}
 
 
 def _json_bytes(obj: Any) -> bytes:
@@ -101,9 +103,11 @@ class ZenohBus:
 
     def __init__(self, prefix: str, instance: str, listen: list[str], connect: list[str], *,
                  max_payload_bytes: int | None = None, max_submissions: int | None = None,
-                 max_queries: int | None = None, auth: ZenohAuth | None = None) -> None:
+                 max_queries: int | None = None, auth: ZenohAuth | None = None,
+                 mode: str = "peer") -> None:
         self.prefix = prefix
         self._auth = auth
+        self._mode = mode
         # intake bounds, checked on the Zenoh thread before a payload is copied
         self._max_payload = max_payload_bytes
         self._limits = {"submit": max_submissions, "query": max_queries}
@@ -135,10 +139,10 @@ class ZenohBus:
         await self._loop.run_in_executor(self._io, self._open_sync, role)
         log.info("zenoh session up", extra={"fields": {
             "listen": self._listen, "connect": self._connect, "prefix": self.prefix,
-            "instance": self.instance, "role": role}})
+            "instance": self.instance, "role": role, "mode": self._mode}})
 
     def _open_sync(self, role: str) -> None:
-        s = open_session(self._listen, self._connect, self._auth)
+        s = open_session(self._listen, self._connect, self._auth, self._mode)
         self._session = s
         p = self.prefix
         self._decls.append(s.declare_queryable(f"{p}/plan", self._on_query, complete=True))
@@ -152,20 +156,47 @@ class ZenohBus:
 
     async def watch_planners(self, on_change: Callable[[str, bool], None]) -> None:
         """Call `on_change(instance, alive)` on the event loop whenever a planner's liveliness
-        token (`p/alive/planner/{instance}`) appears or goes; the ones alive now first."""
+        token (`p/alive/planner/{instance}`) appears or goes; the ones alive now first.
+
+        Another station's planner token is not reported (and reported gone if its service
+        token is seen after it): stations plan on their own workers and the planner nodes."""
         assert self._loop is not None, "open() first"
         loop = self._loop
+        lock = threading.Lock()
+        planners: set[str] = set()
+        services: set[str] = set()
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
-            alive = sample.kind == zenoh.SampleKind.PUT
+        def report(name: str, alive: bool) -> None:
             with contextlib.suppress(RuntimeError):  # the loop closed
                 loop.call_soon_threadsafe(on_change, name, alive)
 
+        def on_planner(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with lock:
+                (planners.add if alive else planners.discard)(name)
+                if name in services:
+                    return
+            report(name, alive)
+
+        def on_service(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            with lock:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    services.discard(name)
+                    return
+                services.add(name)
+                was_reported = name in planners
+            if was_reported and name != self.instance:
+                report(name, False)
+
         def declare() -> None:
             assert self._session is not None
-            self._decls.append(self._session.liveliness().declare_subscriber(
-                f"{self.prefix}/alive/planner/*", on_sample, history=True))
+            live = self._session.liveliness()
+            self._decls.append(live.declare_subscriber(
+                f"{self.prefix}/alive/service/*", on_service, history=True))
+            self._decls.append(live.declare_subscriber(
+                f"{self.prefix}/alive/planner/*", on_planner, history=True))
 
         await loop.run_in_executor(self._io, declare)
 
@@ -383,10 +414,10 @@ class PlannerClient:
 
     def __init__(self, prefix: str = "gcs", connect: list[str] | None = None,
                  listen: list[str] | None = None, user: str | None = None,
-                 password: str | None = None) -> None:
+                 password: str | None = None, mode: str = "peer") -> None:
         self.prefix = prefix
         auth = ZenohAuth(user=user, password=password) if user and password else None
-        self._session = zenoh.open(make_config(listen or [], connect or [], auth))
+        self._session = zenoh.open(make_config(listen or [], connect or [], auth, mode=mode))
         self._planners: set[str] = set()
         self._lock = threading.Lock()
         self._rr = itertools.count()

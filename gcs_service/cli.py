@@ -1,7 +1,7 @@
 """`corridor-gcs`: one console command for every part, beside the `python -m` forms.
 
     corridor-gcs scenario|plan|compare|report ...   = python -m planning_core ...
-    corridor-gcs serve|worker ...                   = python -m gcs_service ...
+    corridor-gcs serve|worker|router ...            = python -m gcs_service ...
     corridor-gcs fleet|bench ...                    = python -m sim_bridge ...
     corridor-gcs demo ...                           = python -m gcs_service.demo ...
 
@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable
 
 PLANNING = ("scenario", "plan", "compare", "report")
-SERVICE = ("serve", "worker")
+SERVICE = ("serve", "worker", "router")
 SIMULATOR = ("fleet", "bench")
 HELP = """usage: corridor-gcs COMMAND [options]
 
@@ -30,6 +30,7 @@ planning (python -m planning_core):
 service (python -m gcs_service):
   serve               the HTTP + Zenoh service with its dashboard at http://127.0.0.1:8080/
   worker              a planner node over Zenoh
+  router              a Zenoh router for several stations and planner nodes
 
 simulator (python -m sim_bridge):
   fleet               simulated PX4/ArduPilot autopilots on loopback UDP (or real SITL)

@@ -76,6 +76,10 @@ class Settings(BaseSettings):
     zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_prefix: str = "gcs"
+    zenoh_mode: str = Field(
+        "peer", pattern="^(peer|client)$", description="peer (the default: a listener of its "
+        "own) or client (several stations on one Zenoh router: connect to it only, never "
+        "listen; README \"Several stations\")")
     instance: str = Field(default_factory=_default_instance)
 
     workers: int = Field(0, ge=0, description="planner processes; 0 = one per CPU core")
@@ -97,6 +101,10 @@ class Settings(BaseSettings):
         None, description="the planner credential: remote planner nodes authenticate with it "
         "(Zenoh user 'planner'); never the API token")
     planner_token_file: Path | None = Field(None, description="read planner_token from a file")
+    station_token: SecretStr | None = Field(
+        None, description="the station credential on a Zenoh router (Zenoh user 'station'): "
+        "the router admits stations with it; never the API or planner token")
+    station_token_file: Path | None = Field(None, description="read station_token from a file")
     protect_reads: bool = Field(
         False, description="GET /v1/* need the token too (the stream also takes ?access_token=)")
     allow_remote_without_token: bool = False
@@ -168,14 +176,15 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _read_token_files(self) -> Settings:
-        for name in ("api_token", "planner_token"):
+        names = ("api_token", "planner_token", "station_token")
+        for name in names:
             path = getattr(self, f"{name}_file")
             if path is None:
                 continue
             if getattr(self, name) is not None:
                 raise ValueError(f"{name} and {name}_file are both set; choose one")
             setattr(self, name, SecretStr(read_secret_file(path, f"{name}_file")))
-        for name in ("api_token", "planner_token"):
+        for name in names:
             value = getattr(self, name)
             if value is not None and not re.fullmatch(r"[!-~]{8,}", value.get_secret_value()):
                 raise ValueError(f"{name} must be at least 8 printable ASCII characters, "
@@ -184,6 +193,25 @@ class Settings(BaseSettings):
                 self.planner_token.get_secret_value() == self.api_token.get_secret_value():
             raise ValueError("planner_token must differ from api_token: a planner node must "
                              "never hold the API token")
+        if self.station_token is not None and self.station_secret in (self.token,
+                                                                      self.planner_secret):
+            raise ValueError("station_token must differ from api_token and planner_token: "
+                             "who holds it may pose as a station on the router")
+        return self
+
+    @model_validator(mode="after")
+    def _check_client_mode(self) -> Settings:
+        if self.zenoh_mode != "client" or not self.zenoh_enabled:
+            return self
+        if not self.zenoh_connect:
+            raise ValueError("zenoh_mode client needs zenoh_connect: the Zenoh router's "
+                             "endpoint, e.g. tcp/router:7447")
+        if "zenoh_listen" not in self.model_fields_set:
+            self.zenoh_listen = []  # a client listens nowhere
+        elif self.zenoh_listen:
+            raise ValueError("zenoh_mode client does not listen (zenoh_listen "
+                             f"{self.zenoh_listen}): clients and planner nodes connect to the "
+                             "router")
         return self
 
     @field_validator("zenoh_listen", "zenoh_connect")
@@ -215,6 +243,11 @@ class Settings(BaseSettings):
         return self.planner_token.get_secret_value() if self.planner_token else None
 
     @property
+    def station_secret(self) -> str | None:
+        """The station credential in clear, or None."""
+        return self.station_token.get_secret_value() if self.station_token else None
+
+    @property
     def zenoh_auth(self) -> bool:
         """True when the service's Zenoh listener admits only authenticated peers (user
         `client` with the API token, `planner` with the planner token): with protect_reads
@@ -234,7 +267,19 @@ class Settings(BaseSettings):
     def exposure_problem(self, role: str = "serve") -> str | None:
         """Why this configuration must not start (reachable beyond loopback without a token,
         or reads to protect without a token to protect them with). A planner node (`role`
-        worker) with a planner token authenticates with it and counts as protected."""
+        worker) with a planner token authenticates with it and counts as protected; a Zenoh
+        router (`role` router) with any token authenticates everyone who connects."""
+        if role == "router":
+            if self.station_token or self.planner_token or self.token or \
+                    self.allow_remote_without_token:
+                return None
+            exposed = [e for e in self.zenoh_listen
+                       if not is_loopback_host(endpoint_host(e) or "")]
+            if not exposed:
+                return None
+            return (f"refusing to start: the Zenoh router listens on {', '.join(exposed)} "
+                    "beyond loopback and no token is set; set GCS_STATION_TOKEN, "
+                    "GCS_PLANNER_TOKEN and GCS_API_TOKEN (or their --*-token-file)")
         if role == "worker":
             if self.planner_token or self.token or self.allow_remote_without_token:
                 return None
@@ -247,16 +292,26 @@ class Settings(BaseSettings):
         if self.protect_reads and not self.token:
             return ("refusing to start: protect_reads (GCS_PROTECT_READS) needs an API token; "
                     "set GCS_API_TOKEN or --api-token-file")
-        if self.zenoh_enabled and self.remote_planners and not (self.token and
-                                                                self.planner_token):
+        on_router = self.zenoh_enabled and self.zenoh_mode == "client"
+        if on_router and self.zenoh_auth and not self.station_token:
+            return ("refusing to start: with protect_reads or remote_planners on a Zenoh "
+                    "router (zenoh_mode client) the router must know this station: set "
+                    "GCS_STATION_TOKEN or --station-token-file, as on the router")
+        if on_router and self.remote_planners and not self.token:
+            return ("refusing to start: remote_planners needs an API token (the router "
+                    "admits clients with it and planner nodes with the planner token)")
+        if not on_router and self.zenoh_enabled and self.remote_planners and \
+                not (self.token and self.planner_token):
             return ("refusing to start: remote_planners needs an API token and a planner "
                     "token (GCS_PLANNER_TOKEN or --planner-token-file): planner nodes prove "
                     "who they are with the planner token, never with the API token")
-        if self.zenoh_auth and self.zenoh_connect:
+        if self.zenoh_auth and self.zenoh_connect and not on_router:
             return ("refusing to start: with protect_reads or remote_planners the service "
                     "authenticates the Zenoh peers that connect to its own listener, but peers "
                     f"behind {', '.join(self.zenoh_connect)} would not be; drop "
-                    "--zenoh-connect and let clients and planners connect to --zenoh-listen")
+                    "--zenoh-connect and let clients and planners connect to --zenoh-listen, "
+                    "or connect to an authenticating Zenoh router with --zenoh-mode client and "
+                    "a station token (README \"Several stations\")")
         if self.token or self.allow_remote_without_token:
             return None
         exposed = [] if is_loopback_host(self.host) else [f"HTTP host {self.host}"]

@@ -13,13 +13,21 @@ only peers that authenticate:
 An anonymous peer (or a wrong password) cannot connect at all, so it receives nothing. A planner
 node connects with user `planner`; the service never sends it the API token. The dictionary
 file Zenoh reads is written to a private temporary folder and deleted once the session is open.
+
+Several stations on one Zenoh router (`python -m gcs_service router`, README "Several
+stations"): the router's listener does the above for everyone, and admits a third user,
+`station` with the station token, with no restriction; stations and planner nodes connect to it
+in Zenoh `client` mode (measured with eclipse-zenoh 1.10.2: peers connected to a router were
+admitted but saw none of each other's declarations; clients see everything through it).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +37,11 @@ from gcs_service.settings import Settings
 
 CLIENT_USER = "client"
 PLANNER_USER = "planner"
+STATION_USER = "station"
+#: seconds a Zenoh client waits for its router at start (Zenoh refuses to open without one)
+ROUTER_WAIT_S = 60.0
+
+log = logging.getLogger("gcs_service.zenoh")
 
 
 @dataclass(frozen=True)
@@ -66,7 +79,11 @@ def _acl(prefix: str) -> dict:
 
 
 def service_auth(settings: Settings) -> ZenohAuth | None:
-    """The service's listener side: who is admitted, and what each may do (None: open)."""
+    """The service's side: who its listener admits and what each may do (None: open); in
+    `client` mode (on a router) the credentials it presents, user `station`."""
+    if settings.zenoh_mode == "client":
+        secret = settings.station_secret
+        return ZenohAuth(user=STATION_USER, password=secret) if secret else None
     if not settings.zenoh_auth or settings.token is None:
         return None
     accepted = {CLIENT_USER: settings.token}
@@ -82,11 +99,23 @@ def planner_auth(settings: Settings) -> ZenohAuth | None:
     return ZenohAuth(user=PLANNER_USER, password=settings.planner_secret)
 
 
+def router_auth(settings: Settings) -> ZenohAuth | None:
+    """The router's listener: `station`, `planner` and `client` with the tokens that are set,
+    the planners' and clients' access rules (None: no token set, an open router)."""
+    accepted = {user: secret for user, secret in (
+        (STATION_USER, settings.station_secret), (PLANNER_USER, settings.planner_secret),
+        (CLIENT_USER, settings.token)) if secret}
+    if not accepted:
+        return None
+    return ZenohAuth(accepted=accepted, acl=_acl(settings.zenoh_prefix))
+
+
 def make_config(listen: list[str], connect: list[str], auth: ZenohAuth | None = None,
-                dictionary_file: Path | None = None) -> zenoh.Config:
-    """Peer mode, multicast scouting off, explicit endpoints, and the credentials of `auth`."""
+                dictionary_file: Path | None = None, mode: str = "peer") -> zenoh.Config:
+    """Zenoh `mode` (peer, client or router), multicast scouting off, explicit endpoints, and
+    the credentials of `auth`."""
     c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
@@ -104,14 +133,38 @@ def make_config(listen: list[str], connect: list[str], auth: ZenohAuth | None = 
     return c
 
 
-def open_session(listen: list[str], connect: list[str],
-                 auth: ZenohAuth | None = None) -> zenoh.Session:
-    """zenoh.open with `auth`; the accepted credentials live on disk only while it opens."""
+def open_session(listen: list[str], connect: list[str], auth: ZenohAuth | None = None,
+                 mode: str = "peer", wait_s: float = ROUTER_WAIT_S) -> zenoh.Session:
+    """zenoh.open with `auth`; the accepted credentials live on disk only while it opens.
+
+    A `client` cannot open without its router: it tries again every 0.5 s for `wait_s` (wall
+    s, logged), then raises ConnectionError naming the endpoints (setting zenoh_connect)."""
+    if mode != "client":
+        return _open(listen, connect, auth, mode)
+    deadline = time.monotonic() + wait_s
+    waited = False
+    while True:
+        try:
+            return _open(listen, connect, auth, mode)
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                raise ConnectionError(
+                    f"no Zenoh router answered at {', '.join(connect)} (setting zenoh_connect) "
+                    f"within {wait_s:g} s, or it refused these credentials: {exc}") from None
+            if not waited:
+                log.warning("waiting for the Zenoh router", extra={"fields": {
+                    "connect": connect, "wait_s": wait_s}})
+                waited = True
+            time.sleep(0.5)
+
+
+def _open(listen: list[str], connect: list[str], auth: ZenohAuth | None,
+          mode: str) -> zenoh.Session:
     if auth is None or not auth.accepted:
-        return zenoh.open(make_config(listen, connect, auth))
+        return zenoh.open(make_config(listen, connect, auth, mode=mode))
     with tempfile.TemporaryDirectory(prefix="gcs-zenoh-") as tmp:
         path = Path(tmp) / "credentials.txt"
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.writelines(f"{user}:{password}\n" for user, password in auth.accepted.items())
-        return zenoh.open(make_config(listen, connect, auth, path))
+        return zenoh.open(make_config(listen, connect, auth, path, mode=mode))
