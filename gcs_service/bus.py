@@ -150,9 +150,9 @@ class ZenohBus:
                                                self._on_query, complete=True))
         if self._on_submit is not None:
             self._decls.append(s.declare_subscriber(f"{p}/missions/submit", self._on_sample))
-        self._decls.append(s.liveliness().declare_token(f"{p}/alive/planner/{self.instance}"))
-        if role == "service":
+        if role == "service":  # before its planner token: others see it is a station first
             self._decls.append(s.liveliness().declare_token(f"{p}/alive/service/{self.instance}"))
+        self._decls.append(s.liveliness().declare_token(f"{p}/alive/planner/{self.instance}"))
 
     async def watch_planners(self, on_change: Callable[[str, bool], None]) -> None:
         """Call `on_change(instance, alive)` on the event loop whenever a planner's liveliness
@@ -170,33 +170,33 @@ class ZenohBus:
             with contextlib.suppress(RuntimeError):  # the loop closed
                 loop.call_soon_threadsafe(on_change, name, alive)
 
-        def on_planner(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
+        def on_alive(sample: zenoh.Sample) -> None:
+            # one subscriber for both kinds: a station's service token, declared before its
+            # planner token, arrives before it
+            kind, _, name = str(sample.key_expr).rpartition("/")
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:
-                (planners.add if alive else planners.discard)(name)
-                if name in services:
+                if kind.endswith("/service"):
+                    (services.add if alive else services.discard)(name)
+                    if not (alive and name in planners):
+                        return
+                    alive = False  # reported as a planner before it was seen as a station
+                elif kind.endswith("/planner"):
+                    (planners.add if alive else planners.discard)(name)
+                    if name in services:
+                        return
+                else:
                     return
             report(name, alive)
-
-        def on_service(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
-            with lock:
-                if sample.kind != zenoh.SampleKind.PUT:
-                    services.discard(name)
-                    return
-                services.add(name)
-                was_reported = name in planners
-            if was_reported and name != self.instance:
-                report(name, False)
 
         def declare() -> None:
             assert self._session is not None
             live = self._session.liveliness()
+            for reply in live.get(f"{self.prefix}/alive/service/*", timeout=2.0):
+                if reply.ok is not None:  # the stations up now, before any planner is told
+                    services.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
             self._decls.append(live.declare_subscriber(
-                f"{self.prefix}/alive/service/*", on_service, history=True))
-            self._decls.append(live.declare_subscriber(
-                f"{self.prefix}/alive/planner/*", on_planner, history=True))
+                f"{self.prefix}/alive/*/*", on_alive, history=True))
 
         await loop.run_in_executor(self._io, declare)
 

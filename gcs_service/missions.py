@@ -348,7 +348,12 @@ class MissionService:
     async def _planned(self, mission_id: str, plan_doc: dict, summary: dict,
                        planned_by: str) -> None:
         summary = {**summary, "planned_by": planned_by}
-        rec = self.store.save_plan(mission_id, plan_doc, summary)
+        rec = self.store.save_plan_if_planning(mission_id, plan_doc, summary,
+                                               self.settings.instance)
+        if rec is None:  # our claim is gone (lease expired, another instance planned it)
+            log.warning("plan discarded: the mission is no longer planning here", extra={
+                "fields": {"mission_id": mission_id, "planned_by": planned_by}})
+            return
         log.info("mission planned", extra={"fields": {
             "mission_id": mission_id, "feasible": summary.get("feasible"),
             "conflict_free": summary.get("conflict_free"), "planned_by": planned_by,
@@ -399,8 +404,10 @@ class MissionService:
                            "reason": error.get("message", "no answer")}})
             if error.get("field") == "attachment.token":
                 self._remote_alive.discard(instance)  # it never will, with this token
-            rec = self.store.set_status(mission_id, "queued")
-            await self._announce(rec)
+            requeued = self.store.requeue(mission_id, self.settings.instance)
+            if requeued is None:  # no longer ours to hand back
+                return False
+            await self._announce(requeued)
             return True
         if reply.ok:
             try:

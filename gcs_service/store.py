@@ -455,6 +455,26 @@ class SqlStore:
                             (mission_id,)).fetchone()
         return _record(row)
 
+    def save_plan_if_planning(self, mission_id: str, plan_doc: dict, summary: dict,
+                              instance: str) -> MissionRecord | None:
+        """`save_plan`, only while the mission is `planning` by `instance` (its claim); None,
+        nothing written, when it is not: a late answer (a planner that answered twice, a
+        paused station whose claim was given to another) never overwrites what came since."""
+        now = time.time()
+        with self._tx() as c:
+            n = c.execute("UPDATE missions SET status = 'planned', updated_at = ?, error = NULL, "
+                          "summary = ? WHERE id = ? AND status = 'planning' AND owner = ?",
+                          (now, _dumps(summary), mission_id, instance)).rowcount
+            if n != 1:
+                return None
+            c.execute("INSERT INTO plans (mission_id, document, created_at) VALUES (?, ?, ?) "
+                      "ON CONFLICT (mission_id) DO UPDATE SET document = excluded.document, "
+                      "created_at = excluded.created_at", (mission_id, _dumps(plan_doc), now))
+            self._event(c, mission_id, "status", {"status": "planned"}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return _record(row)
+
     def get(self, mission_id: str) -> MissionRecord | None:
         """One mission, or None."""
         with self._read() as c:

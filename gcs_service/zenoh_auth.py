@@ -8,7 +8,7 @@ only peers that authenticate:
   may not pose as a planner or the service (no planner/service liveliness tokens, no
   queryables on `p/plan` or `p/planners/**`, no puts on the service's publication keys);
 - user `planner`, password the planner token: may declare planner liveliness tokens and
-  queryables and reply; may not read mission publications or submit.
+  queryables and reply; may not read mission publications, submit, or hold a service token.
 
 An anonymous peer (or a wrong password) cannot connect at all, so it receives nothing. A planner
 node connects with user `planner`; the service never sends it the API token. The dictionary
@@ -65,6 +65,8 @@ def _acl(prefix: str) -> dict:
          "key_exprs": [f"{p}/alive/**", f"{p}/plan", f"{p}/planners/**"]},
         {"id": "not-the-service", "permission": "deny", "flows": ["ingress"],
          "messages": ["put", "delete"], "key_exprs": service_keys},
+        {"id": "not-a-station", "permission": "deny", "flows": ["ingress"],
+         "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/service/**"]},
         {"id": "no-mission-reads", "permission": "deny", "flows": ["ingress", "egress"],
          "messages": ["declare_subscriber", "put", "delete"],
          "key_exprs": [f"{p}/missions/**", f"{p}/vehicles/**"]},
@@ -74,7 +76,7 @@ def _acl(prefix: str) -> dict:
                          {"id": "planners", "usernames": [PLANNER_USER]}],
             "policies": [{"rules": ["not-a-planner", "not-the-service"],
                           "subjects": ["clients"]},
-                         {"rules": ["not-the-service", "no-mission-reads"],
+                         {"rules": ["not-the-service", "not-a-station", "no-mission-reads"],
                           "subjects": ["planners"]}]}
 
 
