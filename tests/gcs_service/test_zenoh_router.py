@@ -1,0 +1,174 @@
+"""The Zenoh router shape (issue 18, item 4): settings, and who the router admits and allows.
+
+A real router session (gcs_service.router.open_router, eclipse-zenoh in router mode) and real
+Zenoh client sessions on 127.0.0.1; the end-to-end shape (stations, planner nodes, PostgreSQL)
+is tests/e2e/test_router.py.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from gcs_service.router import open_router
+from gcs_service.settings import Settings
+from gcs_service.zenoh_auth import (
+    CLIENT_USER,
+    PLANNER_USER,
+    STATION_USER,
+    ZenohAuth,
+    make_config,
+    router_auth,
+    service_auth,
+)
+from tests.gcs_service.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[2]
+API, PLANNER, STATION = "api-token-123", "planner-token-456", "station-token-789"
+TOKENS = {"api_token": API, "planner_token": PLANNER, "station_token": STATION}
+
+
+# ---------------------------------------------------------------- settings
+
+
+def test_client_mode_needs_a_router_and_listens_nowhere() -> None:
+    with pytest.raises(ValueError, match="zenoh_connect"):
+        Settings(zenoh_mode="client")
+    s = Settings(zenoh_mode="client", zenoh_connect=["tcp/10.0.0.5:7447"])
+    assert s.zenoh_listen == []
+    with pytest.raises(ValueError, match="does not listen"):
+        Settings(zenoh_mode="client", zenoh_connect=["tcp/10.0.0.5:7447"],
+                 zenoh_listen=["tcp/127.0.0.1:7447"])
+    with pytest.raises(ValueError, match="zenoh_mode"):
+        Settings(zenoh_mode="router")
+
+
+def test_the_station_shape_on_a_router_is_allowed_and_the_unsafe_ones_refused() -> None:
+    router = ["tcp/10.0.0.5:7447"]
+    # peer mode: the station would vouch for peers behind the router it cannot check
+    peer = Settings(remote_planners=True, zenoh_connect=router, api_token=API,
+                    planner_token=PLANNER)
+    assert "--zenoh-mode client" in (peer.exposure_problem() or "")
+    # client mode without the station token: the router cannot know the station
+    no_station = Settings(zenoh_mode="client", zenoh_connect=router, remote_planners=True,
+                          api_token=API)
+    assert "GCS_STATION_TOKEN" in (no_station.exposure_problem() or "")
+    no_api = Settings(zenoh_mode="client", zenoh_connect=router, remote_planners=True,
+                      station_token=STATION)
+    assert "API token" in (no_api.exposure_problem() or "")
+    ok = Settings(zenoh_mode="client", zenoh_connect=router, remote_planners=True,
+                  protect_reads=True, api_token=API, station_token=STATION, host="0.0.0.0")
+    assert ok.exposure_problem() is None  # the station needs no planner token
+    assert service_auth(ok) == ZenohAuth(user=STATION_USER, password=STATION)
+    for other in (API, PLANNER):
+        with pytest.raises(ValueError, match="station_token must differ"):
+            Settings(api_token=API, planner_token=PLANNER, station_token=other)
+
+
+def test_the_router_refuses_to_listen_beyond_loopback_without_tokens() -> None:
+    wide = ["tcp/0.0.0.0:7447"]
+    problem = Settings(zenoh_listen=wide).exposure_problem(role="router")
+    assert problem is not None and "GCS_STATION_TOKEN" in problem
+    assert Settings().exposure_problem(role="router") is None  # loopback: a developer's
+    assert Settings(zenoh_listen=wide, station_token=STATION).exposure_problem(
+        role="router") is None
+    auth = router_auth(Settings(**TOKENS))
+    assert auth is not None and auth.accepted == {
+        STATION_USER: STATION, PLANNER_USER: PLANNER, CLIENT_USER: API}
+    assert router_auth(Settings()) is None
+
+
+def test_router_command_refuses_an_open_wide_listener(tmp_path: Path) -> None:
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(ROOT), "HOME": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-m", "gcs_service", "router", "--zenoh-listen",
+                        f"tcp/0.0.0.0:{free_port()}"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert r.returncode == 2 and "refusing to start" in r.stderr, r.stderr
+
+
+# ---------------------------------------------------------------- a real router
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = open_router(Settings(zenoh_listen=[endpoint], **TOKENS))
+    try:
+        yield endpoint
+    finally:
+        session.close()
+
+
+def _client(endpoint: str, user: str | None, password: str | None) -> zenoh.Session:
+    auth = ZenohAuth(user, password) if user else None
+    return zenoh.open(make_config([], [endpoint], auth, mode="client"))
+
+
+def _alive(session: zenoh.Session, kind: str) -> list[str]:
+    return sorted({str(r.ok.key_expr).rsplit("/", 1)[-1] for r in
+                   session.liveliness().get(f"gcs/alive/{kind}/*", timeout=2) if r.ok})
+
+
+@pytest.mark.parametrize("user,password", [
+    (None, None), (PLANNER_USER, "wrong-password-1"), (STATION_USER, API), ("admin", API)])
+def test_the_router_admits_nobody_without_the_right_password(router: str, user, password):
+    with pytest.raises(zenoh.ZError):
+        _client(router, user, password)
+
+
+def test_each_user_may_do_its_part_and_no_more(router: str) -> None:
+    station = _client(router, STATION_USER, STATION)
+    planner = _client(router, PLANNER_USER, PLANNER)
+    client = _client(router, CLIENT_USER, API)
+    sessions = [station, planner, client]
+    asked: list[str] = []
+
+    def answer(name: str):
+        def on_query(query: zenoh.Query) -> None:
+            asked.append(name)
+            query.reply(query.key_expr, json.dumps({"by": name}).encode())
+            query.drop()
+        return on_query
+
+    got: dict[str, list[str]] = {"planner": [], "client": []}
+    try:
+        decls = [
+            station.liveliness().declare_token("gcs/alive/service/st1"),
+            planner.liveliness().declare_token("gcs/alive/planner/node1"),
+            planner.declare_queryable("gcs/planners/node1/plan", answer("node1")),
+            # refused by the access rules: a planner posing as a station, a client as a planner
+            planner.liveliness().declare_token("gcs/alive/service/fake-station"),
+            client.liveliness().declare_token("gcs/alive/planner/fake-node"),
+            client.declare_queryable("gcs/planners/fake-node/plan", answer("fake-node")),
+            planner.declare_subscriber("gcs/missions/**",
+                                       lambda s: got["planner"].append(str(s.key_expr))),
+            client.declare_subscriber("gcs/missions/**",
+                                      lambda s: got["client"].append(str(s.key_expr))),
+        ]
+        time.sleep(1.0)
+        assert _alive(station, "planner") == ["node1"]
+        assert _alive(station, "service") == ["st1"]
+        replies = [r.ok.payload.to_bytes() for r in
+                   station.get("gcs/planners/node1/plan", timeout=5) if r.ok]
+        assert [json.loads(b) for b in replies] == [{"by": "node1"}]
+        assert [r for r in station.get("gcs/planners/fake-node/plan", timeout=2) if r.ok] == []
+        station.put("gcs/missions/m1/status", b'{"status": "planned"}',
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 5
+        while not got["client"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert got == {"planner": [], "client": ["gcs/missions/m1/status"]}
+        assert asked == ["node1"]
+        for d in decls:
+            d.undeclare()
+    finally:
+        for s in sessions:
+            s.close()
