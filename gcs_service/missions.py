@@ -265,8 +265,16 @@ class MissionService:
             if self.queue_depth >= self.settings.max_queued_missions:
                 raise ServiceError(503, f"{self.queue_depth} missions are waiting to be planned "
                                    "(setting max_queued_missions); try again later")
+            key = attachment.get("idempotency_key")
+            if key is None and self.settings.zenoh_mode == "client":
+                # on a router every station hears the put: its request id makes it one mission
+                if "request_id" not in attachment:
+                    raise ServiceError(422, "stations on a Zenoh router need a request_id (or "
+                                       "an idempotency_key) in the attachment: every station "
+                                       "receives the submission", "attachment.request_id")
+                key = f"zenoh-request:{attachment['request_id']}"
             doc = await asyncio.to_thread(decode_json_object, payload, "payload")
-            rec, _ = await self.submit(doc, attachment.get("idempotency_key"), "zenoh")
+            rec, _ = await self.submit(doc, key, "zenoh")
             ack = {"request_id": request_id, "id": rec.id, "status": rec.status}
         except Exception as exc:
             err = to_service_error(exc)

@@ -10,6 +10,7 @@ named "slow-…", tests/gcs_service/faulty.py), so a kill lands mid-plan.
   store: one claim, one plan; the nodes' logs: one answer, by the planner the store names),
   certified, and its stored plan is the plan computed here, locally.
 - kill -9 of a planner node while it plans: what it held is planned by another planner.
+- a Zenoh submission (user `client`) reaches both stations: one mission, by its request id.
 - rogue nodes: wrong planner password (a real `worker` process) and no credentials cannot
   join; a peer holding the API token (Zenoh user `client`) cannot pose as a planner. None is
   ever sent a mission.
@@ -261,6 +262,31 @@ def test_two_stations_two_planner_nodes_one_router(pg_url: str, tmp_path: Path) 
                     f"/v1/missions/{ids2[name]}/events").json()["events"]
                     if e["kind"] == "status"]
                 assert statuses.count("planned") == 1, (name, statuses)
+
+            # a Zenoh submission reaches both stations through the router: one mission
+            acks: list[dict] = []
+            sub = rogue.declare_subscriber("gcs/missions/ack/**", lambda sample: acks.append(
+                json.loads(sample.payload.to_bytes())))
+            for name, att in (("zenoh-once", {"token": API_TOKEN, "request_id": "zr1"}),
+                              ("zenoh-no-id", {"token": API_TOKEN})):
+                rogue.put("gcs/missions/submit", json.dumps(small_mission(name)).encode(),
+                          attachment=json.dumps(att).encode(),
+                          congestion_control=zenoh.CongestionControl.BLOCK)
+            deadline = time.monotonic() + 30
+            while len([a for a in acks if a.get("request_id") == "zr1"]) < 2 and \
+                    time.monotonic() < deadline:
+                time.sleep(0.1)
+            once = [a for a in acks if a.get("request_id") == "zr1"]
+            assert len(once) == 2 and len({a["id"] for a in once}) == 1, acks  # both stations
+            assert wait_status(clients["st1"], once[0]["id"], timeout_s=60)["status"] == \
+                "planned"
+            refused = [a for a in acks if a.get("request_id") != "zr1"]
+            assert refused and all(a["error"]["field"] == "attachment.request_id"
+                                   for a in refused), acks
+            listed = clients["st2"].get("/v1/missions").json()["missions"]
+            names = collections.Counter(m["name"] for m in listed)
+            assert names["zenoh-once"] == 1 and names["zenoh-no-id"] == 0, names
+            sub.undeclare()
         finally:
             for c in clients.values():
                 c.close()

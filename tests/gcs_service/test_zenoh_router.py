@@ -172,3 +172,69 @@ def test_each_user_may_do_its_part_and_no_more(router: str) -> None:
     finally:
         for s in sessions:
             s.close()
+
+
+# ---------------------------------------------------------------- a station on the router
+
+
+def _doctored_plan(document: dict) -> dict:
+    """The real plan of `document` with its vehicle flying twice as fast (over v_max)."""
+    import numpy as np
+
+    from planning_core.document import plan_document
+    from planning_core.mission import parse_mission
+    from planning_core.pipeline import plan_mission
+
+    plan = plan_document(plan_mission(parse_mission(document)))
+    traj = plan["vehicles"][0]["trajectory"]
+    traj["durations_s"] = [0.5 * t for t in traj["durations_s"]]
+    traj["coefficients"] = (np.asarray(traj["coefficients"]) / 0.5 ** np.arange(6)).tolist()
+    return plan
+
+
+def test_a_forged_plan_through_the_router_is_refused_by_the_station(router: str,
+                                                                     tmp_path: Path) -> None:
+    import httpx
+
+    from tests.gcs_service.conftest import (
+        FAULTY,
+        ServerThread,
+        make_settings,
+        small_mission,
+        wait_status,
+    )
+
+    settings = make_settings(tmp_path, zenoh_mode="client", zenoh_connect=[router],
+                             zenoh_listen=[], remote_planners=True, workers=1,
+                             api_token=API, station_token=STATION, planner_function=FAULTY)
+    srv = ServerThread(settings).start()
+    forger = _client(router, PLANNER_USER, PLANNER)  # holds the planner credential
+    served: list[str] = []
+
+    def on_query(query: zenoh.Query) -> None:
+        doc = json.loads(query.payload.to_bytes()) if query.payload else {}
+        served.append(str(doc.get("name")))
+        query.reply(query.key_expr, json.dumps(_doctored_plan(doc)).encode(),
+                    attachment=json.dumps({"instance": "forger"}).encode())
+        query.drop()
+
+    decls = [forger.declare_queryable("gcs/planners/forger/plan", on_query),
+             forger.liveliness().declare_token("gcs/alive/planner/forger")]
+    try:
+        with httpx.Client(base_url=srv.url, headers={"Authorization": f"Bearer {API}"},
+                          timeout=30) as c:
+            ids = {f"slow-{k}": c.post("/v1/missions", json=small_mission(f"slow-{k}")).json()[
+                "id"] for k in range(5)}  # the local worker sleeps 1 s: the forger gets some
+            bodies = {n: wait_status(c, mid, timeout_s=90) for n, mid in ids.items()}
+        assert served, "the forging planner received no mission"
+        for name, body in bodies.items():
+            if name in served:
+                assert body["status"] == "failed", body
+                assert "failed re-certification" in body["error"]["message"], body
+            else:
+                assert body["status"] == "planned", body
+    finally:
+        for d in decls:
+            d.undeclare()
+        forger.close()
+        srv.stop()
