@@ -80,6 +80,15 @@ class Settings(BaseSettings):
         "peer", pattern="^(peer|client)$", description="peer (the default: a listener of its "
         "own) or client (several stations on one Zenoh router: connect to it only, never "
         "listen; README \"Several stations\")")
+    zenoh_tls_root_ca: Path | None = Field(
+        None, description="PEM file of the CA that signed the Zenoh router's certificate "
+        "(tls/ endpoints); with zenoh_tls_certificate too, mutual TLS: the router admits only "
+        "certificates this CA signed")
+    zenoh_tls_certificate: Path | None = Field(
+        None, description="PEM certificate this process presents on tls/ endpoints (a "
+        "router or listener: its server certificate; a client: its client certificate)")
+    zenoh_tls_private_key: Path | None = Field(
+        None, description="PEM private key of zenoh_tls_certificate")
     instance: str = Field(default_factory=_default_instance)
 
     workers: int = Field(0, ge=0, description="planner processes; 0 = one per CPU core")
@@ -197,6 +206,16 @@ class Settings(BaseSettings):
                                                                       self.planner_secret):
             raise ValueError("station_token must differ from api_token and planner_token: "
                              "who holds it may pose as a station on the router")
+        return self
+
+    @model_validator(mode="after")
+    def _check_tls_files(self) -> Settings:
+        if (self.zenoh_tls_certificate is None) != (self.zenoh_tls_private_key is None):
+            raise ValueError("zenoh_tls_certificate and zenoh_tls_private_key go together")
+        for name in ("zenoh_tls_root_ca", "zenoh_tls_certificate", "zenoh_tls_private_key"):
+            path = getattr(self, name)
+            if path is not None and not path.is_file():
+                raise ValueError(f"{name}: {path} is not a readable file")
         return self
 
     @model_validator(mode="after")

@@ -23,6 +23,7 @@ admitted but saw none of each other's declarations; clients see everything throu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -53,6 +54,31 @@ class ZenohAuth:
     password: str | None = None
     accepted: dict[str, str] | None = None
     acl: dict | None = None
+    tls: dict | None = None  # Zenoh's transport/link/tls section (tls/ endpoints)
+
+
+def tls_config(settings: Settings) -> dict | None:
+    """`transport/link/tls` from the zenoh_tls_* settings (None: none set). The certificate
+    and key serve both listening (a router) and connecting (a client); with a root CA as
+    well, mutual TLS on both sides. Measured with eclipse-zenoh 1.10.2: a client must set
+    enable_mtls too, or the mutual-TLS router refuses it even with a certificate."""
+    tls: dict = {}
+    if settings.zenoh_tls_root_ca is not None:
+        tls["root_ca_certificate"] = str(settings.zenoh_tls_root_ca)
+    if settings.zenoh_tls_certificate is not None and settings.zenoh_tls_private_key is not None:
+        cert, key = str(settings.zenoh_tls_certificate), str(settings.zenoh_tls_private_key)
+        tls.update(listen_certificate=cert, listen_private_key=key, connect_certificate=cert,
+                   connect_private_key=key)
+        if "root_ca_certificate" in tls:
+            tls["enable_mtls"] = True
+    return tls or None
+
+
+def _with_tls(auth: ZenohAuth | None, settings: Settings) -> ZenohAuth | None:
+    tls = tls_config(settings)
+    if tls is None:
+        return auth
+    return ZenohAuth(tls=tls) if auth is None else dataclasses.replace(auth, tls=tls)
 
 
 def _acl(prefix: str) -> dict:
@@ -82,7 +108,11 @@ def _acl(prefix: str) -> dict:
 
 def service_auth(settings: Settings) -> ZenohAuth | None:
     """The service's side: who its listener admits and what each may do (None: open); in
-    `client` mode (on a router) the credentials it presents, user `station`."""
+    `client` mode (on a router) the credentials it presents, user `station`; and its TLS."""
+    return _with_tls(_service_auth(settings), settings)
+
+
+def _service_auth(settings: Settings) -> ZenohAuth | None:
     if settings.zenoh_mode == "client":
         secret = settings.station_secret
         return ZenohAuth(user=STATION_USER, password=secret) if secret else None
@@ -95,10 +125,11 @@ def service_auth(settings: Settings) -> ZenohAuth | None:
 
 
 def planner_auth(settings: Settings) -> ZenohAuth | None:
-    """A planner node: it authenticates as `planner` with the planner token (None: anonymous)."""
+    """A planner node: it authenticates as `planner` with the planner token (None: anonymous),
+    with its TLS settings."""
     if settings.planner_secret is None:
-        return None
-    return ZenohAuth(user=PLANNER_USER, password=settings.planner_secret)
+        return _with_tls(None, settings)
+    return _with_tls(ZenohAuth(user=PLANNER_USER, password=settings.planner_secret), settings)
 
 
 def router_auth(settings: Settings) -> ZenohAuth | None:
@@ -108,8 +139,8 @@ def router_auth(settings: Settings) -> ZenohAuth | None:
         (STATION_USER, settings.station_secret), (PLANNER_USER, settings.planner_secret),
         (CLIENT_USER, settings.token)) if secret}
     if not accepted:
-        return None
-    return ZenohAuth(accepted=accepted, acl=_acl(settings.zenoh_prefix))
+        return _with_tls(None, settings)
+    return _with_tls(ZenohAuth(accepted=accepted, acl=_acl(settings.zenoh_prefix)), settings)
 
 
 def make_config(listen: list[str], connect: list[str], auth: ZenohAuth | None = None,
@@ -132,6 +163,8 @@ def make_config(listen: list[str], connect: list[str], auth: ZenohAuth | None = 
         c.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     if auth.acl is not None:
         c.insert_json5("access_control", json.dumps(auth.acl))
+    if auth.tls is not None:
+        c.insert_json5("transport/link/tls", json.dumps(auth.tls))
     return c
 
 

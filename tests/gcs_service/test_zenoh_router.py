@@ -238,3 +238,78 @@ def test_a_forged_plan_through_the_router_is_refused_by_the_station(router: str,
             d.undeclare()
         forger.close()
         srv.stop()
+
+
+# ---------------------------------------------------------------- TLS on the router
+
+
+def _certificates(tmp: Path) -> dict[str, Path]:
+    """A CA, certificates it signed for the router and a station, and a self-signed one."""
+    import shutil
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=tmp, check=True, capture_output=True, timeout=60)
+
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
+        "-days", "2", "-subj", "/CN=gcs-test-ca")
+    (tmp / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for name in ("router", "station"):
+        run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out",
+            f"{name}.csr", "-subj", f"/CN={name}")
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+            "-CAcreateserial", "-out", f"{name}.pem", "-days", "2", "-extfile", "san.ext")
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "rogue.key", "-out",
+        "rogue.pem", "-days", "2", "-subj", "/CN=rogue")
+    return {p.stem + p.suffix: p for p in tmp.iterdir()}
+
+
+def test_mutual_tls_on_the_router_with_user_passwords(tmp_path: Path) -> None:
+    certs = _certificates(tmp_path)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    ca = certs["ca.pem"]
+
+    def settings(name: str | None, **kw: object) -> Settings:
+        files = {} if name is None else {"zenoh_tls_certificate": certs[f"{name}.pem"],
+                                         "zenoh_tls_private_key": certs[f"{name}.key"]}
+        return Settings(zenoh_tls_root_ca=ca, **files, **kw)
+
+    router = open_router(settings("router", zenoh_listen=[endpoint], **TOKENS))
+    sessions: list[zenoh.Session] = []
+
+    def station(name: str | None, password: str = STATION) -> zenoh.Session:
+        s = settings(name, zenoh_mode="client", zenoh_connect=[endpoint],
+                     station_token=password)
+        auth = service_auth(s)
+        assert auth is not None and auth.tls is not None and auth.user == STATION_USER
+        session = zenoh.open(make_config([], [endpoint], auth, mode="client"))
+        sessions.append(session)
+        return session
+
+    try:
+        good = station("station")
+        node = good.declare_queryable("gcs/planners/n1/plan", lambda q: (
+            q.reply(q.key_expr, b"plan"), q.drop()))
+        other = station("station")
+        time.sleep(0.5)
+        got = [r.ok.payload.to_bytes() for r in other.get("gcs/planners/n1/plan", timeout=5)
+               if r.ok]
+        assert got == [b"plan"]
+        node.undeclare()
+        for name, password in ((None, STATION), ("rogue", STATION),
+                               ("station", "wrong-password-1")):
+            with pytest.raises(zenoh.ZError):  # no certificate, another CA's, a wrong password
+                station(name, password)
+    finally:
+        for s in sessions:
+            s.close()
+        router.close()
+
+
+def test_tls_files_are_checked(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="go together"):
+        Settings(zenoh_tls_certificate=tmp_path / "x.pem")
+    with pytest.raises(ValueError, match="zenoh_tls_root_ca"):
+        Settings(zenoh_tls_root_ca=tmp_path / "missing.pem")
