@@ -212,15 +212,18 @@ class MissionService:
         (after the mission it may be planning). The service's own token is not a remote one."""
         if instance == self.settings.instance:
             return
+        was_alive = instance in self._remote_alive
         if not alive:
             self._remote_alive.discard(instance)
-            log.info("remote planner gone", extra={"fields": {"planner": instance}})
+            if was_alive:
+                log.info("remote planner gone", extra={"fields": {"planner": instance}})
             return
         self._remote_alive.add(instance)
         task = self._remote.get(instance)
         if task is None or task.done():
             self._remote[instance] = asyncio.create_task(self._dispatch_remote(instance),
                                                          name=f"dispatch-{instance}")
+        if not was_alive:
             log.info("remote planner joined", extra={"fields": {"planner": instance}})
 
     @property

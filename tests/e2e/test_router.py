@@ -10,6 +10,7 @@ named "slow-…", tests/gcs_service/faulty.py), so a kill lands mid-plan.
   store: one claim, one plan; the nodes' logs: one answer, by the planner the store names),
   certified, and its stored plan is the plan computed here, locally.
 - kill -9 of a planner node while it plans: what it held is planned by another planner.
+- the router restarted: the stations see the surviving node again and hand it missions.
 - a Zenoh submission (user `client`) reaches both stations: one mission, by its request id.
 - rogue nodes: wrong planner password (a real `worker` process) and no credentials cannot
   join; a peer holding the API token (Zenoh user `client`) cannot pose as a planner. None is
@@ -101,6 +102,16 @@ def _wait_ready(url: str, proc: subprocess.Popen, log: Path, timeout_s: float = 
             pass
         time.sleep(0.3)
     raise AssertionError(f"{log.name} not ready: {log.read_text()[-2000:]}")
+
+
+def _wait_count(log: Path, msg: str, planner: str, count: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        n = sum(1 for r in _records(log) if r.get("msg") == msg and r.get("planner") == planner)
+        if n >= count:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"{log.name}: fewer than {count} {msg!r} for {planner}")
 
 
 def _joined(log: Path) -> set[str]:
@@ -262,6 +273,24 @@ def test_two_stations_two_planner_nodes_one_router(pg_url: str, tmp_path: Path) 
                     f"/v1/missions/{ids2[name]}/events").json()["events"]
                     if e["kind"] == "status"]
                 assert statuses.count("planned") == 1, (name, statuses)
+
+            # the router restarted (same port): the stations see nodeB again and use it
+            _stop(procs["router"])
+            for s in ("st1", "st2"):
+                _wait_count(logs[s], "remote planner gone", "nodeB", 1, 30)
+            procs["router"] = _spawn(["router", "--zenoh-listen", router_ep], logs["router"], {
+                "GCS_API_TOKEN": API_TOKEN, "GCS_PLANNER_TOKEN": PLANNER_TOKEN,
+                "GCS_STATION_TOKEN": STATION_TOKEN})
+            for s in ("st1", "st2"):
+                _wait_count(logs[s], "remote planner joined", "nodeB", 2, 60)
+            after = {f"slow-r{k}": small_mission(f"slow-r{k}") for k in range(4)}
+            docs.update(after)
+            with ThreadPoolExecutor(4) as ex:
+                ids3 = dict(ex.map(submit, list(enumerate(after))))
+            final3 = {name: wait_status(clients["st1"], mid, timeout_s=120)
+                      for name, mid in ids3.items()}
+            assert all(b["status"] == "planned" for b in final3.values()), final3
+            assert "nodeB" in {b["metrics"]["planned_by"] for b in final3.values()}, final3
 
             # a Zenoh submission reaches both stations through the router: one mission
             acks: list[dict] = []
