@@ -17,6 +17,7 @@ the last stdout line; progress on stderr.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import os
 import shutil
@@ -106,7 +107,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--queries", type=int, default=1000)
     args = ap.parse_args()
-    out: dict = {"bench": "router", "machine": machine(), "zenoh": "eclipse-zenoh",
+    out: dict = {"bench": "router", "machine": machine(),
+                 "zenoh": importlib.metadata.version("eclipse-zenoh"),
                  "load_before": [round(x, 2) for x in os.getloadavg()]}
 
     ep = f"tcp/127.0.0.1:{_port()}"
