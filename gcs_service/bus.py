@@ -163,31 +163,26 @@ class ZenohBus:
         assert self._loop is not None, "open() first"
         loop = self._loop
         lock = threading.Lock()
-        planners: set[str] = set()
+        reported: set[str] = set()  # planners reported alive
         services: set[str] = set()
-
-        def report(name: str, alive: bool) -> None:
-            with contextlib.suppress(RuntimeError):  # the loop closed
-                loop.call_soon_threadsafe(on_change, name, alive)
 
         def on_alive(sample: zenoh.Sample) -> None:
             # one subscriber for both kinds: a station's service token, declared before its
-            # planner token, arrives before it
+            # planner token, mostly arrives before it; if not, the planner is taken back
             kind, _, name = str(sample.key_expr).rpartition("/")
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:
                 if kind.endswith("/service"):
                     (services.add if alive else services.discard)(name)
-                    if not (alive and name in planners):
+                    if not alive or name not in reported:
                         return
-                    alive = False  # reported as a planner before it was seen as a station
-                elif kind.endswith("/planner"):
-                    (planners.add if alive else planners.discard)(name)
-                    if name in services:
-                        return
-                else:
+                    alive = False
+                elif not kind.endswith("/planner") or (alive and name in services) or \
+                        (not alive and name not in reported):
                     return
-            report(name, alive)
+                (reported.add if alive else reported.discard)(name)
+            with contextlib.suppress(RuntimeError):  # the loop closed
+                loop.call_soon_threadsafe(on_change, name, alive)
 
         def declare() -> None:
             assert self._session is not None

@@ -313,3 +313,47 @@ def test_tls_files_are_checked(tmp_path: Path) -> None:
         Settings(zenoh_tls_certificate=tmp_path / "x.pem")
     with pytest.raises(ValueError, match="zenoh_tls_root_ca"):
         Settings(zenoh_tls_root_ca=tmp_path / "missing.pem")
+
+
+# ---------------------------------------------------------------- which planners a station uses
+
+
+def test_a_station_follows_the_planner_nodes_not_the_other_stations(router: str) -> None:
+    import asyncio
+
+    from gcs_service.bus import ZenohBus
+
+    async def run() -> list[tuple[str, bool]]:
+        seen: list[tuple[str, bool]] = []
+        early = ZenohBus("gcs", "st-early", [], [router], mode="client",
+                         auth=ZenohAuth(STATION_USER, STATION))
+
+        async def no_plan(payload: bytes, attachment: dict) -> tuple[bool, dict]:
+            return False, {}
+
+        await early.open(on_plan=no_plan, role="service")
+        me = ZenohBus("gcs", "st-me", [], [router], mode="client",
+                      auth=ZenohAuth(STATION_USER, STATION))
+        await me.open(on_plan=no_plan, role="service")
+        await me.watch_planners(lambda name, alive: seen.append((name, alive)))
+        late = ZenohBus("gcs", "st-late", [], [router], mode="client",
+                        auth=ZenohAuth(STATION_USER, STATION))
+        await late.open(on_plan=no_plan, role="service")  # a station that comes up later
+        node = ZenohBus("gcs", "node-1", [], [router], mode="client",
+                        auth=ZenohAuth(PLANNER_USER, PLANNER))
+        await node.open(on_plan=no_plan, role="planner")
+        await asyncio.sleep(1.5)
+        await node.close()
+        await asyncio.sleep(1.0)
+        for bus in (late, me, early):
+            await bus.close()
+        return seen
+
+    seen = asyncio.run(run())
+    # a station is never left as a planner (one seen as a planner first is taken back)
+    assert [x for x in seen if x[0] == "node-1"] == [("node-1", True), ("node-1", False)], seen
+    alive: dict[str, bool] = {}
+    for name, up in seen:
+        alive[name] = up
+    assert not any(alive.get(st, False) for st in ("st-early", "st-me", "st-late")), seen
+    assert ("st-early", True) not in seen, seen  # up before: known from the start
