@@ -374,7 +374,11 @@ class MissionService:
             await self.bus.publish_plan(mission_id, plan_doc)
 
     async def _failed(self, mission_id: str, error: dict) -> None:
-        rec = self.store.set_status(mission_id, "failed", error=error)
+        rec = self.store.fail_if_planning(mission_id, error, self.settings.instance)
+        if rec is None:  # our claim is gone, as in _planned
+            log.warning("failure discarded: the mission is no longer planning here", extra={
+                "fields": {"mission_id": mission_id, "reason": error.get("message")}})
+            return
         log.info("mission failed", extra={"fields": {
             "mission_id": mission_id, "field": error.get("field"),
             "reason": error.get("message")}})

@@ -475,6 +475,22 @@ class SqlStore:
                             (mission_id,)).fetchone()
         return _record(row)
 
+    def fail_if_planning(self, mission_id: str, error: dict,
+                         instance: str) -> MissionRecord | None:
+        """Mark the mission `failed` with `error`, only while it is `planning` by `instance`
+        (None, nothing written, otherwise: see `save_plan_if_planning`)."""
+        now = time.time()
+        with self._tx() as c:
+            n = c.execute("UPDATE missions SET status = 'failed', updated_at = ?, error = ? "
+                          "WHERE id = ? AND status = 'planning' AND owner = ?",
+                          (now, _dumps(error), mission_id, instance)).rowcount
+            if n != 1:
+                return None
+            self._event(c, mission_id, "status", {"status": "failed", "error": error}, now)
+            row = c.execute(f"SELECT {_COLUMNS} FROM missions WHERE id = ?",
+                            (mission_id,)).fetchone()
+        return _record(row)
+
     def get(self, mission_id: str) -> MissionRecord | None:
         """One mission, or None."""
         with self._read() as c:

@@ -38,3 +38,21 @@ def test_a_plan_is_stored_only_under_its_own_claim(database_url: str, tmp_path: 
         assert events == ["queued", "planning", "queued", "planning", "planned"]
     finally:
         store.close()
+
+
+def test_a_failure_is_stored_only_under_its_own_claim(database_url: str,
+                                                      tmp_path: Path) -> None:
+    store = open_store(database_url, tmp_path)
+    try:
+        rec, _ = store.create_mission("m", {"name": "m"}, "d1", "http", None)
+        error = {"field": "plan", "message": "failed re-certification"}
+        assert store.fail_if_planning(rec.id, error, "a") is None  # not claimed
+        store.claim_for_planning(rec.id, "a", count_attempt=True)
+        assert store.fail_if_planning(rec.id, error, "b") is None  # a's claim
+        failed = store.fail_if_planning(rec.id, error, "a")
+        assert failed is not None and failed.status == "failed" and failed.error == error
+        assert store.fail_if_planning(rec.id, {"field": None, "message": "late"}, "a") is None
+        got = store.get(rec.id)
+        assert got is not None and got.error == error
+    finally:
+        store.close()
