@@ -212,15 +212,18 @@ class MissionService:
         (after the mission it may be planning). The service's own token is not a remote one."""
         if instance == self.settings.instance:
             return
+        was_alive = instance in self._remote_alive
         if not alive:
             self._remote_alive.discard(instance)
-            log.info("remote planner gone", extra={"fields": {"planner": instance}})
+            if was_alive:
+                log.info("remote planner gone", extra={"fields": {"planner": instance}})
             return
         self._remote_alive.add(instance)
         task = self._remote.get(instance)
         if task is None or task.done():
             self._remote[instance] = asyncio.create_task(self._dispatch_remote(instance),
                                                          name=f"dispatch-{instance}")
+        if not was_alive:
             log.info("remote planner joined", extra={"fields": {"planner": instance}})
 
     @property
@@ -265,8 +268,16 @@ class MissionService:
             if self.queue_depth >= self.settings.max_queued_missions:
                 raise ServiceError(503, f"{self.queue_depth} missions are waiting to be planned "
                                    "(setting max_queued_missions); try again later")
+            key = attachment.get("idempotency_key")
+            if key is None and self.settings.zenoh_mode == "client":
+                # on a router every station hears the put: its request id makes it one mission
+                if "request_id" not in attachment:
+                    raise ServiceError(422, "stations on a Zenoh router need a request_id (or "
+                                       "an idempotency_key) in the attachment: every station "
+                                       "receives the submission", "attachment.request_id")
+                key = f"zenoh-request:{attachment['request_id']}"
             doc = await asyncio.to_thread(decode_json_object, payload, "payload")
-            rec, _ = await self.submit(doc, attachment.get("idempotency_key"), "zenoh")
+            rec, _ = await self.submit(doc, key, "zenoh")
             ack = {"request_id": request_id, "id": rec.id, "status": rec.status}
         except Exception as exc:
             err = to_service_error(exc)
@@ -348,7 +359,12 @@ class MissionService:
     async def _planned(self, mission_id: str, plan_doc: dict, summary: dict,
                        planned_by: str) -> None:
         summary = {**summary, "planned_by": planned_by}
-        rec = self.store.save_plan(mission_id, plan_doc, summary)
+        rec = self.store.save_plan_if_planning(mission_id, plan_doc, summary,
+                                               self.settings.instance)
+        if rec is None:  # our claim is gone (lease expired, another instance planned it)
+            log.warning("plan discarded: the mission is no longer planning here", extra={
+                "fields": {"mission_id": mission_id, "planned_by": planned_by}})
+            return
         log.info("mission planned", extra={"fields": {
             "mission_id": mission_id, "feasible": summary.get("feasible"),
             "conflict_free": summary.get("conflict_free"), "planned_by": planned_by,
@@ -358,7 +374,11 @@ class MissionService:
             await self.bus.publish_plan(mission_id, plan_doc)
 
     async def _failed(self, mission_id: str, error: dict) -> None:
-        rec = self.store.set_status(mission_id, "failed", error=error)
+        rec = self.store.fail_if_planning(mission_id, error, self.settings.instance)
+        if rec is None:  # our claim is gone, as in _planned
+            log.warning("failure discarded: the mission is no longer planning here", extra={
+                "fields": {"mission_id": mission_id, "reason": error.get("message")}})
+            return
         log.info("mission failed", extra={"fields": {
             "mission_id": mission_id, "field": error.get("field"),
             "reason": error.get("message")}})
@@ -399,8 +419,10 @@ class MissionService:
                            "reason": error.get("message", "no answer")}})
             if error.get("field") == "attachment.token":
                 self._remote_alive.discard(instance)  # it never will, with this token
-            rec = self.store.set_status(mission_id, "queued")
-            await self._announce(rec)
+            requeued = self.store.requeue(mission_id, self.settings.instance)
+            if requeued is None:  # no longer ours to hand back
+                return False
+            await self._announce(requeued)
             return True
         if reply.ok:
             try:
