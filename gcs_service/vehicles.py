@@ -3,7 +3,7 @@
 The MAVLink side (gcs_service/links/, execution.py, setpoints.py) plugs in here: it registers
 vehicles in `VehicleRegistry` (shown by `GET /v1/vehicles`, and its changes are pushed on the
 live stream) and provides an `ExecutionBackend` that the execute/abort routes call. Until one is
-installed on `app.state.execution`, those routes answer 409.
+installed (`ServiceState.execution`), those routes answer 409.
 """
 
 from __future__ import annotations

@@ -33,12 +33,12 @@ import httpx
 import pytest
 import zenoh
 
-from gcs_service.demo import free_port
+from corridor_gcs.harness import free_port, wait_status
 from gcs_service.zenoh_auth import CLIENT_USER, PLANNER_USER, ZenohAuth, make_config
 from planning_core.document import plan_document
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_mission
-from tests.gcs_service.conftest import FAULTY, small_mission, wait_status
+from tests.gcs_service.conftest import FAULTY, small_mission
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from corridor_gcs.harness import free_port
 from gcs_service.router import open_router
 from gcs_service.settings import Settings
 from gcs_service.zenoh_auth import (
@@ -28,7 +29,6 @@ from gcs_service.zenoh_auth import (
     router_auth,
     service_auth,
 )
-from tests.gcs_service.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 API, PLANNER, STATION = "api-token-123", "planner-token-456", "station-token-789"
@@ -196,13 +196,8 @@ def test_a_forged_plan_through_the_router_is_refused_by_the_station(router: str,
                                                                      tmp_path: Path) -> None:
     import httpx
 
-    from tests.gcs_service.conftest import (
-        FAULTY,
-        ServerThread,
-        make_settings,
-        small_mission,
-        wait_status,
-    )
+    from corridor_gcs.harness import wait_status
+    from tests.gcs_service.conftest import FAULTY, ServerThread, make_settings, small_mission
 
     settings = make_settings(tmp_path, zenoh_mode="client", zenoh_connect=[router],
                              zenoh_listen=[], remote_planners=True, workers=1,
