@@ -61,6 +61,8 @@ def plan_document(plan: Plan) -> dict:
             "initial_min_separation_m": _finite_or_none(rep.initial_min_separation_m),
             "initial_conflicts": _conflicts(rep.initial_conflicts),
             "runtime_s": rep.runtime_s,
+            "total_added_delay_s": rep.total_added_delay_s,
+            "delay_lower_bound": None if rep.delay_bound is None else rep.delay_bound.to_json(),
         },
         "certificate": {
             "method": "exact",

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from planning_core.astar import astar, path_length_m, prune_path, voxel_walk
+from planning_core.bounds import DelayBound, bottleneck_delay_bound
 from planning_core.certify import TrajectoryCertificate, certify_trajectory
 from planning_core.corridor import Corridor, build_corridor, initial_pieces
 from planning_core.errors import InternalPlanningError, NoPathError, PlanningError
@@ -114,6 +115,8 @@ class DeconflictionReport:
     runtime_s: float = 0.0
     initial_min_separation_m: float = float("inf")
     initial_conflicts: tuple[Conflict, ...] = ()
+    total_added_delay_s: float = 0.0  # Σ (arrival − free-flight arrival) over the vehicles
+    delay_bound: DelayBound | None = None  # for a wall with one gap (bounds.py), else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -456,8 +459,12 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     except Exception as exc:
         raise InternalPlanningError(
             f"deconfliction: internal error ({type(exc).__name__}: {exc})") from exc
+    added = float(sum(p.trajectory.end_time_s - b.trajectory.end_time_s
+                      for p, b in zip(final, initial, strict=True)))
     report = replace(report, initial_min_separation_m=initial_min,
-                     initial_conflicts=tuple(initial_conflicts))
+                     initial_conflicts=tuple(initial_conflicts), total_added_delay_s=added,
+                     delay_bound=bottleneck_delay_bound(
+                         mission, [p.trajectory for p in initial]))
     return Plan(mission, final, report, time.perf_counter() - t0, initial, warnings)
 
 
