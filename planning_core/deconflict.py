@@ -88,17 +88,27 @@ def detect_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
     return sorted(events, key=lambda e: (e.t_start_s, e.i, e.j))
 
 
-def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
+def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
+                    known: dict[tuple[int, int], tuple[float, float, float]] | None = None
                     ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
-    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time.
+    """Exact pairwise minimum distances: conflicts, fleet minimum, and each conflict's time.
 
     Each pair is solved exactly only over the time windows in which its swept boxes come
-    within required + MIN_REPORT_SLACK_M (elsewhere the boxes prove the distance larger); a
-    pair with no such window, or whose windows keep more than that, is solved over the whole
-    mission only if the fleet minimum could lie there, so the reported minimum stays exact."""
-    from planning_core.separation import SweptBoxes
+    within the required distance (elsewhere the boxes prove it kept): a pair closer than
+    required there is a conflict, at its exact minimum. The fleet minimum is exact too: a pair
+    whose minimum is not yet known exactly (its windows keep more than the boxes' bound
+    elsewhere) is solved again, over the windows closer than the fleet minimum found so far,
+    in the order of its lower bound, until that bound reaches the minimum. `known`: pairs
+    (i < j) already solved this way, (d, t, bound) from `pair_min_separation` with the required
+    distance as threshold (the incremental certificate of the schedule)."""
+    from planning_core.separation import SweptBoxes, pair_lower_bounds
 
     swept = [SweptBoxes.of(p.trajectory) for p in plans]
+    lower = pair_lower_bounds(swept)
+
+    def boxes(k: int) -> SweptBoxes:
+        return swept[k]
+
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
@@ -106,24 +116,27 @@ def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
             req = _required(plans, i, j, margin_m)
-            d, t, bound = pair_min_separation(plans[i].trajectory, plans[j].trajectory,
-                                              swept[i], swept[j], req + MIN_REPORT_SLACK_M)
-            if d >= req + MIN_REPORT_SLACK_M:
-                unsure.append((bound, i, j))
-                continue
-            min_sep = min(min_sep, d)
+            hit = None if known is None else known.get((i, j))
+            if hit is None and lower[i, j] >= req:
+                hit = (float("inf"), float("nan"), float(lower[i, j]))  # never near
+            if hit is None:
+                hit = pair_min_separation(plans[i].trajectory, plans[j].trajectory, boxes(i),
+                                          boxes(j), req)
+            d, t, bound = hit
             if d < req:
                 conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
                 times[(i, j)] = t
+            if d <= bound:
+                min_sep = min(min_sep, d)  # exact: elsewhere the boxes keep at least `bound`
+            else:
+                unsure.append((bound, i, j))
     for bound, i, j in sorted(unsure):
         if bound >= min_sep:
             break
-        d, _ = min_separation(plans[i].trajectory, plans[j].trajectory)
+        d, _, _ = pair_min_separation(plans[i].trajectory, plans[j].trajectory, boxes(i),
+                                      boxes(j), min_sep)
         min_sep = min(min_sep, d)
     return conflicts, min_sep, times
-
-
-MIN_REPORT_SLACK_M = 0.5  # pairs within required + this are solved exactly near each other
 
 
 def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a, swept_b,
@@ -478,6 +491,10 @@ REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs
 REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
 LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
 REROUTE_SLOWDOWNS = (1.0, 1.4, 2.0)  # lattice step multipliers tried in turn
+# optional route searches (a delay would clear the vehicle) that in a row found no route
+# arriving early enough stop the optional searches for the rest of the schedule: in a queue at
+# a bottleneck the later vehicles meet a fuller space-time (wall_gap 64: 1 route in 27 searches)
+OPTIONAL_ROUTE_FAILURES = 3
 
 
 @dataclass
@@ -488,6 +505,7 @@ class _RerouteContext:
     grids: dict
     summed: dict
     t_base_s: float
+    optional_failures: int = 0  # optional route searches in a row that did not pay off
 
     def summed_for(self, radius_m: float) -> np.ndarray:
         if radius_m not in self.summed:
@@ -667,15 +685,19 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
         return current[k], "none"
     delayed_end = tr.end_time_s + delay
     gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
-    if delay >= MAX_CLEARING_DELAY_S or (
-            delay > REROUTE_DELAY_S
+    optional = delay < MAX_CLEARING_DELAY_S
+    if not optional or (
+            delay > REROUTE_DELAY_S and ctx.optional_failures < OPTIONAL_ROUTE_FAILURES
             and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
         routed = reroute(current[k], others, req, ctx,
-                         None if delay >= MAX_CLEARING_DELAY_S else delayed_end - gain)
+                         delayed_end - gain if optional else None)
         if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
-                delay >= MAX_CLEARING_DELAY_S
-                or routed.trajectory.end_time_s < delayed_end - gain):
+                not optional or routed.trajectory.end_time_s < delayed_end - gain):
+            if optional:
+                ctx.optional_failures = 0
             return routed, "route"
+        if optional:
+            ctx.optional_failures += 1
     if delay < MAX_CLEARING_DELAY_S:
         return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
     return None, "none"

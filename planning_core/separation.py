@@ -79,6 +79,45 @@ class SweptBoxes:
         return self.lo_m[on].min(axis=0), self.hi_m[on].max(axis=0)
 
 
+SLOT_S = 0.5  # time slots of `pair_lower_bounds`
+
+
+def slot_boxes(swept: list[SweptBoxes], t_lo_s: float, n_slots: int, slot_s: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Per trajectory and time slot [t_lo + s·slot_s, t_lo + (s+1)·slot_s] (the first slot
+    reaching back to −inf, the last on to +inf), the bounds of its swept boxes over the slot:
+    lo, hi (n, n_slots, 3)."""
+    n = len(swept)
+    lo = np.full((n, n_slots, 3), np.inf)
+    hi = np.full((n, n_slots, 3), -np.inf)
+    for k, sw in enumerate(swept):
+        a = np.floor((np.clip(sw.t_lo_s, t_lo_s - 1.0, None) - t_lo_s) / slot_s)
+        b = np.floor((np.clip(sw.t_hi_s, None, t_lo_s + n_slots * slot_s + 1.0) - t_lo_s)
+                     / slot_s)
+        a = np.clip(a, 0, n_slots - 1).astype(np.int64)
+        b = np.clip(b, 0, n_slots - 1).astype(np.int64)
+        for m in range(len(a)):
+            lo[k, a[m]:b[m] + 1] = np.minimum(lo[k, a[m]:b[m] + 1], sw.lo_m[m])
+            hi[k, a[m]:b[m] + 1] = np.maximum(hi[k, a[m]:b[m] + 1], sw.hi_m[m])
+    return lo, hi
+
+
+def pair_lower_bounds(swept: list[SweptBoxes], slot_s: float = SLOT_S) -> np.ndarray:
+    """(n, n) lower bounds on each pair's minimum distance over all time (waits and hovers
+    included): the smallest gap between their boxes in a common time slot; inf on the
+    diagonal."""
+    n = len(swept)
+    t_lo = min(float(sw.t_hi_s[0]) for sw in swept)  # the earliest departure
+    t_hi = max(float(sw.t_lo_s[-1]) for sw in swept)  # the last arrival
+    n_slots = max(int(np.ceil((t_hi - t_lo) / slot_s)), 1)
+    lo, hi = slot_boxes(swept, t_lo, n_slots, slot_s)
+    out = np.full((n, n), np.inf)
+    for i in range(n - 1):
+        gap = box_gap_m(lo[i][None], hi[i][None], lo[i + 1:], hi[i + 1:])  # (n-i-1, S)
+        out[i, i + 1:] = out[i + 1:, i] = gap.min(axis=1)
+    return out
+
+
 def box_gap_m(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray
               ) -> np.ndarray:
     """Euclidean distance between axis-aligned boxes (broadcast over leading axes)."""
