@@ -101,18 +101,17 @@ def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
     in the order of its lower bound, until that bound reaches the minimum. `known`: pairs
     (i < j) already solved this way, (d, t, bound) from `pair_min_separation` with the required
     distance as threshold (the incremental certificate of the schedule)."""
-    from planning_core.separation import SweptBoxes, pair_lower_bounds
+    from planning_core.separation import SweptBoxes, pair_lower_bounds, pairs_min_separation
 
     swept = [SweptBoxes.of(p.trajectory) for p in plans]
     lower = pair_lower_bounds(swept)
-
-    def boxes(k: int) -> SweptBoxes:
-        return swept[k]
 
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
     unsure = []
+    results: dict[tuple[int, int], tuple[float, float, float]] = {}
+    todo = []
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
             req = _required(plans, i, j, margin_m)
@@ -120,21 +119,26 @@ def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
             if hit is None and lower[i, j] >= req:
                 hit = (float("inf"), float("nan"), float(lower[i, j]))  # never near
             if hit is None:
-                hit = pair_min_separation(plans[i].trajectory, plans[j].trajectory, boxes(i),
-                                          boxes(j), req)
-            d, t, bound = hit
-            if d < req:
-                conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
-                times[(i, j)] = t
-            if d <= bound:
-                min_sep = min(min_sep, d)  # exact: elsewhere the boxes keep at least `bound`
+                todo.append((i, j, req))
             else:
-                unsure.append((bound, i, j))
+                results[(i, j)] = hit
+    solved = pairs_min_separation([(plans[i].trajectory, plans[j].trajectory, swept[i],
+                                    swept[j], req) for i, j, req in todo])
+    results.update({(i, j): r for (i, j, _), r in zip(todo, solved, strict=True)})
+    for (i, j), (d, t, bound) in sorted(results.items()):
+        req = _required(plans, i, j, margin_m)
+        if d < req:
+            conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
+            times[(i, j)] = t
+        if d <= bound:
+            min_sep = min(min_sep, d)  # exact: elsewhere the boxes keep at least `bound`
+        else:
+            unsure.append((bound, i, j))
     for bound, i, j in sorted(unsure):
         if bound >= min_sep:
             break
-        d, _, _ = pair_min_separation(plans[i].trajectory, plans[j].trajectory, boxes(i),
-                                      boxes(j), min_sep)
+        d, _, _ = pair_min_separation(plans[i].trajectory, plans[j].trajectory, swept[i],
+                                      swept[j], min_sep)
         min_sep = min(min_sep, d)
     return conflicts, min_sep, times
 
@@ -145,35 +149,9 @@ def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a,
     which their swept boxes come within threshold_m of each other; when d ≥ threshold_m
     (or there is no such window) the true minimum is only known to be ≥ min(d, bound),
     bound ≥ threshold_m being the boxes' own lower bound elsewhere."""
-    from planning_core.separation import box_gap_m
+    from planning_core.separation import pairs_min_separation
 
-    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
-          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
-    ia, ib = np.nonzero(on)
-    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
-    near = gaps < threshold_m
-    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
-    if not np.any(near):
-        return float("inf"), float("nan"), bound
-    t_first = min(a.t0_s, b.t0_s)
-    t_last = max(a.end_time_s, b.end_time_s)
-    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
-                 t_first, t_last)
-    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
-                 t_first, t_last)
-    order = np.argsort(lo, kind="stable")
-    best, best_t = float("inf"), float("nan")
-    w_lo, w_hi = lo[order[0]], hi[order[0]]
-    for k in [*order[1:].tolist(), None]:
-        if k is not None and lo[k] <= w_hi:
-            w_hi = max(w_hi, hi[k])
-            continue
-        d, t = min_separation(a, b, t_end_s=float(w_hi), t_start_s=float(w_lo))
-        if d < best:
-            best, best_t = d, t
-        if k is not None:
-            w_lo, w_hi = lo[k], hi[k]
-    return best, best_t, bound
+    return pairs_min_separation([(a, b, swept_a, swept_b, threshold_m)])[0]
 
 
 def _length_in_window(traj: PiecewisePolynomial, t_s: float, t_e: float, dt: float) -> float:
@@ -706,14 +684,13 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
 def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
               required_m: Sequence[float], swept: Sequence) -> bool:
     """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
-    where the swept boxes come closer than that)."""
-    from planning_core.separation import SweptBoxes
+    where the swept boxes come closer than that, all pairs in one batch)."""
+    from planning_core.separation import SweptBoxes, pairs_min_separation
 
     mine = SweptBoxes.of(traj)
-    for other, req, sw in zip(others, required_m, swept, strict=True):
-        if pair_min_separation(traj, other, mine, sw, req)[0] < req:
-            return False
-    return True
+    res = pairs_min_separation([(traj, other, mine, sw, req) for other, req, sw
+                                in zip(others, required_m, swept, strict=True)])
+    return all(d >= req for (d, _, _), req in zip(res, required_m, strict=True))
 
 
 def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:

@@ -24,7 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planning_core.certify import _local_polys  # exact sub-interval polynomials
+from planning_core.certify import (  # exact sub-interval polynomials, maxima
+    _local_polys,
+    _pad,
+    max_on_intervals,
+    poly_square_sum,
+)
 from planning_core.corridor import Corridor, grow_box
 from planning_core.occupancy import VoxelGrid
 from planning_core.spacetime import SpaceTimePath
@@ -281,3 +286,118 @@ def build_pieces(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray,
                         grid.origin_m + (hi_idx + 1) * grid.resolution_m)
     return TimedPieces(keyframes, durations, float(t_of[out_runs[0][0]]), corridor,
                        tuple(planes))
+
+
+def min_separation_windows(items: list[tuple[PiecewisePolynomial, PiecewisePolynomial, float,
+                                             float]]) -> tuple[np.ndarray, np.ndarray]:
+    """`certify.min_separation` of many (a, b, t_start_s, t_end_s) at once, the same exact
+    computation batched: (distance_m (n,), time_s (n,)). Every window's sub-intervals (both
+    breakpoint sets merged) are cut once per trajectory, and all their squared distances go
+    through one `max_on_intervals`."""
+    n = len(items)
+    d_out = np.full(n, np.inf)
+    t_out = np.full(n, np.nan)
+    if not n:
+        return d_out, t_out
+    starts_l, lengths_l, owner = [], [], []
+    for w, (a, b, lo, hi) in enumerate(items):
+        if hi <= lo:
+            pa = a.evaluate(np.asarray([hi]))[0] - b.evaluate(np.asarray([hi]))[0]
+            d_out[w], t_out[w] = float(np.linalg.norm(pa)), float(hi)
+            continue
+        knots = np.concatenate(([lo, hi], a.breakpoints_s, b.breakpoints_s))
+        knots = np.unique(knots[(knots >= lo) & (knots <= hi)])
+        starts_l.append(knots[:-1])
+        lengths_l.append(np.diff(knots))
+        owner.append(np.full(len(knots) - 1, w))
+    if not starts_l:
+        return d_out, t_out
+    starts = np.concatenate(starts_l)
+    lengths = np.concatenate(lengths_l)
+    who = np.concatenate(owner)
+    mids = starts + 0.5 * lengths
+    K = max(max(a.degree, b.degree) for a, b, _, _ in items) + 1
+    delta = np.zeros((len(starts), 3, K))
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        groups: dict[int, list[int]] = {}
+        trajs: dict[int, PiecewisePolynomial] = {}
+        for w, item in enumerate(items):
+            tr = item[side]
+            groups.setdefault(id(tr), []).append(w)
+            trajs[id(tr)] = tr
+        for key, ws in groups.items():
+            rows = np.flatnonzero(np.isin(who, ws))
+            if rows.size:
+                delta[rows] += sign * _pad(_local_polys(trajs[key], starts[rows], mids[rows]), K)
+    neg, t_loc = max_on_intervals(-poly_square_sum(delta), lengths)
+    order = np.lexsort((-neg, who))  # per window, the largest −d² first
+    first = order[np.r_[True, who[order][1:] != who[order][:-1]]]
+    t_star = starts[first] + t_loc[first]
+    d_poly = np.sqrt(np.maximum(-neg[first], 0.0))
+    ws = who[first]
+    t_out[ws] = t_star
+    d_out[ws] = d_poly
+    # the distance evaluated at t* too, as `min_separation` does (the smaller one counts)
+    pos = np.zeros((len(ws), 3))
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        groups = {}
+        for m, w in enumerate(ws):
+            groups.setdefault(id(items[w][side]), []).append(m)
+        for ms in groups.values():
+            tr = items[ws[ms[0]]][side]
+            pos[ms] += sign * tr.evaluate(t_star[ms])
+    d_out[ws] = np.minimum(d_out[ws], np.linalg.norm(pos, axis=1))
+    return d_out, t_out
+
+
+def pair_windows(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a: SweptBoxes,
+                 swept_b: SweptBoxes, threshold_m: float) -> tuple[list[tuple[float, float]],
+                                                                   float]:
+    """(windows, bound): the merged time windows in which the swept boxes of a and b come
+    within threshold_m of each other, and the boxes' lower bound on the distance elsewhere
+    (inf when there is no elsewhere)."""
+    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
+          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
+    ia, ib = np.nonzero(on)
+    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
+    near = gaps < threshold_m
+    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
+    if not np.any(near):
+        return [], bound
+    t_first = min(a.t0_s, b.t0_s)
+    t_last = max(a.end_time_s, b.end_time_s)
+    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
+                 t_first, t_last)
+    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
+                 t_first, t_last)
+    order = np.argsort(lo, kind="stable")
+    windows = []
+    w_lo, w_hi = lo[order[0]], hi[order[0]]
+    for k in order[1:].tolist():
+        if lo[k] <= w_hi:
+            w_hi = max(w_hi, hi[k])
+            continue
+        windows.append((float(w_lo), float(w_hi)))
+        w_lo, w_hi = lo[k], hi[k]
+    windows.append((float(w_lo), float(w_hi)))
+    return windows, bound
+
+
+def pairs_min_separation(pairs: list[tuple[PiecewisePolynomial, PiecewisePolynomial,
+                                           SweptBoxes, SweptBoxes, float]]
+                         ) -> list[tuple[float, float, float]]:
+    """`deconflict.pair_min_separation` for many (a, b, swept_a, swept_b, threshold_m) at
+    once: per pair (d, t, bound), all windows solved in one batch."""
+    items, owner, bounds = [], [], []
+    for p, (a, b, sa, sb, thr) in enumerate(pairs):
+        windows, bound = pair_windows(a, b, sa, sb, thr)
+        bounds.append(bound)
+        for lo, hi in windows:
+            items.append((a, b, lo, hi))
+            owner.append(p)
+    d, t = min_separation_windows(items)
+    out = [(float("inf"), float("nan"), bd) for bd in bounds]
+    for w, p in enumerate(owner):
+        if d[w] < out[p][0]:
+            out[p] = (float(d[w]), float(t[w]), bounds[p])
+    return out
