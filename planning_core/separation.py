@@ -318,15 +318,15 @@ def min_separation_windows(items: list[tuple[PiecewisePolynomial, PiecewisePolyn
     mids = starts + 0.5 * lengths
     K = max(max(a.degree, b.degree) for a, b, _, _ in items) + 1
     delta = np.zeros((len(starts), 3, K))
-    for side, sign in ((0, 1.0), (1, -1.0)):
+    sides = ([it[0] for it in items], [it[1] for it in items])
+    for side_trajs, sign in zip(sides, (1.0, -1.0), strict=True):
         groups: dict[int, list[int]] = {}
         trajs: dict[int, PiecewisePolynomial] = {}
-        for w, item in enumerate(items):
-            tr = item[side]
+        for w, tr in enumerate(side_trajs):
             groups.setdefault(id(tr), []).append(w)
             trajs[id(tr)] = tr
-        for key, ws in groups.items():
-            rows = np.flatnonzero(np.isin(who, ws))
+        for key, members in groups.items():
+            rows = np.flatnonzero(np.isin(who, members))
             if rows.size:
                 delta[rows] += sign * _pad(_local_polys(trajs[key], starts[rows], mids[rows]), K)
     neg, t_loc = max_on_intervals(-poly_square_sum(delta), lengths)
@@ -339,13 +339,12 @@ def min_separation_windows(items: list[tuple[PiecewisePolynomial, PiecewisePolyn
     d_out[ws] = d_poly
     # the distance evaluated at t* too, as `min_separation` does (the smaller one counts)
     pos = np.zeros((len(ws), 3))
-    for side, sign in ((0, 1.0), (1, -1.0)):
+    for side_trajs, sign in zip(sides, (1.0, -1.0), strict=True):
         groups = {}
-        for m, w in enumerate(ws):
-            groups.setdefault(id(items[w][side]), []).append(m)
+        for m, w in enumerate(ws.tolist()):
+            groups.setdefault(id(side_trajs[w]), []).append(m)
         for ms in groups.values():
-            tr = items[ws[ms[0]]][side]
-            pos[ms] += sign * tr.evaluate(t_star[ms])
+            pos[ms] += sign * side_trajs[int(ws[ms[0]])].evaluate(t_star[ms])
     d_out[ws] = np.minimum(d_out[ws], np.linalg.norm(pos, axis=1))
     return d_out, t_out
 
