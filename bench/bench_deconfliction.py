@@ -8,16 +8,14 @@ resolutions (delays, routes), the exact certificate, the total added delay (Σ l
 at the goal) and the added path length (Σ flown − initially planned length, and Σ flown −
 straight start-goal distance, whose lower bound is 0).
 
-Lower bounds on the total delay. wall_gap: the single-lane gap model. Vehicle k would cross the
-wall plane at a_k (its own undelayed plan); one after another through the gap, a follower in
-the same direction needs the headway h = D / v (D = r_i + r_j + margin), an oncoming one
-h' = (L + D) / v (it may enter the gap, of length L along the flight, only once the other has
-left it by D). Within one direction first-come-first-served is optimal, so a dynamic programme
-over (vehicles sent each way, last direction) with Pareto sets of (total delay, last crossing)
-gives the model's exact minimum of Σ (s_k − a_k) (`--bound-model headway` gives the old bound,
-every vehicle one headway h apart whatever its direction). It is a bound for plans that use the
-gap one vehicle at a time; two vehicles could pass side by side in a 2 m gap, and a plan that
-beats the bound says so. swap and crossing have no bottleneck: their bound is 0.
+Lower bound on the total delay (wall_gap): `planning_core.bounds.bottleneck_delay_bound`, the
+plan's `deconfliction.delay_lower_bound` — a bound every plan respects (the gap's proven
+throughput: layers of the tunnel through the wall, how many centres D apart each can hold, an
+energetic schedule bound; proof in the module docstring), printed beside the lane model (lanes
+side by side, one vehicle per D / v each; a bound only for plans that keep to lanes) and the
+older single-lane gap model (`single_lane_bound`: one vehicle at a time, an oncoming one
+(L + D) / v after; plans beat it, so it bounds nothing here). swap and crossing have no
+bottleneck: their bound is 0.
 Progress on stderr; JSON on the last stdout line.
 """
 
@@ -86,7 +84,7 @@ def single_lane_bound(arrivals: list[tuple[float, int]], h_same: float, h_opp: f
 
 
 def lower_bound_delay(plan, model: str = "single_lane") -> float:
-    """The wall_gap bound on Σ delay, seconds (see the module docstring)."""
+    """The wall_gap single-lane model's Σ delay, seconds (not a bound: see the docstring)."""
     vehicles = plan.initial_vehicles
     d = 2 * max(v.vehicle.radius_m for v in vehicles) + plan.mission.planner.safety_margin_m
     v = min(v.vehicle.v_max for v in vehicles)
@@ -126,6 +124,7 @@ def fleet_row(name: str, n: int, rule: str | None) -> dict:
     plan = plan_mission(mission)
     elapsed, cpu = time.perf_counter() - t, time.process_time() - cpu
     rep = plan.deconfliction
+    bound = rep.delay_bound
     extra, over_straight = added_length(plan)
     routes = sum(1 for r in rep.rounds if r.get("resolution") == "route")
     row = {"scenario": name, "vehicles": n, "delay_rule": mission.planner.delay_rule,
@@ -138,12 +137,14 @@ def fleet_row(name: str, n: int, rule: str | None) -> dict:
            "all_certified": all(v.certificate.feasible for v in plan.vehicles),
            "total_added_delay_s": added_delay(plan),
            "added_length_m": extra, "length_over_straight_m": over_straight,
-           "lower_bound_delay_s": lower_bound_delay(plan) if name == "wall_gap" else 0.0}
+           "lower_bound_delay_s": 0.0 if bound is None else bound.delay_s,
+           "delay_bound": None if bound is None else bound.to_json()}
     if name == "wall_gap":
-        row["headway_bound_delay_s"] = lower_bound_delay(plan, "headway")
+        row["single_lane_model_delay_s"] = lower_bound_delay(plan)
     print(f"{name} {n} {row['delay_rule']}: {elapsed:.1f} s, cpu {cpu:.1f} s (deconfliction "
           f"{rep.runtime_s:.1f} s), conflict_free {rep.conflict_free}, delay "
-          f"{row['total_added_delay_s']:.1f} s (bound {row['lower_bound_delay_s']:.1f} s), "
+          f"{row['total_added_delay_s']:.1f} s (bound {row['lower_bound_delay_s']:.1f} s, lane "
+          f"model {0.0 if bound is None else bound.lane_model_delay_s:.1f} s), "
           f"routes {routes}", file=sys.stderr)
     return row
 

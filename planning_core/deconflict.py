@@ -469,10 +469,11 @@ REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs
 REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
 LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
 REROUTE_SLOWDOWNS = (1.0, 1.4, 2.0)  # lattice step multipliers tried in turn
-# optional route searches (a delay would clear the vehicle) that in a row found no route
-# arriving early enough stop the optional searches for the rest of the schedule: in a queue at
-# a bottleneck the later vehicles meet a fuller space-time (wall_gap 64: 1 route in 27 searches)
-OPTIONAL_ROUTE_FAILURES = 3
+# node budget of an optional search (a delay would clear the vehicle; a mandatory one has
+# spacetime.MAX_NODES): in a queue at a bottleneck most optional searches find nothing that
+# beats the delay after exhausting their budget (wall_gap 64: 26 of 27 at 100 000 nodes,
+# 15 s CPU); the routes that do win in the crossings need a few thousand
+OPTIONAL_MAX_NODES = 25_000
 
 
 @dataclass
@@ -483,7 +484,6 @@ class _RerouteContext:
     grids: dict
     summed: dict
     t_base_s: float
-    optional_failures: int = 0  # optional route searches in a row that did not pay off
 
     def summed_for(self, radius_m: float) -> np.ndarray:
         if radius_m not in self.summed:
@@ -504,7 +504,7 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
     from planning_core.pipeline import _certify
     from planning_core.separation import build_pieces
     from planning_core.socp import solve_fixed_assignment_socp
-    from planning_core.spacetime import space_time_search, steps_to
+    from planning_core.spacetime import MAX_NODES, space_time_search, steps_to
 
     v = plan.vehicle
     grid = ctx.grids.get(v.radius_m)
@@ -525,7 +525,8 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
                 return None
         path = space_time_search(grid, summed, np.asarray(v.start_m), np.asarray(v.goal_m),
                                  list(others), req, ctx.t_base_s, v.t0_s, cell, step,
-                                 REROUTE_BUFFER_M, horizon)
+                                 REROUTE_BUFFER_M, horizon,
+                                 OPTIONAL_MAX_NODES if arrive_by_s is not None else MAX_NODES)
         if path is None:
             return None  # a slower lattice cannot find what a faster one did not
         pieces = build_pieces(path, grid, summed, list(others), req)
@@ -665,17 +666,13 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
     gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
     optional = delay < MAX_CLEARING_DELAY_S
     if not optional or (
-            delay > REROUTE_DELAY_S and ctx.optional_failures < OPTIONAL_ROUTE_FAILURES
+            delay > REROUTE_DELAY_S
             and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
         routed = reroute(current[k], others, req, ctx,
                          delayed_end - gain if optional else None)
         if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
                 not optional or routed.trajectory.end_time_s < delayed_end - gain):
-            if optional:
-                ctx.optional_failures = 0
             return routed, "route"
-        if optional:
-            ctx.optional_failures += 1
     if delay < MAX_CLEARING_DELAY_S:
         return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
     return None, "none"
