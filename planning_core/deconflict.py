@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -484,6 +484,8 @@ class _RerouteContext:
     grids: dict
     summed: dict
     t_base_s: float
+    # exact pair checks made while placing, (i, j) i < j -> (d, t, bound) (threshold: required)
+    checked: dict = field(default_factory=dict)
 
     def summed_for(self, radius_m: float) -> np.ndarray:
         if radius_m not in self.summed:
@@ -589,7 +591,8 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
         if k in failed:
             break  # nobody left can be placed
         ahead = list(placed)
-        chosen, resolution = _place(current, k, ahead, joint[k], own[k], table, ctx, params)
+        chosen, resolution, checked = _place(current, k, ahead, joint[k], own[k], table, ctx,
+                                             params)
         if chosen is None:
             failed.add(k)
             tries[k] += 1
@@ -599,6 +602,8 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
         tr = current[k].trajectory
         current[k] = chosen
         placed.append(k)
+        for j, hit in zip(ahead, checked, strict=False):
+            ctx.checked[(min(j, k), max(j, k))] = hit
         for j in remaining:
             bad = table.bad(current[j].trajectory, chosen.trajectory,
                             _required(current, j, k, margin), SCHEDULE_BUFFER_M)
@@ -638,30 +643,33 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
 
 def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray,
            own: list[float], table: _ClearanceTable, ctx: _RerouteContext,
-           params: PlannerParams) -> tuple[VehiclePlan | None, str]:
+           params: PlannerParams) -> tuple[VehiclePlan | None, str, list]:
     """Vehicle k against the vehicles `ahead` (bad: their joint sampled bad shifts): its
-    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears."""
+    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears.
+    Third: the exact check of the choice against each vehicle ahead, (d, t, bound) from
+    `pair_min_separation` with the required distance as threshold."""
     from planning_core.separation import SweptBoxes
 
     margin = params.safety_margin_m
     tr = current[k].trajectory
     if not ahead:
-        return current[k], "none"
+        return current[k], "none", []
     others = [current[j].trajectory for j in ahead]
     swept = [SweptBoxes.of(o) for o in others]
     req = [_required(current, j, k, margin) for j in ahead]
     delay = table.first_free(bad)
     # the samples may miss a closest approach: step on to the next clearing shift until the
     # exact certificate agrees (EXACT_TRIES at most)
+    checked: list = []
     for _ in range(EXACT_TRIES):
         if delay >= MAX_CLEARING_DELAY_S or _clear_of(tr.with_t0(tr.t0_s + delay), others,
-                                                      req, swept):
+                                                      req, swept, checked):
             break
         delay = table.first_free(bad, delay)
     else:
         delay = MAX_CLEARING_DELAY_S
     if delay <= 0.0:
-        return current[k], "none"
+        return current[k], "none", checked
     delayed_end = tr.end_time_s + delay
     gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
     optional = delay < MAX_CLEARING_DELAY_S
@@ -670,24 +678,30 @@ def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray
             and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
         routed = reroute(current[k], others, req, ctx,
                          delayed_end - gain if optional else None)
-        if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
+        route_checked: list = []
+        if routed is not None and _clear_of(routed.trajectory, others, req, swept,
+                                            route_checked) and (
                 not optional or routed.trajectory.end_time_s < delayed_end - gain):
-            return routed, "route"
+            return routed, "route", route_checked
     if delay < MAX_CLEARING_DELAY_S:
-        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
-    return None, "none"
+        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay", checked
+    return None, "none", []
 
 
 def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
-              required_m: Sequence[float], swept: Sequence) -> bool:
+              required_m: Sequence[float], swept: Sequence, out: list | None = None) -> bool:
     """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
-    where the swept boxes come closer than that, all pairs in one batch)."""
+    where the swept boxes come closer than that, all pairs in one batch); when it does, `out`
+    (if given) receives each pair's (d, t, bound)."""
     from planning_core.separation import SweptBoxes, pairs_min_separation
 
     mine = SweptBoxes.of(traj)
     res = pairs_min_separation([(traj, other, mine, sw, req) for other, req, sw
                                 in zip(others, required_m, swept, strict=True)])
-    return all(d >= req for (d, _, _), req in zip(res, required_m, strict=True))
+    clear = all(d >= req for (d, _, _), req in zip(res, required_m, strict=True))
+    if clear and out is not None:
+        out[:] = res
+    return clear
 
 
 def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:
@@ -744,7 +758,8 @@ def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams,
         ctx = _RerouteContext(dict(grids or {}), {},
                               min(p.trajectory.t0_s for p in plans))
         current, rows = schedule_spacetime(plans, params, ctx)
-        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m)
+        # incremental: each pair was solved exactly when the later of the two was placed
+        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m, ctx.checked)
         report = DeconflictionReport(tuple(rows), min_sep, not conflicts, tuple(conflicts),
                                      runtime_s=time.perf_counter() - t_start)
         return tuple(current), report, tuple(plans)
