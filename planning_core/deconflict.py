@@ -6,7 +6,8 @@ Space and time (`schedule_spacetime`): list scheduling over the vehicles; each o
 its plan, departs later by its clearing delay, or flies a space-time route (`spacetime.py`
 search, `separation.py` corridors that separate by construction, the fixed-assignment SOCP)
 around the certified trajectories of those placed before it; every choice is checked with
-the exact certificate.
+the exact certificate, and those checks (each pair solved when the later of the two was
+placed) are the fleet's certificate at the end, for every pair the schedule placed.
 
 The seed's loop. Each round: detect pairwise conflicts by sampling at Δt_cd over the whole
 mission (a vehicle waits at its start before t0 and hovers at its goal after landing), keep
