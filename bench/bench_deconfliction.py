@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -158,6 +159,7 @@ def main() -> int:
     ap.add_argument("--rules", nargs="*", default=["spacetime"],
                     help="delay rules to compare (spacetime, clearing, seed)")
     args = ap.parse_args()
+    load_before = os.getloadavg()
     narrow = parse_mission(load_scenario("narrow_passage"))
     plan_mission(narrow)  # warm-up (and the JIT caches)
     times = []
@@ -179,7 +181,9 @@ def main() -> int:
             for rule in args.rules:
                 rows.append(fleet_row(name, n, rule))
     print(json.dumps({"benchmark": "deconfliction", "narrow_passage": narrow_row,
-                      "fleets": rows, "machine": machine()}))
+                      "fleets": rows, "machine": machine(),
+                      "load_average": {"before": list(load_before),
+                                       "after": list(os.getloadavg())}}))
     return 0
 
 
