@@ -118,3 +118,23 @@ def test_lane_schedule_spaces_each_lane_by_its_headway():
 
     np.testing.assert_allclose(lane_schedule(np.zeros(5), 2, 1.0), [0, 0, 1, 1, 2])
     np.testing.assert_allclose(lane_schedule(np.array([0.0, 5.0]), 1, 1.0), [0, 5])
+
+
+def test_two_openings_are_no_bottleneck():
+    doc = load_scenario("wall_gap", vehicles=4)
+    doc["map"]["obstacles"][0]["max"][0] -= 3.0  # a second opening at the left of the wall
+    assert find_bottleneck(parse_mission(doc)) is None
+
+
+def test_the_plan_document_carries_the_bound_and_the_delay():
+    import json
+
+    from planning_core.document import plan_document
+
+    plan = plan_mission(parse_mission(load_scenario("wall_gap", vehicles=4)))
+    doc = json.loads(json.dumps(plan_document(plan), allow_nan=False))["deconfliction"]
+    assert doc["delay_lower_bound"]["crossing_vehicles"] == 4
+    assert doc["delay_lower_bound"]["wall"]["axis"] == "y"
+    assert 0.0 <= doc["delay_lower_bound"]["delay_s"] <= doc["total_added_delay_s"] + 1e-9
+    swap = plan_mission(parse_mission(load_scenario("swap", vehicles=4)))
+    assert plan_document(swap)["deconfliction"]["delay_lower_bound"] is None
