@@ -6,7 +6,8 @@ Space and time (`schedule_spacetime`): list scheduling over the vehicles; each o
 its plan, departs later by its clearing delay, or flies a space-time route (`spacetime.py`
 search, `separation.py` corridors that separate by construction, the fixed-assignment SOCP)
 around the certified trajectories of those placed before it; every choice is checked with
-the exact certificate.
+the exact certificate, and those checks (each pair solved when the later of the two was
+placed) are the fleet's certificate at the end, for every pair the schedule placed.
 
 The seed's loop. Each round: detect pairwise conflicts by sampling at Δt_cd over the whole
 mission (a vehicle waits at its start before t0 and hovers at its goal after landing), keep
@@ -29,10 +30,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from planning_core.bounds import DelayBound
 from planning_core.certify import min_separation
 from planning_core.errors import InternalPlanningError, PlanningError
 from planning_core.mission import PlannerParams
@@ -63,6 +65,8 @@ class DeconflictionReport:
     runtime_s: float = 0.0
     initial_min_separation_m: float = float("inf")
     initial_conflicts: tuple[Conflict, ...] = ()
+    total_added_delay_s: float = 0.0  # Σ (arrival − free-flight arrival) over the vehicles
+    delay_bound: DelayBound | None = None  # for a wall with one gap (bounds.py), else None
 
 
 @dataclass(frozen=True)
@@ -107,42 +111,59 @@ def detect_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
     return sorted(events, key=lambda e: (e.t_start_s, e.i, e.j))
 
 
-def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float
+def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
+                    known: dict[tuple[int, int], tuple[float, float, float]] | None = None
                     ) -> tuple[list[Conflict], float, dict[tuple[int, int], float]]:
-    """Exact pairwise minimum distances: conflicts, fleet minimum, and each pair's time.
+    """Exact pairwise minimum distances: conflicts, fleet minimum, and each conflict's time.
 
     Each pair is solved exactly only over the time windows in which its swept boxes come
-    within required + MIN_REPORT_SLACK_M (elsewhere the boxes prove the distance larger); a
-    pair with no such window, or whose windows keep more than that, is solved over the whole
-    mission only if the fleet minimum could lie there, so the reported minimum stays exact."""
-    from planning_core.separation import SweptBoxes
+    within the required distance (elsewhere the boxes prove it kept): a pair closer than
+    required there is a conflict, at its exact minimum. The fleet minimum is exact too: a pair
+    whose minimum is not yet known exactly (its windows keep more than the boxes' bound
+    elsewhere) is solved again, over the windows closer than the fleet minimum found so far,
+    in the order of its lower bound, until that bound reaches the minimum. `known`: pairs
+    (i < j) already solved this way, (d, t, bound) from `pair_min_separation` with the required
+    distance as threshold (the incremental certificate of the schedule)."""
+    from planning_core.separation import SweptBoxes, pair_lower_bounds, pairs_min_separation
 
     swept = [SweptBoxes.of(p.trajectory) for p in plans]
+    lower = pair_lower_bounds(swept)
+
     conflicts = []
     min_sep = float("inf")
     times: dict[tuple[int, int], float] = {}
     unsure = []
+    results: dict[tuple[int, int], tuple[float, float, float]] = {}
+    todo = []
     for i in range(len(plans)):
         for j in range(i + 1, len(plans)):
             req = _required(plans, i, j, margin_m)
-            d, t, bound = pair_min_separation(plans[i].trajectory, plans[j].trajectory,
-                                              swept[i], swept[j], req + MIN_REPORT_SLACK_M)
-            if d >= req + MIN_REPORT_SLACK_M:
-                unsure.append((bound, i, j))
-                continue
-            min_sep = min(min_sep, d)
-            if d < req:
-                conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
-                times[(i, j)] = t
+            hit = None if known is None else known.get((i, j))
+            if hit is None and lower[i, j] >= req:
+                hit = (float("inf"), float("nan"), float(lower[i, j]))  # never near
+            if hit is None:
+                todo.append((i, j, req))
+            else:
+                results[(i, j)] = hit
+    solved = pairs_min_separation([(plans[i].trajectory, plans[j].trajectory, swept[i],
+                                    swept[j], req) for i, j, req in todo])
+    results.update({(i, j): r for (i, j, _), r in zip(todo, solved, strict=True)})
+    for (i, j), (d, t, bound) in sorted(results.items()):
+        req = _required(plans, i, j, margin_m)
+        if d < req:
+            conflicts.append(Conflict(plans[i].vehicle.id, plans[j].vehicle.id, d, req, t))
+            times[(i, j)] = t
+        if d <= bound:
+            min_sep = min(min_sep, d)  # exact: elsewhere the boxes keep at least `bound`
+        else:
+            unsure.append((bound, i, j))
     for bound, i, j in sorted(unsure):
         if bound >= min_sep:
             break
-        d, _ = min_separation(plans[i].trajectory, plans[j].trajectory)
+        d, _, _ = pair_min_separation(plans[i].trajectory, plans[j].trajectory, swept[i],
+                                      swept[j], min_sep)
         min_sep = min(min_sep, d)
     return conflicts, min_sep, times
-
-
-MIN_REPORT_SLACK_M = 0.5  # pairs within required + this are solved exactly near each other
 
 
 def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a, swept_b,
@@ -151,35 +172,9 @@ def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a,
     which their swept boxes come within threshold_m of each other; when d ≥ threshold_m
     (or there is no such window) the true minimum is only known to be ≥ min(d, bound),
     bound ≥ threshold_m being the boxes' own lower bound elsewhere."""
-    from planning_core.separation import box_gap_m
+    from planning_core.separation import pairs_min_separation
 
-    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
-          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
-    ia, ib = np.nonzero(on)
-    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
-    near = gaps < threshold_m
-    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
-    if not np.any(near):
-        return float("inf"), float("nan"), bound
-    t_first = min(a.t0_s, b.t0_s)
-    t_last = max(a.end_time_s, b.end_time_s)
-    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
-                 t_first, t_last)
-    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
-                 t_first, t_last)
-    order = np.argsort(lo, kind="stable")
-    best, best_t = float("inf"), float("nan")
-    w_lo, w_hi = lo[order[0]], hi[order[0]]
-    for k in [*order[1:].tolist(), None]:
-        if k is not None and lo[k] <= w_hi:
-            w_hi = max(w_hi, hi[k])
-            continue
-        d, t = min_separation(a, b, t_end_s=float(w_hi), t_start_s=float(w_lo))
-        if d < best:
-            best, best_t = d, t
-        if k is not None:
-            w_lo, w_hi = lo[k], hi[k]
-    return best, best_t, bound
+    return pairs_min_separation([(a, b, swept_a, swept_b, threshold_m)])[0]
 
 
 def _length_in_window(traj: PiecewisePolynomial, t_s: float, t_e: float, dt: float) -> float:
@@ -497,6 +492,11 @@ REROUTE_BUFFER_M = 0.1  # search clearance over the required distance (chords vs
 REROUTE_HORIZON_STEPS = 200  # lattice steps beyond the straight-line lower bound
 LATTICE_SPEED_FRACTION = 0.8  # face-diagonal lattice speed / v_max
 REROUTE_SLOWDOWNS = (1.0, 1.4, 2.0)  # lattice step multipliers tried in turn
+# node budget of an optional search (a delay would clear the vehicle; a mandatory one has
+# spacetime.MAX_NODES): in a queue at a bottleneck most optional searches find nothing that
+# beats the delay after exhausting their budget (wall_gap 64: 26 of 27 at 100 000 nodes,
+# 15 s CPU); the routes that do win in the crossings need a few thousand
+OPTIONAL_MAX_NODES = 25_000
 
 
 @dataclass
@@ -507,6 +507,8 @@ class _RerouteContext:
     grids: dict
     summed: dict
     t_base_s: float
+    # exact pair checks made while placing, (i, j) i < j -> (d, t, bound) (threshold: required)
+    checked: dict = field(default_factory=dict)
 
     def summed_for(self, radius_m: float) -> np.ndarray:
         if radius_m not in self.summed:
@@ -526,7 +528,7 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
     or no certified SOCP solution within the budgets."""
     from planning_core.separation import build_pieces
     from planning_core.socp import solve_fixed_assignment_socp
-    from planning_core.spacetime import space_time_search, steps_to
+    from planning_core.spacetime import MAX_NODES, space_time_search, steps_to
     from planning_core.vehicle_plan import certify_on_corridor
 
     v = plan.vehicle
@@ -548,7 +550,8 @@ def reroute(plan: VehiclePlan, others: Sequence[PiecewisePolynomial],
                 return None
         path = space_time_search(grid, summed, np.asarray(v.start_m), np.asarray(v.goal_m),
                                  list(others), req, ctx.t_base_s, v.t0_s, cell, step,
-                                 REROUTE_BUFFER_M, horizon)
+                                 REROUTE_BUFFER_M, horizon,
+                                 OPTIONAL_MAX_NODES if arrive_by_s is not None else MAX_NODES)
         if path is None:
             return None  # a slower lattice cannot find what a faster one did not
         pieces = build_pieces(path, grid, summed, list(others), req)
@@ -611,7 +614,8 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
         if k in failed:
             break  # nobody left can be placed
         ahead = list(placed)
-        chosen, resolution = _place(current, k, ahead, joint[k], own[k], table, ctx, params)
+        chosen, resolution, checked = _place(current, k, ahead, joint[k], own[k], table, ctx,
+                                             params)
         if chosen is None:
             failed.add(k)
             tries[k] += 1
@@ -621,6 +625,8 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
         tr = current[k].trajectory
         current[k] = chosen
         placed.append(k)
+        for j, hit in zip(ahead, checked, strict=False):
+            ctx.checked[(min(j, k), max(j, k))] = hit
         for j in remaining:
             bad = table.bad(current[j].trajectory, chosen.trajectory,
                             _required(current, j, k, margin), SCHEDULE_BUFFER_M)
@@ -660,57 +666,65 @@ def schedule_spacetime(plans: Sequence[VehiclePlan], params: PlannerParams,
 
 def _place(current: list[VehiclePlan], k: int, ahead: list[int], bad: np.ndarray,
            own: list[float], table: _ClearanceTable, ctx: _RerouteContext,
-           params: PlannerParams) -> tuple[VehiclePlan | None, str]:
+           params: PlannerParams) -> tuple[VehiclePlan | None, str, list]:
     """Vehicle k against the vehicles `ahead` (bad: their joint sampled bad shifts): its
-    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears."""
+    plan (resolution "none"), delayed ("delay") or routed ("route"); None if neither clears.
+    Third: the exact check of the choice against each vehicle ahead, (d, t, bound) from
+    `pair_min_separation` with the required distance as threshold."""
     from planning_core.separation import SweptBoxes
 
     margin = params.safety_margin_m
     tr = current[k].trajectory
     if not ahead:
-        return current[k], "none"
+        return current[k], "none", []
     others = [current[j].trajectory for j in ahead]
     swept = [SweptBoxes.of(o) for o in others]
     req = [_required(current, j, k, margin) for j in ahead]
     delay = table.first_free(bad)
     # the samples may miss a closest approach: step on to the next clearing shift until the
     # exact certificate agrees (EXACT_TRIES at most)
+    checked: list = []
     for _ in range(EXACT_TRIES):
         if delay >= MAX_CLEARING_DELAY_S or _clear_of(tr.with_t0(tr.t0_s + delay), others,
-                                                      req, swept):
+                                                      req, swept, checked):
             break
         delay = table.first_free(bad, delay)
     else:
         delay = MAX_CLEARING_DELAY_S
     if delay <= 0.0:
-        return current[k], "none"
+        return current[k], "none", checked
     delayed_end = tr.end_time_s + delay
     gain = max(REROUTE_MIN_GAIN_S, REROUTE_GAIN_FRACTION * delay)
-    if delay >= MAX_CLEARING_DELAY_S or (
+    optional = delay < MAX_CLEARING_DELAY_S
+    if not optional or (
             delay > REROUTE_DELAY_S
             and _lattice_arrival_floor(current[k], ctx) < delayed_end - gain):
         routed = reroute(current[k], others, req, ctx,
-                         None if delay >= MAX_CLEARING_DELAY_S else delayed_end - gain)
-        if routed is not None and _clear_of(routed.trajectory, others, req, swept) and (
-                delay >= MAX_CLEARING_DELAY_S
-                or routed.trajectory.end_time_s < delayed_end - gain):
-            return routed, "route"
+                         delayed_end - gain if optional else None)
+        route_checked: list = []
+        if routed is not None and _clear_of(routed.trajectory, others, req, swept,
+                                            route_checked) and (
+                not optional or routed.trajectory.end_time_s < delayed_end - gain):
+            return routed, "route", route_checked
     if delay < MAX_CLEARING_DELAY_S:
-        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay"
-    return None, "none"
+        return replace(current[k], trajectory=tr.with_t0(tr.t0_s + delay)), "delay", checked
+    return None, "none", []
 
 
 def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
-              required_m: Sequence[float], swept: Sequence) -> bool:
+              required_m: Sequence[float], swept: Sequence, out: list | None = None) -> bool:
     """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
-    where the swept boxes come closer than that)."""
-    from planning_core.separation import SweptBoxes
+    where the swept boxes come closer than that, all pairs in one batch); when it does, `out`
+    (if given) receives each pair's (d, t, bound)."""
+    from planning_core.separation import SweptBoxes, pairs_min_separation
 
     mine = SweptBoxes.of(traj)
-    for other, req, sw in zip(others, required_m, swept, strict=True):
-        if pair_min_separation(traj, other, mine, sw, req)[0] < req:
-            return False
-    return True
+    res = pairs_min_separation([(traj, other, mine, sw, req) for other, req, sw
+                                in zip(others, required_m, swept, strict=True)])
+    clear = all(d >= req for (d, _, _), req in zip(res, required_m, strict=True))
+    if clear and out is not None:
+        out[:] = res
+    return clear
 
 
 def _lattice_arrival_floor(plan: VehiclePlan, ctx: _RerouteContext) -> float:
@@ -767,7 +781,8 @@ def deconflict(plans: Sequence[VehiclePlan], params: PlannerParams,
         ctx = _RerouteContext(dict(grids or {}), {},
                               min(p.trajectory.t0_s for p in plans))
         current, rows = schedule_spacetime(plans, params, ctx)
-        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m)
+        # incremental: each pair was solved exactly when the later of the two was placed
+        conflicts, min_sep, _ = exact_conflicts(current, params.safety_margin_m, ctx.checked)
         report = DeconflictionReport(tuple(rows), min_sep, not conflicts, tuple(conflicts),
                                      runtime_s=time.perf_counter() - t_start)
         return tuple(current), report, tuple(plans)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from planning_core.astar import astar, prune_path, voxel_walk
+from planning_core.bounds import bottleneck_delay_bound
 from planning_core.corridor import build_corridor, initial_pieces
 from planning_core.deconflict import DeconflictionReport, deconflict, exact_conflicts
 from planning_core.errors import InternalPlanningError, NoPathError, PlanningError
@@ -183,8 +184,12 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     except Exception as exc:
         raise InternalPlanningError(
             f"deconfliction: internal error ({type(exc).__name__}: {exc})") from exc
+    added = float(sum(p.trajectory.end_time_s - b.trajectory.end_time_s
+                      for p, b in zip(final, initial, strict=True)))
     report = replace(report, initial_min_separation_m=initial_min,
-                     initial_conflicts=tuple(initial_conflicts))
+                     initial_conflicts=tuple(initial_conflicts), total_added_delay_s=added,
+                     delay_bound=bottleneck_delay_bound(
+                         mission, [p.trajectory for p in initial]))
     return Plan(mission, final, report, time.perf_counter() - t0, initial, warnings)
 
 

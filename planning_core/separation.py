@@ -24,7 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planning_core.certify import _local_polys  # exact sub-interval polynomials
+from planning_core.certify import (  # exact sub-interval polynomials, maxima
+    _local_polys,
+    _pad,
+    max_on_intervals,
+    poly_square_sum,
+)
 from planning_core.corridor import Corridor, grow_box
 from planning_core.occupancy import VoxelGrid
 from planning_core.spacetime import SpaceTimePath
@@ -77,6 +82,45 @@ class SweptBoxes:
         """Bounds (lo (3,), hi (3,)) of the trajectory over [t_a_s, t_b_s]."""
         on = (self.t_lo_s <= t_b_s) & (self.t_hi_s >= t_a_s)
         return self.lo_m[on].min(axis=0), self.hi_m[on].max(axis=0)
+
+
+SLOT_S = 0.5  # time slots of `pair_lower_bounds`
+
+
+def slot_boxes(swept: list[SweptBoxes], t_lo_s: float, n_slots: int, slot_s: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Per trajectory and time slot [t_lo + s·slot_s, t_lo + (s+1)·slot_s] (the first slot
+    reaching back to −inf, the last on to +inf), the bounds of its swept boxes over the slot:
+    lo, hi (n, n_slots, 3)."""
+    n = len(swept)
+    lo = np.full((n, n_slots, 3), np.inf)
+    hi = np.full((n, n_slots, 3), -np.inf)
+    for k, sw in enumerate(swept):
+        a = np.floor((np.clip(sw.t_lo_s, t_lo_s - 1.0, None) - t_lo_s) / slot_s)
+        b = np.floor((np.clip(sw.t_hi_s, None, t_lo_s + n_slots * slot_s + 1.0) - t_lo_s)
+                     / slot_s)
+        a = np.clip(a, 0, n_slots - 1).astype(np.int64)
+        b = np.clip(b, 0, n_slots - 1).astype(np.int64)
+        for m in range(len(a)):
+            lo[k, a[m]:b[m] + 1] = np.minimum(lo[k, a[m]:b[m] + 1], sw.lo_m[m])
+            hi[k, a[m]:b[m] + 1] = np.maximum(hi[k, a[m]:b[m] + 1], sw.hi_m[m])
+    return lo, hi
+
+
+def pair_lower_bounds(swept: list[SweptBoxes], slot_s: float = SLOT_S) -> np.ndarray:
+    """(n, n) lower bounds on each pair's minimum distance over all time (waits and hovers
+    included): the smallest gap between their boxes in a common time slot; inf on the
+    diagonal."""
+    n = len(swept)
+    t_lo = min(float(sw.t_hi_s[0]) for sw in swept)  # the earliest departure
+    t_hi = max(float(sw.t_lo_s[-1]) for sw in swept)  # the last arrival
+    n_slots = max(int(np.ceil((t_hi - t_lo) / slot_s)), 1)
+    lo, hi = slot_boxes(swept, t_lo, n_slots, slot_s)
+    out = np.full((n, n), np.inf)
+    for i in range(n - 1):
+        gap = box_gap_m(lo[i][None], hi[i][None], lo[i + 1:], hi[i + 1:])  # (n-i-1, S)
+        out[i, i + 1:] = out[i + 1:, i] = gap.min(axis=1)
+    return out
 
 
 def box_gap_m(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray
@@ -242,3 +286,117 @@ def build_pieces(path: SpaceTimePath, grid: VoxelGrid, summed: np.ndarray,
                         grid.origin_m + (hi_idx + 1) * grid.resolution_m)
     return TimedPieces(keyframes, durations, float(t_of[out_runs[0][0]]), corridor,
                        tuple(planes))
+
+
+def min_separation_windows(items: list[tuple[PiecewisePolynomial, PiecewisePolynomial, float,
+                                             float]]) -> tuple[np.ndarray, np.ndarray]:
+    """`certify.min_separation` of many (a, b, t_start_s, t_end_s) at once, the same exact
+    computation batched: (distance_m (n,), time_s (n,)). Every window's sub-intervals (both
+    breakpoint sets merged) are cut once per trajectory, and all their squared distances go
+    through one `max_on_intervals`."""
+    n = len(items)
+    d_out = np.full(n, np.inf)
+    t_out = np.full(n, np.nan)
+    if not n:
+        return d_out, t_out
+    starts_l, lengths_l, owner = [], [], []
+    for w, (a, b, lo, hi) in enumerate(items):
+        if hi <= lo:
+            pa = a.evaluate(np.asarray([hi]))[0] - b.evaluate(np.asarray([hi]))[0]
+            d_out[w], t_out[w] = float(np.linalg.norm(pa)), float(hi)
+            continue
+        knots = np.concatenate(([lo, hi], a.breakpoints_s, b.breakpoints_s))
+        knots = np.unique(knots[(knots >= lo) & (knots <= hi)])
+        starts_l.append(knots[:-1])
+        lengths_l.append(np.diff(knots))
+        owner.append(np.full(len(knots) - 1, w))
+    if not starts_l:
+        return d_out, t_out
+    starts = np.concatenate(starts_l)
+    lengths = np.concatenate(lengths_l)
+    who = np.concatenate(owner)
+    mids = starts + 0.5 * lengths
+    K = max(max(a.degree, b.degree) for a, b, _, _ in items) + 1
+    delta = np.zeros((len(starts), 3, K))
+    sides = ([it[0] for it in items], [it[1] for it in items])
+    for side_trajs, sign in zip(sides, (1.0, -1.0), strict=True):
+        groups: dict[int, list[int]] = {}
+        trajs: dict[int, PiecewisePolynomial] = {}
+        for w, tr in enumerate(side_trajs):
+            groups.setdefault(id(tr), []).append(w)
+            trajs[id(tr)] = tr
+        for key, members in groups.items():
+            rows = np.flatnonzero(np.isin(who, members))
+            if rows.size:
+                delta[rows] += sign * _pad(_local_polys(trajs[key], starts[rows], mids[rows]), K)
+    neg, t_loc = max_on_intervals(-poly_square_sum(delta), lengths)
+    order = np.lexsort((-neg, who))  # per window, the largest −d² first
+    first = order[np.r_[True, who[order][1:] != who[order][:-1]]]
+    t_star = starts[first] + t_loc[first]
+    d_poly = np.sqrt(np.maximum(-neg[first], 0.0))
+    ws = who[first]
+    t_out[ws] = t_star
+    d_out[ws] = d_poly
+    # the distance evaluated at t* too, as `min_separation` does (the smaller one counts)
+    pos = np.zeros((len(ws), 3))
+    for side_trajs, sign in zip(sides, (1.0, -1.0), strict=True):
+        groups = {}
+        for m, w in enumerate(ws.tolist()):
+            groups.setdefault(id(side_trajs[w]), []).append(m)
+        for ms in groups.values():
+            pos[ms] += sign * side_trajs[int(ws[ms[0]])].evaluate(t_star[ms])
+    d_out[ws] = np.minimum(d_out[ws], np.linalg.norm(pos, axis=1))
+    return d_out, t_out
+
+
+def pair_windows(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a: SweptBoxes,
+                 swept_b: SweptBoxes, threshold_m: float) -> tuple[list[tuple[float, float]],
+                                                                   float]:
+    """(windows, bound): the merged time windows in which the swept boxes of a and b come
+    within threshold_m of each other, and the boxes' lower bound on the distance elsewhere
+    (inf when there is no elsewhere)."""
+    on = ((swept_a.t_lo_s[:, None] <= swept_b.t_hi_s[None, :])
+          & (swept_b.t_lo_s[None, :] <= swept_a.t_hi_s[:, None]))
+    ia, ib = np.nonzero(on)
+    gaps = box_gap_m(swept_a.lo_m[ia], swept_a.hi_m[ia], swept_b.lo_m[ib], swept_b.hi_m[ib])
+    near = gaps < threshold_m
+    bound = float(np.min(gaps[~near])) if np.any(~near) else float("inf")
+    if not np.any(near):
+        return [], bound
+    t_first = min(a.t0_s, b.t0_s)
+    t_last = max(a.end_time_s, b.end_time_s)
+    lo = np.clip(np.maximum(swept_a.t_lo_s[ia[near]], swept_b.t_lo_s[ib[near]]),
+                 t_first, t_last)
+    hi = np.clip(np.minimum(swept_a.t_hi_s[ia[near]], swept_b.t_hi_s[ib[near]]),
+                 t_first, t_last)
+    order = np.argsort(lo, kind="stable")
+    windows = []
+    w_lo, w_hi = lo[order[0]], hi[order[0]]
+    for k in order[1:].tolist():
+        if lo[k] <= w_hi:
+            w_hi = max(w_hi, hi[k])
+            continue
+        windows.append((float(w_lo), float(w_hi)))
+        w_lo, w_hi = lo[k], hi[k]
+    windows.append((float(w_lo), float(w_hi)))
+    return windows, bound
+
+
+def pairs_min_separation(pairs: list[tuple[PiecewisePolynomial, PiecewisePolynomial,
+                                           SweptBoxes, SweptBoxes, float]]
+                         ) -> list[tuple[float, float, float]]:
+    """`deconflict.pair_min_separation` for many (a, b, swept_a, swept_b, threshold_m) at
+    once: per pair (d, t, bound), all windows solved in one batch."""
+    items, owner, bounds = [], [], []
+    for p, (a, b, sa, sb, thr) in enumerate(pairs):
+        windows, bound = pair_windows(a, b, sa, sb, thr)
+        bounds.append(bound)
+        for lo, hi in windows:
+            items.append((a, b, lo, hi))
+            owner.append(p)
+    d, t = min_separation_windows(items)
+    out = [(float("inf"), float("nan"), bd) for bd in bounds]
+    for w, p in enumerate(owner):
+        if d[w] < out[p][0]:
+            out[p] = (float(d[w]), float(t[w]), bounds[p])
+    return out
