@@ -47,7 +47,7 @@ services:
       GCS_API_TOKEN: ${GCS_API_TOKEN:?set GCS_API_TOKEN to a random secret}
       GCS_DATABASE_URL: postgresql://gcs:${GCS_DB_PASSWORD:?set GCS_DB_PASSWORD}@postgres:5432/gcs
       GCS_LEASE_S: ${GCS_LEASE_S:-5}
-      GCS_WORKERS: ${GCS_WORKERS:-0}
+      GCS_WORKERS: ${GCS_WORKERS:-1}  # one planner process per container (scale out, not up)
     ports:
       - "127.0.0.1:8081:8080"
       - "127.0.0.1:7448:7447"
