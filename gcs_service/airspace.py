@@ -124,6 +124,24 @@ def column_claims(mission_id: str, vehicle_id: str, radius_m: float, margin_m: f
     return out
 
 
+def segment_claims(mission_id: str, vehicle_id: str, radius_m: float, margin_m: float,
+                   origin: Geodetic | None, a_m: np.ndarray | Sequence[float],
+                   b_m: np.ndarray | Sequence[float], t_start_s: float, t_end_s: float,
+                   instance: str = "", part: str = "brake") -> list[Reservation]:
+    """The claims of a straight move `a_m` → `b_m` (mission ENU, any direction, e.g. a vehicle
+    braking to its hold spot) from `t_start_s` to `t_end_s`: spheres at most COLUMN_STEP_M
+    apart along it whose radii cover every point of the segment (as `column_claims`); none for
+    a segment shorter than a millimetre."""
+    lo, hi = np.asarray(a_m, float), np.asarray(b_m, float)
+    length = float(np.linalg.norm(hi - lo))
+    if length < 1e-3 or t_end_s <= t_start_s:
+        return []
+    n = max(1, math.ceil(length / COLUMN_STEP_M))
+    return [Reservation(mission_id, vehicle_id, radius_m + length / (2 * n), margin_m, origin,
+                        hover(lo + (k + 0.5) / n * (hi - lo), t_start_s), t_end_s, instance,
+                        f"{part}-{k}") for k in range(n)]
+
+
 def _offset_enu_m(frm: Geodetic | None, to: Geodetic | None) -> np.ndarray:
     """Where `frm`'s ENU origin lies in `to`'s ENU frame (metres)."""
     if frm is None or to is None:
@@ -204,15 +222,22 @@ def _boxes_apart_m(a: Reservation, b: Reservation,
     return float(np.linalg.norm(gap))
 
 
-def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation]
-                   ) -> str | None:
+def first_conflict(candidate: Sequence[Reservation], active: Sequence[Reservation], *,
+                   same_mission: bool = False) -> str | None:
     """The first shortfall of separation between `candidate` and `active` claims (a message
     naming both missions and vehicles), or None when every pair keeps its distance (certified
     exactly; pairs whose enclosing boxes are farther apart than required are certified by
-    that alone, and a sampled screen finds most shortfalls first, cheaply)."""
+    that alone, and a sampled screen finds most shortfalls first, cheaply). Pairs of one
+    mission are skipped (its plan certified them), unless `same_mission`: then only pairs of
+    one vehicle are (a vehicle's own leg against the rest of its fleet)."""
+    def apart(c: Reservation, r: Reservation) -> bool:
+        if same_mission:
+            return (r.mission_id, r.vehicle_id) != (c.mission_id, c.vehicle_id)
+        return r.mission_id != c.mission_id
+
     boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     pairs = [(c, r, r.radius_m + c.radius_m + max(r.margin_m, c.margin_m))
-             for c in candidate for r in active if r.mission_id != c.mission_id]
+             for c in candidate for r in active if apart(c, r)]
     pairs = [(c, r, need) for c, r, need in pairs if _boxes_apart_m(r, c, boxes) < need]
     for c, r, need in pairs:
         hit = sampled_shortfall(r, c, need)
@@ -345,6 +370,17 @@ class Airspace:
         claim = Reservation(mission_id, vehicle_id, radius_m, margin_m, origin,
                             hover(point_m, now), None, self.instance)
         self.store.put_reservations(mission_id, [*rows, claim.to_row()])
+
+    def replace_vehicle(self, mission_id: str, vehicle_id: str,
+                        claims: Sequence[Reservation]) -> None:
+        """Replace every claim of one vehicle of the mission with `claims` (a per-vehicle
+        hold, landing or return); the other vehicles' claims stay. Inside `decision()`, in its
+        transaction."""
+        rows = [r for r in self.store.reservations(c=self._tx) if r["mission_id"] == mission_id
+                and r["vehicle_id"] != vehicle_id]
+        self.store.put_reservations(mission_id, [*rows, *(
+            {**c.to_row(), "instance": self.instance or c.instance} for c in claims)],
+            c=self._tx)
 
     def add(self, mission_id: str, vehicle_id: str, claims: Sequence[Reservation]) -> None:
         """Add `claims` of one vehicle to the mission's (its claims of the same parts are

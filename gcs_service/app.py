@@ -56,6 +56,7 @@ from gcs_service.schemas import (
     MissionView,
     ReturnRequest,
     VehicleList,
+    VehiclesRequest,
     decode_json_object,
 )
 from gcs_service.settings import Settings
@@ -407,11 +408,16 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.post("/v1/missions/{mission_id}/land", status_code=202, tags=["execution"],
               dependencies=auth, responses=_ERRORS)
-    async def land_mission(request: Request, mission_id: str) -> JSONResponse:
+    async def land_mission(request: Request, mission_id: str,
+                           body: VehiclesRequest | None = None) -> JSONResponse:
         """Land every vehicle of a completed, aborted or interrupted mission where it is
-        (refused, naming the vehicle, where an obstacle is below it: use return)."""
-        await _execution(request, mission_id).land(mission_id)
-        return JSONResponse({"id": mission_id, "status": "landing"}, status_code=202)
+        (refused, naming the vehicle, where an obstacle is below it: use return). With
+        `vehicles`: only those, also while the mission flies, down a column certified against
+        every other vehicle; the others go on (422 for a vehicle the mission lacks, 409 for
+        one that has landed or whose landing is not certified, nothing sent)."""
+        vehicles = body.vehicles if body is not None else None
+        await _execution(request, mission_id).land(mission_id, vehicles=vehicles)
+        return _commanded(request, mission_id, "landing", vehicles)
 
     @app.post("/v1/missions/{mission_id}/return", status_code=202, tags=["execution"],
               dependencies=auth, responses=_ERRORS)
@@ -420,15 +426,31 @@ def create_app(settings: Settings) -> FastAPI:
         """Fly every vehicle of a completed, aborted or interrupted mission back to its
         take-off point on a planned, certified, reserved leg, then land it."""
         req = body or ReturnRequest()
-        await _execution(request, mission_id).return_home(mission_id, launch=req.launch)
-        return JSONResponse({"id": mission_id, "status": "returning"}, status_code=202)
+        await _execution(request, mission_id).return_home(mission_id, launch=req.launch,
+                                                          vehicles=req.vehicles)
+        return _commanded(request, mission_id, "returning", req.vehicles)
 
     @app.post("/v1/missions/{mission_id}/abort", status_code=202, tags=["execution"],
               dependencies=auth, responses=_ERRORS)
-    async def abort_mission(request: Request, mission_id: str) -> JSONResponse:
-        """Make every vehicle of the mission hold position now (needs an execution backend)."""
-        await _execution(request, mission_id).abort(mission_id)
-        return JSONResponse({"id": mission_id, "status": "aborted"}, status_code=202)
+    async def abort_mission(request: Request, mission_id: str,
+                            body: VehiclesRequest | None = None) -> JSONResponse:
+        """Make every vehicle of the mission hold position now (needs an execution backend).
+        With `vehicles`: only those hold, at a spot certified against every other vehicle;
+        the others go on and the mission keeps its status."""
+        vehicles = body.vehicles if body is not None else None
+        await _execution(request, mission_id).abort(mission_id, vehicles=vehicles)
+        return _commanded(request, mission_id, "aborted", vehicles)
+
+    def _commanded(request: Request, mission_id: str, fleet_status: str,
+                   vehicles: list[str] | None) -> JSONResponse:
+        """The answer to a fleet command (its status) or a per-vehicle one (the mission's
+        status now and what each vehicle does)."""
+        if vehicles is None:
+            return JSONResponse({"id": mission_id, "status": fleet_status}, status_code=202)
+        rec = _get(request, mission_id)
+        ex = (rec.summary or {}).get("execution") or {}
+        return JSONResponse({"id": mission_id, "status": rec.status,
+                             "vehicles": ex.get("vehicles") or {}}, status_code=202)
 
     @app.get("/v1/vehicles", dependencies=read_auth, response_model=VehicleList, tags=["vehicles"],
              responses=_ERRORS)

@@ -39,7 +39,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -51,7 +51,9 @@ from gcs_service.airspace import (
     Reservation,
     column_claims,
     first_conflict,
+    hover,
     moved_since_planned,
+    segment_claims,
 )
 from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
@@ -77,6 +79,9 @@ LinkFactory = Any  # (vehicle_id, link spec, clock, **kw) -> VehicleLink, like `
 AFTER = ("hold", "land", "return")
 LAUNCH = ("now", "earliest")
 RESUMABLE = ("completed", "aborted", "interrupted")
+DOING = {"hold": "holding", "land": "landing", "return": "returning"}  # a vehicle's state
+BRAKE_SLACK_S = 2.0  # a vehicle told to hold claims its braking segment this much longer (s)
+HOLD_CONFIRM_S = 4.0  # a hold not confirmed within this (clock s): the vehicle's own failsafe
 
 
 @dataclass
@@ -167,6 +172,24 @@ class MissionRun:
     abort: AbortError | None = None
     done: bool = False
     started_wall: float = field(default_factory=time.time)
+    #: vehicle id → what it does on its own, out of the fleet's timeline, since a per-vehicle
+    #: command: "holding", "returning", "landing", "landed" (`MavlinkExecution.command`)
+    solo: dict[str, str] = field(default_factory=dict)
+    solo_tasks: dict[str, asyncio.Task] = field(default_factory=dict)
+    #: vehicle id → its claims since its per-vehicle command (clock seconds, mission ENU)
+    solo_claims: dict[str, list[Reservation]] = field(default_factory=dict)
+    #: (status, error) the mission had before it was resumed: where it goes back to when the
+    #: commands end with a vehicle still in the air
+    rest_status: tuple[str, dict | None] | None = None
+
+    def fleet(self) -> list[VehicleRun]:
+        """The vehicles still flying the fleet's timeline (not commanded one by one)."""
+        return [v for v in self.vehicles if v.id not in self.solo]
+
+    def vehicle_states(self) -> dict[str, str]:
+        """Vehicle id → what it does: its own state after a per-vehicle command, else the
+        fleet's phase."""
+        return {v.id: self.solo.get(v.id, self.phase) for v in self.vehicles}
 
     @property
     def origin(self) -> Geodetic | None:
@@ -191,7 +214,7 @@ class MissionRun:
                "planned_min_separation_m": self.min_separation_m if self.min_separation_m
                is not None and math.isfinite(self.min_separation_m) else None,  # one vehicle: inf
                "after": self.after,
-               "phase": self.phase, "legs": self.legs,
+               "phase": self.phase, "legs": self.legs, "vehicles": self.vehicle_states(),
                "aborted": None if self.abort is None else self.abort.message}
         return out
 
@@ -205,6 +228,8 @@ def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_sta
     out = []
     margin = run.mission.planner.safety_margin_m
     for v in run.vehicles:
+        if v.id not in trajs:  # commanded on its own: its claims are its own (`command`)
+            continue
         tr = trajs[v.id]
         placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, t_start_s)
         launch_s = min(now_s + (0.0 if v.airborne else delay_s), t_start_s)
@@ -214,6 +239,18 @@ def _ledger_claims(run: MissionRun, trajs: dict[str, PiecewisePolynomial], t_sta
             out += column_claims(run.mission_id, v.id, v.spec.radius_m, margin, run.origin,
                                  v.launch_enu_m, tr.start_m, launch_s, t_start_s)
     return out
+
+
+def _split_ledger(run: MissionRun, active: list[Reservation],
+                  trajs: Collection[str]) -> tuple[list[Reservation], list[Reservation]]:
+    """(what the fleet's new claims are checked against, the mission's claims they do not
+    replace): every other mission's claims, and those of the mission's vehicles commanded on
+    their own (kept, and checked against too: renamed so `first_conflict` compares them)."""
+    others = [r for r in active if r.mission_id != run.mission_id]
+    keep = [r for r in active if r.mission_id == run.mission_id and r.vehicle_id in run.solo
+            and r.vehicle_id not in trajs]
+    return others + [replace(r, mission_id=f"{r.mission_id} (commanded on its own)")
+                     for r in keep], keep
 
 
 class MavlinkExecution:
@@ -288,8 +325,12 @@ class MavlinkExecution:
         await self._status(mission_id, "executing", execution=run.summary())
         run.task = asyncio.create_task(self._fly(run), name=f"fly-{mission_id}")
 
-    async def abort(self, mission_id: str) -> None:
-        """Stop streaming and make every vehicle of the mission hold where it is."""
+    async def abort(self, mission_id: str, *, vehicles: Sequence[str] | None = None) -> None:
+        """Stop streaming and make every vehicle of the mission hold where it is; with
+        `vehicles`, only those (`command`)."""
+        if vehicles is not None:
+            await self.command(mission_id, "hold", vehicles)
+            return
         run = self.runs.get(mission_id)
         if run is None or run.done or run.task is None:
             raise ServiceError(409, f"mission {mission_id} is not executing", "status")
@@ -299,39 +340,427 @@ class MavlinkExecution:
         with contextlib.suppress(asyncio.CancelledError):
             await asyncio.shield(run.task)
 
-    async def land(self, mission_id: str) -> None:
+    async def land(self, mission_id: str, *, vehicles: Sequence[str] | None = None) -> None:
         """Land every vehicle of a completed, aborted or interrupted mission where it is
-        (each column below it checked first); ``landing`` → ``landed``."""
+        (each column below it checked first); ``landing`` → ``landed``. With `vehicles`, only
+        those, also while the mission flies (`command`)."""
+        if vehicles is not None:
+            await self.command(mission_id, "land", vehicles)
+            return
         run = await self._resume(mission_id)
-        for v in run.vehicles:
-            here = v.position_enu_m()
-            if here is None:
-                raise ServiceError(409, f"{v.id}: position unknown", f"vehicles.{v.id}")
-            ground = float(run.mission.map.bounds.min_m[2])
-            clear = column_clearance_m(run.mission.map, here[:2], ground, float(here[2]))
-            if clear < v.spec.radius_m:
-                raise ServiceError(409, f"{v.id}: an obstacle is {clear:.2f} m from the column "
-                                   "below it; it cannot land here — use return",
-                                   f"vehicles.{v.id}")
+        try:
+            self._some_in_the_air(run)
+            for v in run.fleet():
+                here = v.position_enu_m()
+                if here is None:
+                    raise ServiceError(409, f"{v.id}: position unknown", f"vehicles.{v.id}")
+                self._check_column(run, v, here)
+        except BaseException:
+            run.done = True
+            raise
         await self._status(mission_id, "landing")
         run.task = asyncio.create_task(self._land_all(run), name=f"land-{mission_id}")
 
-    async def return_home(self, mission_id: str, *, launch: str = "now") -> None:
+    async def return_home(self, mission_id: str, *, launch: str = "now",
+                          vehicles: Sequence[str] | None = None) -> None:
         """Fly every vehicle back to its take-off point on a planned, certified, reserved leg,
-        then land it; ``returning`` → ``landed``."""
+        then land it; ``returning`` → ``landed``. With `vehicles`, only those, also while the
+        mission flies (`command`)."""
+        if vehicles is not None:
+            await self.command(mission_id, "return", vehicles, launch=launch)
+            return
         run = await self._resume(mission_id)
-        missing = [v.id for v in run.vehicles if v.takeoff_enu_m is None]
-        if missing:
-            raise ServiceError(409, f"{missing[0]}: its launch point is not known",
-                               f"vehicles.{missing[0]}")
-        positions = self._positions(run)
-        targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-        trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
-                                  self.config.leg_margin_m)
-        t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
+        try:
+            self._some_in_the_air(run)
+            fleet = run.fleet()
+            missing = [v.id for v in fleet if v.takeoff_enu_m is None]
+            if missing:
+                raise ServiceError(409, f"{missing[0]}: its launch point is not known",
+                                   f"vehicles.{missing[0]}")
+            positions = {k: p for k, p in self._positions(run).items() if k in
+                         {v.id for v in fleet}}
+            targets = {v.id: v.takeoff_enu_m for v in fleet}
+            trajs = await plan_return(_only(run.mission, positions), positions,
+                                      targets,  # type: ignore[arg-type]
+                                      self.config.leg_margin_m)
+            t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
+        except BaseException:
+            run.done = True
+            raise
         self._install(run, trajs, t0_clock, "return")
         await self._status(mission_id, "returning")
         run.task = asyncio.create_task(self._fly_return(run), name=f"return-{mission_id}")
+
+    # ------------------------------------------------------------------ one vehicle at a time
+    async def command(self, mission_id: str, what: str, vehicles: Sequence[str], *,
+                      launch: str = "now") -> None:
+        """Hold, land or return only `vehicles` of the mission; the others go on with what
+        they do (the fleet's timeline, or their hold).
+
+        Each commanded vehicle leaves the fleet's timeline for a leg of its own, planned from
+        where it comes to rest braking (`pilot.stopping_point`) and certified, exactly, against
+        every other claim — the rest of its fleet (their timelines, and the columns they will
+        land down), the vehicles commanded before, and every other mission's reservations —
+        then reserved for it alone: "hold" holds that spot; "land" lands down the column
+        below it (checked against the obstacles first); "return" flies a planned leg back to
+        its take-off point (``launch: earliest``: delayed until it is separated) and lands.
+        Refused, with nothing sent: 422 for a vehicle the mission does not have; 409 for one
+        that has landed, one already doing that, a leg that is not certified (naming why), and
+        while the fleet is not streaming its timeline (connecting, take-off, landing).
+        A mission that was not flying (completed, aborted, interrupted) becomes ``returning``
+        or ``landing`` meanwhile; a flying one stays as it is. Either ends ``landed`` once every
+        vehicle is on the ground, else as it was (``completed`` after a flight)."""
+        if what not in ("hold", "land", "return"):
+            raise ServiceError(422, f"unknown command {what!r}", "command")
+        if launch not in LAUNCH:
+            raise ServiceError(422, f"launch must be one of {LAUNCH}", "launch")
+        ids = self._known_vehicles(mission_id, vehicles)
+        run = self.runs.get(mission_id)
+        resumed = run is None or run.done
+        if resumed:
+            run = await self._resume(mission_id)
+            for v in run.fleet():  # held where they are (pilotless), by the hold they are in
+                here = v.position_enu_m()
+                run.solo[v.id] = "holding"
+                run.solo_claims[v.id] = [] if here is None else [self._hover_claim(run, v, here)]
+        assert run is not None
+        try:
+            apply = await self._plan_command(run, what, ids, launch)
+        except BaseException:
+            if resumed:
+                run.done = True
+            raise
+        for vid in ids:  # a hold stops a vehicle's own return or landing
+            task = run.solo_tasks.get(vid)
+            if task is not None and not task.done():
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+        apply()
+        if resumed:
+            rec = self.store.get(mission_id) if self.store is not None else None
+            status = {"return": "returning", "land": "landing"}.get(what) or (
+                rec.status if rec is not None else "completed")
+            run.phase = "holding"
+            run.task = asyncio.create_task(self._guarded(run, _idle, status),
+                                           name=f"commands-{mission_id}")
+            await self._status(mission_id, status, execution=run.summary())
+        else:
+            rec = self.store.get(mission_id) if self.store is not None else None
+            if rec is not None:
+                await self._status(mission_id, rec.status, error=rec.error,
+                                   execution=run.summary())
+
+    def _known_vehicles(self, mission_id: str, vehicles: Sequence[str]) -> list[str]:
+        run = self.runs.get(mission_id)
+        if run is not None:
+            mission = run.mission
+        else:
+            rec = self.store.get(mission_id) if self.store is not None else None
+            if rec is None:
+                raise ServiceError(409, f"mission {mission_id} has never flown", "status")
+            mission = parse_stored_mission(rec.document)
+        known = [v.id for v in mission.vehicles]
+        if not vehicles:
+            raise ServiceError(422, "vehicles is empty: name at least one vehicle, or leave it "
+                               "out for the whole fleet", "vehicles")
+        out: list[str] = []
+        for k, vid in enumerate(vehicles):
+            if vid not in known:
+                raise ServiceError(422, f"mission {mission_id} has no vehicle {vid!r} (its "
+                                   f"vehicles: {', '.join(known)})", f"vehicles[{k}]")
+            if vid not in out:
+                out.append(vid)
+        return out
+
+    async def _plan_command(self, run: MissionRun, what: str, ids: list[str],
+                            launch: str) -> Callable[[], None]:
+        """Check and plan the command for `ids` (ServiceError, nothing sent, if refused);
+        returns what carries it out (reserves, then starts each vehicle's task)."""
+        streaming = run.timeline_ready and run.phase in ("approach", "mission", "return")
+        vs = [v for v in run.vehicles if v.id in ids]
+        for v in vs:
+            state = run.solo.get(v.id)
+            if state == "landed" or (state is None and _on_ground(v)):
+                raise ServiceError(409, f"{v.id} has landed: nothing to {what}",
+                                   f"vehicles.{v.id}")
+            if state is None and not streaming:
+                raise ServiceError(409, f"mission {run.mission_id} is in {run.phase}: a vehicle "
+                                   "can be commanded on its own while the fleet flies its "
+                                   "timeline (approach, mission, return) or once it holds; "
+                                   "abort holds the whole fleet now", f"vehicles.{v.id}")
+            if state == DOING[what]:
+                raise ServiceError(409, f"{v.id} is already {state}", f"vehicles.{v.id}")
+            if state in ("returning", "landing") and what != "hold":
+                raise ServiceError(409, f"{v.id} is {state}: hold it first", f"vehicles.{v.id}")
+            if v.position_enu_m() is None or v.frame is None:
+                raise ServiceError(409, f"{v.id}: position unknown", f"vehicles.{v.id}")
+            if what == "return" and v.takeoff_enu_m is None:
+                raise ServiceError(409, f"{v.id}: its launch point is not known",
+                                   f"vehicles.{v.id}")
+        now = self.clock.now()
+        stops: dict[str, np.ndarray] = {}
+        brake: dict[str, list[Reservation]] = {}
+        for v in vs:
+            here = v.position_enu_m()
+            assert here is not None
+            moving = run.solo.get(v.id) in (None, "returning")
+            vel = v.link.telemetry.velocity_ned_m_s if moving else None
+            stop = pilot.stopping_point(here, vel, self.pilot_cfg.hold_brake_m_s2)
+            if run.solo.get(v.id) == "holding" and run.solo_claims.get(v.id):
+                stop = run.solo_claims[v.id][-1].trajectory.end_m  # where it holds
+            stops[v.id] = stop
+            speed = 0.0 if vel is None else math.hypot(vel[0], vel[1])
+            brake[v.id] = segment_claims(run.mission_id, v.id, v.spec.radius_m,
+                                         run.mission.planner.safety_margin_m, run.origin, here,
+                                         stop, now, now + speed / self.pilot_cfg.hold_brake_m_s2
+                                         + BRAKE_SLACK_S)
+        if what == "land":
+            for v in vs:
+                self._check_column(run, v, stops[v.id])
+        trajs: dict[str, PiecewisePolynomial] = {}
+        if what == "return":
+            targets = {v.id: v.takeoff_enu_m for v in vs}
+            trajs = await plan_return(_only(run.mission, stops), stops,
+                                      targets, self.config.leg_margin_m)  # type: ignore[arg-type]
+        brake_s = max((c.t_end_s - now for cs in brake.values() for c in cs
+                       if c.t_end_s is not None), default=0.0)
+        lead = self.config.start_lead_s + self._mode_lead_s() + brake_s
+
+        def claims(delay_s: float) -> dict[str, list[Reservation]]:
+            out = {}
+            for v in vs:
+                cs = list(brake[v.id])
+                if what == "return":
+                    tr = trajs[v.id]
+                    leg = PiecewisePolynomial(tr.durations_s, tr.coefficients,
+                                              now + lead + delay_s)
+                    cs.append(self._claim(run, v, chain([leg], now)))
+                    cs += self._column(run, v, leg.end_m, leg.end_time_s)
+                else:
+                    cs.append(self._hover_claim(run, v, stops[v.id], now))
+                    if what == "land":
+                        cs += self._column(run, v, stops[v.id], now)
+                out[v.id] = cs
+            return out
+
+        async def decide() -> tuple[dict[str, list[Reservation]], float]:
+            others = self._claims_besides(run, set(ids))
+            if self.airspace is not None:
+                to_clock = self.clock.now() - self.airspace.now_s()
+                others += [r.shifted(to_clock) for r in self.airspace.active()
+                           if r.mission_id != run.mission_id]
+
+            def why(delay_s: float) -> str | None:
+                cs = [c for group in claims(delay_s).values() for c in group]
+                return first_conflict(cs, others, same_mission=True) or \
+                    first_conflict(cs, cs, same_mission=True)
+
+            reason = await asyncio.to_thread(why, 0.0)
+            delay = 0.0
+            if reason is not None:
+                if what != "return" or launch != "earliest":
+                    hint = "; retry later or return it with \"launch\": \"earliest\"" \
+                        if what == "return" else ""
+                    raise ServiceError(409, f"cannot {what} {', '.join(ids)}: {reason}{hint}",
+                                       f"vehicles.{ids[0]}")
+                found = await asyncio.to_thread(
+                    _earliest, lambda d: [c for g in claims(d).values() for c in g], others,
+                    self.config.earliest_step_s, self.config.earliest_horizon_s)
+                if found is None or await asyncio.to_thread(why, found) is not None:
+                    raise ServiceError(409, f"cannot return {', '.join(ids)} within "
+                                       f"{self.config.earliest_horizon_s:g} s: {reason}",
+                                       f"vehicles.{ids[0]}")
+                delay = found
+            chosen = claims(delay)
+            if self.airspace is not None:
+                to_ledger = self.airspace.now_s() - self.clock.now()
+                for vid, cs in chosen.items():
+                    self.airspace.replace_vehicle(run.mission_id, vid,
+                                                  [c.shifted(to_ledger) for c in cs])
+            return chosen, delay
+
+        if self.airspace is not None:
+            async with self._lock, self.airspace.decision():
+                chosen, delay = await decide()
+        else:
+            async with self._lock:
+                chosen, delay = await decide()
+
+        def apply() -> None:
+            for v in vs:
+                run.solo_claims[v.id] = chosen[v.id]
+                if what == "hold":
+                    run.solo[v.id] = "holding"
+                    task = self._hold_at(v, stops[v.id])
+                elif what == "land":
+                    run.solo[v.id] = "landing"
+                    task = self._solo_land(run, v, stops[v.id])
+                else:
+                    run.solo[v.id] = "returning"
+                    tr = trajs[v.id]
+                    run.legs.setdefault(v.id, {})["return"] = tr.to_json()
+                    task = self._solo_return(run, v, tr, now + lead + delay)
+                run.solo_tasks[v.id] = asyncio.create_task(self._solo(run, v, task),
+                                                           name=f"{what}-{v.id}")
+        return apply
+
+    def _claim(self, run: MissionRun, v: VehicleRun, traj: PiecewisePolynomial,
+               t_end_s: float | None = None, part: str = "flight") -> Reservation:
+        return Reservation(run.mission_id, v.id, v.spec.radius_m,
+                           run.mission.planner.safety_margin_m, run.origin, traj, t_end_s,
+                           self.config.instance, part)
+
+    def _hover_claim(self, run: MissionRun, v: VehicleRun, point_m: np.ndarray,
+                     t_s: float | None = None) -> Reservation:
+        """The vehicle holding `point_m` from `t_s` (clock s, default now), open."""
+        return self._claim(run, v, hover(point_m, self.clock.now() if t_s is None else t_s))
+
+    def _column(self, run: MissionRun, v: VehicleRun, top_m: np.ndarray,
+                t_s: float) -> list[Reservation]:
+        """The column below `top_m` to the ground, claimed from `t_s` (clock s), open."""
+        ground = float(run.mission.map.bounds.min_m[2])
+        cols = column_claims(run.mission_id, v.id, v.spec.radius_m,
+                             run.mission.planner.safety_margin_m, run.origin,
+                             (top_m[0], top_m[1], ground), top_m, t_s, math.inf,
+                             self.config.instance)
+        return [replace(c, t_end_s=None) for c in cols]
+
+    def _claims_besides(self, run: MissionRun, ids: set[str]) -> list[Reservation]:
+        """The mission's claims of every vehicle not in `ids` (clock s): the fleet's
+        timelines (and the column each lands down after it, if it lands), the claims of the
+        vehicles commanded on their own."""
+        out: list[Reservation] = []
+        now = self.clock.now()
+        lands = run.timeline_phase == "return" or run.after == "land"
+        for v in run.vehicles:
+            if v.id in ids:
+                continue
+            if v.id in run.solo:
+                out += run.solo_claims.get(v.id, [])
+                continue
+            tr = run.trajectories.get(v.id)
+            if tr is None or run.t0_s is None:
+                here = v.position_enu_m()
+                if here is not None:
+                    out.append(self._hover_claim(run, v, here))
+                continue
+            placed = PiecewisePolynomial(tr.durations_s, tr.coefficients, run.t0_s)
+            out.append(self._claim(run, v, chain([placed], now) if run.t0_s >= now else placed))
+            if lands:
+                out += self._column(run, v, placed.end_m, placed.end_time_s)
+        return out
+
+    def _check_column(self, run: MissionRun, v: VehicleRun, here: np.ndarray) -> None:
+        ground = float(run.mission.map.bounds.min_m[2])
+        clear = column_clearance_m(run.mission.map, here[:2], ground, float(here[2]))
+        if clear < v.spec.radius_m:
+            raise ServiceError(409, f"{v.id}: an obstacle is {clear:.2f} m from the column "
+                               "below it; it cannot land here — use return",
+                               f"vehicles.{v.id}")
+
+    def _some_in_the_air(self, run: MissionRun) -> None:
+        if not run.fleet():
+            raise ServiceError(409, f"every vehicle of mission {run.mission_id} has landed",
+                               "status")
+
+    async def _solo(self, run: MissionRun, v: VehicleRun, body: Any) -> None:
+        """A vehicle's own command; its failure aborts the mission (every vehicle holds)."""
+        try:
+            await body
+        except asyncio.CancelledError:
+            raise
+        except FencedError as exc:
+            _fenced(run, exc)
+        except AbortError as exc:
+            self._fail(run, exc)
+        except CommandRefusedError as exc:
+            self._fail(run, AbortError(f"refused command: {exc}", f"vehicles.{v.id}"))
+        except (LinkError, TimeoutError) as exc:
+            self._fail(run, AbortError(f"{v.id}: link failure: {exc or 'timeout'}",
+                                       f"vehicles.{v.id}"))
+        except Exception as exc:
+            log.exception("mission %s: %s's command failed", run.mission_id, v.id)
+            self._fail(run, AbortError(f"internal error: {exc}", f"vehicles.{v.id}"))
+
+    async def _hold_at(self, v: VehicleRun, point_m: np.ndarray) -> None:
+        """Stop streaming to the vehicle and hold it, pilotless, at `point_m` (its stopping
+        point, certified and reserved)."""
+        v.streaming = False
+        assert v.frame is not None
+        try:
+            await asyncio.wait_for(v.link.hold(hold_setpoint(v.frame, point_m)),
+                                   v.link.clock.to_wall(HOLD_CONFIRM_S))
+        except (CommandRefusedError, LinkError, TimeoutError) as exc:
+            log.warning("%s: hold not confirmed: %s", v.id, exc)
+
+    async def _solo_land(self, run: MissionRun, v: VehicleRun, point_m: np.ndarray) -> None:
+        await self._hold_at(v, point_m)
+        tel = v.link.telemetry
+        await pilot.until(v, "rest at its landing spot", lambda: tel.velocity_ned_m_s is not None
+                          and math.hypot(*tel.velocity_ned_m_s[:2]) < 0.3,
+                          self.pilot_cfg.step_timeout_s)
+        await self._land_one(run, v)
+
+    async def _land_one(self, run: MissionRun, v: VehicleRun) -> None:
+        run.solo[v.id] = "landing"
+        await pilot.land(v, self.pilot_cfg)
+        if self.airspace is not None:
+            self.airspace.end(run.mission_id, v.id)
+        run.solo_claims[v.id] = []
+        run.solo[v.id] = "landed"
+        await self._publish_states(run)
+
+    async def _solo_return(self, run: MissionRun, v: VehicleRun, traj: PiecewisePolynomial,
+                           t0: float) -> None:
+        """Stream the vehicle's own return leg from `t0` (clock s; its start before), then
+        land it down its take-off column."""
+        assert v.frame is not None
+        v.sampler = SetpointSampler(traj, v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
+        v.hold_sp = v.sampler.at(0.0)
+        v.last_pos_s = None
+        streamer = asyncio.create_task(self._stream_one(run, v, t0, traj.end_time_s))
+        try:
+            await pilot.enter_setpoint_mode(v, self.pilot_cfg)
+            if self.clock.now() > t0:
+                raise AbortError(f"{v.id}: the setpoint mode took longer than its return's "
+                                 "lead", f"vehicles.{v.id}")
+            await streamer
+        finally:
+            streamer.cancel()
+        await pilot.hold_at_end(v)
+        await self._land_one(run, v)
+
+    async def _stream_one(self, run: MissionRun, v: VehicleRun, t0: float,
+                          t_end_s: float) -> None:
+        """One vehicle's leg on absolute deadlines (missed ticks skipped); the leg's start
+        until `t0`, then the leg, until its end plus ``settle_s``."""
+        period = 1.0 / self.config.rate_hz
+        pub_every = max(1, round(self.config.rate_hz / self.config.setpoint_publish_hz))
+        base, k = self.clock.now(), 0
+        v.streaming = True
+        assert v.sampler is not None
+        while True:
+            await self.clock.sleep_until(base + k * period)
+            now = self.clock.now()
+            k = max(k, int((now - base) / period))
+            if now > t0 + t_end_s + self.config.settle_s:
+                return
+            sp = v.sampler.at(now - t0) if now >= t0 else v.hold_sp
+            if sp is not None:
+                v.last_sp = sp
+                v.link.send_setpoint_nowait(sp)
+                if k % pub_every == 0:
+                    self._publish(f"vehicles/{v.id}/setpoint", {"id": v.id, **sp.view()})
+            if now >= t0:
+                self._track(run, v, t0, t_end_s, "return")
+            k += 1
+
+    async def _publish_states(self, run: MissionRun) -> None:
+        """The mission's record, with each vehicle's state, after one of them changed."""
+        rec = self.store.get(run.mission_id) if self.store is not None else None
+        if rec is not None and not run.done:
+            await self._status(run.mission_id, rec.status, error=rec.error,
+                               execution=run.summary())
 
     async def recover(self, reason: str = "the service restarted during the flight",
                       only: Collection[str] | None = None) -> list[str]:
@@ -444,12 +873,16 @@ class MavlinkExecution:
                         setattr(v, attr, np.asarray(p, float))
             self.runs[mission_id] = run
         run.done, run.abort, run.task = False, None, None
+        run.solo_tasks, run.solo_claims = {}, {}
+        run.rest_status = (rec.status, rec.error) if rec is not None else None
         self._ensure_telemetry()
         try:
             await self._connect_all(run)
         except BaseException:
             run.done = True
             raise
+        # the vehicles on the ground stay there; the fleet is the rest
+        run.solo = {v.id: "landed" for v in run.vehicles if _on_ground(v)}
         return run
 
     async def _connect_all(self, run: MissionRun) -> None:
@@ -501,7 +934,7 @@ class MavlinkExecution:
                 raise ServiceError(409, stale, "launch")
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
-            others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
+            others, keep = _split_ledger(run, self.airspace.active(now_l), trajs)
 
             def claims(delay_s: float) -> list[Reservation]:
                 return _ledger_claims(run, trajs, now_l + lead + delay_s, now_l, delay_s)
@@ -519,7 +952,7 @@ class MavlinkExecution:
                     raise ServiceError(409, f"the airspace stays reserved for the next "
                                        f"{self.config.earliest_horizon_s:g} s: {why}", "launch")
                 delay = found
-            self.airspace.reserve(run.mission_id, claims(delay))
+            self.airspace.reserve(run.mission_id, claims(delay) + keep)
             run.launch_delay_s = delay
             return now_l + lead + delay + to_clock
 
@@ -529,6 +962,8 @@ class MavlinkExecution:
             for vid, tr in trajs.items():
                 run.legs.setdefault(vid, {})["return"] = tr.to_json()
         for v in run.vehicles:
+            if v.id not in trajs:
+                continue
             assert v.frame is not None
             v.sampler = SetpointSampler(trajs[v.id], v.frame, self.config.yaw_mode)  # type: ignore[arg-type]
             v.last_pos_s = None
@@ -588,14 +1023,14 @@ class MavlinkExecution:
             steps.cancel()
             streamer.cancel()
 
-    def _claim_landing_columns(self, run: MissionRun) -> None:
+    def _claim_landing_columns(self, run: MissionRun, vehicles: list[VehicleRun]) -> None:
         """Before landing: each vehicle also claims the column below it (open, until it has
         landed and its claims end)."""
         if self.airspace is None:
             return
         ground = float(run.mission.map.bounds.min_m[2])
         now = self.airspace.now_s()
-        for v in run.vehicles:
+        for v in vehicles:
             here = v.position_enu_m()
             if here is None:
                 continue
@@ -630,7 +1065,7 @@ class MavlinkExecution:
         async with self._lock, self.airspace.decision():  # the ledger, all instances
             now_l = self.airspace.now_s()
             to_clock = self.clock.now() - now_l
-            others = [r for r in self.airspace.active(now_l) if r.mission_id != run.mission_id]
+            others, keep = _split_ledger(run, self.airspace.active(now_l), run.trajectories)
 
             def claims(delay_s: float) -> list[Reservation]:
                 return _ledger_claims(run, run.trajectories, now_l + lead + delay_s, now_l,
@@ -646,19 +1081,25 @@ class MavlinkExecution:
                                                 self.config.earliest_horizon_s)
             if delay is None:
                 raise AbortError(f"{late}, and the airspace is reserved since")
-            self.airspace.reserve(run.mission_id, claims(delay))
+            self.airspace.reserve(run.mission_id, claims(delay) + keep)
             run.t0_s = now_l + lead + delay + to_clock
 
     async def _after(self, run: MissionRun, what: str) -> None:
+        fleet = run.fleet()  # not those commanded one by one meanwhile
+        if not fleet:
+            return
         if what == "return":
             # the stream has ended: hold each vehicle explicitly (pilotless) while the way
             # back is planned, rather than leave it to the autopilot's setpoint-loss failsafe
             run.phase = "holding"
-            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.vehicles))
-            positions = self._positions(run)
-            targets = {v.id: v.takeoff_enu_m for v in run.vehicles}
-            trajs = await plan_return(run.mission, positions, targets,  # type: ignore[arg-type]
-                                  self.config.leg_margin_m)
+            await asyncio.gather(*(pilot.hold_at_end(v) for v in fleet))
+            fleet = run.fleet()
+            positions = {k: p for k, p in self._positions(run).items() if k in
+                         {v.id for v in fleet}}
+            targets = {v.id: v.takeoff_enu_m for v in fleet}
+            trajs = await plan_return(_only(run.mission, positions), positions,
+                                      targets,  # type: ignore[arg-type]
+                                      self.config.leg_margin_m)
             t0 = await self._reserve(run, trajs, "earliest", self._mode_lead_s())
             self._install(run, trajs, t0, "return")
             run.phase = "return"
@@ -667,9 +1108,10 @@ class MavlinkExecution:
             what = "land"
         if what == "land":
             run.phase = "landing"
-            self._claim_landing_columns(run)
-            failed = await pilot.land_all(run.vehicles, self.pilot_cfg)
-            for v in run.vehicles:
+            fleet = run.fleet()
+            self._claim_landing_columns(run, fleet)
+            failed = await pilot.land_all(fleet, self.pilot_cfg)
+            for v in fleet:
                 if v.id not in failed and self.airspace is not None:
                     self.airspace.end(run.mission_id, v.id)
             if failed:
@@ -677,17 +1119,32 @@ class MavlinkExecution:
                                  f"vehicles.{failed[0]}")
             run.phase = "landed"
         else:
-            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.vehicles))
+            await asyncio.gather(*(pilot.hold_at_end(v) for v in run.fleet()))
             run.phase = "holding"
 
     async def _guarded(self, run: MissionRun, body: Callable[[], Any], final: str) -> None:
-        """Run a flight body under the watchdog; any failure → every vehicle holds."""
+        """Run a flight body under the watchdog, then wait for the vehicles commanded one by
+        one; any failure → every vehicle holds. The mission ends ``landed`` once every vehicle
+        is on the ground, else `final` (or the status it was resumed from)."""
         watchdog = asyncio.create_task(self._watchdog(run))
         try:
             await body()
+            while True:  # the per-vehicle commands (more may come while these fly)
+                pending = [t for t in run.solo_tasks.values() if not t.done()]
+                if not pending:
+                    break
+                await asyncio.wait(pending)
             run.done = True
-            final_status = "landed" if run.phase == "landed" else final
-            await self._status(run.mission_id, final_status, execution=run.summary())
+            states = run.vehicle_states()
+            error = None
+            if all(st == "landed" for st in states.values()):
+                final_status = run.phase = "landed"
+            elif run.rest_status is not None:
+                final_status, error = run.rest_status
+            else:
+                final_status = final if final != "landed" else "completed"
+            await self._status(run.mission_id, final_status, error=error,
+                               execution=run.summary())
         except FencedError as exc:  # another instance took the mission over: hands off
             _fenced(run, exc)
         except (asyncio.CancelledError, AbortError, LinkError, TimeoutError) as exc:
@@ -709,12 +1166,20 @@ class MavlinkExecution:
     async def _abort_all(self, run: MissionRun) -> None:
         assert run.abort is not None
         log.warning("mission %s aborted: %s", run.mission_id, run.abort.message)
+        for task in run.solo_tasks.values():  # the vehicles commanded one by one hold too
+            task.cancel()
+        await asyncio.gather(*run.solo_tasks.values(), return_exceptions=True)
+        for vid, st in list(run.solo.items()):
+            if st != "landed":
+                del run.solo[vid]
         try:
             await asyncio.gather(*(self._hold_and_reserve(run, v) for v in run.vehicles))
         except FencedError as exc:  # taken over meanwhile: the new owner holds them
             return _fenced(run, exc)
         run.done = True
         run.phase = "holding"
+        if not run.fleet():  # every vehicle had landed
+            run.phase = "landed"
         await self._status(run.mission_id, "aborted",
                            error={"field": run.abort.field, "message": run.abort.message},
                            execution=run.summary())
@@ -791,6 +1256,15 @@ class MavlinkExecution:
             t_next = max(t_next + period, self.clock.now())
             await self.clock.sleep_until(t_next)
 
+    def _assignment(self, vehicle_id: str) -> tuple[str | None, str | None]:
+        """(mission, what the vehicle does in it) of the newest run that has it (a flying one
+        first)."""
+        runs = [r for r in self.runs.values() if any(v.id == vehicle_id for v in r.vehicles)]
+        if not runs:
+            return None, None
+        run = max(runs, key=lambda r: (not r.done, r.started_wall))
+        return run.mission_id, run.vehicle_states()[vehicle_id]
+
     def _report(self, link: VehicleLink, now: float) -> None:
         t, vid = link.telemetry, link.vehicle_id
         if t.heartbeat_s is None and t.position_ned_m is None:
@@ -802,10 +1276,12 @@ class MavlinkExecution:
             enu = (float(p[0]), float(p[1]), float(p[2]))
         state = "connected" if link.connected() else ("lost" if t.heartbeat_s else "unknown")
         report = link.link_report()
+        mission_id, task = self._assignment(vid)
         self.registry.update(VehicleState(vid, state, t.heartbeat_wall, t.mode, t.armed, enu,
                                           signing=report.get("signing"),
                                           missing_streams=tuple(report["streams"]["missing"]),
-                                          **telemetry_fields(t, link.autopilot)))
+                                          **telemetry_fields(t, link.autopilot),
+                                          mission_id=mission_id, task=task))
         self._publish(f"vehicles/{vid}/telemetry", {
             "id": vid, "link_state": state, "heartbeat_age_s": t.heartbeat_age_s(now),
             "mode": t.mode, "armed": t.armed, "position_enu_m": list(enu) if enu else None,
@@ -854,11 +1330,11 @@ class MavlinkExecution:
                 if started and pause > 0:  # coast a short stall on the velocity feed-forward;
                     run.t0_s = t0 = t0 + pause  # a longer one pauses the timeline
                     run.paused_s += pause
-            if started and now > t0 + run.t_end_s + self.config.settle_s:
+            if (started and now > t0 + run.t_end_s + self.config.settle_s) or not run.fleet():
                 return
             if run.timeline_phase == "mission" and started:
                 run.phase = "mission" if now - t0 >= run.mission_offset_s else "approach"
-            for v in run.vehicles:
+            for v in run.fleet():
                 if not v.streaming or v.sampler is None:
                     continue
                 sp = v.sampler.at(now - t0) if started else v.hold_sp
@@ -872,18 +1348,24 @@ class MavlinkExecution:
                     self._track(run, v, t0)
             k += 1
 
-    def _track(self, run: MissionRun, v: VehicleRun, t0: float) -> None:
+    def _track(self, run: MissionRun, v: VehicleRun, t0: float,
+               t_end_s: float | None = None, leg: str | None = None) -> None:
+        """Record the vehicle's error against its timeline (the fleet's, or `t_end_s` long
+        for its own `leg`); too far → abort."""
         tel = v.link.telemetry
         if tel.position_s is None or tel.position_s == v.last_pos_s or tel.position_ned_m is None:
             return
         v.last_pos_s = tel.position_s
         t_m = tel.vehicle_to_clock(tel.position_s) - t0
-        if not 0.0 <= t_m <= run.t_end_s or v.frame is None or v.sampler is None:
+        end = run.t_end_s if t_end_s is None else t_end_s
+        if not 0.0 <= t_m <= end or v.frame is None or v.sampler is None:
             return
         pos = v.frame.to_enu(tel.position_ned_m)
         ref = v.sampler.trajectory.evaluate(t_m, 0)[0]
         err = float(np.linalg.norm(pos - ref))
-        if run.timeline_phase == "return":
+        if leg is not None:
+            phase = leg
+        elif run.timeline_phase == "return":
             phase = "return"
         else:
             phase = "mission" if t_m >= run.mission_offset_s else "approach"
@@ -900,6 +1382,21 @@ def _fenced(run: MissionRun, exc: FencedError) -> None:
     written; the instance that took the mission over flies it."""
     run.done, run.phase = True, "fenced"
     log.warning("mission %s: handed off: %s", run.mission_id, exc)
+
+
+async def _idle() -> None:
+    """The fleet's part of a run whose vehicles are all commanded one by one: nothing."""
+
+
+def _on_ground(v: VehicleRun) -> bool:
+    """On the ground and disarmed (landed), by its flavour's landed state."""
+    tel = v.link.telemetry
+    return v.link.flavour.landed_state(tel) == ON_GROUND and tel.armed is False
+
+
+def _only(mission: Mission, ids: Collection[str]) -> Mission:
+    """The mission reduced to the vehicles `ids` (a leg for some of them)."""
+    return replace(mission, vehicles=tuple(v for v in mission.vehicles if v.id in ids))
 
 
 def _head_json(traj: PiecewisePolynomial, t_end_s: float) -> dict | None:

@@ -107,6 +107,11 @@ class VehicleView(BaseModel):
     statustext: list[dict] = Field(
         default_factory=list, description="latest STATUSTEXT: {time_s (unix), severity "
         "(MAV_SEVERITY, 0 = emergency … 7 = debug), text}, oldest first")
+    mission_id: str | None = Field(None, description="the mission that flies it (its latest)")
+    task: str | None = Field(
+        None, description="what it does in that mission: the fleet's phase (take-off, "
+        "approach, mission, return, landing, holding, landed) or, after a command for it "
+        "alone, holding, returning, landing or landed")
 
 
 class VehicleList(BaseModel):
@@ -128,12 +133,28 @@ class ExecuteRequest(BaseModel):
         "return to the take-off points on a planned leg and land")
 
 
+VEHICLES_FIELD = Field(
+    None, min_length=1, max_length=256,
+    description="only these vehicles of the mission (the others go on); absent: the whole fleet")
+
+
 class ReturnRequest(BaseModel):
     """Optional body of `POST /v1/missions/{id}/return`."""
 
     model_config = ConfigDict(extra="forbid")
 
-    launch: Literal["now", "earliest"] = "now"
+    launch: Literal["now", "earliest"] = Field(
+        "now", description="now: refused (409) if the way back is not separated now; "
+        "earliest: delayed until it is")
+    vehicles: list[str] | None = VEHICLES_FIELD
+
+
+class VehiclesRequest(BaseModel):
+    """Optional body of `POST /v1/missions/{id}/abort` and `/land`."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    vehicles: list[str] | None = VEHICLES_FIELD
 
 
 class Health(BaseModel):

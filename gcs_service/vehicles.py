@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -61,6 +61,10 @@ class VehicleState:
     link_quality_pct: float | None = None  # frames received / sent, from sequence gaps
     #: the latest STATUSTEXT, oldest first: {"time_s" (unix), "severity" (MAV_SEVERITY), "text"}
     statustext: tuple[dict[str, Any], ...] = ()
+    #: the mission that flies it (its latest) and what the vehicle does in it: the fleet's
+    #: phase, or its own state after a per-vehicle command ("holding", "returning", ...)
+    mission_id: str | None = None
+    task: str | None = None
 
     def view(self, now_monotonic: float | None = None) -> dict:
         """The wire form, with the heartbeat age in seconds."""
@@ -145,16 +149,19 @@ class ExecutionBackend(Protocol):
         vehicles are; fly them."""
         ...
 
-    async def abort(self, mission_id: str) -> None:
-        """Make every vehicle of the mission hold position now."""
+    async def abort(self, mission_id: str, *, vehicles: Sequence[str] | None = None) -> None:
+        """Make every vehicle of the mission (or only `vehicles`) hold position now."""
         ...
 
-    async def land(self, mission_id: str) -> None:
-        """Land every vehicle of a mission that is not flying, where it is."""
+    async def land(self, mission_id: str, *, vehicles: Sequence[str] | None = None) -> None:
+        """Land every vehicle of a mission that is not flying (or only `vehicles`, also while
+        it flies), where it is."""
         ...
 
-    async def return_home(self, mission_id: str, *, launch: str = "now") -> None:
-        """Fly every vehicle back to its take-off point on a certified leg, then land it."""
+    async def return_home(self, mission_id: str, *, launch: str = "now",
+                          vehicles: Sequence[str] | None = None) -> None:
+        """Fly every vehicle (or only `vehicles`) back to its take-off point on a certified
+        leg, then land it."""
         ...
 
     async def recover(self) -> list[str]:
