@@ -436,6 +436,9 @@ class MavlinkExecution:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
         apply()
+        if what == "hold":  # answered once each vehicle was told to hold, as the fleet's abort
+            await asyncio.gather(*(asyncio.shield(run.solo_tasks[vid]) for vid in ids),
+                                 return_exceptions=True)
         if resumed:
             rec = self.store.get(mission_id) if self.store is not None else None
             status = {"return": "returning", "land": "landing"}.get(what) or (
@@ -525,6 +528,7 @@ class MavlinkExecution:
         brake_s = max((c.t_end_s - now for cs in brake.values() for c in cs
                        if c.t_end_s is not None), default=0.0)
         lead = self.config.start_lead_s + self._mode_lead_s() + brake_s
+        leg_t0 = [now + lead]  # the return legs' start (clock s), set when decided
 
         def claims(delay_s: float) -> dict[str, list[Reservation]]:
             out = {}
@@ -533,7 +537,7 @@ class MavlinkExecution:
                 if what == "return":
                     tr = trajs[v.id]
                     leg = PiecewisePolynomial(tr.durations_s, tr.coefficients,
-                                              now + lead + delay_s)
+                                              leg_t0[0] + delay_s)
                     cs.append(self._claim(run, v, chain([leg], now)))
                     cs += self._column(run, v, leg.end_m, leg.end_time_s)
                 else:
@@ -544,6 +548,7 @@ class MavlinkExecution:
             return out
 
         async def decide() -> tuple[dict[str, list[Reservation]], float]:
+            leg_t0[0] = max(leg_t0[0], self.clock.now() + lead)  # planning took its time
             others = self._claims_besides(run, set(ids))
             if self.airspace is not None:
                 to_clock = self.clock.now() - self.airspace.now_s()
@@ -599,7 +604,7 @@ class MavlinkExecution:
                     run.solo[v.id] = "returning"
                     tr = trajs[v.id]
                     run.legs.setdefault(v.id, {})["return"] = tr.to_json()
-                    task = self._solo_return(run, v, tr, now + lead + delay)
+                    task = self._solo_return(run, v, tr, leg_t0[0] + delay)
                 run.solo_tasks[v.id] = asyncio.create_task(self._solo(run, v, task),
                                                            name=f"{what}-{v.id}")
         return apply
