@@ -436,6 +436,9 @@ class MavlinkExecution:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
         apply()
+        for v in run.vehicles:  # /v1/vehicles says it at once, not at the next report
+            if v.id in ids:
+                self._report(v.link, self.clock.now())
         if what == "hold":  # answered once each vehicle was told to hold, as the fleet's abort
             await asyncio.gather(*(asyncio.shield(run.solo_tasks[vid]) for vid in ids),
                                  return_exceptions=True)
@@ -1013,7 +1016,7 @@ class MavlinkExecution:
         it ended before t0 (else AbortError `late`), then stream the timeline to its end."""
         streamer = asyncio.create_task(self._stream_timeline(run))
         steps = asyncio.ensure_future(asyncio.gather(*(step(v, self.pilot_cfg)
-                                                       for v in run.vehicles)))
+                                                       for v in run.fleet())))
         try:
             assert run.t0_s is not None
             budget = max(0.0, self.clock.to_wall(run.t0_s - self.clock.now()))
@@ -1050,7 +1053,7 @@ class MavlinkExecution:
         again — not the timeline it is not flying."""
         if self.airspace is None:
             return
-        for v in run.vehicles:
+        for v in run.fleet():
             tr = run.trajectories.get(v.id)
             if tr is not None:
                 self.airspace.hold(run.mission_id, v.id, tr.start_m, v.spec.radius_m,
@@ -1061,7 +1064,7 @@ class MavlinkExecution:
         allows it (re-reserved), else keep the booked start if it is still ahead, else the
         earliest separated start (the vehicles hold meanwhile, which their claims cover)."""
         assert run.t0_s is not None
-        for v in run.vehicles:
+        for v in run.fleet():
             v.airborne = True  # at their take-off points now: their claims start at once
         lead = self.config.start_lead_s
         if self.airspace is None:
@@ -1317,7 +1320,7 @@ class MavlinkExecution:
         """Stream every vehicle's timeline from ``run.t0_s`` until its end plus ``settle_s``
         (the hold setpoint before), one loop, absolute deadlines."""
         assert run.t0_s is not None
-        for v in run.vehicles:  # before t0 each streaming vehicle holds its timeline's start
+        for v in run.fleet():  # before t0 each streaming vehicle holds its timeline's start
             if v.sampler is not None:
                 v.hold_sp = v.sampler.at(0.0)
         period = 1.0 / self.config.rate_hz
