@@ -330,7 +330,7 @@
     $("execute-btn").title = why || "";
     $("execute-why").textContent = why && CAN_EXECUTE.has(m.status) ? why : "";
     $("execute-why").hidden = !(why && CAN_EXECUTE.has(m.status));
-    $("abort-btn").disabled = m.status !== "executing";
+    $("abort-btn").disabled = !FLYING.has(m.status);  // a return or landing can be held too
     $("return-btn").disabled = !CAN_RECALL.has(m.status);
     $("land-btn").disabled = !CAN_RECALL.has(m.status);
     renderTimeline(m);
@@ -364,6 +364,14 @@
     if (m.status === "executing" && prog.length) {
       const rs = prog.map((p) => p.remaining_wall_s).filter(num);
       eta = rs.length ? Math.max(...rs) : prog.every((p) => p.phase === "at goal") ? 0 : null;
+    }
+    if (m.status === "returning" || m.status === "landing") {  // some vehicles only?
+      const movers = ids.filter((id) => {
+        const e = state.vehicles.get(id);
+        return e && e.view.mission_id === m.id && ["returning", "landing", "return"]
+          .includes(e.view.task);
+      });
+      if (movers.length && movers.length < ids.length) phase += ` (${movers.join(", ")})`;
     }
     $("timeline").dataset.phase = phase;
     $("tl-phase").textContent = phase;
@@ -640,9 +648,14 @@
            v.autopilot ? el("span", {class: "sub"}, v.autopilot) : null),
         el("td", {"data-testid": "v-link-cell"},
            el("span", {class: `link-${link}`, "data-testid": "v-link"}, link),
-           el("span", {class: `sub ${num(q) && q < 80 ? "bad" : ""}`, "data-testid": "v-quality",
-                       title: "frames received (MAVLink sequence numbers)"},
-              num(q) ? `${q.toFixed(0)} % rx` : "")),
+           el("span", {class: "sub"},
+              el("span", {class: num(q) && q < 80 ? "bad" : "", "data-testid": "v-quality",
+                          title: "frames received (MAVLink sequence numbers)"},
+                 num(q) ? `${q.toFixed(0)} % rx` : ""),
+              " · ",
+              el("span", {class: age !== null && age > STALE_S ? "stale" : "",
+                          "data-testid": "v-age", title: "time since the last heartbeat"},
+                 age === null ? "—" : `${age.toFixed(1)} s`))),
         el("td", {"data-testid": "v-mode"}, v.mode || "—"),
         el("td", {"data-testid": "v-armed"},
            v.armed === true ? "armed" : v.armed === false ? "disarmed" : "—"),
@@ -654,27 +667,100 @@
         el("td", {class: ekfCls, "data-testid": "v-ekf",
                   title: num(v.ekf_flags) ? `flags 0x${v.ekf_flags.toString(16)}` : ""},
            v.ekf_ok === true ? "ok" : v.ekf_ok === false ? "BAD" : "—"),
-        el("td", {class: "num", "data-testid": "v-speed", "data-value": v.ground_speed_mps},
-           num(v.ground_speed_mps) ? `${v.ground_speed_mps.toFixed(1)} m/s` : "—"),
-        el("td", {class: "num", "data-testid": "v-heading", "data-value": v.heading_deg},
-           num(v.heading_deg) ? `${v.heading_deg.toFixed(0)}°` : "—"),
+        el("td", {class: "num"},
+           el("span", {"data-testid": "v-speed", "data-value": v.ground_speed_mps},
+              num(v.ground_speed_mps) ? `${v.ground_speed_mps.toFixed(1)} m/s` : "—"),
+           el("span", {class: "sub", "data-testid": "v-heading", "data-value": v.heading_deg,
+                       title: "heading, 0° = north, clockwise"},
+              num(v.heading_deg) ? `hdg ${v.heading_deg.toFixed(0)}°` : "hdg —")),
         el("td", {class: "num", "data-testid": "v-alt", "data-value": v.alt_above_home_m},
            num(v.alt_above_home_m) ? `${v.alt_above_home_m.toFixed(1)} m` : "—"),
         el("td", {class: "mono", "data-testid": "v-position"},
            xyz(0, "v-x"), ", ", xyz(1, "v-y"), ", ", xyz(2, "v-z"),
            el("span", {class: "sub", "data-testid": "v-latlon"}, ll)),
-        el("td", {"data-testid": "v-phase"}, pr ? pr.phase : "—"),
         el("td", {"data-testid": "v-progress", "data-value": frac === null ? "" : frac},
+           el("span", {"data-testid": "v-phase", class: "phase"}, pr ? pr.phase : "—"),
            el("span", {class: "bar"}, el("i", {style: `width:${((frac || 0) * 100).toFixed(1)}%;` +
                                                  `background:${colourFor(id)}`})),
            frac === null ? "—" : `${(frac * 100).toFixed(0)} %`,
            el("span", {class: "sub"}, pr && num(pr.remaining_wall_s)
              ? `ETA ${mmss(pr.remaining_wall_s)}` : "")),
-        el("td", {class: `num ${age !== null && age > STALE_S ? "stale" : ""}`,
-                  "data-testid": "v-age"}, age === null ? "—" : `${age.toFixed(1)} s`));
+        vehicleControls(id, v));
     });
     $("vehicles").replaceChildren(...rows);
     $("vehicles-empty").hidden = rows.length > 0;
+  }
+
+  // ------------------------------------------------------------------ per-vehicle control
+  // Hold, land or return one vehicle of the selected mission on a leg of its own, planned and
+  // certified by the service against every other vehicle; the others go on. Each asks first,
+  // naming the vehicle; a button that is not allowed is disabled and says why.
+  const VEHICLE_CMDS = [
+    ["hold", "Hold", "abort",
+     "will stop and hold where it comes to rest, at a spot certified clear of the others"],
+    ["land", "Land", "land",
+     "will stop and land straight below, down a column certified clear of the others"],
+    ["return", "Return", "return",
+     "will fly back to its take-off point on a planned, certified leg of its own, then land"],
+  ];
+  const FLEET_STREAMING = new Set(["approach", "mission", "return"]);
+
+  /** Why each command is not allowed for vehicle `id` now (null: allowed), and its state. */
+  function vehicleCommandState(id, v) {
+    const m = state.selectedId ? state.missions.get(state.selectedId) : null;
+    const inMission = !!(m && state.doc && (state.doc.vehicles || []).some((d) => d.id === id));
+    const task = m && v.mission_id === m.id ? v.task : null;
+    const all = (why) => ({hold: why, land: why, return: why, note: why});
+    if (!m) return all("select its mission");
+    if (!inMission) return all("not in the selected mission");
+    if (!FLYING.has(m.status) && !CAN_RECALL.has(m.status)) return all(`mission ${m.status}`);
+    if (task === "landed" || (CAN_RECALL.has(m.status) && v.armed === false)) {
+      return all("landed");
+    }
+    if (task === "holding" || CAN_RECALL.has(m.status)) {
+      return {hold: "already holding", land: null, return: null, note: "holding"};
+    }
+    if (task === "returning" || task === "landing") {
+      const why = `${task}: hold it first`;
+      return {hold: null, land: why, return: why, note: `${task} alone`};
+    }
+    if (FLEET_STREAMING.has(task)) return {hold: null, land: null, return: null, note: ""};
+    return all(task ? `fleet in ${task}: wait, or hold all` : "no state yet");
+  }
+
+  function vehicleControls(id, v) {
+    const st = vehicleCommandState(id, v);
+    const buttons = VEHICLE_CMDS.map(([cmd, label]) => {
+      const why = st[cmd];
+      return el("button", {type: "button", class: `mini ${cmd === "hold" ? "danger" : ""}`,
+                           "data-cmd": cmd, "data-vehicle": id,
+                           "data-testid": `v-${cmd}`, "data-why": why || "",
+                           title: why ? `${label} ${id}: ${why}` : `${label} ${id} only`,
+                           disabled: why ? "" : null}, label);
+    });
+    return el("td", {class: "controls", "data-testid": "v-controls"},
+              el("span", {class: "mini-group"}, ...buttons),
+              el("span", {class: "sub", "data-testid": "v-task"}, st.note || ""));
+  }
+
+  async function commandVehicle(id, cmd) {
+    const mid = state.selectedId;
+    const m = mid ? state.missions.get(mid) : null;
+    const spec = VEHICLE_CMDS.find((c) => c[0] === cmd);
+    if (!m || !spec) return;
+    const [, label, route, what] = spec;
+    if (!window.confirm(`${label} ${id} only (mission "${m.name || mid}")?\n\n` +
+                        `${id} ${what}; the other vehicles go on.`)) return;
+    showError($("action-error"), null);
+    try {
+      const res = await api("POST", `v1/missions/${mid}/${route}`,
+                            JSON.stringify({vehicles: [id]}));
+      if (res && res.status) upsertMission({id: mid, status: res.status});
+      api("GET", `v1/missions/${mid}`).then(upsertMission, () => {});
+      refreshVehicles();
+    } catch (err) {
+      showError($("action-error"), err);
+    }
   }
 
   // ------------------------------------------------------------------ plan geometry
@@ -765,9 +851,12 @@
     let phase;
     let best = null;
     const nowS = performance.now() / 1000;
+    const task = v.mission_id === m.id ? v.task : null;  // the service's word on this vehicle
     if (v.armed === false) {
       phase = ["landed", "completed"].includes(m.status) || (prev && prev.phase === "landing")
-        ? "landed" : "on ground";
+        || task === "landed" ? "landed" : "on ground";
+    } else if (task === "holding" && m.status !== "executing") {
+      phase = "holding";  // while another vehicle returns or lands alone
     } else if (m.status === "landing" || /LAND/i.test(v.mode || "")) {
       phase = "landing";
     } else if (m.status !== "executing" && !(m.status === "returning" &&
@@ -1559,6 +1648,10 @@
     $("abort-btn").addEventListener("click", abortSelected);
     $("return-btn").addEventListener("click", () => recallSelected("return"));
     $("land-btn").addEventListener("click", () => recallSelected("land"));
+    $("vehicles").addEventListener("click", (e) => {  // the rows are redrawn: delegate
+      const b = e.target.closest("button[data-cmd]");
+      if (b && !b.disabled) commandVehicle(b.dataset.vehicle, b.dataset.cmd);
+    });
     $("alarm-ack").addEventListener("click", ackAlarm);
     $("view-side").addEventListener("click", () => setView3d(false));
     $("view-3d").addEventListener("click", () => setView3d(true));

@@ -5,7 +5,8 @@ set) serves the page at `/`. The page submits narrow_passage through its file in
 plan once it is planned, executes it against a simulated fleet (sim_bridge, loopback MAVLink),
 shows the vehicles moving with trails and their telemetry (battery, GPS, EKF, speed, heading,
 altitude, lat/lon, link quality), the timeline and the event log, raises the alarm when the
-mission is held after a confirmation, draws the 3-D view, and brings the fleet home.
+mission is held after a confirmation, draws the 3-D view, brings one vehicle home alone from
+its row of the vehicles table (asked first, naming it), then the rest of the fleet.
 Screenshots at 1400 × 900 and 1280 × 720 go to `artifacts/dashboard/` under the repository root
 (git-ignored). `/docs` and `/redoc` render with every request outside the service refused
 (offline).
@@ -366,20 +367,57 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
 
         # the approach legs flown from the homes are drawn beside the plan
         expect(page.locator("#map-xy")).to_have_attribute("data-legs", "3")
-        # return: asked first, then a planned leg home and a landing
+
+        # one vehicle alone: it holds (Hold disabled, saying why); Return asks, naming it
+        r0 = page.locator("#vehicles tr[data-vehicle-id=uav_0]")
+        hold0, return0 = r0.locator("[data-testid=v-hold]"), r0.locator("[data-testid=v-return]")
+        expect(hold0).to_be_disabled()
+        expect(hold0).to_have_attribute("data-why", "already holding")
+        expect(return0).to_be_enabled()
+        expect(r0.locator("[data-testid=v-land]")).to_be_enabled()
+        page.once("dialog", dismiss)
+        return0.click()
+        page.wait_for_timeout(500)
+        assert "Return uav_0 only" in dialogs[-1] and "the other vehicles go on" in dialogs[-1]
+        assert httpx.get(f"{server.url}/v1/missions/{mid}", timeout=10).json()["status"] == \
+            "aborted"  # cancelled: nothing sent
+        page.once("dialog", accept)
+        return0.click()
+        expect(status).to_have_attribute("data-status", "returning")
+        expect(r0.locator("[data-testid=v-task]")).to_have_text("returning alone")
+        expect(return0).to_be_disabled()
+        expect(hold0).to_be_enabled()  # its return can be stopped
+        expect(page.locator("#abort-btn")).to_be_enabled()  # and the fleet's too
+        r1 = page.locator("#vehicles tr[data-vehicle-id=uav_1]")
+        expect(r1.locator("[data-testid=v-hold]")).to_be_disabled()  # the others hold on
+        expect(r1.locator("[data-testid=v-phase]")).to_have_text("holding")
+        expect(page.locator("#tl-phase")).to_have_text("return (uav_0)")
+        page.wait_for_timeout(1500)
+        screenshots(page, "04-uav_0-returning")
+        # home and landed alone; the mission holds the others again, aborted
+        expect(r0.locator("[data-testid=v-armed]")).to_have_text("disarmed", timeout=120_000)
+        expect(status).to_have_attribute("data-status", "aborted", timeout=60_000)
+        expect(return0).to_have_attribute("data-why", "landed")
+        assert not fleet.vehicles[0].state.armed and not fleet.vehicles[0].state.in_air
+        assert all(v.state.armed and v.state.in_air for v in fleet.vehicles[1:])
+        sv = {v["id"]: v for v in httpx.get(f"{server.url}/v1/vehicles",
+                                            timeout=10).json()["vehicles"]}
+        assert sv["uav_0"]["task"] == "landed" and sv["uav_1"]["task"] == "holding"
+
+        # return: asked first, then a planned leg home and a landing for the two others
         expect(page.locator("#return-btn")).to_be_enabled()
         expect(page.locator("#land-btn")).to_be_enabled()
         page.once("dialog", accept)
         page.click("#return-btn")
         expect(status).to_have_attribute("data-status", "landed", timeout=120_000)
-        assert len(dialogs) == 3 and "take-off point" in dialogs[2]
+        assert len(dialogs) == 5 and "take-off point" in dialogs[-1]
         assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
         expect(page.locator("#return-btn")).to_be_disabled()
         expect(page.locator("#map-xy")).to_have_attribute("data-legs", "6")  # and the returns
         expect(page.locator("#tl-phase")).to_have_text("landed")
         expect(events.filter(has_text="disarmed").first).to_be_visible()
         expect(page.locator("#alarm")).to_be_hidden()  # acknowledged: not raised again
-        screenshots(page, "04-landed")
+        screenshots(page, "05-landed")
 
 
 @pytest.mark.parametrize(("path", "ready"), [
