@@ -715,8 +715,7 @@ class MavlinkExecution:
         if self.airspace is not None:
             self.airspace.end(run.mission_id, v.id)
         run.solo_claims[v.id] = []
-        run.solo[v.id] = "landed"
-        await self._publish_states(run)
+        run.solo[v.id] = "landed"  # /v1/vehicles says so; the mission's record at its end
 
     async def _solo_return(self, run: MissionRun, v: VehicleRun, traj: PiecewisePolynomial,
                            t0: float) -> None:
@@ -762,13 +761,6 @@ class MavlinkExecution:
             if now >= t0:
                 self._track(run, v, t0, t_end_s, "return")
             k += 1
-
-    async def _publish_states(self, run: MissionRun) -> None:
-        """The mission's record, with each vehicle's state, after one of them changed."""
-        rec = self.store.get(run.mission_id) if self.store is not None else None
-        if rec is not None and not run.done:
-            await self._status(run.mission_id, rec.status, error=rec.error,
-                               execution=run.summary())
 
     async def recover(self, reason: str = "the service restarted during the flight",
                       only: Collection[str] | None = None) -> list[str]:
@@ -1149,6 +1141,10 @@ class MavlinkExecution:
                 final_status = run.phase = "landed"
             elif run.rest_status is not None:
                 final_status, error = run.rest_status
+                down = [k for k, st in states.items() if st == "landed"]
+                if error and down:  # say what changed since, not the same alarm again
+                    error = {**error, "message": f"{error.get('message')} — since then "
+                             f"{', '.join(down)} landed; the others hold"}
             else:
                 final_status = final if final != "landed" else "completed"
             await self._status(run.mission_id, final_status, error=error,
