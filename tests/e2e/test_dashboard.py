@@ -398,7 +398,8 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         expect(r0.locator("[data-testid=v-armed]")).to_have_text("disarmed", timeout=120_000)
         expect(status).to_have_attribute("data-status", "aborted", timeout=60_000)
         expect(return0).to_have_attribute("data-why", "landed")
-        expect(page.locator("#sel-error")).to_contain_text("since then uav_0 landed; the others hold")
+        expect(page.locator("#sel-error")).to_contain_text(
+            "since then uav_0 landed; the others hold")
         assert not fleet.vehicles[0].state.armed and not fleet.vehicles[0].state.in_air
         assert all(v.state.armed and v.state.in_air for v in fleet.vehicles[1:])
         sv = {v["id"]: v for v in httpx.get(f"{server.url}/v1/vehicles",
