@@ -482,14 +482,17 @@ class MavlinkExecution:
                             launch: str) -> Callable[[], None]:
         """Check and plan the command for `ids` (ServiceError, nothing sent, if refused);
         returns what carries it out (reserves, then starts each vehicle's task)."""
-        streaming = run.timeline_ready and run.phase in ("approach", "mission", "return")
+        def streaming() -> bool:
+            return not run.done and run.timeline_ready and run.phase in ("approach", "mission",
+                                                                         "return")
         vs = [v for v in run.vehicles if v.id in ids]
+        before = {v.id: run.solo.get(v.id) for v in vs}
         for v in vs:
             state = run.solo.get(v.id)
             if state == "landed" or (state is None and _on_ground(v)):
                 raise ServiceError(409, f"{v.id} has landed: nothing to {what}",
                                    f"vehicles.{v.id}")
-            if state is None and not streaming:
+            if state is None and not streaming():
                 raise ServiceError(409, f"mission {run.mission_id} is in {run.phase}: a vehicle "
                                    "can be commanded on its own while the fleet flies its "
                                    "timeline (approach, mission, return) or once it holds; "
@@ -551,6 +554,12 @@ class MavlinkExecution:
             return out
 
         async def decide() -> tuple[dict[str, list[Reservation]], float]:
+            for v in vs:  # the flight went on while the leg was planned: check again
+                if run.done or run.solo.get(v.id) != before[v.id] or (
+                        before[v.id] is None and not streaming()):
+                    raise ServiceError(409, f"{v.id}: the mission went on to {run.phase} while "
+                                       f"its {what} was planned; command it again",
+                                       f"vehicles.{v.id}")
             leg_t0[0] = max(leg_t0[0], self.clock.now() + lead)  # planning took its time
             others = self._claims_besides(run, set(ids))
             if self.airspace is not None:

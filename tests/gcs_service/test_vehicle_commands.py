@@ -184,3 +184,32 @@ def test_the_follower_holds_and_the_fleet_abort_holds_everyone(store: Store) -> 
             await ex.close()
 
     asyncio.run(run())
+
+
+def test_the_follower_lands_alone_and_the_mission_waits_for_the_leader(store: Store) -> None:
+    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
+    factory = Factory()
+
+    async def run() -> None:
+        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
+                                              step_timeout_s=20.0), link_factory=factory,
+                              store=store)
+        try:
+            await ex.execute(await flight_clearance(mid, MISSION, PLAN), after="land")
+            r = ex.runs[mid]
+            await _in_mission(ex, r, 3.0)
+            follow, lead = factory.links["follow"], factory.links["lead"]
+            await ex.land(mid, vehicles=["follow"])
+            assert r.solo == {"follow": "landing"} and _status(store, mid) == "executing"
+            done = await asyncio.wait_for(ex.wait(mid), 90)
+            assert done.abort is None, done.abort and done.abort.message
+            # both landed (the leader at its goal, by the mission's own end): landed
+            assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
+            assert _status(store, mid) == "landed"
+            assert follow.pos[2] == 0.0 and not follow.armed
+            assert follow.pos[1] < 14.0 - 3.0  # (east) it came down before its goal
+            assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
