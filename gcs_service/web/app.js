@@ -285,7 +285,7 @@
       const tr = el("tr", {"data-mission-id": m.id, "data-testid": "mission-row",
                            class: m.id === state.selectedId ? "selected" : null,
                            title: `${m.name || ""} ${m.id}`},
-        el("td", {}, m.name || m.id, " ",
+        el("td", {}, el("span", {class: "mname"}, m.name || m.id), " ",
            el("span", {class: "mid mono", "data-testid": "mission-short-id"},
               String(m.id).slice(0, 6))),
         el("td", {}, el("span", {class: "badge", "data-status": m.status,
