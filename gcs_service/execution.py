@@ -181,6 +181,9 @@ class MissionRun:
     #: (status, error) the mission had before it was resumed: where it goes back to when the
     #: commands end with a vehicle still in the air
     rest_status: tuple[str, dict | None] | None = None
+    #: the fleet's part is over (it holds or has landed); the run waits for its vehicles
+    #: commanded one by one
+    fleet_done: bool = False
 
     def fleet(self) -> list[VehicleRun]:
         """The vehicles still flying the fleet's timeline (not commanded one by one)."""
@@ -482,9 +485,9 @@ class MavlinkExecution:
                             launch: str) -> Callable[[], None]:
         """Check and plan the command for `ids` (ServiceError, nothing sent, if refused);
         returns what carries it out (reserves, then starts each vehicle's task)."""
-        def streaming() -> bool:
-            return not run.done and run.timeline_ready and run.phase in ("approach", "mission",
-                                                                         "return")
+        def streaming() -> bool:  # or holding, done: the fleet's vehicles may leave it
+            return not run.done and (run.fleet_done or (run.timeline_ready and run.phase in (
+                "approach", "mission", "return")))
         vs = [v for v in run.vehicles if v.id in ids]
         before = {v.id: run.solo.get(v.id) for v in vs}
         for v in vs:
@@ -497,7 +500,9 @@ class MavlinkExecution:
                                    "can be commanded on its own while the fleet flies its "
                                    "timeline (approach, mission, return) or once it holds; "
                                    "abort holds the whole fleet now", f"vehicles.{v.id}")
-            if state == DOING[what]:
+            if state == DOING[what] or (state is None and what == "hold" and run.fleet_done
+                                        and run.phase == "holding"):
+                state = DOING[what]
                 raise ServiceError(409, f"{v.id} is already {state}", f"vehicles.{v.id}")
             if state in ("returning", "landing") and what != "hold":
                 raise ServiceError(409, f"{v.id} is {state}: hold it first", f"vehicles.{v.id}")
@@ -650,7 +655,7 @@ class MavlinkExecution:
         now = self.clock.now()
         lands = run.timeline_phase == "return" or run.after == "land"
         for v in run.vehicles:
-            if v.id in ids:
+            if v.id in ids or _on_ground(v):
                 continue
             if v.id in run.solo:
                 out += run.solo_claims.get(v.id, [])
@@ -882,7 +887,7 @@ class MavlinkExecution:
                         setattr(v, attr, np.asarray(p, float))
             self.runs[mission_id] = run
         run.done, run.abort, run.task = False, None, None
-        run.solo_tasks, run.solo_claims = {}, {}
+        run.solo_tasks, run.solo_claims, run.fleet_done = {}, {}, False
         run.rest_status = (rec.status, rec.error) if rec is not None else None
         self._ensure_telemetry()
         try:
@@ -1138,6 +1143,7 @@ class MavlinkExecution:
         watchdog = asyncio.create_task(self._watchdog(run))
         try:
             await body()
+            run.fleet_done = True
             while True:  # the per-vehicle commands (more may come while these fly)
                 pending = [t for t in run.solo_tasks.values() if not t.done()]
                 if not pending:

@@ -855,8 +855,8 @@
     if (v.armed === false) {
       phase = ["landed", "completed"].includes(m.status) || (prev && prev.phase === "landing")
         || task === "landed" ? "landed" : "on ground";
-    } else if (task === "holding" && m.status !== "executing") {
-      phase = "holding";  // while another vehicle returns or lands alone
+    } else if (task === "holding") {
+      phase = "holding";  // alone, or while another vehicle returns or lands alone
     } else if (m.status === "landing" || /LAND/i.test(v.mode || "")) {
       phase = "landing";
     } else if (m.status !== "executing" && !(m.status === "returning" &&

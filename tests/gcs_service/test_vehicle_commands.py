@@ -213,3 +213,40 @@ def test_the_follower_lands_alone_and_the_mission_waits_for_the_leader(store: St
             await ex.close()
 
     asyncio.run(run())
+
+
+def test_the_leader_lands_at_its_goal_while_the_follower_still_returns(store: Store) -> None:
+    """The fleet's part is over (the leader holds at its goal) while the follower flies home
+    alone: the mission is still `executing`, and the leader can be landed on its own too."""
+    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
+    factory = Factory()
+
+    async def run() -> None:
+        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
+                                              step_timeout_s=20.0), link_factory=factory,
+                              store=store)
+        try:
+            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
+            r = ex.runs[mid]
+            await _in_mission(ex, r, 3.0)
+            await ex.return_home(mid, vehicles=["follow"])
+            while not r.fleet_done:
+                assert not r.done
+                await asyncio.sleep(0.01)
+            assert r.solo["follow"] in ("returning", "landing"), r.solo
+            assert _status(store, mid) == "executing"
+            with pytest.raises(ServiceError) as held:
+                await ex.abort(mid, vehicles=["lead"])
+            assert held.value.status == 409 and "already holding" in held.value.message
+            await ex.land(mid, vehicles=["lead"])
+            assert r.vehicle_states()["lead"] == "landing"
+            done = await asyncio.wait_for(ex.wait(mid), 90)
+            assert done.abort is None, done.abort and done.abort.message
+            assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
+            assert _status(store, mid) == "landed"
+            lead = factory.links["lead"]
+            assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
