@@ -79,7 +79,7 @@ def main() -> None:
                                              itertools.combinations(scenario["vehicles"], 2)), 3)
     out["load_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     out["machine"] = machine()
-    print(json.dumps(out, indent=1))
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
