@@ -49,6 +49,9 @@ class PilotConfig:
     land_timeout_s: float = 120.0
     tracking_params: bool = True
     hold_brake_m_s2: float = 2.0  # a hold in motion: where braking at this rate stops it
+    #: the firmware's readiness signals must hold this long before arming (PX4's "heading
+    #: estimate not stable" comes and goes for a few seconds after boot)
+    ready_to_arm_s: float = 1.0
 
 
 @dataclass
@@ -105,6 +108,28 @@ async def connect(v: VehicleRun, cfg: PilotConfig) -> None:
         raise AbortError(str(exc), f"vehicles.{v.id}") from exc
 
 
+async def wait_ready_to_arm(v: VehicleRun, cfg: PilotConfig) -> None:
+    """Wait until the firmware's own readiness signals (`Flavour.not_ready_to_arm`: 3-D fix,
+    estimator flags, SYS_STATUS pre-arm checks) have held for ``cfg.ready_to_arm_s``;
+    AbortError naming the vehicle and what is missing after ``cfg.step_timeout_s``."""
+    tel, fl, clock = v.link.telemetry, v.link.flavour, v.link.clock
+    deadline = clock.now() + cfg.step_timeout_s
+    ready_since: float | None = None
+    while True:
+        why = fl.not_ready_to_arm(tel)
+        now = clock.now()
+        if why:
+            ready_since = None
+        elif ready_since is None:
+            ready_since = now
+        if ready_since is not None and now - ready_since >= cfg.ready_to_arm_s:
+            return
+        if now > deadline:
+            raise AbortError(f"{v.id}: not ready to arm within {cfg.step_timeout_s:.0f} s: "
+                             f"{why or 'its readiness did not hold'}", f"vehicles.{v.id}")
+        await clock.sleep(0.05)
+
+
 def _near(v: VehicleRun, target_ned: np.ndarray, tol_m: float) -> bool:
     tel = v.link.telemetry
     p, vel = tel.position_ned_m, tel.velocity_ned_m_s
@@ -150,7 +175,8 @@ async def set_tracking_params(v: VehicleRun, cfg: PilotConfig) -> list[str]:
 
 
 async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
-    """Set the tracking gains (`set_tracking_params`), arm, take off (only from the ground)
+    """Set the tracking gains (`set_tracking_params`), wait for the firmware's readiness
+    (`wait_ready_to_arm`), arm, take off (only from the ground)
     up the certified column to the take-off point, enter the setpoint mode and wait there,
     still."""
     link, tel, frame, fl = v.link, v.link.telemetry, v.frame, v.link.flavour
@@ -173,6 +199,7 @@ async def climb_to_takeoff_point(v: VehicleRun, cfg: PilotConfig) -> None:
         await until(v, fl.setpoint_mode.upper(),
                     lambda: fl.is_mode(tel.custom_mode, fl.setpoint_mode), cfg.step_timeout_s)
     if not tel.armed:
+        await wait_ready_to_arm(v, cfg)
         await link.arm()
         await until(v, "armed", lambda: bool(tel.armed), cfg.step_timeout_s)
     if on_ground:

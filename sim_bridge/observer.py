@@ -21,6 +21,7 @@ import math
 import os
 import selectors
 import socket
+import struct
 import threading
 import time
 from collections import deque
@@ -83,6 +84,7 @@ class FirmwareObserver:
         self.statustext: deque[str] = deque(maxlen=50)
         self._acks: dict[int, int] = {}
         self._params: dict[str, float] = {}
+        self._param_types: dict[str, int] = {}
         self._streams_seen: set[int] = set()
 
     # ------------------------------------------------------------------ lifecycle
@@ -174,19 +176,45 @@ class FirmwareObserver:
         return None
 
     def set_param(self, name: str, value: float, timeout_s: float = 5.0) -> bool:
-        """PARAM_SET (REAL32) until the vehicle echoes the value in PARAM_VALUE."""
+        """PARAM_SET in the parameter's own type (read first: PX4 sends integers as their bytes
+        in the float, ArduPilot as the cast value) until the vehicle echoes the value."""
         deadline = time.monotonic() + timeout_s
+        while self._param_type(name) is None and time.monotonic() < deadline:
+            self._send(self._enc.param_request_read_encode(self.sysid, 1, name.encode(), -1))
+            time.sleep(0.3)
+        ptype = self._param_type(name)
+        if ptype is None:
+            return False
+        wire = self._to_wire(value, ptype)
+        with self.lock:
+            self._params.pop(name, None)
         while time.monotonic() < deadline:
-            self._send(self._enc.param_set_encode(self.sysid, 1, name.encode(), float(value),
-                                                  mav.MAV_PARAM_TYPE_REAL32))
+            self._send(self._enc.param_set_encode(self.sysid, 1, name.encode(), wire, ptype))
             t_resend = time.monotonic() + 0.5
             while time.monotonic() < t_resend:
                 with self.lock:
                     got = self._params.get(name)
-                if got is not None and math.isclose(got, value, rel_tol=1e-5, abs_tol=1e-6):
+                if got is not None and math.isclose(self._from_wire(got, ptype), value,
+                                                    rel_tol=1e-5, abs_tol=1e-6):
                     return True
                 time.sleep(0.02)
         return False
+
+    def _param_type(self, name: str) -> int | None:
+        with self.lock:
+            return self._param_types.get(name)
+
+    def _to_wire(self, value: float, ptype: int) -> float:
+        if ptype == mav.MAV_PARAM_TYPE_REAL32:
+            return float(value)
+        if self.firmware != "px4":
+            return float(int(value))
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+
+    def _from_wire(self, wire: float, ptype: int) -> float:
+        if ptype == mav.MAV_PARAM_TYPE_REAL32 or self.firmware != "px4":
+            return float(wire)
+        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
 
     def land(self) -> int | None:
         """Switch to the firmware's LAND mode (PX4 AUTO.LAND, ArduCopter LAND) → MAV_RESULT."""
@@ -240,6 +268,7 @@ class FirmwareObserver:
         elif t == "PARAM_VALUE":
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
             self._params[name.rstrip("\x00")] = float(m.param_value)
+            self._param_types[name.rstrip("\x00")] = int(m.param_type)
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
             self.statustext.append(text.rstrip("\x00"))

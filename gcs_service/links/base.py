@@ -97,6 +97,7 @@ class Telemetry:
     satellites: int | None = None
     battery_remaining_pct: int | None = None  # SYS_STATUS (-1 = unknown)
     sensors_health: int | None = None  # SYS_STATUS onboard_control_sensors_health bits
+    sensors_present: int | None = None  # SYS_STATUS onboard_control_sensors_present bits
     statustext: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     #: the estimator's flags: EKF_STATUS_REPORT (ArduPilot) or ESTIMATOR_STATUS (PX4)
     ekf_flags: int | None = None

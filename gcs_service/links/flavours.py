@@ -48,6 +48,18 @@ log = logging.getLogger("gcs_service.links.flavours")
 # MAV_LANDED_STATE
 LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS sensor bit: the firmware's pre-arm checks
+#: estimator flags needed before arming — the same low bits in PX4's ESTIMATOR_STATUS_FLAGS and
+#: ArduPilot's EKF_STATUS_FLAGS: attitude, horizontal and vertical velocity, absolute horizontal
+#: and vertical position
+EKF_NEEDED_TO_ARM: dict[int, str] = {1: "attitude", 2: "horizontal velocity",
+                                     4: "vertical velocity", 16: "absolute position",
+                                     32: "absolute altitude"}
+#: and flags that forbid it: constant-position mode (no aiding), PX4 GPS glitch / ArduPilot EKF
+#: uninitialised (1024), PX4 accelerometer error (2048), ArduPilot GPS glitch (32768)
+EKF_FORBIDS_ARMING: dict[int, str] = {128: "constant-position mode",
+                                      1024: "GPS glitch / not initialised",
+                                      2048: "accelerometer error", 32768: "GPS glitch"}
 # MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
 DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION, DATA_STREAM_EXTRA3 = 2, 6, 12
 # MAV_PARAM_TYPE: the integer types (struct format) and REAL32
@@ -176,6 +188,27 @@ class Flavour:
             if height < 0.3 and abs(vz) < 0.2:
                 return ON_GROUND
         return None
+
+    def not_ready_to_arm(self, tel: Telemetry) -> str:
+        """What the firmware's own signals say is still missing before arming ("" when none):
+        a 3-D GPS fix (GPS_RAW_INT), the estimator's flags (PX4 ESTIMATOR_STATUS, ArduPilot
+        EKF_STATUS_REPORT) and the pre-arm checks bit of SYS_STATUS — each only when the
+        vehicle reports it (a vehicle that sends none of them is not held back)."""
+        if tel.gps_fix_type is not None and tel.gps_fix_type < 3:
+            return f"GPS fix type {tel.gps_fix_type} (a 3-D fix is needed)"
+        flags = tel.ekf_flags
+        if flags is not None:
+            lacking = [n for bit, n in EKF_NEEDED_TO_ARM.items() if not flags & bit]
+            bad = [n for bit, n in EKF_FORBIDS_ARMING.items() if flags & bit]
+            if lacking or bad:
+                return (f"estimator not ready (flags 0x{flags:x}: "
+                        + ", ".join([*(f"no {n}" for n in lacking), *bad]) + ")")
+        present, health = tel.sensors_present, tel.sensors_health
+        if present is not None and health is not None and present & MAV_SYS_STATUS_PREARM_CHECK \
+                and not health & MAV_SYS_STATUS_PREARM_CHECK:
+            last = tel.statustext[-1] if tel.statustext else ""
+            return "pre-arm checks failing" + (f" (last STATUSTEXT: {last!r})" if last else "")
+        return ""
 
     def can_take_off(self, tel: Telemetry) -> bool:
         """NAV_TAKEOFF only from the ground (both refuse or misbehave otherwise)."""

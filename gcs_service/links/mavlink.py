@@ -518,6 +518,7 @@ class MavlinkLink:
         elif mtype == "SYS_STATUS":
             t.battery_remaining_pct = int(m.battery_remaining)
             t.sensors_health = int(m.onboard_control_sensors_health)
+            t.sensors_present = int(m.onboard_control_sensors_present)
             t.battery_voltage_v = None if m.voltage_battery == 65535 else m.voltage_battery / 1e3
         elif mtype == "GPS_RAW_INT":
             t.gps_fix_type, t.satellites = int(m.fix_type), int(m.satellites_visible)

@@ -332,6 +332,7 @@ class MavsdkLink:
         elif name == "SYS_STATUS":
             t.battery_remaining_pct = int(f["battery_remaining"])
             t.sensors_health = int(f["onboard_control_sensors_health"])
+            t.sensors_present = int(f.get("onboard_control_sensors_present", 0))
             volt = int(f.get("voltage_battery", 65535))
             t.battery_voltage_v = None if volt == 65535 else volt / 1e3
         elif name == "GPS_RAW_INT":

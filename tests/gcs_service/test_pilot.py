@@ -366,3 +366,80 @@ def test_a_one_vehicle_mission_is_executed_and_recorded(tmp_path) -> None:
             store.close()
 
     asyncio.run(run())
+
+
+def test_ready_to_arm_reads_the_firmwares_own_signals() -> None:
+    f, t = flavour_for("px4"), Telemetry()
+    assert f.not_ready_to_arm(t) == ""  # a vehicle that reports none of them is not held
+    t.gps_fix_type = 2
+    assert "GPS fix type 2" in f.not_ready_to_arm(t)
+    t.gps_fix_type = 3
+    t.ekf_flags = 1 | 2 | 4 | 8  # no absolute position or altitude yet
+    why = f.not_ready_to_arm(t)
+    assert "estimator not ready" in why and "no absolute position" in why, why
+    t.ekf_flags = 1 | 2 | 4 | 8 | 16 | 32 | 1024  # PX4: GPS glitch
+    assert "GPS glitch" in f.not_ready_to_arm(t)
+    t.ekf_flags = 1 | 2 | 4 | 8 | 16 | 32
+    prearm = 0x10000000
+    t.sensors_present, t.sensors_health = prearm | 1, 1  # pre-arm checks reported failing
+    t.statustext.append("Preflight Fail: heading estimate not stable")
+    why = f.not_ready_to_arm(t)
+    assert "pre-arm checks failing" in why and "heading estimate" in why, why
+    t.sensors_health = prearm | 1
+    assert f.not_ready_to_arm(t) == ""
+    t.sensors_present, t.sensors_health = 1, 1  # a firmware without the bit: not held back
+    assert f.not_ready_to_arm(t) == ""
+
+
+class _NotReadyFactory(Factory):
+    """Vehicle "p" reports its pre-arm checks failing (SYS_STATUS) until ``clear_after_s``
+    (clock s, None: never)."""
+
+    def __init__(self, clear_after_s: float | None) -> None:
+        super().__init__()
+        self.clear_after_s = clear_after_s
+
+    def __call__(self, vehicle_id: str, spec: LinkSpec, clock: Clock,
+                 **kw: object) -> MemoryLink:
+        link = super().__call__(vehicle_id, spec, clock, **kw)
+        if vehicle_id == "p":
+            t = link.telemetry
+            t.sensors_present, t.sensors_health = 0x10000000, 0
+            t.statustext.append("Preflight Fail: heading estimate not stable")
+            if self.clear_after_s is not None:
+                asyncio.get_running_loop().call_later(
+                    clock.to_wall(self.clear_after_s),
+                    lambda: setattr(t, "sensors_health", 0x10000000))
+        return link
+
+
+def test_arming_waits_until_the_pre_arm_checks_pass() -> None:
+    async def run() -> None:
+        factory = _NotReadyFactory(clear_after_s=4.0)
+        ex = _execution(factory)
+        try:
+            await ex.execute(await flight_clearance("m9", MISSION, PLAN))
+            r = await asyncio.wait_for(ex.wait("m9"), 60)
+            assert r.abort is None, r.abort and r.abort.message
+            assert "arm" in factory.links["p"].log
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
+
+
+def test_a_vehicle_never_ready_aborts_before_arming_naming_it_and_why() -> None:
+    async def run() -> None:
+        factory = _NotReadyFactory(clear_after_s=None)
+        ex = _execution(factory)
+        try:
+            await ex.execute(await flight_clearance("m10", MISSION, PLAN))
+            r = await asyncio.wait_for(ex.wait("m10"), 60)
+            assert r.abort is not None and r.abort.field == "vehicles.p"
+            assert "not ready to arm" in r.abort.message, r.abort.message
+            assert "heading estimate not stable" in r.abort.message, r.abort.message
+            assert "arm" not in factory.links["p"].log
+        finally:
+            await ex.close()
+
+    asyncio.run(run())
