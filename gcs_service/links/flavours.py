@@ -55,10 +55,10 @@ MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS sensor bit: the firmware'
 EKF_NEEDED_TO_ARM: dict[int, str] = {1: "attitude", 2: "horizontal velocity",
                                      4: "vertical velocity", 16: "absolute position",
                                      32: "absolute altitude"}
-#: and flags that forbid it: constant-position mode (no aiding), PX4 GPS glitch / ArduPilot EKF
-#: uninitialised (1024), PX4 accelerometer error (2048), ArduPilot GPS glitch (32768)
-EKF_FORBIDS_ARMING: dict[int, str] = {128: "constant-position mode",
-                                      1024: "GPS glitch / not initialised",
+#: and flags that forbid it: PX4 GPS glitch / ArduPilot EKF uninitialised (1024), PX4
+#: accelerometer error (2048), ArduPilot GPS glitch (32768). Not constant-position mode (128):
+#: PX4 SITL reports flags 0x3ff, that bit included, on the ground while it is ready to arm.
+EKF_FORBIDS_ARMING: dict[int, str] = {1024: "GPS glitch / not initialised",
                                       2048: "accelerometer error", 32768: "GPS glitch"}
 # MAV_DATA_STREAM groups of REQUEST_DATA_STREAM (the fallback of old firmware)
 DATA_STREAM_EXTENDED_STATUS, DATA_STREAM_POSITION, DATA_STREAM_EXTRA3 = 2, 6, 12

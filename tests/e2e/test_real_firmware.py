@@ -307,9 +307,11 @@ def test_fleet_flies_narrow_passage(flight: tuple[FirmwareFleet, dict], server: 
     assert all(d <= 0.3 for d in altitude["about_m"]), ("altitude over the hold", altitude)
 
 
-def test_abort_in_the_air_all_hold(flight: tuple[FirmwareFleet, dict], server: Server) -> None:
+@pytest.mark.parametrize("client", ["pymavlink", "mavsdk"])
+def test_abort_in_the_air_all_hold(flight: tuple[FirmwareFleet, dict], server: Server,
+                                   client: str) -> None:
     fleet, doc = flight
-    mission = linked(fleet, doc, "pymavlink")
+    mission = linked(fleet, doc, client)
     with httpx.Client(base_url=server.url, timeout=30) as c, \
             SetpointClock(server.settings.zenoh_listen) as clock:
         mid, _ = plan_and_execute(c, mission)
