@@ -7,15 +7,16 @@ so tracking, separation and holds are measured from the firmware and not only fr
 service's figures. The vehicles boot with their firmware's default parameters: the service asks
 for its telemetry and sets PX4's tracking gains itself.
 
-One fleet per firmware serves its three tests (ArduCopter takes ~40 s to boot): the vehicles
+One fleet per firmware serves its four tests (ArduCopter takes ~40 s to boot): the vehicles
 power up on the ground under the mission's starts; a flight lands them at the goals, and the
 next flight is narrow_passage the other way (starts and goals swapped), from where they stand.
 Whenever the vehicles are not all on the ground at one end (an abort, a failed test), the next
 test gets a fresh fleet.
 
 Run in ``make test`` when the binaries are there (``../shared/sitl/`` or
-``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise;
-``CORRIDOR_SITL_TESTS=0`` turns them off. Consoles and observed tracks are kept under
+``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise — the
+PX4 ones only with ``CORRIDOR_SITL_TESTS=1`` (`skip_reason` says why); ``CORRIDOR_SITL_TESTS=0``
+turns them off. Consoles and observed tracks are kept under
 ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``).
 """
 
@@ -78,9 +79,10 @@ def skip_reason(fw: str) -> str | None:
     if switch == "0":
         return "real-firmware tests turned off (CORRIDOR_SITL_TESTS=0)"
     if fw == "px4" and switch != "1":
-        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): on a quiet fresh-clone "
-                "run the first flight of a fresh PX4 fleet failed once while the next two "
-                "passed (issue 17)")
+        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): PX4 SIH's noisy estimate "
+                "makes its vehicles wander ±0.15-0.2 m, more than narrow_passage's planned "
+                "separation has above the required (0.13 m): about one group run in two fails "
+                "(separation 0.585 m, an abort hold ±0.53 m; issue 17)")
     if find_firmware(fw) is None:
         return missing_reason(fw)
     return None

@@ -379,6 +379,8 @@ def test_ready_to_arm_reads_the_firmwares_own_signals() -> None:
     assert "estimator not ready" in why and "no absolute position" in why, why
     t.ekf_flags = 1 | 2 | 4 | 8 | 16 | 32 | 1024  # PX4: GPS glitch
     assert "GPS glitch" in f.not_ready_to_arm(t)
+    t.ekf_flags = 0x3FF  # what PX4 SITL reports on the ground, ready (constant-position bit set)
+    assert f.not_ready_to_arm(t) == ""
     t.ekf_flags = 1 | 2 | 4 | 8 | 16 | 32
     prearm = 0x10000000
     t.sensors_present, t.sensors_health = prearm | 1, 1  # pre-arm checks reported failing
