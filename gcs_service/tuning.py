@@ -13,8 +13,8 @@ own target while it tilts at cruise (``MPC_Z_P`` 1, ``MPC_Z_VEL_P_ACC`` 4, ``MPC
 positions; BENCHMARKS.md, issue 17): RMS tracking error 0.44–0.66 m with the defaults,
 0.16–0.24 m with `TRACKING_PARAMS["px4"]`. The D term is not the cause (``MPC_XY_VEL_D_ACC`` = 0
 changed nothing measurable); neither is the setpoint timing (20 Hz, a few ms of latency on
-loopback; the half period for which PX4 holds each target, ≈ 5 cm, the links lead away:
-`gcs_service.links.base.StreamLead`) nor the SIH clock running 1.5–2 % slow (≈ 3 cm). What is
+loopback; sending each target half a period ahead, against PX4 holding it until the next,
+measured no better) nor the SIH clock running 1.5–2 % slow (≈ 3 cm). What is
 left, 0.15–0.25 m, is PX4 SIH's own estimate (velocity 0.2–0.4 m/s off SIH's truth, the same with
 the default gains; `bench/bench_px4_estimator.py`).
 

@@ -153,47 +153,6 @@ class Telemetry:
         self._offsets.clear()
 
 
-def lead_setpoint(sp: Setpoint, lead_s: float) -> Setpoint:
-    """``sp`` moved ``lead_s`` seconds ahead along its own motion (constant acceleration):
-    position + v·dt + ½a·dt², velocity + a·dt, in NED and in the mission ENU kept beside it."""
-    if lead_s <= 0.0 or (not any(sp.vel_ned_m_s) and not any(sp.acc_ned_m_s2)):
-        return sp
-    v, a, dt = sp.vel_ned_m_s, sp.acc_ned_m_s2, lead_s
-    d = [v[i] * dt + 0.5 * a[i] * dt * dt for i in range(3)]
-    p, e = sp.pos_ned_m, sp.enu_m
-    return Setpoint(sp.t_s + dt, (p[0] + d[0], p[1] + d[1], p[2] + d[2]),
-                    (v[0] + a[0] * dt, v[1] + a[1] * dt, v[2] + a[2] * dt), a, sp.yaw_rad,
-                    sp.type_mask, (e[0] + d[1], e[1] + d[0], e[2] - d[2]))
-
-
-class StreamLead:
-    """Half-period lead for a firmware that holds each streamed setpoint unchanged until the
-    next one (`Flavour.holds_setpoints`, PX4 OFFBOARD): sampled at its send time, a target is on
-    average half a stream period old while the vehicle uses it, which shows as a lag along
-    the track (≈ 5 cm at 2 m/s and 20 Hz). The period is measured from the stream itself
-    (clock s, an average over ~10 sends, at most `MAX_PERIOD_S`; a gap longer than that restarts
-    it), so the lead follows the configured rate."""
-
-    MAX_PERIOD_S = 0.1
-
-    def __init__(self) -> None:
-        self.period_s: float | None = None
-        self._last_s: float | None = None
-
-    def apply(self, sp: Setpoint, now_s: float, enabled: bool) -> Setpoint:
-        """``sp`` as it should be sent at clock time ``now_s``."""
-        last, self._last_s = self._last_s, now_s
-        if last is not None:
-            dt = now_s - last
-            if 0.0 < dt <= self.MAX_PERIOD_S:
-                self.period_s = dt if self.period_s is None else 0.9 * self.period_s + 0.1 * dt
-            elif dt > self.MAX_PERIOD_S:
-                self.period_s = None
-        if not enabled or self.period_s is None:
-            return sp
-        return lead_setpoint(sp, 0.5 * self.period_s)
-
-
 @runtime_checkable
 class VehicleLink(Protocol):
     """One vehicle endpoint: every method the execution calls. Commands retry until

@@ -120,9 +120,6 @@ class Flavour:
     #: mode key → DO_SET_MODE (base_mode, custom main, custom sub)
     modes: ClassVar[dict[str, tuple[int, int]]] = {}
     streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
-    #: the firmware holds a streamed setpoint unchanged until the next (no extrapolation): the
-    #: links send each one half a stream period ahead (`base.StreamLead`)
-    holds_setpoints: ClassVar[bool] = False
     #: integer parameters travel as their bytes in PARAM_VALUE's float (PX4) or cast (ArduPilot)
     param_bytewise: ClassVar[bool] = False
 
@@ -271,7 +268,6 @@ class Px4Flavour(Flavour):
     setpoint_mode = "offboard"
     needs_prestream = True
     param_bytewise = True
-    holds_setpoints = True
     ground_mode = "hold"
     modes: ClassVar[dict[str, tuple[int, int]]] = {
         "offboard": (6, 0), "hold": (4, 3), "land": (4, 6), "rtl": (4, 5), "takeoff": (4, 2),

@@ -41,7 +41,6 @@ from gcs_service.links.base import (
     CommandRefusedError,
     LinkError,
     ParamError,
-    StreamLead,
     Telemetry,
     wait_ready,
 )
@@ -167,7 +166,6 @@ class MavlinkLink:
         self._keeper_task: asyncio.Task | None = None
         self._kept_task: asyncio.Task | None = None  # `keep_setpoint`'s re-sender
         self._t0 = self.clock.now()
-        self._lead = StreamLead()
         self.global_frame_origin: Geodetic | None = None  # `use_global_setpoints`
         self.stats = {"datagrams": 0, "frames": 0, "bad_frames": 0, "parse_errors": 0,
                       "socket_errors": 0, "sent": 0, "foreign": 0, "unsigned_dropped": 0,
@@ -273,10 +271,9 @@ class MavlinkLink:
 
     def send_setpoint_nowait(self, sp: Setpoint) -> None:
         """`send_setpoint` without the coroutine (the streaming loop's fast path); ends a kept
-        setpoint. Sent half a stream period ahead when the flavour holds setpoints (PX4)."""
+        setpoint."""
         self._stop_keeping()
-        self._send_setpoint(self._lead.apply(sp, self.clock.now(),
-                                             self.flavour.holds_setpoints))
+        self._send_setpoint(sp)
 
     def keep_setpoint(self, sp: Setpoint) -> None:
         """Re-send ``sp`` at `KEEP_SETPOINT_HZ` until the next setpoint, mode change or close."""

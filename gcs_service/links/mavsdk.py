@@ -42,7 +42,6 @@ from gcs_service.links.base import (
     CommandRefusedError,
     LinkError,
     ParamError,
-    StreamLead,
     Telemetry,
     wait_ready,
 )
@@ -118,7 +117,6 @@ class MavsdkLink:
         self.vehicle_id, self.url, self.system_id = vehicle_id, url, system_id
         self.autopilot = self.flavour.name
         self.clock = clock or Clock()
-        self._lead = StreamLead()  # PX4 holds each target: sent half a period ahead
         self.telemetry = Telemetry()
         self.gcs_system_id = gcs_system_id
         self.discover_timeout_s = discover_timeout_s
@@ -440,7 +438,6 @@ class MavsdkLink:
             self._sender = _SetpointSender(off._plugin, self.stats, f"mavsdk-sp-{self.vehicle_id}")
         if not math.isnan(sp.yaw_rad):
             self._yaw_deg = math.degrees(sp.yaw_rad)
-        sp = self._lead.apply(sp, self.clock.now(), self.flavour.holds_setpoints)
         self._sender.put(sp, self._yaw_deg)
 
     async def send_setpoint(self, sp: Setpoint) -> None:

@@ -4,7 +4,6 @@ commands with ACK, PX4 refusing OFFBOARD without a prior stream, hostile bytes, 
 from __future__ import annotations
 
 import asyncio
-import math
 import os
 import socket
 import time
@@ -172,26 +171,3 @@ def test_lost_after_three_seconds_without_heartbeat() -> None:
     with Fleet(1, 0, time_scale=SCALE, options=OPTS) as fleet:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
 
-
-def test_a_setpoint_a_px4_vehicle_holds_is_sent_half_a_period_ahead() -> None:
-    from gcs_service.links.base import StreamLead, lead_setpoint
-    from gcs_service.links.flavours import ArduPilotFlavour, Px4Flavour
-    from gcs_service.setpoints import Setpoint
-
-    assert Px4Flavour.holds_setpoints and not ArduPilotFlavour.holds_setpoints
-    sp = Setpoint(1.0, (1.0, 2.0, -3.0), (2.0, 0.0, 0.0), (1.0, 0.0, 0.0), math.nan, 0x0C00,
-                  (2.0, 1.0, 3.0))
-    ahead = lead_setpoint(sp, 0.025)
-    assert ahead.pos_ned_m[0] == pytest.approx(1.0 + 2.0 * 0.025 + 0.5 * 0.025**2)
-    assert ahead.vel_ned_m_s[0] == pytest.approx(2.025) and ahead.t_s == pytest.approx(1.025)
-    assert ahead.enu_m[1] == pytest.approx(1.0 + ahead.pos_ned_m[0] - 1.0)  # ENU north = NED x
-    still = Setpoint(1.0, (1.0, 2.0, -3.0), (0.0,) * 3, (0.0,) * 3, math.nan, 0x0C00,
-                     (2.0, 1.0, 3.0))
-    assert lead_setpoint(still, 0.05) is still  # a hold target stays where it is
-    lead = StreamLead()
-    sent = [lead.apply(sp, 10.0 + 0.05 * k, True) for k in range(20)]
-    assert sent[0] is sp and lead.period_s == pytest.approx(0.05)  # 20 Hz measured
-    assert sent[-1].pos_ned_m[0] == pytest.approx(ahead.pos_ned_m[0])
-    assert lead.apply(sp, 20.0, True) is sp and lead.period_s is None  # a gap: measured anew
-    ardupilot = StreamLead()  # a firmware that extrapolates its target itself: as sampled
-    assert all(ardupilot.apply(sp, 0.05 * k, False) is sp for k in range(5))
