@@ -81,8 +81,8 @@ def skip_reason(fw: str) -> str | None:
     if fw == "px4" and switch != "1":
         return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): PX4 SIH's noisy estimate "
                 "makes its vehicles wander ±0.15-0.2 m, more than narrow_passage's planned "
-                "separation has above the required (0.13 m): about one group run in two fails "
-                "(separation 0.585 m, an abort hold ±0.53 m; issue 17)")
+                "separation has above the required (0.13 m): three group runs of four had a "
+                "failure (separation 0.594 m, an abort hold ±0.53 m, RMS 0.31 m; issue 17)")
     if find_firmware(fw) is None:
         return missing_reason(fw)
     return None
