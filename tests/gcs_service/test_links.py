@@ -165,3 +165,4 @@ def test_lost_after_three_seconds_without_heartbeat() -> None:
 
     with Fleet(1, 0, time_scale=SCALE, options=OPTS) as fleet:
         asyncio.run(asyncio.wait_for(run(fleet), 60))
+
