@@ -63,132 +63,139 @@ def _octile(dx: float, dy: float, dz: float) -> float:
 
 
 @njit(cache=True)
-def _heap_push(hk, hv, size, key, val):
-    if size >= hk.shape[0]:
-        nk = np.empty(hk.shape[0] * 2)
-        nv = np.empty(hv.shape[0] * 2, dtype=np.int64)
-        nk[: hk.shape[0]] = hk
-        nv[: hv.shape[0]] = hv
-        hk = nk
-        hv = nv
-    i = size
-    hk[i] = key
-    hv[i] = val
-    while i > 0:
-        parent = (i - 1) // 2
-        if hk[parent] <= hk[i]:
-            break
-        hk[parent], hk[i] = hk[i], hk[parent]
-        hv[parent], hv[i] = hv[i], hv[parent]
-        i = parent
-    return hk, hv, size + 1
-
-
-@njit(cache=True)
-def _heap_pop(hk, hv, size):
-    key = hk[0]
-    val = hv[0]
-    size -= 1
-    hk[0] = hk[size]
-    hv[0] = hv[size]
-    i = 0
-    while True:
-        left = 2 * i + 1
-        right = left + 1
-        smallest = i
-        if left < size and hk[left] < hk[smallest]:
-            smallest = left
-        if right < size and hk[right] < hk[smallest]:
-            smallest = right
-        if smallest == i:
-            break
-        hk[smallest], hk[i] = hk[i], hk[smallest]
-        hv[smallest], hv[i] = hv[i], hv[smallest]
-        i = smallest
-    return key, val, size
-
-
-@njit(cache=True)
 def _astar(occ, start, goal, moves, need):
     """A* from voxel `start` to `goal` (3,) on `occ`; moves (26, 3) and need (26,) the bit
-    masks of `_NEED`. Returns (path (M, 3), expanded count); an empty path when unreachable."""
+    masks of `_NEED`. Returns (path (M, 3), expanded count); an empty path when unreachable.
+
+    Flat voxel indices; one byte per voxel holds the state (0 unseen, else 1 + the move that
+    reached it, 27 for the start, + 128 once expanded), so the parent is the voxel one move
+    back and no parent array is needed. Expansions away from the grid's faces skip the bounds
+    tests; the binary heap is inline (no call or array passing per step)."""
     nx, ny, nz = occ.shape
     n = nx * ny * nz
-    # g and parent are only read where state says they were written: no O(n) fill (filling
-    # 2 × 12.5 MB took 7 of the 9 ms of a forest search that expands ~500 voxels)
+    flat = occ.reshape(n)
+    syz = ny * nz
+    n_moves = moves.shape[0]
+    off = np.empty(n_moves, dtype=np.int64)
+    cost = np.empty(n_moves)
+    for m in range(n_moves):
+        off[m] = moves[m, 0] * syz + moves[m, 1] * nz + moves[m, 2]
+        nnz = (moves[m, 0] != 0) + (moves[m, 1] != 0) + (moves[m, 2] != 0)
+        cost[m] = 1.0 if nnz == 1 else (1.4142135623730951 if nnz == 2
+                                        else 1.7320508075688772)
+    start_mark = n_moves + 1
+    closed = 128
+    # g is only read where mark says it was written: no O(n) fill (filling 2 × 12.5 MB took
+    # 7 of the 9 ms of a forest search that expands ~500 voxels)
     g = np.empty(n)
-    parent = np.empty(n, dtype=np.int64)
-    state = np.zeros(n, dtype=np.uint8)  # 0 unseen, 1 open (g, parent valid), 2 closed
+    mark = np.zeros(n, dtype=np.uint8)
     s = (start[0] * ny + start[1]) * nz + start[2]
     t = (goal[0] * ny + goal[1]) * nz + goal[2]
+    gx = goal[0]
+    gy = goal[1]
+    gz = goal[2]
     hk = np.empty(1024)
     hv = np.empty(1024, dtype=np.int64)
     size = 0
     g[s] = 0.0
-    parent[s] = -1
-    state[s] = 1
-    hk, hv, size = _heap_push(hk, hv, size, _octile(start[0] - goal[0], start[1] - goal[1],
-                                                    start[2] - goal[2]), s)
+    mark[s] = start_mark
+    hk[0] = _octile(start[0] - gx, start[1] - gy, start[2] - gz)
+    hv[0] = s
+    size = 1
     expanded = 0
-    n_moves = moves.shape[0]
     while size > 0:
-        _, u, size = _heap_pop(hk, hv, size)
-        if state[u] == 2:
+        # pop the smallest key (binary heap, inline: no call or array passing per step)
+        u = hv[0]
+        size -= 1
+        key = hk[size]
+        val = hv[size]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= size:
+                break
+            if c + 1 < size and hk[c + 1] < hk[c]:
+                c += 1
+            if hk[c] >= key:
+                break
+            hk[i] = hk[c]
+            hv[i] = hv[c]
+            i = c
+        hk[i] = key
+        hv[i] = val
+        if mark[u] >= closed:
             continue
-        state[u] = 2
+        mark[u] += closed
         expanded += 1
         if u == t:
             break
-        ux = u // (ny * nz)
+        ux = u // syz
         uy = (u // nz) % ny
         uz = u % nz
         # which of the 26 neighbours are free voxels of the grid (one look-up each): a move
         # is allowed when every voxel of the block it crosses is, i.e. need[m] ⊆ free
         free = 0
-        for m in range(n_moves):
-            vx = ux + moves[m, 0]
-            vy = uy + moves[m, 1]
-            vz = uz + moves[m, 2]
-            if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
-                continue
-            if not occ[vx, vy, vz]:
-                free |= 1 << m
+        if 0 < ux < nx - 1 and 0 < uy < ny - 1 and 0 < uz < nz - 1:
+            for m in range(n_moves):
+                free |= np.int64(1 - flat[u + off[m]]) << m  # no branch to mispredict
+        else:
+            for m in range(n_moves):
+                vx = ux + moves[m, 0]
+                vy = uy + moves[m, 1]
+                vz = uz + moves[m, 2]
+                if vx < 0 or vy < 0 or vz < 0 or vx >= nx or vy >= ny or vz >= nz:
+                    continue
+                if not flat[u + off[m]]:
+                    free |= 1 << m
+        gu = g[u]
         for m in range(n_moves):
             if (free & need[m]) != need[m]:
                 continue
-            dx = moves[m, 0]
-            dy = moves[m, 1]
-            dz = moves[m, 2]
-            vx = ux + dx
-            vy = uy + dy
-            vz = uz + dz
-            v = (vx * ny + vy) * nz + vz
-            if state[v] == 2:
+            v = u + off[m]
+            mv = mark[v]
+            if mv >= closed:
                 continue
-            nnz = (dx != 0) + (dy != 0) + (dz != 0)
-            step = 1.0 if nnz == 1 else (1.4142135623730951 if nnz == 2 else 1.7320508075688772)
-            ng = g[u] + step
-            if state[v] == 0 or ng < g[v] - 1e-12:
+            ng = gu + cost[m]
+            if mv == 0 or ng < g[v] - 1e-12:
                 g[v] = ng
-                parent[v] = u
-                state[v] = 1
-                f = ng + _octile(vx - goal[0], vy - goal[1], vz - goal[2])
+                mark[v] = m + 1
+                f = ng + _octile(ux + moves[m, 0] - gx, uy + moves[m, 1] - gy,
+                                 uz + moves[m, 2] - gz)
                 # ties on f go to the deeper node (larger g) through a tiny key offset
-                hk, hv, size = _heap_push(hk, hv, size, f - 1e-9 * ng, v)
-    if state[t] != 2:
+                key = f - 1e-9 * ng
+                if size == hk.shape[0]:
+                    nk = np.empty(2 * size)
+                    nv = np.empty(2 * size, dtype=np.int64)
+                    nk[:size] = hk
+                    nv[:size] = hv
+                    hk = nk
+                    hv = nv
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) // 2
+                    if hk[p] <= key:
+                        break
+                    hk[i] = hk[p]
+                    hv[i] = hv[p]
+                    i = p
+                hk[i] = key
+                hv[i] = v
+    if mark[t] < closed:
         return np.zeros((0, 3), dtype=np.int64), expanded
-    length = 0
+    length = 1
     u = t
-    while u != -1:
+    while mark[u] - closed != start_mark:
+        u -= off[mark[u] - closed - 1]
         length += 1
-        u = parent[u]
     out = np.empty((length, 3), dtype=np.int64)
     u = t
     for k in range(length - 1, -1, -1):
-        out[k, 0] = u // (ny * nz)
+        out[k, 0] = u // syz
         out[k, 1] = (u // nz) % ny
         out[k, 2] = u % nz
-        u = parent[u]
+        if k:
+            u -= off[mark[u] - closed - 1]
     return out, expanded
 
 

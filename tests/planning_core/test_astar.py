@@ -61,6 +61,26 @@ def test_astar_cost_equals_dijkstra(seed):
         assert not occ[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].any()
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_astar_cost_equals_dijkstra_with_interior_voxels(seed):
+    """A grid with many voxels away from its faces (the search's fast path without bounds
+    tests) and obstacles in the way: still Dijkstra's cost, a connected path, no corner cut."""
+    rng = np.random.default_rng(100 + seed)
+    occ = rng.random((16, 14, 6)) < 0.3
+    s, t = (1, 2, 1), (14, 12, 4)
+    occ[s] = occ[t] = False
+    best = _dijkstra_cost(occ, s, t)
+    if not np.isfinite(best):
+        pytest.skip("this seed's grid has no path")
+    path = astar(_grid(occ), np.array(s) + 0.5, np.array(t) + 0.5)
+    assert tuple(path[0]) == s and tuple(path[-1]) == t
+    assert np.all(np.abs(np.diff(path, axis=0)).max(axis=1) == 1)
+    assert _cost(path) == pytest.approx(best, rel=1e-9)
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        assert not occ[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].any()
+
+
 def test_empty_grid_path_is_octile_shortest():
     occ = np.zeros((20, 10, 5), bool)
     path = astar(_grid(occ), np.array([0.5, 0.5, 0.5]), np.array([19.5, 9.5, 4.5]))
