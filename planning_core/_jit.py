@@ -1,8 +1,9 @@
 """Compiled kernels: ahead of time (built once at install) or numba's JIT.
 
-The numeric kernels of `astar`, `corridor`, `lbfgs`, `minco` and `sto` are written for numba.
+The numeric kernels of `astar`, `corridor`, `lbfgs`, `minco`, `occupancy` and `sto` are written
+for numba.
 `python -m planning_core.warmup` (the Makefile's install step runs it) compiles them ahead of
-time into the extension module `planning_core._kernels_aot`, stamped with a hash of those five
+time into the extension module `planning_core._kernels_aot`, stamped with a hash of those
 source files. When that module is present and its stamp matches the sources, the kernels run
 from it and numba is never imported: no JIT start-up (type-context refresh, cache loading) in a
 fresh process, and the first plan is as fast as a warm one. Otherwise the kernels are numba
@@ -22,7 +23,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "sto")
+KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "occupancy", "sto")
 AOT_MODULE = "_kernels_aot"
 _BUILDING = os.environ.get("PLANNING_CORE_AOT_BUILD") == "1"
 _DISABLED = os.environ.get("PLANNING_CORE_NO_AOT") == "1"

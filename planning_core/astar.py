@@ -137,7 +137,7 @@ def _astar(occ, start, goal, moves, need):
         free = 0
         if 0 < ux < nx - 1 and 0 < uy < ny - 1 and 0 < uz < nz - 1:
             for m in range(n_moves):
-                free |= np.int64(1 - flat[u + off[m]]) << m  # no branch to mispredict
+                free |= (1 - flat[u + off[m]]) << m  # no branch to mispredict
         else:
             for m in range(n_moves):
                 vx = ux + moves[m, 0]

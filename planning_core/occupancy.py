@@ -14,10 +14,11 @@ allow `EPS_M` (1e-9 m) of floating-point slack, so that a gap of exactly one vox
 radius, aligned with the grid, stays open. With `radius_m = 0` a cube that merely touches a
 solid is occupied.
 
-Everything is vectorised: each primitive is evaluated only on the sub-block of voxels within its
-bounding box grown by `radius_m` plus one voxel, as separable per-axis gaps combined by
-broadcasting; point clouds are de-duplicated and processed in chunks, each point against the
-small window of voxels that can lie within `radius_m` of it.
+Each primitive is evaluated only on the sub-block of voxels within its bounding box grown by
+`radius_m` plus one voxel, as separable per-axis gaps combined by broadcasting (vertical
+cylinders, the trees of a forest, all in one compiled loop with the same arithmetic); point
+clouds are de-duplicated and processed in chunks, each point against the small window of voxels
+that can lie within `radius_m` of it.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planning_core._jit import kernel, njit
 from planning_core.errors import PlanningError
 from planning_core.mission import (
     BoxObstacle,
@@ -145,8 +147,11 @@ def build_occupancy(map_spec: MapSpec, radius_m: float) -> VoxelGrid:
     ]
     occupied = ~(inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :])
 
+    cylinders = [ob for ob in map_spec.obstacles if isinstance(ob, CylinderObstacle)]
+    _mark_cylinders(ctx, occupied, cylinders)
     for ob in map_spec.obstacles:
-        _mark_obstacle(ctx, occupied, ob)
+        if not isinstance(ob, CylinderObstacle):
+            _mark_obstacle(ctx, occupied, ob)
     pts = np.asarray(map_spec.points_m, dtype=np.float64).reshape(-1, 3)
     if len(pts):
         # a sample stands for the surface within point_spacing_m of it: keep r + spacing
@@ -218,6 +223,50 @@ def _mark_obstacle(ctx: _Grid, occupied: np.ndarray, ob: Obstacle) -> None:
     occupied[sx, sy, sz] |= ctx.too_close(d2)
 
 
+def _mark_cylinders(ctx: _Grid, occupied: np.ndarray, cylinders: list[CylinderObstacle]) -> None:
+    """`_mark_obstacle` for every cylinder in one compiled call (a forest of 80 trees: 6 ms
+    of numpy calls before): the same sub-blocks and the same per-voxel arithmetic."""
+    params = np.empty((len(cylinders), 5))
+    wins = np.empty((len(cylinders), 6), dtype=np.int64)
+    for k, ob in enumerate(cylinders):
+        (cx, cy), R = ob.center_xy_m, ob.radius_m
+        params[k] = (cx, cy, R, ob.z_min_m, ob.z_max_m)
+        for a, (lo, hi) in enumerate(((cx - R, cx + R), (cy - R, cy + R),
+                                      (ob.z_min_m, ob.z_max_m))):
+            sl = ctx.window(a, float(lo), float(hi))
+            wins[k, 2 * a] = sl.start
+            wins[k, 2 * a + 1] = sl.stop
+    if len(cylinders):
+        _cylinder_blocks(occupied, ctx.cube_lo[0], ctx.cube_hi[0], ctx.cube_lo[1],
+                         ctx.cube_hi[1], ctx.cube_lo[2], ctx.cube_hi[2], params, wins,
+                         float(ctx.thr2))
+
+
+@njit(cache=True)
+def _cylinder_blocks(occupied, lo_x, hi_x, lo_y, hi_y, lo_z, hi_z, params, wins, thr2):
+    """Mark the voxels of each cylinder's window wins[k] (x0, x1, y0, y1, z0, z1; stops
+    exclusive) whose cube lies within the clearance of cylinder params[k] (cx, cy, R, z0, z1):
+    the distance between disc × [z0, z1] and the cube is hypot(dist(disc, rectangle), z gap);
+    occupied when its square is < thr2 (≤ 0 when thr2 is 0: touching counts)."""
+    for k in range(params.shape[0]):
+        cx = params[k, 0]
+        cy = params[k, 1]
+        rad = params[k, 2]
+        za = params[k, 3]
+        zb = params[k, 4]
+        for i in range(wins[k, 0], wins[k, 1]):
+            gx = max(max(cx - hi_x[i], lo_x[i] - cx), 0.0)
+            for j in range(wins[k, 2], wins[k, 3]):
+                gy = max(max(cy - hi_y[j], lo_y[j] - cy), 0.0)
+                dxy = max(math.hypot(gx, gy) - rad, 0.0)
+                dxy2 = dxy * dxy
+                for m in range(wins[k, 4], wins[k, 5]):
+                    gz = max(max(za - hi_z[m], lo_z[m] - zb), 0.0)
+                    d2 = dxy2 + gz * gz
+                    if (d2 < thr2) if thr2 > 0 else (d2 <= 0.0):
+                        occupied[i, j, m] = True
+
+
 def _mark_points(ctx: _Grid, occupied: np.ndarray, pts: np.ndarray) -> None:
     """OR the voxels whose cube lies within r of any point of `pts` (M, 3) into `occupied`."""
     pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -252,3 +301,7 @@ def _mark_points(ctx: _Grid, occupied: np.ndarray, pts: np.ndarray) -> None:
         )
         c, a, b, e = np.nonzero(hit)
         occupied[idx[c, 0, a], idx[c, 1, b], idx[c, 2, e]] = True
+
+
+# compiled entry point called from Python: ahead of time when built (planning_core._jit)
+_cylinder_blocks = kernel("occupancy___cylinder_blocks", _cylinder_blocks)

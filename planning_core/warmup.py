@@ -1,7 +1,7 @@
 """Compile the planner's kernels at install time: `python -m planning_core.warmup`.
 
 Writes the package's byte code, then builds `planning_core._kernels_aot` (numba's ahead-of-time
-compiler; a C compiler needed) from the numba kernels of astar, corridor, minco and sto,
+compiler; a C compiler needed) from the numba kernels of astar, corridor, minco, occupancy and sto,
 stamped with their source hash (see `planning_core._jit`), then checks it in a fresh process:
 that process must load it, plan the built-in forest without importing numba, and give the same
 trajectory, bit for bit, as the JIT.
@@ -35,6 +35,9 @@ EXPORTS: dict[str, tuple[str, str, str]] = {
     "corridor___prefix_sum_3d": ("corridor", "_prefix_sum_3d", f"void(b1[:, :, ::1], {_I3})"),
     "corridor___box_count": ("corridor", "_box_count", f"i8({_I3}, i8, i8, i8, i8, i8, i8)"),
     "corridor__grow_box": ("corridor", "grow_box", f"void({_I3}, {_I1}, {_I1}, {_I1}, {_I1})"),
+    "occupancy___cylinder_blocks": ("occupancy", "_cylinder_blocks",
+                                    f"void({_OCC}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1}, "
+                                    f"{_F2}, i8[:, ::1], f8)"),
     "minco__solve_coefficients": ("minco", "solve_coefficients",
                                   f"UniTuple({_F2}, 2)({_F2}, {_F2}, {_F2}, {_F1})"),
     "minco__jerk_cost_grad": ("minco", "jerk_cost_grad", f"f8({_F2}, {_F1}, {_F2}, {_F1}, f8)"),
