@@ -253,3 +253,22 @@ def test_bad_arguments() -> None:
     with pytest.raises(OccupancyError, match="coarser"):
         build_occupancy(MapSpec(Bounds((0, 0, 0), (1000, 1000, 1000)), 0.01), 0.1)
     assert issubclass(OccupancyError, PlanningError)
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.3])
+def test_many_cylinders_at_once_equal_the_per_obstacle_marking(radius: float) -> None:
+    """The compiled all-cylinders pass marks exactly the voxels the per-primitive numpy pass
+    marks, for trees inside, straddling and outside the grid."""
+    rng = np.random.default_rng(7)
+    b = Bounds((0.0, 0.0, 0.0), (12.0, 10.0, 4.0))
+    trees = tuple(CylinderObstacle((float(x), float(y)), float(r), float(z0), float(z0 + h))
+                  for x, y, r, z0, h in zip(rng.uniform(-1, 13, 40), rng.uniform(-1, 11, 40),
+                                            rng.uniform(0.1, 0.8, 40), rng.uniform(-1, 3, 40),
+                                            rng.uniform(0.2, 4, 40), strict=True))
+    spec = MapSpec(b, 0.2, trees)
+    got = build_occupancy(spec, radius).occupied
+    ctx = occupancy._Grid(np.zeros(3), 0.2, grid_shape(spec), radius)
+    ref = build_occupancy(MapSpec(b, 0.2), radius).occupied.copy()
+    for ob in trees:
+        occupancy._mark_obstacle(ctx, ref, ob)
+    assert got.any() and np.array_equal(got, ref)
