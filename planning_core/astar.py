@@ -69,8 +69,9 @@ def _astar(occ, start, goal, moves, need):
 
     Flat voxel indices; one byte per voxel holds the state (0 unseen, else 1 + the move that
     reached it, 27 for the start, + 128 once expanded), so the parent is the voxel one move
-    back and no parent array is needed. Expansions away from the grid's faces skip the bounds
-    tests; the binary heap is inline (no call or array passing per step)."""
+    back and no parent array is needed. The search itself (`_search`) runs on a heap of fixed
+    capacity and returns when it may overflow; the heap grows here and the search resumes
+    (arrays rebound inside the hot loop cost numba a reference count per use: half the time)."""
     nx, ny, nz = occ.shape
     n = nx * ny * nz
     flat = occ.reshape(n)
@@ -91,20 +92,57 @@ def _astar(occ, start, goal, moves, need):
     mark = np.zeros(n, dtype=np.uint8)
     s = (start[0] * ny + start[1]) * nz + start[2]
     t = (goal[0] * ny + goal[1]) * nz + goal[2]
-    gx = goal[0]
-    gy = goal[1]
-    gz = goal[2]
-    hk = np.empty(1024)
-    hv = np.empty(1024, dtype=np.int64)
-    size = 0
+    hk = np.empty(4096)
+    hv = np.empty(4096, dtype=np.int64)
     g[s] = 0.0
     mark[s] = start_mark
-    hk[0] = _octile(start[0] - gx, start[1] - gy, start[2] - gz)
+    hk[0] = _octile(start[0] - goal[0], start[1] - goal[1], start[2] - goal[2])
     hv[0] = s
     size = 1
     expanded = 0
+    while True:
+        size, expanded, done = _search(flat, nx, ny, nz, t, goal[0], goal[1], goal[2], moves,
+                                       need, off, cost, g, mark, hk, hv, size, expanded)
+        if done:
+            break
+        nk = np.empty(2 * hk.shape[0])
+        nv = np.empty(2 * hv.shape[0], dtype=np.int64)
+        nk[:size] = hk[:size]
+        nv[:size] = hv[:size]
+        hk = nk
+        hv = nv
+    if mark[t] < closed:
+        return np.zeros((0, 3), dtype=np.int64), expanded
+    length = 1
+    u = t
+    while mark[u] - closed != start_mark:
+        u -= off[mark[u] - closed - 1]
+        length += 1
+    out = np.empty((length, 3), dtype=np.int64)
+    u = t
+    for k in range(length - 1, -1, -1):
+        out[k, 0] = u // syz
+        out[k, 1] = (u // nz) % ny
+        out[k, 2] = u % nz
+        if k:
+            u -= off[mark[u] - closed - 1]
+    return out, expanded
+
+
+@njit(cache=True)
+def _search(flat, nx, ny, nz, t, gx, gy, gz, moves, need, off, cost, g, mark, hk, hv, size,
+            expanded):
+    """The A* loop of `_astar` on its state (g, mark, the heap hk/hv of `size` entries).
+    Returns (size, expanded, done): done False when the heap may not hold one more
+    expansion's pushes (grow it and call again)."""
+    syz = ny * nz
+    n_moves = moves.shape[0]
+    closed = 128
+    cap = hk.shape[0]
     while size > 0:
-        # pop the smallest key (binary heap, inline: no call or array passing per step)
+        if size + n_moves > cap:
+            return size, expanded, False
+        # pop the smallest key (binary heap, inline: no call per step)
         u = hv[0]
         size -= 1
         key = hk[size]
@@ -128,12 +166,13 @@ def _astar(occ, start, goal, moves, need):
         mark[u] += closed
         expanded += 1
         if u == t:
-            break
+            return size, expanded, True
         ux = u // syz
         uy = (u // nz) % ny
         uz = u % nz
         # which of the 26 neighbours are free voxels of the grid (one look-up each): a move
-        # is allowed when every voxel of the block it crosses is, i.e. need[m] ⊆ free
+        # is allowed when every voxel of the block it crosses is, i.e. need[m] ⊆ free;
+        # away from the grid's faces no bounds tests
         free = 0
         if 0 < ux < nx - 1 and 0 < uy < ny - 1 and 0 < uz < nz - 1:
             for m in range(n_moves):
@@ -163,13 +202,6 @@ def _astar(occ, start, goal, moves, need):
                                  uz + moves[m, 2] - gz)
                 # ties on f go to the deeper node (larger g) through a tiny key offset
                 key = f - 1e-9 * ng
-                if size == hk.shape[0]:
-                    nk = np.empty(2 * size)
-                    nv = np.empty(2 * size, dtype=np.int64)
-                    nk[:size] = hk
-                    nv[:size] = hv
-                    hk = nk
-                    hv = nv
                 i = size
                 size += 1
                 while i > 0:
@@ -181,22 +213,7 @@ def _astar(occ, start, goal, moves, need):
                     i = p
                 hk[i] = key
                 hv[i] = v
-    if mark[t] < closed:
-        return np.zeros((0, 3), dtype=np.int64), expanded
-    length = 1
-    u = t
-    while mark[u] - closed != start_mark:
-        u -= off[mark[u] - closed - 1]
-        length += 1
-    out = np.empty((length, 3), dtype=np.int64)
-    u = t
-    for k in range(length - 1, -1, -1):
-        out[k, 0] = u // syz
-        out[k, 1] = (u // nz) % ny
-        out[k, 2] = u % nz
-        if k:
-            u -= off[mark[u] - closed - 1]
-    return out, expanded
+    return size, expanded, True
 
 
 @njit(cache=True)
