@@ -15,9 +15,8 @@ are bit-identical (and independent of the BLAS kernels: no kernel calls BLAS).
 
 from __future__ import annotations
 
-import hashlib
-import logging
 import os
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
@@ -27,16 +26,15 @@ KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "occupancy", "sto")
 AOT_MODULE = "_kernels_aot"
 _BUILDING = os.environ.get("PLANNING_CORE_AOT_BUILD") == "1"
 _DISABLED = os.environ.get("PLANNING_CORE_NO_AOT") == "1"
-_log = logging.getLogger("planning_core")
 
 
 def source_hash() -> int:
-    """A 60-bit stamp of the kernel modules' source text (what the AOT module was built from)."""
-    h = hashlib.sha256()
+    """A 60-bit stamp of the kernel modules' source text (what the AOT module was built from):
+    CRC-32 and Adler-32 of the sources (zlib: importing hashlib and OpenSSL cost every process
+    a few ms; the stamp only tells an edited source from the built one)."""
     here = Path(__file__).resolve().parent
-    for name in KERNEL_MODULES:
-        h.update((here / f"{name}.py").read_bytes())
-    return int(h.hexdigest()[:15], 16)
+    data = b"".join((here / f"{name}.py").read_bytes() for name in KERNEL_MODULES)
+    return (zlib.crc32(data) << 28) ^ zlib.adler32(data)
 
 
 def _load() -> tuple[ModuleType | None, str]:
@@ -55,9 +53,11 @@ def _load() -> tuple[ModuleType | None, str]:
 
 AOT, AOT_STATE = _load()
 if AOT is None and not _BUILDING:
-    _log.warning("planning_core: ahead-of-time kernels %s; numba compiles them on first use "
-                 "(or loads its cache): run `python -m planning_core.warmup` to build them",
-                 AOT_STATE)
+    import logging  # only for this notice (importing it cost every process ~3 ms)
+
+    logging.getLogger("planning_core").warning(
+        "planning_core: ahead-of-time kernels %s; numba compiles them on first use (or loads "
+        "its cache): run `python -m planning_core.warmup` to build them", AOT_STATE)
 
 
 def njit(**options: Any) -> Callable[[Callable], Callable]:

@@ -79,7 +79,7 @@ def max_on_intervals(
         deg = np.where(
             significant.any(axis=1), K - 2 - np.argmax(significant[:, ::-1], axis=1), 0
         )
-        for n in np.unique(deg):
+        for n in sorted(set(deg.tolist())):  # not np.unique: it imports numpy.ma (~30 ms)
             if n < 1:
                 continue
             rows = np.flatnonzero(deg == n)
@@ -200,9 +200,8 @@ def _stack_faces(
         raise CertificateError(
             f"segment_corridor: indices must lie in [0, {len(polytopes)}), got {sigma.tolist()}"
         )
-    used = np.unique(sigma)
     normed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for k in used.tolist():
+    for k in sorted(set(sigma.tolist())):  # not np.unique: it imports numpy.ma (~30 ms)
         A = np.asarray(polytopes[k][0], dtype=float)
         b = np.asarray(polytopes[k][1], dtype=float)
         if A.ndim != 2 or A.shape[1] != 3 or b.shape != (A.shape[0],):

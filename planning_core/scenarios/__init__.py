@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from importlib import resources
 
 from planning_core.scenarios.bench_maps import (
     bug_trap,
@@ -46,6 +45,8 @@ def load_scenario(name: str, **kwargs: int) -> dict:
     if name not in GENERATORS:
         raise KeyError(f"unknown scenario {name!r}; choose from {', '.join(scenario_names())}")
     if not kwargs:
+        from importlib import resources  # here: it imports tempfile and shutil (~15 ms)
+
         ref = resources.files("planning_core.scenarios").joinpath(f"{name}.json")
         if ref.is_file():
             return json.loads(ref.read_text(encoding="utf-8"))
