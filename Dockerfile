@@ -1,18 +1,39 @@
 # corridor-gcs service image: `python -m gcs_service serve` (default) or `... worker`.
-FROM python:3.11-slim
+#
+# Two stages: the build stage has a C compiler, installs the project into a virtual
+# environment and compiles the planner's kernels ahead of time (`python -m
+# planning_core.warmup`, a few minutes: it plans once with numba's JIT, builds
+# planning_core/_kernels_aot*.so and checks it gives the same plan); the runtime stage copies
+# that environment without the compiler, so the first plan of every process is as fast as any
+# other and numba never compiles at run time.
+FROM python:3.11-slim AS build
 
-ENV PYTHONDONTWRITEBYTECODE=1 \
-    PYTHONUNBUFFERED=1 \
-    NUMBA_CACHE_DIR=/tmp/numba-cache \
-    GCS_DATA_DIR=/data
-
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && rm -rf /var/lib/apt/lists/*
+ENV PYTHONUNBUFFERED=1 \
+    NUMBA_CACHE_DIR=/tmp/numba-cache
 WORKDIR /app
 COPY pyproject.toml README.md LICENSE ./
 COPY planning_core ./planning_core
 COPY gcs_service ./gcs_service
 COPY sim_bridge ./sim_bridge
-RUN pip install --no-cache-dir . \
-    && useradd --system --uid 10001 --home-dir /app gcs \
+RUN python -m venv /opt/venv \
+    && /opt/venv/bin/pip install --no-cache-dir . \
+    && /opt/venv/bin/python -m planning_core.warmup \
+    && /opt/venv/bin/python -c "from planning_core import _jit; import sys; print('kernels:', _jit.AOT_STATE); sys.exit(_jit.AOT_STATE != 'loaded')"
+
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    NUMBA_CACHE_DIR=/tmp/numba-cache \
+    GCS_DATA_DIR=/data \
+    PATH=/opt/venv/bin:$PATH
+
+COPY --from=build /opt/venv /opt/venv
+WORKDIR /app
+RUN useradd --system --uid 10001 --home-dir /app gcs \
     && mkdir -p /data && chown gcs /data
 
 USER gcs
