@@ -47,3 +47,15 @@ def test_the_window_is_flown_faster_than_with_the_seed_sto_and_still_certified()
     assert ours.certificate.feasible and seed.certificate.feasible
     assert ours.metrics.total_time_s < 0.9 * seed.metrics.total_time_s
     assert ours.metrics.max_speed <= v.v_max and ours.metrics.max_speed > 0.99 * v.v_max
+
+
+def test_forest_dense2_within_two_percent_of_gcopters_flight_time_at_its_jerk():
+    """Issue 14's quality goal on the hardest bench map, against GCOPTER's certified plan on
+    it (`bench/bench_gcopter.py`, --limit-scale 0.995: T 22.96 s, jerk 32.2 in BENCHMARKS.md):
+    flight time within +2 %, jerk within 1.2x, and the exact certificate."""
+    gcopter_time_s, gcopter_jerk = 22.96, 32.2
+    m = parse_mission(load_scenario("forest_dense2"))
+    vp = plan_vehicle(m.map, m.vehicles[0], m.planner)
+    assert vp.certificate.feasible and not vp.repairs
+    assert vp.metrics.total_time_s <= 1.02 * gcopter_time_s
+    assert vp.metrics.jerk_cost <= 1.2 * gcopter_jerk
