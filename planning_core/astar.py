@@ -69,8 +69,8 @@ def _astar(occ, start, goal, moves, need):
 
     Flat voxel indices; one byte per voxel holds the state (0 unseen, else 1 + the move that
     reached it, 27 for the start, + 128 once expanded), so the parent is the voxel one move
-    back and no parent array is needed. The search itself (`_search`) runs on a heap of fixed
-    capacity and returns when it may overflow; the heap grows here and the search resumes
+    back and no parent array is needed. The search itself (`_search`) runs on a 4-ary heap of
+    fixed capacity and returns when it may overflow; the heap grows here and the search resumes
     (arrays rebound inside the hot loop cost numba a reference count per use: half the time)."""
     nx, ny, nz = occ.shape
     n = nx * ny * nz
@@ -99,6 +99,7 @@ def _astar(occ, start, goal, moves, need):
     hk[0] = _octile(start[0] - goal[0], start[1] - goal[1], start[2] - goal[2])
     hv[0] = s
     size = 1
+    hk[size:size + 4] = np.inf  # sentinels after the last entry: no bounds tests on children
     expanded = 0
     while True:
         size, expanded, done = _search(flat, nx, ny, nz, t, goal[0], goal[1], goal[2], moves,
@@ -107,7 +108,7 @@ def _astar(occ, start, goal, moves, need):
             break
         nk = np.empty(2 * hk.shape[0])
         nv = np.empty(2 * hv.shape[0], dtype=np.int64)
-        nk[:size] = hk[:size]
+        nk[:size + 4] = hk[:size + 4]
         nv[:size] = hv[:size]
         hk = nk
         hv = nv
@@ -140,20 +141,23 @@ def _search(flat, nx, ny, nz, t, gx, gy, gz, moves, need, off, cost, g, mark, hk
     closed = 128
     cap = hk.shape[0]
     while size > 0:
-        if size + n_moves > cap:
+        if size + n_moves + 4 > cap:
             return size, expanded, False
-        # pop the smallest key (binary heap, inline: no call per step)
+        # pop the smallest key (a 4-ary heap, inline: no call per step, half a binary heap's
+        # levels; the smallest child picked without branches, which the sentinels allow)
         u = hv[0]
         size -= 1
         key = hk[size]
         val = hv[size]
+        hk[size] = np.inf
         i = 0
         while True:
-            c = 2 * i + 1
+            c = 4 * i + 1
             if c >= size:
                 break
-            if c + 1 < size and hk[c + 1] < hk[c]:
-                c += 1
+            a = c + (hk[c + 1] < hk[c])
+            b = c + 2 + (hk[c + 3] < hk[c + 2])
+            c = b if hk[b] < hk[a] else a
             if hk[c] >= key:
                 break
             hk[i] = hk[c]
@@ -204,8 +208,9 @@ def _search(flat, nx, ny, nz, t, gx, gy, gz, moves, need, off, cost, g, mark, hk
                 key = f - 1e-9 * ng
                 i = size
                 size += 1
+                hk[size + 3] = np.inf
                 while i > 0:
-                    p = (i - 1) // 2
+                    p = (i - 1) // 4
                     if hk[p] <= key:
                         break
                     hk[i] = hk[p]

@@ -147,3 +147,25 @@ def test_pruned_path_stays_in_free_space_and_walk_is_connected():
     assert not occ[walk[:, 0], walk[:, 1], walk[:, 2]].any()
     steps = np.abs(np.diff(walk, axis=0))
     assert steps.max() <= 1
+
+
+def test_a_search_that_outgrows_the_heap_is_still_optimal():
+    """The window map's search holds ~18 000 open entries (the heap starts at 4096 and grows
+    between calls of the search kernel): forward and backward searches find the same cost, a
+    connected path without corner cuts."""
+    from planning_core.mission import parse_mission
+    from planning_core.occupancy import build_occupancy
+    from planning_core.scenarios import load_scenario
+
+    m = parse_mission(load_scenario("window"))
+    v = m.vehicles[0]
+    grid = build_occupancy(m.map, v.radius_m)
+    fwd = astar(grid, np.asarray(v.start_m), np.asarray(v.goal_m))
+    bwd = astar(grid, np.asarray(v.goal_m), np.asarray(v.start_m))
+    assert _cost(fwd) == pytest.approx(_cost(bwd), rel=1e-12)
+    assert _cost(fwd) > 1.3 * np.linalg.norm(fwd[-1] - fwd[0])  # the wall forces a detour
+    assert np.all(np.abs(np.diff(fwd, axis=0)).max(axis=1) == 1)
+    occ = grid.occupied
+    for a, b in zip(fwd[:-1], fwd[1:], strict=True):
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        assert not occ[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].any()
