@@ -83,7 +83,7 @@ TIME_WEIGHT_STRAIGHT = 1.0
 TIME_WEIGHT_WINDING = 10.5  # 10 flew forest_dense2 2.1 % slower than GCOPTER (issue 14)
 BEND_STRAIGHT_PER_M = 0.02  # Σ(1 − cos θ) per metre of route at or below which it is straight
 BEND_WINDING_PER_M = 0.035  # ... at or above which it is winding
-PIECE_LENGTH_STRAIGHT_M = 8.0  # 4 m (the seed's) cost 30 % more STO time for no shorter flight
+PIECE_LENGTH_STRAIGHT_M = 4.0
 
 
 def route_bend_per_m(polyline_m: np.ndarray) -> float:
@@ -110,7 +110,7 @@ def route_sto_weights(polyline_m: np.ndarray) -> tuple[float, float]:
     """STO's time weight and piece length (m) for a route (the pruned path, (K, 3)).
 
     On a straight route the speed limit binds in the cruise and a larger time weight buys
-    little time for much jerk: weight 1, pieces of at most 8 m. On a winding one the time is
+    little time for much jerk: weight 1, pieces of at most 4 m. On a winding one the time is
     lost in the turns, where a larger weight (10.5) buys speed at moderate jerk, and one piece
     per box (no splitting) gives a smoother curve through them. In between, the weight grows
     linearly with the bend per metre (`route_bend_per_m`).
