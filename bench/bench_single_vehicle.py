@@ -57,11 +57,55 @@ def objective_eval_us(vp, repeats: int = 2000) -> float:
     return _median(samples)
 
 
+def search_stages(names: list[str], runs: int) -> list[dict]:
+    """Per map: occupancy, A* and line-of-sight pruning alone, CPU time (process time, which
+    other load inflates less than wall time), the minimum of `runs` after a warm-up; and the
+    A* expansions."""
+    from planning_core.astar import _MOVES, _NEED, _astar, _occ, prune_path
+
+    out = []
+    for name in names:
+        m = parse_mission(load_scenario(name))
+        v = m.vehicles[0]
+        start = np.asarray(v.start_m, float)
+        goal = np.asarray(v.goal_m, float)
+        grid = build_occupancy(m.map, v.radius_m)
+        s = grid.index_of(start.reshape(1, 3))[0]
+        t = grid.index_of(goal.reshape(1, 3))[0]
+        occ = _occ(grid)
+        path, expanded = _astar(occ, s, t, _MOVES, _NEED)
+        cpu: dict[str, list[float]] = {"occupancy": [], "astar": [], "prune": []}
+        for _ in range(runs):
+            c = time.process_time()
+            build_occupancy(m.map, v.radius_m)
+            cpu["occupancy"].append(time.process_time() - c)
+            c = time.process_time()
+            _astar(occ, s, t, _MOVES, _NEED)
+            cpu["astar"].append(time.process_time() - c)
+            c = time.process_time()
+            prune_path(grid, path, start, goal)
+            cpu["prune"].append(time.process_time() - c)
+        out.append({"map": name, "grid": list(grid.shape), "expanded": int(expanded),
+                    "path_voxels": len(path),
+                    **{f"{k}_cpu_ms_min": min(x) * 1e3 for k, x in cpu.items()},
+                    "astar_us_per_expansion": min(cpu["astar"]) * 1e6 / max(int(expanded), 1)})
+        print(f"{name}: A* {out[-1]['astar_cpu_ms_min']:.2f} ms CPU, {expanded} expansions",
+              file=sys.stderr)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--mission", help="mission file (default: the built-in forest)")
+    ap.add_argument("--search-maps", help="instead: occupancy, A* and pruning alone on these "
+                    "comma-separated scenarios (e.g. forest,forest_sparse,bug_trap,window)")
     args = ap.parse_args()
+    if args.search_maps:
+        print(json.dumps({"benchmark": "search_stages", "runs": args.runs,
+                          "maps": search_stages(args.search_maps.split(","), args.runs),
+                          "load_average": os.getloadavg(), "machine": machine()}))
+        return 0
     mission = (load_mission(args.mission) if args.mission
                else parse_mission(load_scenario("forest")))
     vehicle = mission.vehicles[0]
