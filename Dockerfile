@@ -13,15 +13,19 @@ RUN apt-get update \
     && rm -rf /var/lib/apt/lists/*
 ENV PYTHONUNBUFFERED=1 \
     NUMBA_CACHE_DIR=/tmp/numba-cache
-WORKDIR /app
+WORKDIR /src
 COPY pyproject.toml README.md LICENSE ./
 COPY planning_core ./planning_core
 COPY gcs_service ./gcs_service
 COPY sim_bridge ./sim_bridge
+# the warm-up runs outside /src, so that it imports (and builds the kernels into) the installed
+# package, not the source copy
 RUN python -m venv /opt/venv \
     && /opt/venv/bin/pip install --no-cache-dir . \
+    && cd /tmp \
     && /opt/venv/bin/python -m planning_core.warmup \
-    && /opt/venv/bin/python -c "from planning_core import _jit; import sys; print('kernels:', _jit.AOT_STATE); sys.exit(_jit.AOT_STATE != 'loaded')"
+    && /opt/venv/bin/python -c "import sys; from planning_core import _jit; \
+print('kernels:', _jit.AOT_STATE); sys.exit(_jit.AOT_STATE != 'loaded')"
 
 FROM python:3.11-slim
 
