@@ -225,21 +225,22 @@ def _mark_obstacle(ctx: _Grid, occupied: np.ndarray, ob: Obstacle) -> None:
 
 def _mark_cylinders(ctx: _Grid, occupied: np.ndarray, cylinders: list[CylinderObstacle]) -> None:
     """`_mark_obstacle` for every cylinder in one compiled call (a forest of 80 trees: 6 ms
-    of numpy calls before): the same sub-blocks and the same per-voxel arithmetic."""
-    params = np.empty((len(cylinders), 5))
+    of numpy calls before): the same sub-blocks (`_Grid.window`'s arithmetic, on arrays) and
+    the same per-voxel arithmetic."""
+    if not cylinders:
+        return
+    params = np.array([(ob.center_xy_m[0], ob.center_xy_m[1], ob.radius_m, ob.z_min_m,
+                        ob.z_max_m) for ob in cylinders], dtype=np.float64)
+    lo = (params[:, 0] - params[:, 2], params[:, 1] - params[:, 2], params[:, 3])
+    hi = (params[:, 0] + params[:, 2], params[:, 1] + params[:, 2], params[:, 4])
     wins = np.empty((len(cylinders), 6), dtype=np.int64)
-    for k, ob in enumerate(cylinders):
-        (cx, cy), R = ob.center_xy_m, ob.radius_m
-        params[k] = (cx, cy, R, ob.z_min_m, ob.z_max_m)
-        for a, (lo, hi) in enumerate(((cx - R, cx + R), (cy - R, cy + R),
-                                      (ob.z_min_m, ob.z_max_m))):
-            sl = ctx.window(a, float(lo), float(hi))
-            wins[k, 2 * a] = sl.start
-            wins[k, 2 * a + 1] = sl.stop
-    if len(cylinders):
-        _cylinder_blocks(occupied, ctx.cube_lo[0], ctx.cube_hi[0], ctx.cube_lo[1],
-                         ctx.cube_hi[1], ctx.cube_lo[2], ctx.cube_hi[2], params, wins,
-                         float(ctx.thr2))
+    for a in range(3):
+        i0 = np.floor((lo[a] - ctx.r - ctx.origin[a]) / ctx.res).astype(np.int64) - 1
+        i1 = np.ceil((hi[a] + ctx.r - ctx.origin[a]) / ctx.res).astype(np.int64) + 1
+        wins[:, 2 * a] = np.maximum(i0, 0)
+        wins[:, 2 * a + 1] = np.minimum(np.maximum(i1, 0), ctx.shape[a])
+    _cylinder_blocks(occupied, ctx.cube_lo[0], ctx.cube_hi[0], ctx.cube_lo[1], ctx.cube_hi[1],
+                     ctx.cube_lo[2], ctx.cube_hi[2], params, wins, float(ctx.thr2))
 
 
 @njit(cache=True)
