@@ -103,9 +103,14 @@ def test_planner_and_fleet_commands_parse(compose):
 
 
 def test_dockerfile_installs_every_package_and_serves():
+    import tomllib
+
     text = (ROOT / "Dockerfile").read_text(encoding="utf-8")
-    for pkg in ("planning_core", "gcs_service", "sim_bridge"):
-        assert f"COPY {pkg}" in text
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    packages = [p.rstrip("*") for p in meta["tool"]["setuptools"]["packages"]["find"]["include"]]
+    assert {"planning_core", "gcs_service", "sim_bridge"} <= set(packages)
+    for pkg in packages:  # every package the project installs is in the image
+        assert f"COPY {pkg} " in text, pkg
     assert "pip install" in text and "/readyz" in text
     assert '"-m", "gcs_service", "serve"' in text
 
