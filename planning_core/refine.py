@@ -17,7 +17,7 @@ from planning_core.corridor import Corridor
 from planning_core.fixed_time import FixedTimeProblem, FixedTimeResult
 from planning_core.mission import VehicleSpec
 from planning_core.solve import solve
-from planning_core.sto import StoParams, StoProblem, StoResult, optimize_sto
+from planning_core.sto import StoParams, StoProblem, StoResult, optimise_sto
 from planning_core.timing import stop_and_go
 from planning_core.trajectory import PiecewisePolynomial
 from planning_core.vehicle_plan import certify_on_corridor, stretch_trajectory
@@ -79,7 +79,7 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
     corridor. Frozen masks are honoured.
     """
     start_time = vehicle.t0_s if t0_s is None else t0_s
-    sto = optimize_sto(problem, waypoints_m, durations_s, params, free_waypoints, free_durations)
+    sto = optimise_sto(problem, waypoints_m, durations_s, params, free_waypoints, free_durations)
     traj = PiecewisePolynomial(sto.durations_s, sto.coefficients, start_time)
     cert = certify_on_corridor(traj, corridor, sigma, vehicle)
     raw_cert = cert
@@ -100,7 +100,7 @@ def optimise_and_certify(problem: StoProblem, corridor: Corridor, sigma: np.ndar
                          corridor_margin_m=params.corridor_margin_m + 0.03,
                          max_phases=2)
         label = f"corridor weight x100, margin {params.corridor_margin_m:.2f} m"
-        retry = optimize_sto(problem, sto.waypoints_m, sto.durations_s, params, free_waypoints,
+        retry = optimise_sto(problem, sto.waypoints_m, sto.durations_s, params, free_waypoints,
                              free_durations)
         if retry.status == "failed":
             repairs.append(f"{label}: STO failed, kept the curve before")

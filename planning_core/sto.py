@@ -513,14 +513,14 @@ def _sto_phases_flat(x, x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail,
                      weights, growth, max_phases, tolerance, memory, max_iterations, ftol,
                      gtol):
     """`_sto_phases` with the problem data as separate arguments (one fixed signature for the
-    ahead-of-time build); see `optimize_sto` for their meaning."""
+    ahead-of-time build); see `optimise_sto` for their meaning."""
     data = (x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K, w_j, w_t,
             v_lim, a_lim, kind, margin, gq, gT, viol, integral, nfev)
     return _sto_phases(x, data, weights, growth, max_phases, tolerance, memory,
                        max_iterations, ftol, gtol)
 
 
-def optimize_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
+def optimise_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,
                  params: StoParams = StoParams(), free_waypoints: np.ndarray | None = None,
                  free_durations: np.ndarray | None = None) -> StoResult:
     """Run STO from an initial guess (waypoints (N-1, 3), durations (N,)).

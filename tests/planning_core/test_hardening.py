@@ -98,7 +98,7 @@ def test_sto_iterates_stay_in_their_guard_box_under_huge_weights():
     problem, params = _corridor_problem(1e10)
     q0 = np.array([[3.5, 0.9, 0.9], [5.5, 0.5, 0.5]])
     T0 = np.array([0.05, 20.0, 0.05])
-    res = sto.optimize_sto(problem, q0, T0, params, free_waypoints=np.array([True, False]),
+    res = sto.optimise_sto(problem, q0, T0, params, free_waypoints=np.array([True, False]),
                            free_durations=np.array([False, True, True]))
     lo, hi, t_hi = sto.iterate_bounds(problem, q0, T0)
     assert np.all(np.isfinite(res.coefficients))
@@ -113,7 +113,7 @@ def test_a_non_finite_objective_is_a_failed_status_not_an_exception():
     problem, params = _corridor_problem(1e4)
     params = replace(params, weight_time=float("nan"))
     q0 = np.array([[3.5, 0.5, 0.5], [5.5, 0.5, 0.5]])
-    res = sto.optimize_sto(problem, q0, np.array([1.0, 1.0, 1.0]), params)
+    res = sto.optimise_sto(problem, q0, np.array([1.0, 1.0, 1.0]), params)
     assert res.status == "failed" and not res.success
     assert "non-finite" in res.message
     assert np.allclose(res.waypoints_m, q0)  # the last finite iterate: the initial guess

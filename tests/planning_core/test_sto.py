@@ -9,7 +9,7 @@ from planning_core.sto import (
     StoProblem,
     T_to_tau,
     _dT_dtau,
-    optimize_sto,
+    optimise_sto,
     sto_objective,
     tau_to_T,
 )
@@ -88,7 +88,7 @@ def test_time_map_is_smooth_positive_and_invertible():
 def test_sto_reaches_sampled_feasibility_in_a_bent_corridor():
     problem = _two_box_problem()
     q0 = np.array([[3.0, 1.0, 1.0], [5.0, 1.0, 1.0], [5.0, 4.0, 1.0]])
-    res = optimize_sto(problem, q0, np.full(4, 1.5), StoParams())
+    res = optimise_sto(problem, q0, np.full(4, 1.5), StoParams())
     assert res.success, res
     assert max(res.sampled_violation) <= 1e-4
     assert res.durations_s.sum() > 4.0  # 8 m of corridor at <= 2 m/s
@@ -100,7 +100,7 @@ def test_frozen_variables_keep_their_values():
     T0 = np.array([2.0, 1.5, 1.5, 2.0])
     free_q = np.array([True, False, False])
     free_T = np.array([False, False, True, True])
-    res = optimize_sto(problem, q0, T0, StoParams(), free_waypoints=free_q, free_durations=free_T)
+    res = optimise_sto(problem, q0, T0, StoParams(), free_waypoints=free_q, free_durations=free_T)
     np.testing.assert_array_equal(res.waypoints_m[1:], q0[1:])
     np.testing.assert_allclose(res.durations_s[:2], T0[:2], rtol=1e-12)
     assert not np.allclose(res.waypoints_m[0], q0[0])
@@ -173,7 +173,7 @@ def test_compiled_sto_driver_matches_the_python_lbfgs_bit_for_bit():
     q0 = np.array([[3.0, 1.0, 1.0], [5.0, 1.0, 1.0], [5.0, 4.0, 1.0]])
     T0 = np.full(4, 1.5)
     params = StoParams()
-    res = optimize_sto(problem, q0, T0, params)
+    res = optimise_sto(problem, q0, T0, params)
     q_ref, T_ref, nfev_ref = _python_reference_sto(problem, q0, T0, params)
     assert res.evaluations == nfev_ref
     np.testing.assert_array_equal(res.waypoints_m, q_ref)
