@@ -394,6 +394,19 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         expect(page.locator("#tl-phase")).to_have_text("return (uav_0)")
         page.wait_for_timeout(1500)
         screenshots(page, "04-uav_0-returning")
+        # its return stopped: Hold asks, naming it; it holds where it comes to rest, then
+        # Return sends it on again
+        page.once("dialog", accept)
+        hold0.click()
+        expect(hold0).to_be_disabled(timeout=30_000)
+        expect(hold0).to_have_attribute("data-why", "already holding")
+        assert "Hold uav_0 only" in dialogs[-1] and "hold where it comes to rest" in dialogs[-1]
+        expect(status).to_have_attribute("data-status", "aborted", timeout=30_000)
+        assert fleet.vehicles[0].state.armed and fleet.vehicles[0].state.in_air
+        page.once("dialog", accept)
+        return0.click()
+        expect(status).to_have_attribute("data-status", "returning")
+        expect(r0.locator("[data-testid=v-task]")).to_have_text("returning alone")
         # home and landed alone; the mission holds the others again, aborted
         expect(r0.locator("[data-testid=v-armed]")).to_have_text("disarmed", timeout=120_000)
         expect(status).to_have_attribute("data-status", "aborted", timeout=60_000)
@@ -406,16 +419,30 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
                                             timeout=10).json()["vehicles"]}
         assert sv["uav_0"]["task"] == "landed" and sv["uav_1"]["task"] == "holding"
 
+        # one vehicle lands where it holds: asked first, naming it; down a certified column
+        land1 = r1.locator("[data-testid=v-land]")
+        expect(land1).to_be_enabled()
+        page.once("dialog", accept)
+        land1.click()
+        expect(r1.locator("[data-testid=v-armed]")).to_have_text("disarmed", timeout=120_000)
+        assert "Land uav_1 only" in dialogs[-1] and "land straight below" in dialogs[-1]
+        expect(status).to_have_attribute("data-status", "aborted", timeout=60_000)
+        assert not fleet.vehicles[1].state.armed and not fleet.vehicles[1].state.in_air
+        assert fleet.vehicles[2].state.armed and fleet.vehicles[2].state.in_air
+        expect(r1.locator("[data-testid=v-return]")).to_have_attribute("data-why", "landed")
+
         # return: asked first, then a planned leg home and a landing for the two others
         expect(page.locator("#return-btn")).to_be_enabled()
         expect(page.locator("#land-btn")).to_be_enabled()
         page.once("dialog", accept)
         page.click("#return-btn")
         expect(status).to_have_attribute("data-status", "landed", timeout=120_000)
-        assert len(dialogs) == 5 and "take-off point" in dialogs[-1]
+        assert len(dialogs) == 8 and "take-off point" in dialogs[-1]
         assert all(not v.state.armed and not v.state.in_air for v in fleet.vehicles)
         expect(page.locator("#return-btn")).to_be_disabled()
-        expect(page.locator("#map-xy")).to_have_attribute("data-legs", "6")  # and the returns
+        # the three approaches and the returns flown: uav_0's and uav_2's (uav_1 landed where
+        # it held, on no leg)
+        expect(page.locator("#map-xy")).to_have_attribute("data-legs", "5")
         expect(page.locator("#tl-phase")).to_have_text("landed")
         expect(events.filter(has_text="disarmed").first).to_be_visible()
         expect(page.locator("#alarm")).to_be_hidden()  # acknowledged: not raised again
