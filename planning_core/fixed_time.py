@@ -23,11 +23,12 @@ __all__ = ["CERT_TOL", "STATUS_MESSAGES", "FixedTimeProblem", "FixedTimeResult"]
 #: the exact certificate's tolerance every fixed-time backend checks its result at
 CERT_TOL = 1e-6
 
-#: what each status means, in words (`FixedTimeResult.message` when the backend gives none)
+#: what each status means, in words (`FixedTimeResult.message` when the backend gives none);
+#: whether the exact certificate holds is `FixedTimeResult.success`, not the status
 STATUS_MESSAGES = {
-    "solved": "solved, and the exact certificate holds",
-    "solved_inaccurate": "solved to a loose tolerance, and the exact certificate holds",
-    "optimal": "solved to optimality (within the gap limit), and the exact certificate holds",
+    "solved": "the solver found a solution",
+    "solved_inaccurate": "the solver found a solution to a loose tolerance",
+    "optimal": "solved to optimality (within the gap limit)",
     "node_limit": "the node budget ended the search: the best plan found, with its gap",
     "node_limit_no_solution": "the node budget ended the search before any plan was found",
     "time_limit": "the outer wall-clock net ended the solve (machine-dependent)",
