@@ -380,12 +380,7 @@ class MavlinkExecution:
             if missing:
                 raise ServiceError(409, f"{missing[0]}: its launch point is not known",
                                    f"vehicles.{missing[0]}")
-            positions = {k: p for k, p in self._positions(run).items() if k in
-                         {v.id for v in fleet}}
-            targets = {v.id: v.takeoff_enu_m for v in fleet}
-            trajs = await plan_return(_only(run.mission, positions), positions,
-                                      targets,  # type: ignore[arg-type]
-                                      self.config.leg_margin_m)
+            trajs = await self._plan_return(run, fleet)
             t0_clock = await self._reserve(run, trajs, launch, self._mode_lead_s())
         except BaseException:
             run.done = True
@@ -925,6 +920,16 @@ class MavlinkExecution:
             v.link.use_global_setpoints(origin if self.config.global_setpoints
                                         and run.origin is not None else None)
 
+    async def _plan_return(self, run: MissionRun, fleet: Sequence[VehicleRun]
+                           ) -> dict[str, PiecewisePolynomial]:
+        """Certified legs for `fleet` from where they are to their take-off points."""
+        ids = {v.id for v in fleet}
+        positions = {k: p for k, p in self._positions(run).items() if k in ids}
+        targets = {v.id: v.takeoff_enu_m for v in fleet}
+        return await plan_return(_only(run.mission, positions), positions,
+                                 targets,  # type: ignore[arg-type]
+                                 self.config.leg_margin_m)
+
     def _positions(self, run: MissionRun) -> dict[str, np.ndarray]:
         out = {}
         for v in run.vehicles:
@@ -1108,12 +1113,7 @@ class MavlinkExecution:
             run.phase = "holding"
             await asyncio.gather(*(pilot.hold_at_end(v) for v in fleet))
             fleet = run.fleet()
-            positions = {k: p for k, p in self._positions(run).items() if k in
-                         {v.id for v in fleet}}
-            targets = {v.id: v.takeoff_enu_m for v in fleet}
-            trajs = await plan_return(_only(run.mission, positions), positions,
-                                      targets,  # type: ignore[arg-type]
-                                      self.config.leg_margin_m)
+            trajs = await self._plan_return(run, fleet)
             t0 = await self._reserve(run, trajs, "earliest", self._mode_lead_s())
             self._install(run, trajs, t0, "return")
             run.phase = "return"

@@ -22,7 +22,6 @@ from __future__ import annotations
 import collections
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -39,6 +38,7 @@ from planning_core.document import plan_document
 from planning_core.mission import parse_mission
 from planning_core.pipeline import plan_mission
 from tests.gcs_service.conftest import FAULTY, small_mission
+from tests.gcs_service.test_processes import _stop
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
@@ -55,16 +55,6 @@ def _spawn(args: list[str], log: Path, secrets: dict[str, str]) -> subprocess.Po
     with log.open("ab") as f:
         return subprocess.Popen([sys.executable, "-m", "gcs_service", *args], cwd=ROOT,
                                 env=env, stdout=subprocess.DEVNULL, stderr=f)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def _records(log: Path) -> list[dict]:
