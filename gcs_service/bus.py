@@ -166,9 +166,33 @@ class ZenohBus:
         reported: set[str] = set()  # planners reported alive
         services: set[str] = set()
 
+        pending: set[str] = set()  # planner tokens being checked for a station's
+
+        def report(name: str, alive: bool) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop closed
+                loop.call_soon_threadsafe(on_change, name, alive)
+
+        def confirm_planner(name: str) -> None:
+            # a new planner token: a station's service token, declared before its planner
+            # token, may still be on its way through a router — ask for it before reporting
+            with contextlib.suppress(Exception):  # the session closing: decide on what is seen
+                if self._session is not None and any(
+                        r.ok is not None for r in self._session.liveliness().get(
+                            f"{self.prefix}/alive/service/{name}", timeout=1.0)):
+                    with lock:
+                        services.add(name)
+            with lock:
+                if name not in pending:  # gone meanwhile
+                    return
+                pending.discard(name)
+                if name in services or name in reported:
+                    return
+                reported.add(name)
+            report(name, True)
+
         def on_alive(sample: zenoh.Sample) -> None:
-            # one subscriber for both kinds: a station's service token, declared before its
-            # planner token, mostly arrives before it; if not, the planner is taken back
+            # one subscriber for both kinds; a planner that turns out to be a station (its
+            # service token seen after its planner token) is taken back
             kind, _, name = str(sample.key_expr).rpartition("/")
             alive = sample.kind == zenoh.SampleKind.PUT
             with lock:
@@ -177,12 +201,21 @@ class ZenohBus:
                     if not alive or name not in reported:
                         return
                     alive = False
-                elif not kind.endswith("/planner") or (alive and name in services) or \
-                        (not alive and name not in reported):
+                elif not kind.endswith("/planner") or (alive and name in services):
                     return
+                elif not alive:
+                    pending.discard(name)
+                    if name not in reported:
+                        return
+                elif self._session is not None:  # checked off the subscriber's thread
+                    pending.add(name)
+                    try:
+                        self._io.submit(confirm_planner, name)
+                        return
+                    except RuntimeError:  # the executor shut down: report as seen
+                        pending.discard(name)
                 (reported.add if alive else reported.discard)(name)
-            with contextlib.suppress(RuntimeError):  # the loop closed
-                loop.call_soon_threadsafe(on_change, name, alive)
+            report(name, alive)
 
         def declare() -> None:
             assert self._session is not None
