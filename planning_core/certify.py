@@ -295,7 +295,8 @@ def _local_polys(traj: PiecewisePolynomial, starts: np.ndarray, mids: np.ndarray
     breaks = traj.breakpoints_s
     idx = np.clip(np.searchsorted(breaks, mids, side="right") - 1, 0, traj.num_pieces - 1)
     h = starts - breaks[idx]
-    out = np.einsum("kmj,kaj->kam", _shift_matrix(h, traj.degree), traj.coefficients[idx])
+    out: np.ndarray = np.einsum("kmj,kaj->kam", _shift_matrix(h, traj.degree),
+                                traj.coefficients[idx])
     before = mids < breaks[0]
     after = mids > breaks[-1]
     out[before | after] = 0.0
