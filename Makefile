@@ -5,7 +5,7 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv browser postgres
+.PHONY: demo test lint bench clean venv browser postgres lower-bounds
 
 venv: $(STAMP)
 
@@ -43,8 +43,17 @@ test: $(STAMP) browser postgres
 	@echo "pytest: the end-to-end flights (minutes; not traced for coverage: tracing would slow the simulated fleet's real-time loops)"
 	$(VPY) -m pytest -v -o console_output_style=count tests/e2e
 
+# The lower bounds declared in pyproject.toml still install and pass the library and service
+# tests: a second venv pinned to them (tools/lower_bounds.py); the kernels by numba's JIT there,
+# since the ahead-of-time module in the source tree belongs to .venv's numba and numpy.
+lower-bounds:
+	test -x .venv-lower/bin/python || $(PY) -m venv .venv-lower
+	$(PY) tools/lower_bounds.py > .venv-lower/constraints.txt
+	.venv-lower/bin/pip install --quiet -c .venv-lower/constraints.txt -e '.[dev]'
+	PLANNING_CORE_NO_AOT=1 .venv-lower/bin/python -m pytest -q tests/planning_core tests/gcs_service
+
 bench: $(STAMP)
 	$(VPY) bench/bench_single_vehicle.py
 
 clean:
-	rm -rf $(VENV) var .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-lower var .pytest_cache .ruff_cache
