@@ -1,7 +1,7 @@
 """The PostgreSQL back-end of the store (psycopg 3 and its connection pool).
 
 Several service instances share one database: missions, plans, events, the airspace ledger and
-the instances' leases. Same schema and migrations as SQLite (`gcs_service.store._MIGRATIONS`,
+the instances' leases. Same schema and migrations as SQLite (`gcs_service.store_schema.MIGRATIONS`,
 translated: REAL → DOUBLE PRECISION, AUTOINCREMENT keys → BIGSERIAL, plus an insertion-order
 column `missions.seq`), run under an advisory lock so that instances starting together
 migrate once. Transactions are READ COMMITTED; the launch decision takes the site's ledger
@@ -20,7 +20,8 @@ import psycopg
 from psycopg import errors as pg_errors
 from psycopg_pool import ConnectionPool, PoolTimeout
 
-from gcs_service.store import MissionRecord, SqlStore, StoreError, _Exec
+from gcs_service.store_missions import SqlStore
+from gcs_service.store_records import Exec, MissionRecord, StoreError
 
 SCHEMA_LOCK_KEY = 0x6763_7301  # advisory lock ids: schema migrations, the site's ledger
 LEDGER_LOCK_KEY = 0x6763_7302
@@ -90,16 +91,16 @@ class PostgresStore(SqlStore):
         self.pool.close()
 
     @contextmanager
-    def _tx(self) -> Iterator[_Exec]:
+    def _tx(self) -> Iterator[Exec]:
         with self.pool.connection() as conn, conn.transaction():
             yield _PgExec(conn)
 
     @contextmanager
-    def _read(self) -> Iterator[_Exec]:
+    def _read(self) -> Iterator[Exec]:
         with self.pool.connection() as conn:
             yield _PgExec(conn)
 
-    def _now(self, c: _Exec) -> float:
+    def _now(self, c: Exec) -> float:
         return float(c.execute("SELECT extract(epoch FROM clock_timestamp())").fetchone()[0])
 
     def _migration_statements(self, script: str, index: int) -> list[str]:
@@ -108,11 +109,11 @@ class PostgresStore(SqlStore):
             out.append("ALTER TABLE missions ADD COLUMN seq BIGSERIAL")
         return out
 
-    def _lock_schema(self, c: _Exec) -> None:
+    def _lock_schema(self, c: Exec) -> None:
         c.execute("SELECT pg_advisory_xact_lock(?)", (SCHEMA_LOCK_KEY,))
 
     @contextmanager
-    def ledger(self) -> Iterator[_Exec]:
+    def ledger(self) -> Iterator[Exec]:
         """A transaction holding the site's ledger lock (advisory, released at its end);
         waits at most LEDGER_LOCK_TIMEOUT_S for another instance's decision."""
         with self._tx() as c:

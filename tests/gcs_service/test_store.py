@@ -78,11 +78,11 @@ def test_store_refuses_a_newer_schema(database_url: str, tmp_path: Path) -> None
 
 def test_idempotency_keys_expire_after_their_ttl(database_url: str, tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    import gcs_service.store as store_module
+    import gcs_service.store_missions as missions_module
 
     store = _open(database_url, tmp_path)
     clock = {"now": 1000.0}
-    monkeypatch.setattr(store_module.time, "time", lambda: clock["now"])
+    monkeypatch.setattr(missions_module.time, "time", lambda: clock["now"])
     first, created = store.create_mission("m", {"a": 1}, "d1", "http", "key", 60.0)
     clock["now"] += 59.0
     again, created_again = store.create_mission("m", {"a": 1}, "d1", "http", "key", 60.0)
