@@ -4,7 +4,8 @@
 so that numba's caches are loaded before the first real plan). A job goes to one idle worker over
 a pipe; the event loop watches the pipe and the process sentinel, so a worker that crashes
 (`os._exit`, a segfault) or exceeds the time limit is killed and replaced, and the job fails
-with a clear error, while the service keeps running.
+with a clear error, while the service keeps running. What goes over the pipe is typed
+(`gcs_service.worker_messages`).
 
 This module is imported by the spawned workers: keep its imports light.
 """
@@ -26,9 +27,17 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
-from typing import Any
 
 from gcs_service.errors import ErrorInfo, GcsError, planning_error_info
+from gcs_service.worker_messages import (
+    FromWorker,
+    PlanDone,
+    PlanFailed,
+    PlanRequest,
+    StopWorker,
+    ToWorker,
+    WorkerReady,
+)
 
 log = logging.getLogger("gcs_service.jobs")
 
@@ -113,21 +122,22 @@ def _worker_main(conn: Connection, planner_function: str, warmup: bool, parent_p
     t0 = time.perf_counter()
     if warmup:
         plan_job(WARMUP_MISSION)
-    conn.send(("ready", time.perf_counter() - t0))
+    conn.send(WorkerReady(time.perf_counter() - t0))
     while True:
         try:
-            msg = conn.recv()
+            msg: ToWorker = conn.recv()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if not isinstance(msg, PlanRequest):  # StopWorker
             return
-        job_id, document = msg
         t1 = time.perf_counter()
+        reply: PlanDone | PlanFailed
         try:
-            reply: tuple = (job_id, "ok", fn(document), time.perf_counter() - t1)
+            reply = PlanDone(msg.job_id, fn(msg.document), time.perf_counter() - t1)
+        # broad: whatever the planner function raises is the job's failure, not the worker's
         except Exception as exc:
-            reply = (job_id, "error", planning_error_info(exc).to_json(), time.perf_counter() - t1,
-                     f"{type(exc).__name__}: {exc}")
+            reply = PlanFailed(msg.job_id, planning_error_info(exc), time.perf_counter() - t1,
+                               f"{type(exc).__name__}: {exc}")
         try:
             conn.send(reply)
         except (OSError, ValueError):
@@ -274,7 +284,13 @@ class WorkerPool:
             await asyncio.sleep(1.0)
             self._spawn()
             return
-        worker.warm_s = float(msg[1])
+        if not isinstance(msg, WorkerReady):
+            log.error("planner worker spoke out of turn", extra={"fields": {
+                "worker": worker.number, "message": type(msg).__name__}})
+            await self._retire(worker)
+            self._spawn()
+            return
+        worker.warm_s = float(msg.warm_s)
         self.stats.warm_s.append(worker.warm_s)
         log.info("planner worker ready", extra={"fields": {
             "worker": worker.number, "pid": worker.process.pid, "warm_s": round(worker.warm_s, 3)}})
@@ -283,7 +299,7 @@ class WorkerPool:
             self._initial_ready.set()
         self._idle.put(worker)
 
-    async def _receive(self, worker: _Worker, timeout_s: float) -> Any:
+    async def _receive(self, worker: _Worker, timeout_s: float) -> FromWorker:
         """The next message from the worker; raises _WorkerDiedError or TimeoutError."""
         loop = asyncio.get_running_loop()
         fut: asyncio.Future = loop.create_future()
@@ -331,7 +347,7 @@ class WorkerPool:
             task.cancel()
         for w in list(self._workers):
             with contextlib.suppress(OSError, ValueError):
-                w.conn.send(None)
+                w.conn.send(StopWorker())
         deadline = time.monotonic() + 3.0
         for w in list(self._workers):
             await asyncio.to_thread(w.process.join, max(0.0, deadline - time.monotonic()))
@@ -374,7 +390,7 @@ class WorkerPool:
                 return JobResult(False, error=ErrorInfo(None, "the deadline passed before "
                                                         "planning began"), worker=worker.number)
         try:
-            worker.conn.send((job_id, document))
+            worker.conn.send(PlanRequest(job_id, document))
             msg = await self._receive(worker, timeout_s)
         except TimeoutError:  # before OSError, of which it is a subclass
             self.stats.timed_out += 1
@@ -403,10 +419,14 @@ class WorkerPool:
             self._spawn()
             raise
         self._idle.put(worker)
-        _, kind, payload, elapsed = msg[:4]
-        if kind == "ok":
-            return JobResult(True, result=payload, elapsed_s=elapsed, worker=worker.number)
-        if len(msg) > 4:
-            log.info("plan failed", extra={"fields": {"worker": worker.number, "reason": msg[4]}})
-        return JobResult(False, error=ErrorInfo(payload.get("field"), payload["message"]),
-                         elapsed_s=elapsed, worker=worker.number)
+        if isinstance(msg, PlanDone):
+            return JobResult(True, result=msg.result, elapsed_s=msg.elapsed_s,
+                             worker=worker.number)
+        if isinstance(msg, PlanFailed):
+            log.info("plan failed", extra={"fields": {"worker": worker.number,
+                                                      "reason": msg.reason}})
+            return JobResult(False, error=msg.error, elapsed_s=msg.elapsed_s,
+                             worker=worker.number)
+        return JobResult(False, error=ErrorInfo(None, "the planner worker answered out of turn "
+                                                f"({type(msg).__name__})"),
+                         worker=worker.number)

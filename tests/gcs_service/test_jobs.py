@@ -75,3 +75,47 @@ def test_a_pool_plans_isolates_faults_and_replaces_its_workers() -> None:
             await pool.close()
 
     asyncio.run(scenario())
+
+
+def test_a_worker_speaks_the_typed_protocol() -> None:
+    """A real spawned worker, driven over its pipe message by message."""
+    import multiprocessing
+    import os
+
+    from gcs_service.errors import ErrorInfo
+    from gcs_service.jobs import _worker_main
+    from gcs_service.worker_messages import (
+        PlanDone,
+        PlanFailed,
+        PlanRequest,
+        StopWorker,
+        WorkerReady,
+    )
+
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=True)
+    proc = ctx.Process(target=_worker_main, args=(child, FAULTY, False, os.getpid()),
+                       daemon=True)
+    proc.start()
+    child.close()
+    try:
+        assert parent.poll(120)
+        ready = parent.recv()
+        assert isinstance(ready, WorkerReady) and ready.warm_s >= 0.0
+        parent.send(PlanRequest(7, small_mission("boom")))
+        failed = parent.recv()
+        assert isinstance(failed, PlanFailed) and failed.job_id == 7
+        assert failed.error == ErrorInfo(None, "internal planner error (RuntimeError); see the "
+                                         "service log")
+        assert failed.reason == "RuntimeError: secret internal detail"  # for the log only
+        parent.send(PlanRequest(8, small_mission("fine")))
+        done = parent.recv()
+        assert isinstance(done, PlanDone) and done.job_id == 8
+        assert done.result["plan"]["certificate"]["feasible"] is True
+        parent.send(StopWorker())
+        proc.join(30)
+        assert proc.exitcode == 0
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        parent.close()
