@@ -13,6 +13,9 @@ stored missions to the other planners' `p/planners/{instance}/plan` (`watch_plan
 `plan_on`). A station's own planner token is not a planner node's: on a shared router the other
 stations' (those that also hold `p/alive/service/{instance}`) are left out.
 
+A planner that cannot take a query now (it is stopping) answers `reply_err` with
+`{"error": {...}, "retry": true}`: ask again, or another planner (`PlanReply.retry`).
+
 Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
 token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
 the bare token. Callbacks run on a Zenoh (Rust) thread: they only copy bytes and hand the work to
@@ -40,7 +43,8 @@ import zenoh
 from gcs_service.errors import error_body
 from gcs_service.zenoh_auth import ZenohAuth, make_config, open_session
 
-__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config"]
+__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config",
+           "retry_body"]
 
 if TYPE_CHECKING:
     from gcs_service.settings import Settings
@@ -316,7 +320,7 @@ class ZenohBus:
         payload, att = _bytes_of(query.payload), parse_attachment(_bytes_of(query.attachment))
         if not self._hand_off(self._handle_query, query, payload, att):
             self._done("query")
-            self._reply_sync(query, False, error_body(None, "service is shutting down"))
+            self._reply_sync(query, False, retry_body("service is shutting down"))
 
     @property
     def in_flight(self) -> dict[str, int]:
@@ -403,13 +407,20 @@ class ZenohBus:
 # ---------------------------------------------------------------- client side
 
 
+def retry_body(message: str) -> dict:
+    """The error reply of a planner that cannot take the query now: ask again or elsewhere."""
+    return {**error_body(None, message), "retry": True}
+
+
 @dataclass(frozen=True)
 class PlanReply:
-    """Answer of a planner: `ok` with the plan document, or the error object."""
+    """Answer of a planner: `ok` with the plan document, or the error object; `retry`: the
+    planner could not take the query now (it is stopping), nothing is wrong with the mission."""
 
     ok: bool
     body: dict
     instance: str | None
+    retry: bool = False
 
 
 def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: dict,
@@ -429,7 +440,9 @@ def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: di
             return PlanReply(True, json.loads(_bytes_of(r.ok.payload)),
                              att.get("instance", instance))
         if r.err is not None:
-            return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+            body = json.loads(_bytes_of(r.err.payload))
+            return PlanReply(False, body, instance,
+                             retry=isinstance(body, dict) and body.get("retry") is True)
     return None
 
 

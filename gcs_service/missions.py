@@ -412,8 +412,7 @@ class MissionService:
         reply = await self.bus.plan_on(instance, rec.document, None,
                                        self.settings.plan_timeout_s)
         error = (reply.body.get("error") or {}) if reply is not None and not reply.ok else {}
-        if reply is None or error.get("field") == "attachment.token" or \
-                "shutting down" in str(error.get("message", "")):
+        if reply is None or reply.retry or error.get("field") == "attachment.token":
             log.warning("remote planner did not plan; mission back in the queue", extra={
                 "fields": {"mission_id": mission_id, "planner": instance,
                            "reason": error.get("message", "no answer")}})

@@ -108,3 +108,34 @@ def test_liveliness_tokens(zsession: zenoh.Session, server: ServerThread) -> Non
     keys = {str(r.ok.key_expr) for r in zsession.liveliness().get("gcs/alive/**", timeout=5)
             if r.ok is not None}
     assert f"gcs/alive/service/{inst}" in keys and f"gcs/alive/planner/{inst}" in keys
+
+
+def test_a_stopping_planner_says_ask_again_and_the_asker_reads_it_typed() -> None:
+    """A bus whose event loop is gone (the service stopping) but whose session still answers:
+    the reply is an error with `retry`, read as `PlanReply.retry`, not from its text."""
+    import asyncio
+
+    from corridor_gcs.harness import free_port
+    from gcs_service.bus import ZenohBus, ask_planner, make_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = ZenohBus("gcs-stop", "p-stop", [endpoint], [])
+
+    async def never(payload: bytes, attachment: dict) -> tuple[bool, dict]:
+        raise AssertionError("the handler must not run")
+
+    loop = asyncio.new_event_loop()
+    loop.run_until_complete(bus.open(on_plan=never, role="planner"))
+    loop.close()  # the service's loop ended; its session is still up
+    session = zenoh.open(make_config([], [endpoint], None))
+    try:
+        reply = ask_planner(session, "gcs-stop", "p-stop", small_mission("late"), None, 10.0)
+        assert reply is not None and not reply.ok and reply.retry
+        assert reply.body["error"]["field"] is None
+        answered = ask_planner(session, "gcs-stop", "nobody", small_mission("x"), None, 1.0)
+        assert answered is None
+    finally:
+        session.close()
+        bus._close_sync()
+        bus._io.shutdown(wait=True)
+        bus._queries.shutdown(wait=False)
