@@ -16,15 +16,17 @@ projection (``ned_from_geodetic`` / ``geodetic_from_ned``).
 Frames: the local NED origin is the vehicle's power-up point (its EKF origin, reported in
 GPS_GLOBAL_ORIGIN); home (HOME_POSITION) is set there too and moved to the current position at
 each arming, as PX4 and ArduPilot do. All times are simulated seconds (``now_s``).
+
+The seams: this module parses, dispatches and handles the commands; ``params`` holds the
+parameter protocol, ``setpoints`` the position targets, ``telemetry`` the message builders,
+``flavours`` the modes of each firmware and ``dynamics`` the vehicles' motion.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import os
-import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -38,6 +40,8 @@ from mavlink_edge.signing import setup_signing, signing_key  # noqa: F401 (signi
 from planning_core.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 
 from .dynamics import FleetDynamics
+from .params import PARAM_DEFAULTS, PARAM_REAL32, ParamsMixin
+from .setpoints import Setpoint, SetpointMixin
 from .telemetry import TelemetryMixin
 
 log = logging.getLogger("sim_bridge")
@@ -45,31 +49,6 @@ log = logging.getLogger("sim_bridge")
 EKF_STATUS_REPORT_ID = 193  # ardupilotmega dialect (ArduPilot only)
 FORCE_MAGIC = 21196
 MAX_PARSE_BYTES = 8192  # a UDP datagram beyond this is treated as hostile and cut
-_LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
-                 mav.MAV_FRAME_BODY_OFFSET_NED)
-_AMSL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
-_REL_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-               mav.MAV_FRAME_GLOBAL_TERRAIN_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
-
-
-#: MAV_PARAM_TYPE INT8 / INT32 / REAL32
-PARAM_INT8, PARAM_INT32, PARAM_REAL32 = 2, 6, 9
-#: a few parameters of each firmware at its defaults (name → value, MAV_PARAM_TYPE); stored,
-#: echoed and listed — the simulated controllers do not read them
-PARAM_DEFAULTS: dict[str, dict[str, tuple[float, int]]] = {
-    "px4": {"MPC_XY_P": (0.95, PARAM_REAL32), "MPC_XY_VEL_P_ACC": (1.8, PARAM_REAL32),
-            "MPC_XY_VEL_I_ACC": (0.4, PARAM_REAL32), "MPC_XY_VEL_D_ACC": (0.2, PARAM_REAL32),
-            "MPC_Z_P": (1.0, PARAM_REAL32), "MPC_Z_VEL_P_ACC": (4.0, PARAM_REAL32),
-            "MPC_Z_VEL_I_ACC": (2.0, PARAM_REAL32), "COM_OF_LOSS_T": (1.0, PARAM_REAL32),
-            "MIS_TAKEOFF_ALT": (2.5, PARAM_REAL32), "COM_RC_IN_MODE": (3, PARAM_INT32),
-            "GF_ACTION": (1, PARAM_INT32)},
-    "ardupilot": {"ARMING_CHECK": (1, PARAM_INT32), "FENCE_ENABLE": (0, PARAM_INT8),
-                  "FS_GCS_ENABLE": (0, PARAM_INT8), "WPNAV_SPEED": (1000.0, PARAM_REAL32),
-                  "PSC_POSXY_P": (1.0, PARAM_REAL32)},
-}
-_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
-
-
 @dataclass(frozen=True)
 class AutopilotOptions:
     """Timing behaviour (simulated seconds) of the emulated autopilot."""
@@ -87,18 +66,6 @@ class AutopilotOptions:
     #: "rejected_signature") unless `accept_unsigned` lets unsigned ones through
     signing_key: bytes | None = None
     accept_unsigned: bool = False
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """A decoded position target in the vehicle's local NED (NaN = not commanded)."""
-
-    pos_ned_m: np.ndarray
-    vel_ned_m_s: np.ndarray
-    acc_ned_m_s2: np.ndarray
-    yaw_rad: float
-    yaw_rate_rad_s: float
-    time_s: float
 
 
 @dataclass(frozen=True)
@@ -126,7 +93,7 @@ class VehicleState:
         return self.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
 
 
-class Autopilot(TelemetryMixin):
+class Autopilot(TelemetryMixin, SetpointMixin, ParamsMixin):
     """Behaviour common to the flavours. Subclasses set ``autopilot_type``, ``flavour`` and
     implement the mode methods. ``send`` gets each encoded frame; ``has_peer`` says whether
     anyone listens (frames are not encoded otherwise)."""
@@ -231,9 +198,6 @@ class Autopilot(TelemetryMixin):
 
     def land(self) -> int:
         return mav.MAV_RESULT_UNSUPPORTED
-
-    def on_setpoint(self, sp: Setpoint) -> None:
-        """Called for every accepted setpoint (apply it if the mode follows setpoints)."""
 
     def update_mode(self) -> None:
         """Per-tick mode logic (takeoff completion, failsafes)."""
@@ -357,62 +321,6 @@ class Autopilot(TelemetryMixin):
             now_ns = int((self.now_s - self.boot_s) * 1e9)
             self._emit(self._enc.timesync_encode(now_ns, m.ts1))
 
-    # ------------------------------------------------------------------ parameters
-    def _param_wire(self, value: float, ptype: int) -> float:
-        """PX4 puts an integer's bytes in the float; ArduPilot casts it."""
-        fmt = _INT_FORMATS.get(ptype)
-        if fmt is None or self.flavour != "px4":
-            return float(value)
-        return float(struct.unpack("<f", struct.pack(fmt, int(value)).ljust(4, b"\0"))[0])
-
-    def _param_unwire(self, wire: float, ptype: int) -> float:
-        fmt = _INT_FORMATS.get(ptype)
-        if fmt is None:
-            return float(wire)
-        if self.flavour != "px4":
-            return float(int(wire)) if math.isfinite(wire) else 0.0
-        return float(struct.unpack(fmt, struct.pack("<f", wire)[:struct.calcsize(fmt)])[0])
-
-    def _param_value(self, name: str) -> None:
-        value, ptype = self.params[name]
-        index = list(self.params).index(name)
-        self._emit(self._enc.param_value_encode(name.encode(), self._param_wire(value, ptype),
-                                                ptype, len(self.params), index))
-
-    def handle_param(self, m: mav.MAVLink_message) -> None:
-        """PARAM_REQUEST_READ / PARAM_SET / PARAM_REQUEST_LIST → PARAM_VALUE (the current
-        value; for PARAM_SET after storing it, in the parameter's own type). Names the vehicle
-        lacks get no answer (both firmwares); a PARAM_SET of another type is ignored by PX4 and
-        cast by ArduPilot."""
-        names = list(self.params)
-        if m.get_msgId() == mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            for name in names:
-                self._param_value(name)
-            return
-        pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(
-            "ascii", "replace")
-        name = pid.rstrip("\x00")
-        if m.get_msgId() == mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
-            if m.param_index >= 0:
-                if m.param_index < len(names):
-                    self._param_value(names[m.param_index])
-                return
-            if name in self.params:
-                self._param_value(name)
-            return
-        if name not in self.params:
-            return
-        _, ptype = self.params[name]
-        if not math.isfinite(m.param_value) or (self.flavour == "px4"
-                                                and int(m.param_type) != ptype):
-            return
-        value = self._param_unwire(float(m.param_value), ptype) if self.flavour == "px4" else (
-            float(round(m.param_value)) if ptype in _INT_FORMATS else float(m.param_value))
-        self.params[name] = (value, ptype)  # ArduPilot casts whatever type came
-        if name == "MIS_TAKEOFF_ALT":
-            self.opt = dataclasses.replace(self.opt, takeoff_alt_m=value)
-        self._param_value(name)
-
     def handle_set_mode(self, m: mav.MAVLink_message) -> None:
         """SET_MODE message: flavour decodes ``custom_mode``; the ack names DO_SET_MODE."""
         main, sub = (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
@@ -498,67 +406,6 @@ class Autopilot(TelemetryMixin):
             return mav.MAV_RESULT_UNSUPPORTED
         return mav.MAV_RESULT_ACCEPTED
 
-    # ------------------------------------------------------------------ setpoints
-    def _setpoint_local(self, m: mav.MAVLink_message) -> None:
-        if m.coordinate_frame not in _LOCAL_FRAMES:
-            self.stats["ignored_setpoints"] += 1
-            return
-        pos, vel, acc, yaw, yaw_rate = _masked(m)
-        frame = m.coordinate_frame
-        if frame in (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED):
-            c, s = math.cos(self.dyn.yaw_rad[self.i]), math.sin(self.dyn.yaw_rad[self.i])
-            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos, vel, acc = rot @ pos, rot @ vel, rot @ acc
-        if frame != mav.MAV_FRAME_LOCAL_NED:
-            pos = pos + self.dyn.pos_ned_m[self.i]
-        self.stats["local_setpoints"] += 1
-        self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
-
-    def _setpoint_global(self, m: mav.MAVLink_message) -> None:
-        pos, vel, acc, yaw, yaw_rate = _masked(m)
-        if m.coordinate_frame in _AMSL_FRAMES:
-            down = self.origin.alt_m - m.alt
-        elif m.coordinate_frame in _REL_FRAMES:
-            down = self.origin.alt_m - (self.home.alt_m + m.alt)
-        else:
-            self.stats["ignored_setpoints"] += 1
-            return
-        lat_deg, lon_deg = m.lat_int * 1e-7, m.lon_int * 1e-7
-        if np.isfinite(pos[:2]).all():
-            if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
-                self.stats["ignored_setpoints"] += 1
-                return
-            pos[0], pos[1] = self.ned_from_geodetic(lat_deg, lon_deg, self.origin.lat_deg,
-                                               self.origin.lon_deg)
-        else:
-            pos[:2] = np.nan
-        if np.isfinite(pos[2]):
-            pos[2] = down
-        self.stats["global_setpoints"] += 1
-        self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
-
-    def _accept_setpoint(self, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, yaw: float,
-                         yaw_rate: float) -> None:
-        now = self.now_s
-        last = self.setpoint.time_s if self.setpoint else -math.inf
-        if now - last > 1.0 / self.opt.offboard_min_rate_hz:
-            self.stream_start_s = now
-        self.setpoint = Setpoint(pos, vel, acc, yaw, yaw_rate, now)
-        self.setpoints_received += 1
-        self.on_setpoint(self.setpoint)
-
-    def apply_setpoint(self, sp: Setpoint) -> None:
-        """Hand ``sp`` to the position controller."""
-        self.dyn.set_target(self.i, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, sp.yaw_rad,
-                            sp.yaw_rate_rad_s)
-
-    def stream_ok(self) -> bool:
-        """True if setpoints have streamed without a gap for ``offboard_min_stream_s``."""
-        if self.setpoint is None:
-            return False
-        gap_ok = self.now_s - self.setpoint.time_s <= 1.0 / self.opt.offboard_min_rate_hz
-        return gap_ok and self.now_s - self.stream_start_s >= self.opt.offboard_min_stream_s - 1e-9
-
     # ------------------------------------------------------------------ periodic
     def tick(self, now_s: float) -> None:
         """Mode logic, auto-disarm and due telemetry at simulated time ``now_s``."""
@@ -614,14 +461,3 @@ def _vec3(v: np.ndarray) -> tuple[float, float, float]:
     return float(v[0]), float(v[1]), float(v[2])
 
 
-def _masked(m: mav.MAVLink_message) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-    """Position, velocity, acceleration (NaN where masked or non-finite), yaw, yaw rate."""
-    tm = m.type_mask
-    raw_pos = [m.x, m.y, m.z] if hasattr(m, "x") else [0.0, 0.0, m.alt]
-    vals = [*raw_pos, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz]
-    out = np.array([math.nan if (tm >> b) & 1 or not math.isfinite(v) or abs(v) > 1e6 else v
-                    for b, v in enumerate(vals)], dtype=float)
-    yaw = m.yaw if not tm & 1024 and math.isfinite(m.yaw) and abs(m.yaw) < 100 else math.nan
-    rate = (m.yaw_rate if not tm & 2048 and math.isfinite(m.yaw_rate) and abs(m.yaw_rate) < 100
-            else math.nan)
-    return out[0:3].copy(), out[3:6].copy(), out[6:9].copy(), yaw, rate

@@ -14,7 +14,7 @@ from gcs_service.links.flavours import flavour_for
 from gcs_service.links.mavlink import MavlinkLink
 from gcs_service.tuning import TRACKING_PARAMS, apply_tracking_params
 from sim_bridge import AutopilotOptions, Fleet
-from sim_bridge.autopilot import PARAM_INT32, PARAM_REAL32
+from sim_bridge.params import PARAM_INT32, PARAM_REAL32
 from tests.sim_bridge.conftest import free_udp_port
 
 SCALE = 2.0
