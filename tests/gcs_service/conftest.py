@@ -1,4 +1,5 @@
-"""Fixtures: a real uvicorn server on 127.0.0.1 (in a thread), Zenoh sessions on loopback.
+"""Fixtures: a real uvicorn server on 127.0.0.1 (in a thread), Zenoh sessions on loopback, one
+simulated vehicle for the link tests (`one_vehicle`, `until`).
 
 Every server gets free ports (never 7447) and a SQLite file under tmp_path. One server is shared
 by the module-level tests so that the planner workers are spawned and warmed once.
@@ -11,8 +12,10 @@ import json
 import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -113,3 +116,43 @@ def zsession(server: ServerThread) -> Iterator[zenoh.Session]:
     time.sleep(0.3)
     yield s
     s.close()
+
+
+# ---------------------------------------------------------------- one simulated vehicle
+
+#: the simulator's speed-up and its autopilots' options in the link tests
+SIM_SCALE = 2.0
+
+
+async def until(pred: Callable[[], object], timeout_s: float = 15.0) -> bool:
+    """Poll `pred` every 50 ms (wall clock) until it holds or `timeout_s` passes; its last
+    value as a bool."""
+    import asyncio
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        await asyncio.sleep(0.05)
+    return bool(pred())
+
+
+@contextmanager
+def one_vehicle(autopilot: str, *, mavsdk: bool = False) -> Iterator[tuple[Any, str]]:
+    """A simulated fleet of one `autopilot` vehicle (`SIM_SCALE` times real time, its EKF
+    ready after 0.5 s) and the address a link reaches it on: pymavlink's
+    `udpout:127.0.0.1:{vehicle port}`, or with `mavsdk` MAVSDK's `udpin://127.0.0.1:{port}`
+    that the vehicle pushes to. Yields (fleet, address)."""
+    from sim_bridge import AutopilotOptions, Fleet
+    from tests.sim_bridge.conftest import free_udp_port
+
+    options = AutopilotOptions(ekf_init_s=0.5)
+    if mavsdk:
+        port = free_udp_port()
+        with Fleet(1, 0, autopilot=autopilot, time_scale=SIM_SCALE, gcs_ports=[port],
+                   options=options) as fleet:
+            yield fleet, f"udpin://127.0.0.1:{port}"
+    else:
+        with Fleet(1, 0, autopilot=autopilot, time_scale=SIM_SCALE,
+                   options=options) as fleet:
+            yield fleet, f"udpout:127.0.0.1:{fleet.ports[0]}"

@@ -13,29 +13,19 @@ import pytest
 
 from gcs_service.links import Clock
 from gcs_service.setpoints import VehicleFrame, hold_setpoint
-from sim_bridge import PX4_OFFBOARD, AutopilotOptions, Fleet
-from tests.sim_bridge.conftest import free_udp_port
+from sim_bridge import PX4_OFFBOARD, Fleet
+from tests.gcs_service.conftest import SIM_SCALE as SCALE
+from tests.gcs_service.conftest import one_vehicle, until
 
 pytest.importorskip("mavsdk.asyncio")
-SCALE = 2.0
-OPTS = AutopilotOptions(ekf_init_s=0.5)
-
-
-async def until(pred, timeout_s: float = 15.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.05)
-    return pred()
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_mavsdk_link_takes_off_holds_and_lands(autopilot: str) -> None:
     from gcs_service.links.mavsdk import MavsdkLink
 
-    async def run(fleet: Fleet, port: int) -> None:
-        link = MavsdkLink("uav_1", f"udpin://127.0.0.1:{port}", 1, autopilot, Clock(SCALE))
+    async def run(fleet: Fleet, address: str) -> None:
+        link = MavsdkLink("uav_1", address, 1, autopilot, Clock(SCALE))
         await link.connect(20)
         v = fleet.vehicles[0]
         tel = link.telemetry
@@ -72,7 +62,5 @@ def test_mavsdk_link_takes_off_holds_and_lands(autopilot: str) -> None:
         finally:
             await link.close()
 
-    port = free_udp_port()
-    with Fleet(1, 0, autopilot=autopilot, time_scale=SCALE, gcs_ports=[port],
-               options=OPTS) as fleet:
-        asyncio.run(asyncio.wait_for(run(fleet, port), 120))
+    with one_vehicle(autopilot, mavsdk=True) as (fleet, address):
+        asyncio.run(asyncio.wait_for(run(fleet, address), 120))

@@ -6,7 +6,6 @@ pymavlink link parses them, and `telemetry_fields` turns them into the registry'
 from __future__ import annotations
 
 import asyncio
-import time
 
 import pytest
 
@@ -15,43 +14,33 @@ from gcs_service.links.base import Telemetry
 from gcs_service.links.mavlink import MavlinkLink
 from gcs_service.schemas import VehicleView
 from gcs_service.vehicles import VehicleState, telemetry_fields
-from sim_bridge import AutopilotOptions, Fleet
-
-SCALE = 2.0
-
-
-async def _until(pred, timeout_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.05)
-    return pred()
+from sim_bridge import Fleet
+from tests.gcs_service.conftest import SIM_SCALE as SCALE
+from tests.gcs_service.conftest import one_vehicle, until
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_health_columns_come_from_the_simulated_firmware(autopilot: str) -> None:
-    async def run(fleet: Fleet) -> dict:
-        link = MavlinkLink("v", f"udpout:127.0.0.1:{fleet.ports[0]}", 1, autopilot,
-                           Clock(SCALE))
+    async def run(fleet: Fleet, address: str) -> dict:
+        link = MavlinkLink("v", address, 1, autopilot, Clock(SCALE))
         await link.open()
         try:
             t = link.telemetry
             # the estimator reports not ready first (flags 0 / EKF_UNINITIALIZED), then ready
-            assert await _until(lambda: telemetry_fields(t)["ekf_ok"] and t.battery_remaining_pct
-                                is not None and t.global_position is not None
-                                and t.heading_deg is not None and t.link_quality is not None)
+            assert await until(lambda: telemetry_fields(t)["ekf_ok"] and t.battery_remaining_pct
+                               is not None and t.global_position is not None
+                               and t.heading_deg is not None and t.link_quality is not None, 20)
             fields = telemetry_fields(t, link.autopilot)
             with fleet.lock:  # the simulator's thread owns the autopilot
                 fleet.vehicles[0].autopilot.statustext(4, "Battery test warning")
-            assert await _until(lambda: any("Battery test" in x[2] for x in t.statustext_log))
+            assert await until(lambda: any("Battery test" in x[2] for x in t.statustext_log),
+                               20)
             return telemetry_fields(t, link.autopilot) | {"first": fields}
         finally:
             await link.close()
 
-    with Fleet(1, 0, autopilot=[autopilot], time_scale=SCALE,
-               options=AutopilotOptions(ekf_init_s=0.5)) as fleet:
-        f = asyncio.run(asyncio.wait_for(run(fleet), 60))
+    with one_vehicle(autopilot) as (fleet, address):
+        f = asyncio.run(asyncio.wait_for(run(fleet, address), 60))
     assert f["autopilot"] == autopilot
     assert 95 <= f["battery_pct"] <= 100 and 16.0 < f["battery_voltage_v"] <= 16.8
     assert f["gps_fix"] == "3D" and f["satellites"] == 14

@@ -13,12 +13,10 @@ from gcs_service.links import Clock, ParamError
 from gcs_service.links.flavours import flavour_for
 from gcs_service.links.mavlink import MavlinkLink
 from gcs_service.tuning import TRACKING_PARAMS, apply_tracking_params
-from sim_bridge import AutopilotOptions, Fleet
+from sim_bridge import Fleet
 from sim_bridge.params import PARAM_INT32, PARAM_REAL32
-from tests.sim_bridge.conftest import free_udp_port
-
-SCALE = 2.0
-OPTS = AutopilotOptions(ekf_init_s=0.5)
+from tests.gcs_service.conftest import SIM_SCALE as SCALE
+from tests.gcs_service.conftest import one_vehicle
 
 
 def test_integer_parameters_travel_as_each_firmware_encodes_them() -> None:
@@ -34,9 +32,8 @@ def test_integer_parameters_travel_as_each_firmware_encodes_them() -> None:
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_pymavlink_sets_and_reads_parameters(autopilot: str) -> None:
-    async def run(fleet: Fleet) -> None:
-        link = MavlinkLink("uav_1", f"udpout:127.0.0.1:{fleet.ports[0]}", 1, autopilot,
-                           Clock(SCALE))
+    async def run(fleet: Fleet, address: str) -> None:
+        link = MavlinkLink("uav_1", address, 1, autopilot, Clock(SCALE))
         await link.open()
         try:
             sim = fleet.vehicles[0].autopilot
@@ -66,16 +63,16 @@ def test_pymavlink_sets_and_reads_parameters(autopilot: str) -> None:
         finally:
             await link.close()
 
-    with Fleet(1, 0, autopilot=autopilot, time_scale=SCALE, options=OPTS) as fleet:
-        asyncio.run(asyncio.wait_for(run(fleet), 60))
+    with one_vehicle(autopilot) as (fleet, address):
+        asyncio.run(asyncio.wait_for(run(fleet, address), 60))
 
 
 def test_mavsdk_sets_and_reads_parameters() -> None:
     pytest.importorskip("mavsdk.asyncio")
     from gcs_service.links.mavsdk import MavsdkLink
 
-    async def run(fleet: Fleet, port: int) -> None:
-        link = MavsdkLink("uav_1", f"udpin://127.0.0.1:{port}", 1, "px4", Clock(SCALE))
+    async def run(fleet: Fleet, address: str) -> None:
+        link = MavsdkLink("uav_1", address, 1, "px4", Clock(SCALE))
         await link.open()
         try:
             sim = fleet.vehicles[0].autopilot
@@ -92,7 +89,5 @@ def test_mavsdk_sets_and_reads_parameters() -> None:
         finally:
             await link.close()
 
-    port = free_udp_port()
-    with Fleet(1, 0, autopilot="px4", time_scale=SCALE, gcs_ports=[port],
-               options=OPTS) as fleet:
-        asyncio.run(asyncio.wait_for(run(fleet, port), 90))
+    with one_vehicle("px4", mavsdk=True) as (fleet, address):
+        asyncio.run(asyncio.wait_for(run(fleet, address), 90))

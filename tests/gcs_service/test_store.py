@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,16 @@ def _open(url: str, tmp_path: Path) -> SqlStore:
     return open_store(url, tmp_path / "unused")
 
 
+@pytest.fixture
+def store(database_url: str, tmp_path: Path) -> Iterator[SqlStore]:
+    """A new store on each back-end in turn, closed after the test."""
+    s = _open(database_url, tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
 def test_store_creates_schema_and_survives_reopen(database_url: str, tmp_path: Path) -> None:
     store = _open(database_url, tmp_path)
     assert store.schema_version() == SCHEMA_VERSION
@@ -38,11 +49,12 @@ def test_store_creates_schema_and_survives_reopen(database_url: str, tmp_path: P
     assert store.plan(rec.id) == {"schema": "q"} and again.status == "planned"
     assert [e["data"]["status"] for e in store.events(rec.id)] == [
         "queued", "planning", "planned", "planned"]
+    if store.backend == "sqlite":
+        assert store._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     store.close()
 
 
-def test_store_lists_newest_first_and_deletes(database_url: str, tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_store_lists_newest_first_and_deletes(store: SqlStore) -> None:
     ids = [store.create_mission(f"m{k}", {}, f"d{k}", "http", None)[0].id for k in range(3)]
     assert [r.id for r in store.list()] == ids[::-1]
     assert [r.id for r in store.list(limit=1)] == ids[2:]
@@ -54,17 +66,14 @@ def test_store_lists_newest_first_and_deletes(database_url: str, tmp_path: Path)
     assert store.get(ids[1]) is None and store.events(ids[1]) == []
     with pytest.raises(KeyError):
         store.set_status("no-such-mission", "planning")
-    store.close()
 
 
-def test_store_transactions_are_all_or_nothing(database_url: str, tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_store_transactions_are_all_or_nothing(store: SqlStore) -> None:
     rec, _ = store.create_mission("m", {}, "d", "http", None)
     with pytest.raises(ValueError):  # NaN cannot be stored: nothing of the change lands
         store.save_plan(rec.id, {"x": float("nan")}, {})
     assert store.get(rec.id).status == "queued" and store.plan(rec.id) is None
     assert len(store.events(rec.id)) == 1
-    store.close()
 
 
 def test_store_refuses_a_newer_schema(database_url: str, tmp_path: Path) -> None:
@@ -76,11 +85,10 @@ def test_store_refuses_a_newer_schema(database_url: str, tmp_path: Path) -> None
         _open(database_url, tmp_path)
 
 
-def test_idempotency_keys_expire_after_their_ttl(database_url: str, tmp_path: Path,
+def test_idempotency_keys_expire_after_their_ttl(store: SqlStore,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     import gcs_service.store_missions as missions_module
 
-    store = _open(database_url, tmp_path)
     clock = {"now": 1000.0}
     monkeypatch.setattr(missions_module.time, "time", lambda: clock["now"])
     first, created = store.create_mission("m", {"a": 1}, "d1", "http", "key", 60.0)
@@ -94,11 +102,29 @@ def test_idempotency_keys_expire_after_their_ttl(database_url: str, tmp_path: Pa
     assert old is not None and old.idempotency_key is None  # kept, without the key
     forever, made = store.create_mission("m", {"a": 2}, "d2", "http", "key", None)
     assert not made and forever.id == fresh.id  # no TTL: the key never expires
-    store.close()
 
 
-def test_reservations_round_trip_and_end(database_url: str, tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_a_guarded_change_that_does_not_hold_writes_nothing(store: SqlStore) -> None:
+    rec, _ = store.create_mission("m", {}, "d", "http", None)
+    assert store.requeue(rec.id, "A") is None  # not planning
+    assert store.fail_if_planning(rec.id, {"field": None, "message": "x"}, "A") is None
+    assert store.save_plan_if_planning(rec.id, {"schema": "p"}, {}, "A") is None
+    claimed = store.claim_for_planning(rec.id, "A", count_attempt=True)
+    assert claimed is not None and claimed.owner == "A" and claimed.attempts == 1
+    assert store.claim_for_planning(rec.id, "B", count_attempt=True) is None  # taken
+    assert store.save_plan_if_planning(rec.id, {"schema": "p"}, {}, "B") is None  # A's claim
+    assert store.plan(rec.id) is None
+    after = store.get(rec.id)
+    assert after is not None and (after.status, after.owner, after.attempts,
+                                  after.updated_at) == ("planning", "A", 1, claimed.updated_at)
+    assert [e["data"]["status"] for e in store.events(rec.id)] == ["queued", "planning"]
+    back = store.requeue(rec.id, "A")
+    assert back is not None and back.status == "queued" and back.owner is None
+    with pytest.raises(KeyError):
+        store.save_plan("no-such-mission", {"schema": "p"}, {})
+
+
+def test_reservations_round_trip_and_end(store: SqlStore) -> None:
     mid = store.create_mission("m", {}, "d", "http", None)[0].id
     row = {"vehicle_id": "v1", "instance": "i1", "radius_m": 0.3, "margin_m": 0.2,
            "origin": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 400.0},
@@ -111,12 +137,9 @@ def test_reservations_round_trip_and_end(database_url: str, tmp_path: Path) -> N
     store.end_reservations(mid, 40.0, "v1")
     assert [r["vehicle_id"] for r in store.reservations(active_at=50.0)] == ["v2"]
     assert len(store.reservations()) == 2
-    store.close()
 
 
-def test_planning_is_claimed_by_exactly_one_instance(database_url: str,
-                                                     tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_planning_is_claimed_by_exactly_one_instance(store: SqlStore) -> None:
     mid = store.create_mission("m", {}, "d", "http", None)[0].id
     results: list[object] = []
 
@@ -131,11 +154,9 @@ def test_planning_is_claimed_by_exactly_one_instance(database_url: str,
     won = [r for r in results if r is not None]
     assert len(won) == 1 and won[0].status == "planning" and won[0].attempts == 1
     assert store.get(mid).owner == won[0].owner
-    store.close()
 
 
-def test_leases_fence_and_take_over(database_url: str, tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_leases_fence_and_take_over(store: SqlStore) -> None:
     a = store.register_instance("A", lease_s=0.5)
     b = store.register_instance("B", lease_s=30.0)
     mid = store.create_mission("m", {}, "d", "http", None)[0].id
@@ -157,12 +178,9 @@ def test_leases_fence_and_take_over(database_url: str, tmp_path: Path) -> None:
     rec = store.set_status(mid, "interrupted", owner=("B", b))
     assert rec.status == "interrupted" and rec.owner == "B"
     assert store.register_instance("A", lease_s=0.5) == a + 2  # a restart: a new epoch
-    store.close()
 
 
-def test_unfinished_skips_what_a_live_instance_is_planning(database_url: str,
-                                                          tmp_path: Path) -> None:
-    store = _open(database_url, tmp_path)
+def test_unfinished_skips_what_a_live_instance_is_planning(store: SqlStore) -> None:
     store.register_instance("live", lease_s=60.0)
     store.register_instance("dead", lease_s=0.01)
     ids = [store.create_mission(f"m{k}", {}, f"d{k}", "http", None)[0].id for k in range(4)]
@@ -172,7 +190,6 @@ def test_unfinished_skips_what_a_live_instance_is_planning(database_url: str,
     time.sleep(0.05)
     assert [r.id for r in store.unfinished("me")] == [ids[0], ids[2], ids[3]]
     assert [r.id for r in store.unfinished()] == ids
-    store.close()
 
 
 def test_database_url_setting() -> None:

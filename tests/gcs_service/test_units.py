@@ -1,55 +1,15 @@
-"""Store, settings, limits and error mapping, without a server."""
+"""Settings, limits and error mapping, without a server (the store: test_store.py)."""
 
 from __future__ import annotations
 
-import sqlite3
 from pathlib import Path
 
 import pytest
 
 from gcs_service.schemas import validate_mission_document, voxel_count
 from gcs_service.settings import Settings, is_loopback_host
-from gcs_service.store import SCHEMA_VERSION, Store, StoreError
 from planning_core.mission import parse_mission
 from tests.gcs_service.conftest import narrow_passage, small_mission
-
-
-def test_store_creates_schema_and_survives_reopen(tmp_path: Path) -> None:
-    store = Store.open(tmp_path)
-    assert store.schema_version() == SCHEMA_VERSION
-    rec, created = store.create_mission("m", {"a": 1}, "d1", "http", "key-1")
-    again, created2 = store.create_mission("m", {"a": 1}, "d1", "http", "key-1")
-    assert created and not created2 and again.id == rec.id
-    store.set_status(rec.id, "planning", count_attempt=True)
-    store.close()
-    store = Store.open(tmp_path)
-    assert [r.id for r in store.unfinished()] == [rec.id]
-    done = store.save_plan(rec.id, {"schema": "p"}, {"feasible": True})
-    assert done.status == "planned" and done.attempts == 1 and store.plan(rec.id) == {"schema": "p"}
-    assert [e["data"]["status"] for e in store.events(rec.id)] == ["queued", "planning", "planned"]
-    journal = store._conn.execute("PRAGMA journal_mode").fetchone()[0]
-    assert journal == "wal"
-    store.close()
-
-
-def test_store_transactions_are_all_or_nothing(tmp_path: Path) -> None:
-    store = Store.open(tmp_path)
-    rec, _ = store.create_mission("m", {}, "d", "http", None)
-    with pytest.raises(ValueError):  # NaN cannot be stored: nothing of the change lands
-        store.save_plan(rec.id, {"x": float("nan")}, {})
-    assert store.get(rec.id).status == "queued" and store.plan(rec.id) is None
-    assert len(store.events(rec.id)) == 1
-    store.close()
-
-
-def test_store_refuses_a_newer_schema(tmp_path: Path) -> None:
-    Store.open(tmp_path).close()
-    db = sqlite3.connect(tmp_path / "gcs.sqlite3")
-    db.execute("UPDATE schema_version SET version = 99")
-    db.commit()
-    db.close()
-    with pytest.raises(StoreError, match="newer"):
-        Store.open(tmp_path)
 
 
 def test_settings_from_environment_and_exposure(monkeypatch: pytest.MonkeyPatch) -> None:
