@@ -6,7 +6,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from corridor_gcs.harness import Server, free_port
+import httpx
+
+from corridor_gcs.harness import Server, free_port, wait_status
 from gcs_service.settings import Settings
 
 
@@ -22,3 +24,14 @@ def simulated_service(data_dir: Path, time_scale: float, name: str) -> Iterator[
         yield srv
     finally:
         srv.stop()
+
+
+def planned(client: httpx.Client, mission: dict, timeout_s: float = 120.0) -> str:
+    """Submit `mission` and wait until it is planned; its id (an assertion error naming the
+    answer when it is refused or fails)."""
+    r = client.post("/v1/missions", json=mission)
+    assert r.status_code == 202, r.text
+    mid = r.json()["id"]
+    body = wait_status(client, mid, ("planned", "failed"), timeout_s)
+    assert body["status"] == "planned", body
+    return str(mid)

@@ -25,6 +25,7 @@ from corridor_gcs.harness import (
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 from sim_bridge import PX4_HOLD, PX4_OFFBOARD, Fleet
+from tests.e2e.conftest import planned as submit_planned
 from tests.e2e.conftest import simulated_service
 
 TIME_SCALE = 2.0
@@ -39,10 +40,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 def planned(client: httpx.Client, fleet: Fleet) -> tuple[str, dict, dict]:
     mission = with_links(load_scenario("narrow_passage"), fleet.ports)
-    r = client.post("/v1/missions", json=mission)
-    assert r.status_code == 202, r.text
-    mid = r.json()["id"]
-    assert wait_status(client, mid, ("planned", "failed"), 120)["status"] == "planned"
+    mid = submit_planned(client, mission)
     return mid, mission, client.get(f"/v1/missions/{mid}/plan").json()
 
 
@@ -165,8 +163,7 @@ def test_fleet_flies_on_global_int_setpoints(tmp_path: Path) -> None:
             make_fleet(load_scenario("narrow_passage"), TIME_SCALE, tmp_path / "logs") as fleet:
         mission = with_links(load_scenario("narrow_passage"), fleet.ports, pymavlink_only)
         assert mission["origin"]  # GLOBAL_INT needs the mission's geodetic origin
-        mid = c.post("/v1/missions", json=mission).json()["id"]
-        assert wait_status(c, mid, ("planned", "failed"), 120)["status"] == "planned"
+        mid = submit_planned(c, mission)
         assert c.post(f"/v1/missions/{mid}/execute").status_code == 202
         body = wait_status(c, mid, ("completed", "aborted"), 120)
         assert body["status"] == "completed", body["error"]

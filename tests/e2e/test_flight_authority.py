@@ -37,7 +37,7 @@ from corridor_gcs.harness import (
 from planning_core.mission import distance_to_obstacle, parse_mission
 from planning_core.scenarios import load_scenario
 from planning_core.trajectory import PiecewisePolynomial
-from tests.e2e.conftest import simulated_service
+from tests.e2e.conftest import planned, simulated_service
 
 TIME_SCALE = 2.0
 pytestmark = pytest.mark.slow
@@ -48,14 +48,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     data = tmp_path_factory.mktemp("authority") / "data"
     with simulated_service(data, TIME_SCALE, "auth") as srv:
         yield srv
-
-
-def planned(c: httpx.Client, mission: dict) -> str:
-    r = c.post("/v1/missions", json=mission)
-    assert r.status_code == 202, r.text
-    mid = r.json()["id"]
-    assert wait_status(c, mid, ("planned", "failed"), 120)["status"] == "planned"
-    return mid
 
 
 def logs(log_dir: Path) -> list[dict[str, np.ndarray]]:

@@ -22,6 +22,7 @@ import pytest
 
 from corridor_gcs.harness import free_port, make_fleet, wait_status, with_links
 from planning_core.scenarios import load_scenario
+from tests.e2e.conftest import planned
 
 TIME_SCALE = 2.0
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,9 +67,7 @@ def test_kill_9_mid_flight_restart_holds_and_return_lands(tmp_path: Path) -> Non
             proc, url = serve(data, tmp_path / "serve1.log")
             procs.append(proc)
             with httpx.Client(base_url=url, timeout=60) as c:
-                r = c.post("/v1/missions", json=with_links(scenario, fleet.ports))
-                mid = r.json()["id"]
-                assert wait_status(c, mid, ("planned", "failed"), 120)["status"] == "planned"
+                mid = planned(c, with_links(scenario, fleet.ports))
                 assert c.post(f"/v1/missions/{mid}/execute").status_code == 202
                 deadline = time.monotonic() + 120
                 while not all(v.state.position_ned_m[1] > 8.0 for v in fleet.vehicles):

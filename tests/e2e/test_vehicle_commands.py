@@ -34,7 +34,7 @@ from corridor_gcs.harness import (
     with_links,
 )
 from planning_core.scenarios import load_scenario
-from tests.e2e.conftest import simulated_service
+from tests.e2e.conftest import planned, simulated_service
 
 TIME_SCALE = 2.0
 pytestmark = pytest.mark.slow
@@ -87,10 +87,7 @@ def test_the_follower_returns_alone_while_the_others_fly_on(server: Server,
     with httpx.Client(base_url=server.url, timeout=60) as c, \
             make_fleet(scenario, TIME_SCALE, log_dir, homes=homes) as fleet:
         mission = with_links(scenario, fleet.ports)
-        r = c.post("/v1/missions", json=mission)
-        assert r.status_code == 202, r.text
-        mid = r.json()["id"]
-        assert wait_status(c, mid, ("planned", "failed"), 120)["status"] == "planned"
+        mid = planned(c, mission)
         assert c.post(f"/v1/missions/{mid}/execute").status_code == 202
         # in the mission, the leader 3 m along its lane
         wait_vehicles(c, lambda vs: all(vs[k]["task"] == "mission" for k in vs)
