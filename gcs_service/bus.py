@@ -246,7 +246,7 @@ class ZenohBus:
             return None
         try:
             return ask_planner(self._session, self.prefix, instance, document, token, timeout_s)
-        except Exception:
+        except Exception:  # broad: a failed query is an unanswered one (None), logged
             log.exception("zenoh query to a planner failed", extra={"fields": {
                 "instance": instance}})
         return None
@@ -341,7 +341,7 @@ class ZenohBus:
         assert self._on_submit is not None
         try:
             await self._on_submit(payload, attachment)
-        except Exception:
+        except Exception:  # broad: a task on the loop; nothing above it would log the error
             log.exception("zenoh submission handler failed")
         finally:
             self._done("submit")
@@ -350,7 +350,7 @@ class ZenohBus:
         assert self._on_plan is not None and self._loop is not None
         try:
             ok, body = await self._on_plan(payload, attachment)
-        except Exception:
+        except Exception:  # broad: every query is answered, with an error if need be
             log.exception("zenoh plan query handler failed")
             ok, body = False, error_body(None, "internal error; see the service log")
         finally:
@@ -366,7 +366,7 @@ class ZenohBus:
                             attachment=_json_bytes({"instance": self.instance}))
             else:
                 query.reply_err(_json_bytes(body), encoding=zenoh.Encoding.APPLICATION_JSON)
-        except Exception:
+        except Exception:  # broad: the query is dropped below whatever the reply raised
             log.exception("zenoh reply failed")
             with contextlib.suppress(Exception):
                 query.reply_err(_json_bytes(error_body(None, "internal error; see the log")))
@@ -388,7 +388,7 @@ class ZenohBus:
             self._session.put(f"{self.prefix}/{key_suffix}", _json_bytes(obj),
                               encoding=zenoh.Encoding.APPLICATION_JSON,
                               congestion_control=zenoh.CongestionControl.BLOCK)
-        except Exception:
+        except Exception:  # broad: a publication is best effort; the io thread goes on
             log.exception("zenoh put failed", extra={"fields": {"key": key_suffix}})
 
     async def publish_status(self, mission_id: str, status: dict) -> None:

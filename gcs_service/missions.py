@@ -279,7 +279,7 @@ class MissionService:
             doc = await asyncio.to_thread(decode_json_object, payload, "payload")
             rec, _ = await self.submit(doc, key, "zenoh")
             ack = {"request_id": request_id, "id": rec.id, "status": rec.status}
-        except Exception as exc:
+        except Exception as exc:  # broad: every submission gets an ack, whatever went wrong
             err = to_service_error(exc)
             if err.status >= 500:
                 log.exception("zenoh submission failed")
@@ -314,7 +314,7 @@ class MissionService:
                 await self._plan_one(mission_id)
             except asyncio.CancelledError:
                 raise
-            except Exception:
+            except Exception:  # broad: one mission's failure must not stop the dispatcher
                 log.exception("planning loop error", extra={"fields": {"mission_id": mission_id}})
             self._seen.discard(mission_id)
 
@@ -330,7 +330,7 @@ class MissionService:
                 handed_back = await self._plan_remote(mission_id, instance)
             except asyncio.CancelledError:
                 raise
-            except Exception:
+            except Exception:  # broad: the mission goes back to the queue, the loop goes on
                 log.exception("remote planning error", extra={"fields": {
                     "mission_id": mission_id, "planner": instance}})
                 handed_back = True

@@ -276,7 +276,7 @@ class Autopilot(TelemetryMixin, SetpointMixin, ParamsMixin):
             self.stats["frames"] += 1
             try:
                 self.handle(m)
-            except Exception:
+            except Exception:  # broad: a hostile message must not take the vehicle down
                 self.stats["handler_errors"] += 1
                 log.debug("sys %d: error handling %s", self.sysid, mtype, exc_info=True)
         return valid
@@ -414,7 +414,7 @@ class Autopilot(TelemetryMixin, SetpointMixin, ParamsMixin):
             self.flown, self.last_airborne_s = True, now_s
         try:
             self.update_mode()
-        except Exception:
+        except Exception:  # broad: the tick (disarm, telemetry) goes on; counted and logged
             self.stats["handler_errors"] += 1
             log.debug("sys %d: mode update failed", self.sysid, exc_info=True)
         if self.armed and self.landed:
