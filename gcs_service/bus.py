@@ -13,8 +13,7 @@ stored missions to the other planners' `p/planners/{instance}/plan` (`watch_plan
 `plan_on`). A station's own planner token is not a planner node's: on a shared router the other
 stations' (those that also hold `p/alive/service/{instance}`) are left out.
 
-A planner that cannot take a query now (it is stopping) answers `reply_err` with
-`{"error": {...}, "retry": true}`: ask again, or another planner (`PlanReply.retry`).
+A planner that is stopping answers `{"error": {...}, "retry": true}` (`PlanReply.retry`).
 
 Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
 token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
@@ -43,8 +42,7 @@ import zenoh
 from gcs_service.errors import error_body
 from gcs_service.zenoh_auth import ZenohAuth, make_config, open_session
 
-__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config",
-           "retry_body"]
+__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config", "retry_body"]
 
 if TYPE_CHECKING:
     from gcs_service.settings import Settings
@@ -171,7 +169,6 @@ class ZenohBus:
         services: set[str] = set()
 
         pending: set[str] = set()  # planner tokens being checked for a station's
-
         def report(name: str, alive: bool) -> None:
             with contextlib.suppress(RuntimeError):  # the loop closed
                 loop.call_soon_threadsafe(on_change, name, alive)
