@@ -100,3 +100,52 @@ def test_a_restart_requeues_what_was_left_planning(tmp_path: Path) -> None:
             store2.close()
 
     asyncio.run(scenario())
+
+
+def test_a_remote_planner_that_is_stopping_hands_the_mission_back(tmp_path: Path) -> None:
+    """A planner node whose loop has ended answers `retry`: the mission goes back to the
+    queue, no attempt counted (real Zenoh on loopback, the planner's bus half stopped)."""
+    from corridor_gcs.harness import free_port
+    from gcs_service.bus import ZenohBus
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    node = ZenohBus("gcs-handback", "node-stop", [endpoint], [])
+
+    async def never(payload: bytes, attachment: dict) -> tuple[bool, dict]:
+        raise AssertionError("the stopping node must not plan")
+
+    node_loop = asyncio.new_event_loop()
+    node_loop.run_until_complete(node.open(on_plan=never, role="planner"))
+    node_loop.close()  # the node is stopping: its session answers, its loop is gone
+    settings = Settings(data_dir=tmp_path, workers=1, zenoh_enabled=False,
+                        planner_function=FAULTY, warmup=False, instance="st-1")
+
+    async def scenario() -> None:
+        store = Store.open(tmp_path)
+        station = ZenohBus("gcs-handback", "st-1", [], [endpoint])
+        await station.open(on_plan=never, role="service")
+        hub = EventHub()
+        service = MissionService(settings, store, WorkerPool(1, FAULTY, warmup=False), station,
+                                 hub)
+        try:
+            reply = await station.plan_on("node-stop", small_mission("ask"), None, 30.0)
+            assert reply is not None and reply.retry  # what the node answers: ask again
+            rec, _ = store.create_mission("m", small_mission("remote"), "d", "test", None)
+            # handed back, not failed (a mission error would fail it)
+            assert await service._plan_remote(rec.id, "node-stop") is True
+            back = store.get(rec.id)
+            assert back is not None and (back.status, back.attempts, back.owner) == (
+                "queued", 0, None)
+            assert [e["data"]["status"] for e in store.events(rec.id)] == [
+                "queued", "planning", "queued"]
+        finally:
+            await station.close()
+            hub.close()
+            store.close()
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        node._close_sync()
+        node._io.shutdown(wait=True)
+        node._queries.shutdown(wait=False)
