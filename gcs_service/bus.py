@@ -13,6 +13,8 @@ stored missions to the other planners' `p/planners/{instance}/plan` (`watch_plan
 `plan_on`). A station's own planner token is not a planner node's: on a shared router the other
 stations' (those that also hold `p/alive/service/{instance}`) are left out.
 
+A planner that is stopping answers `{"error": {...}, "retry": true}` (`PlanReply.retry`).
+
 Submissions and queries carry an optional attachment: a UTF-8 JSON object with `token` (the API
 token), `request_id` and `idempotency_key`; an attachment that is not a JSON object is taken as
 the bare token. Callbacks run on a Zenoh (Rust) thread: they only copy bytes and hand the work to
@@ -40,7 +42,7 @@ import zenoh
 from gcs_service.errors import error_body
 from gcs_service.zenoh_auth import ZenohAuth, make_config, open_session
 
-__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config"]
+__all__ = ["PlanReply", "PlannerClient", "ZenohBus", "ask_planner", "make_config", "retry_body"]
 
 if TYPE_CHECKING:
     from gcs_service.settings import Settings
@@ -167,7 +169,6 @@ class ZenohBus:
         services: set[str] = set()
 
         pending: set[str] = set()  # planner tokens being checked for a station's
-
         def report(name: str, alive: bool) -> None:
             with contextlib.suppress(RuntimeError):  # the loop closed
                 loop.call_soon_threadsafe(on_change, name, alive)
@@ -242,7 +243,7 @@ class ZenohBus:
             return None
         try:
             return ask_planner(self._session, self.prefix, instance, document, token, timeout_s)
-        except Exception:
+        except Exception:  # broad: a failed query is an unanswered one (None), logged
             log.exception("zenoh query to a planner failed", extra={"fields": {
                 "instance": instance}})
         return None
@@ -316,7 +317,7 @@ class ZenohBus:
         payload, att = _bytes_of(query.payload), parse_attachment(_bytes_of(query.attachment))
         if not self._hand_off(self._handle_query, query, payload, att):
             self._done("query")
-            self._reply_sync(query, False, error_body(None, "service is shutting down"))
+            self._reply_sync(query, False, retry_body("service is shutting down"))
 
     @property
     def in_flight(self) -> dict[str, int]:
@@ -337,7 +338,7 @@ class ZenohBus:
         assert self._on_submit is not None
         try:
             await self._on_submit(payload, attachment)
-        except Exception:
+        except Exception:  # broad: a task on the loop; nothing above it would log the error
             log.exception("zenoh submission handler failed")
         finally:
             self._done("submit")
@@ -346,7 +347,7 @@ class ZenohBus:
         assert self._on_plan is not None and self._loop is not None
         try:
             ok, body = await self._on_plan(payload, attachment)
-        except Exception:
+        except Exception:  # broad: every query is answered, with an error if need be
             log.exception("zenoh plan query handler failed")
             ok, body = False, error_body(None, "internal error; see the service log")
         finally:
@@ -362,7 +363,7 @@ class ZenohBus:
                             attachment=_json_bytes({"instance": self.instance}))
             else:
                 query.reply_err(_json_bytes(body), encoding=zenoh.Encoding.APPLICATION_JSON)
-        except Exception:
+        except Exception:  # broad: the query is dropped below whatever the reply raised
             log.exception("zenoh reply failed")
             with contextlib.suppress(Exception):
                 query.reply_err(_json_bytes(error_body(None, "internal error; see the log")))
@@ -384,7 +385,7 @@ class ZenohBus:
             self._session.put(f"{self.prefix}/{key_suffix}", _json_bytes(obj),
                               encoding=zenoh.Encoding.APPLICATION_JSON,
                               congestion_control=zenoh.CongestionControl.BLOCK)
-        except Exception:
+        except Exception:  # broad: a publication is best effort; the io thread goes on
             log.exception("zenoh put failed", extra={"fields": {"key": key_suffix}})
 
     async def publish_status(self, mission_id: str, status: dict) -> None:
@@ -403,13 +404,20 @@ class ZenohBus:
 # ---------------------------------------------------------------- client side
 
 
+def retry_body(message: str) -> dict:
+    """The error reply of a planner that cannot take the query now: ask again or elsewhere."""
+    return {**error_body(None, message), "retry": True}
+
+
 @dataclass(frozen=True)
 class PlanReply:
-    """Answer of a planner: `ok` with the plan document, or the error object."""
+    """Answer of a planner: `ok` with the plan document, or the error object; `retry`: the
+    planner could not take the query now (it is stopping), nothing is wrong with the mission."""
 
     ok: bool
     body: dict
     instance: str | None
+    retry: bool = False
 
 
 def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: dict,
@@ -429,7 +437,9 @@ def ask_planner(session: zenoh.Session, prefix: str, instance: str, document: di
             return PlanReply(True, json.loads(_bytes_of(r.ok.payload)),
                              att.get("instance", instance))
         if r.err is not None:
-            return PlanReply(False, json.loads(_bytes_of(r.err.payload)), instance)
+            body = json.loads(_bytes_of(r.err.payload))
+            return PlanReply(False, body, instance,
+                             retry=isinstance(body, dict) and body.get("retry") is True)
     return None
 
 
