@@ -60,7 +60,7 @@ def trajectory(duration_s: float) -> PiecewisePolynomial:
 
 
 async def bench(n: int, rate: float, seconds: float, ports: list[int]) -> dict:
-    ex = MavlinkExecution(ExecutionConfig(rate_hz=rate, settle_s=0.0))
+    ex = MavlinkExecution(ExecutionConfig(setpoint_rate_hz=rate, settle_s=0.0))
     vehicles = []
     for i, p in enumerate(ports):
         link = TimedLink(f"v{i}", f"udpout:127.0.0.1:{p}", i + 1, "px4", ex.clock)

@@ -13,8 +13,10 @@ import re
 import socket
 from pathlib import Path
 
-from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic import BaseModel, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from mavlink_edge.heartbeat import HEARTBEAT_LOST_S
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[^\]]+\]|[^:/]+):(\d+)$")
 
@@ -55,8 +57,34 @@ def read_secret_file(path: Path, what: str) -> str:
     return secret
 
 
-class Settings(BaseSettings):
-    """Everything the service needs; see docs/service.md for the meaning of each knob."""
+class ExecutionSettings(BaseModel):
+    """The MAVLink execution's knobs a deployment sets (`GCS_*`, as part of `Settings`), declared
+    once: `gcs_service.execution.ExecutionConfig` extends this model with the internal ones.
+    Durations in vehicle seconds (the scaled clock), distances in metres."""
+
+    mavlink_system_id: int = Field(255, ge=1, le=255, description="our MAVLink system id")
+    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=50.0)
+    time_scale: float = Field(1.0, gt=0, description="vehicle clock / wall clock (simulation)")
+    heartbeat_timeout_s: float = Field(HEARTBEAT_LOST_S, gt=0,
+                                       description="vehicle lost after this")
+    max_tracking_error_m: float = Field(3.0, gt=0, description="abort beyond this distance")
+    land_at_end: bool = False
+    tracking_params: bool = Field(True, description="set gcs_service.tuning's position-"
+                                  "controller gains (PX4) before each take-off")
+    max_approach_m: float = Field(100.0, gt=0, description="execute refuses a vehicle farther "
+                                  "than this from its start (m)")
+    leg_margin_m: float = Field(0.1, ge=0, le=2.0, description="the approach and return keep "
+                                "radius + this from obstacles where the map allows (m)")
+    yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")
+    global_setpoints: bool = Field(False, description="SET_POSITION_TARGET_GLOBAL_INT")
+    mavlink_signing_key: SecretStr | None = None
+    vehicle_offsets_ned_m: dict[str, tuple[float, float, float]] = Field(
+        default_factory=dict, description="mission origin in each vehicle's local NED")
+
+
+class Settings(BaseSettings, ExecutionSettings):
+    """Everything the service needs; see docs/service.md for the meaning of each knob (the
+    MAVLink execution's: `ExecutionSettings`)."""
 
     model_config = SettingsConfigDict(env_prefix="GCS_", extra="forbid")
 
@@ -141,25 +169,7 @@ class Settings(BaseSettings):
         86400.0, gt=0, description="an Idempotency-Key is reusable after this (None: never)")
     log_level: str = "info"
 
-    # MAVLink execution (gcs_service/execution.py); durations in vehicle seconds
     execution_enabled: bool = Field(True, description="install the MAVLink execution backend")
-    mavlink_system_id: int = Field(255, ge=1, le=255, description="our MAVLink system id")
-    setpoint_rate_hz: float = Field(20.0, ge=2.0, le=50.0)
-    time_scale: float = Field(1.0, gt=0, description="vehicle clock / wall clock (simulation)")
-    heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle lost after this")
-    max_tracking_error_m: float = Field(3.0, gt=0, description="abort beyond this distance")
-    land_at_end: bool = False
-    tracking_params: bool = Field(True, description="set gcs_service.tuning's position-"
-                                  "controller gains (PX4) before each take-off")
-    max_approach_m: float = Field(100.0, gt=0, description="execute refuses a vehicle farther "
-                                  "than this from its start (m)")
-    leg_margin_m: float = Field(0.1, ge=0, le=2.0, description="the approach and return keep "
-                                "radius + this from obstacles where the map allows (m)")
-    yaw_mode: str = Field("none", pattern="^(none|travel|hold)$")
-    global_setpoints: bool = Field(False, description="SET_POSITION_TARGET_GLOBAL_INT")
-    mavlink_signing_key: SecretStr | None = None
-    vehicle_offsets_ned_m: dict[str, tuple[float, float, float]] = Field(
-        default_factory=dict, description="mission origin in each vehicle's local NED")
 
     @field_validator("database_url")
     @classmethod

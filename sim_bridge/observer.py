@@ -34,6 +34,8 @@ os.environ["MAVLINK20"] = "1"  # before the first mavutil import
 os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil
 
+from mavlink_edge.heartbeat import HEARTBEAT_LOST_S
+
 mav = mavutil.mavlink
 OBSERVER_SYSID, OBSERVER_COMPID = 254, 190
 PREARM_BIT = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
@@ -278,7 +280,7 @@ class FirmwareObserver:
         """What is missing before the vehicle can arm ("" when ready)."""
         now = time.monotonic()
         with self.lock:
-            if self.heartbeat_mono is None or now - self.heartbeat_mono > 3.0:
+            if self.heartbeat_mono is None or now - self.heartbeat_mono > HEARTBEAT_LOST_S:
                 return "no heartbeat"
             if self.gps_fix < 3:
                 return f"GPS fix type {self.gps_fix}"

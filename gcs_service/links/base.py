@@ -20,13 +20,14 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from gcs_service.errors import GcsError
 from gcs_service.setpoints import Setpoint
+from mavlink_edge import heartbeat
 from planning_core.geodesy import Geodetic
 
 if TYPE_CHECKING:
     from gcs_service.links.flavours import Flavour
 
-HEARTBEAT_PERIOD_S = 1.0
-LOST_AFTER_S = 3.0
+HEARTBEAT_PERIOD_S = heartbeat.HEARTBEAT_PERIOD_S  # both ends' (mavlink_edge.heartbeat)
+LOST_AFTER_S = heartbeat.HEARTBEAT_LOST_S
 KEEP_SETPOINT_HZ = 10.0  # a held target's re-send rate (PX4 OFFBOARD needs > 2 Hz)
 
 

@@ -20,10 +20,11 @@ import logging
 from collections.abc import Awaitable, Callable, Sequence
 
 from gcs_service.links.flavours import StreamRequest
+from mavlink_edge.heartbeat import HEARTBEAT_LOST_S
 
 log = logging.getLogger("gcs_service.links.streams")
 
-LOST_AFTER_S = 3.0
+LOST_AFTER_S = HEARTBEAT_LOST_S  # mavlink_edge.heartbeat
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_ACCEPTED = 0

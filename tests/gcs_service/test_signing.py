@@ -54,7 +54,7 @@ def _forgeries(enc: mav.MAVLink) -> list[bytes]:
 
 def test_signed_vehicle_heard_forgeries_dropped_and_counted() -> None:
     async def run(fleet: Fleet, port: int) -> None:
-        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, signing_secret=SECRET))
+        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, mavlink_signing_key=SECRET))
         link = ex._link("uav_0", LinkSpec(f"udpin:127.0.0.1:{port}", 1, "px4"))
         assert isinstance(link, MavlinkLink)
         try:
