@@ -312,7 +312,7 @@ class Commands:
         except CommandRefusedError as exc:
             run.fail(AbortError(f"refused command: {exc}", f"vehicles.{v.id}"))
         except (LinkError, TimeoutError) as exc:
-            run.fail(AbortError(f"{v.id}: link failure: {exc or 'timeout'}",
+            run.fail(AbortError(f"{v.id}: link failure: {str(exc) or 'timeout'}",
                                 f"vehicles.{v.id}"))
         except Exception as exc:  # any bug in a command must still make the fleet hold
             log.exception("mission %s: %s's command failed", run.mission_id, v.id)

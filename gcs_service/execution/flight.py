@@ -245,5 +245,5 @@ def abort_reason(run: MissionRun, exc: BaseException) -> AbortError:
     if isinstance(exc, CommandRefusedError):
         return AbortError(f"refused command: {exc}", f"vehicles.{exc.vehicle}")
     if isinstance(exc, LinkError | TimeoutError):
-        return AbortError(f"link failure: {exc or 'timeout'}")
+        return AbortError(f"link failure: {str(exc) or 'timeout'}")
     return run.abort or AbortError("aborted")
