@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -77,176 +79,177 @@ def store(tmp_path: Path):
     s.close()
 
 
-def test_a_follower_returns_alone_while_the_leader_flies_on(store: Store) -> None:
-    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
-    factory = Factory()
+Body = Callable[[MavlinkExecution, MissionRun], Awaitable[None]]
 
-    async def run() -> None:
-        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
-                                              step_timeout_s=20.0), link_factory=factory,
-                              store=store)
-        try:
-            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
-            r = ex.runs[mid]
-            await _in_mission(ex, r, 3.0)
-            lead, follow = factory.links["lead"], factory.links["follow"]
 
-            # a vehicle the mission does not have: 422 naming it, nothing sent
-            with pytest.raises(ServiceError) as bad:
-                await ex.abort(mid, vehicles=["ghost"])
-            assert bad.value.status == 422 and bad.value.field == "vehicles[0]"
-            assert "'ghost'" in bad.value.message and "lead, follow" in bad.value.message
+@dataclass
+class Fleet:
+    """The follow mission stored, its in-memory links, and a flight of it (`fly`)."""
 
-            # the leader cannot stop here: the follower would run into it — 409, nothing sent
-            sent = len(lead.log)
-            with pytest.raises(ServiceError) as refused:
-                await ex.abort(mid, vehicles=["lead"])
-            assert refused.value.status == 409 and refused.value.field == "vehicles.lead"
-            assert "vehicle follow" in refused.value.message, refused.value.message
-            assert len(lead.log) == sent and not r.solo and lead.mode == "OFFBOARD"
-            with pytest.raises(ServiceError) as refused:
-                await ex.land(mid, vehicles=["lead"])
-            assert refused.value.status == 409 and "vehicle follow" in refused.value.message
+    store: Store
+    mid: str
+    factory: Factory
 
-            # the follower flies home alone; the leader goes on with its mission
-            x_lead = lead.pos[1]
-            await ex.return_home(mid, vehicles=["follow"])
-            assert r.solo == {"follow": "returning"} and not r.done
-            assert _status(store, mid) == "executing"
-            rec = store.get(mid)
-            assert rec is not None
-            assert rec.summary["execution"]["vehicles"]["follow"] == "returning"
-            rows = [x for x in store.reservations() if x["vehicle_id"] == "follow"]
-            assert rows and all(x["part"] != "flight" or x["t_start"] >= 0 for x in rows)
-            with pytest.raises(ServiceError) as again:  # one command at a time per vehicle
-                await ex.return_home(mid, vehicles=["follow"])
-            assert again.value.status == 409 and "already returning" in again.value.message
-            await asyncio.sleep(0.5)
-            assert lead.pos[1] > x_lead + 1.0  # (east) the leader keeps flying
-            done = await asyncio.wait_for(ex.wait(mid), 90)
-            while any(not t.done() for t in done.solo_tasks.values()):
-                await asyncio.sleep(0.05)
-            assert done.abort is None, done.abort and done.abort.message
-            assert done.vehicle_states() == {"lead": "holding", "follow": "landed"}
-            assert _status(store, mid) == "completed"  # the leader still holds at its goal
-            assert math.dist(follow.pos, STARTS_NED["follow"]) < 0.1 and not follow.armed
-            assert math.dist(lead.pos, (0.0, 20.0, -2.0)) < 0.1 and lead.armed
-            ex_sum = store.get(mid).summary["execution"]  # type: ignore[union-attr]
-            assert ex_sum["legs"]["follow"]["return"] is not None
-            assert ex_sum["return_rms_tracking_error_m"]["follow"] is not None
+    def link(self, vid: str) -> MemoryLink:
+        return self.factory.links[vid]
 
-            # a landed vehicle: 409 saying so; the leader then lands alone → mission landed
-            with pytest.raises(ServiceError) as landed:
-                await ex.land(mid, vehicles=["follow"])
-            assert landed.value.status == 409 and "has landed" in landed.value.message
+    def status(self) -> str:
+        return _status(self.store, self.mid)
+
+    def fly(self, body: Body, after: str | None = None) -> None:
+        """Execute the mission (``after`` as given), wait until the fleet has flown 3 s of
+        it, then run `body`; the execution is closed whatever happens."""
+        async def main() -> None:
+            ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
+                                                  step_timeout_s=20.0),
+                                  link_factory=self.factory, store=self.store)
+            try:
+                await ex.execute(await flight_clearance(self.mid, MISSION, PLAN), after=after)
+                run = ex.runs[self.mid]
+                await _in_mission(ex, run, 3.0)
+                await body(ex, run)
+            finally:
+                await ex.close()
+
+        asyncio.run(main())
+
+
+@pytest.fixture
+def fleet(store: Store) -> Fleet:
+    return Fleet(store, store.create_mission("follow", MISSION, "d", "test", None)[0].id,
+                 Factory())
+
+
+def test_a_follower_returns_alone_while_the_leader_flies_on(fleet: Fleet) -> None:
+    store, mid = fleet.store, fleet.mid
+
+    async def body(ex: MavlinkExecution, r: MissionRun) -> None:
+        lead, follow = fleet.link("lead"), fleet.link("follow")
+
+        # a vehicle the mission does not have: 422 naming it, nothing sent
+        with pytest.raises(ServiceError) as bad:
+            await ex.abort(mid, vehicles=["ghost"])
+        assert bad.value.status == 422 and bad.value.field == "vehicles[0]"
+        assert "'ghost'" in bad.value.message and "lead, follow" in bad.value.message
+
+        # the leader cannot stop here: the follower would run into it — 409, nothing sent
+        sent = len(lead.log)
+        with pytest.raises(ServiceError) as refused:
+            await ex.abort(mid, vehicles=["lead"])
+        assert refused.value.status == 409 and refused.value.field == "vehicles.lead"
+        assert "vehicle follow" in refused.value.message, refused.value.message
+        assert len(lead.log) == sent and not r.solo and lead.mode == "OFFBOARD"
+        with pytest.raises(ServiceError) as refused:
             await ex.land(mid, vehicles=["lead"])
-            assert _status(store, mid) == "landing"
-            await asyncio.wait_for(ex.wait(mid), 60)
-            assert _status(store, mid) == "landed"
-            assert lead.pos[2] == 0.0 and not lead.armed
-            assert not [x for x in store.reservations(active_at=ex.airspace.now_s())  # type: ignore[union-attr]
-                        if x["mission_id"] == mid]
-        finally:
-            await ex.close()
+        assert refused.value.status == 409 and "vehicle follow" in refused.value.message
 
-    asyncio.run(run())
+        # the follower flies home alone; the leader goes on with its mission
+        x_lead = lead.pos[1]
+        await ex.return_home(mid, vehicles=["follow"])
+        assert r.solo == {"follow": "returning"} and not r.done
+        assert _status(store, mid) == "executing"
+        rec = store.get(mid)
+        assert rec is not None
+        assert rec.summary["execution"]["vehicles"]["follow"] == "returning"
+        rows = [x for x in store.reservations() if x["vehicle_id"] == "follow"]
+        assert rows and all(x["part"] != "flight" or x["t_start"] >= 0 for x in rows)
+        with pytest.raises(ServiceError) as again:  # one command at a time per vehicle
+            await ex.return_home(mid, vehicles=["follow"])
+        assert again.value.status == 409 and "already returning" in again.value.message
+        await asyncio.sleep(0.5)
+        assert lead.pos[1] > x_lead + 1.0  # (east) the leader keeps flying
+        done = await asyncio.wait_for(ex.wait(mid), 90)
+        while any(not t.done() for t in done.solo_tasks.values()):
+            await asyncio.sleep(0.05)
+        assert done.abort is None, done.abort and done.abort.message
+        assert done.vehicle_states() == {"lead": "holding", "follow": "landed"}
+        assert _status(store, mid) == "completed"  # the leader still holds at its goal
+        assert math.dist(follow.pos, STARTS_NED["follow"]) < 0.1 and not follow.armed
+        assert math.dist(lead.pos, (0.0, 20.0, -2.0)) < 0.1 and lead.armed
+        ex_sum = store.get(mid).summary["execution"]  # type: ignore[union-attr]
+        assert ex_sum["legs"]["follow"]["return"] is not None
+        assert ex_sum["return_rms_tracking_error_m"]["follow"] is not None
 
-
-def test_the_follower_holds_and_the_fleet_abort_holds_everyone(store: Store) -> None:
-    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
-    factory = Factory()
-
-    async def run() -> None:
-        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
-                                              step_timeout_s=20.0), link_factory=factory,
-                              store=store)
-        try:
-            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
-            r = ex.runs[mid]
-            await _in_mission(ex, r, 3.0)
-            follow, lead = factory.links["follow"], factory.links["lead"]
-            await ex.abort(mid, vehicles=["follow"])
-            assert r.solo == {"follow": "holding"} and follow.log[-1] == "hold"
-            here = follow.pos.copy()
-            await asyncio.sleep(0.4)
-            assert np.linalg.norm(follow.pos - here) < 0.5 and _status(store, mid) == "executing"
-            with pytest.raises(ServiceError) as again:
-                await ex.abort(mid, vehicles=["follow"])
-            assert again.value.status == 409 and "already holding" in again.value.message
-            rows = [x for x in store.reservations(active_at=ex.airspace.now_s())  # type: ignore[union-attr]
-                    if x["vehicle_id"] == "follow"]
-            assert rows and any(x["t_end"] is None for x in rows)  # its hold spot, open
-            x_lead = lead.pos[1]
-            await ex.abort(mid)  # the whole fleet now
-            assert _status(store, mid) == "aborted" and r.done
-            assert abs(lead.pos[1] - x_lead) < 4.0 and lead.armed  # held mid-mission
-        finally:
-            await ex.close()
-
-    asyncio.run(run())
-
-
-def test_the_follower_lands_alone_and_the_mission_waits_for_the_leader(store: Store) -> None:
-    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
-    factory = Factory()
-
-    async def run() -> None:
-        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
-                                              step_timeout_s=20.0), link_factory=factory,
-                              store=store)
-        try:
-            await ex.execute(await flight_clearance(mid, MISSION, PLAN), after="land")
-            r = ex.runs[mid]
-            await _in_mission(ex, r, 3.0)
-            follow, lead = factory.links["follow"], factory.links["lead"]
+        # a landed vehicle: 409 saying so; the leader then lands alone → mission landed
+        with pytest.raises(ServiceError) as landed:
             await ex.land(mid, vehicles=["follow"])
-            assert r.solo == {"follow": "landing"} and _status(store, mid) == "executing"
-            done = await asyncio.wait_for(ex.wait(mid), 90)
-            assert done.abort is None, done.abort and done.abort.message
-            # both landed (the leader at its goal, by the mission's own end): landed
-            assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
-            assert _status(store, mid) == "landed"
-            assert follow.pos[2] == 0.0 and not follow.armed
-            assert follow.pos[1] < 14.0 - 3.0  # (east) it came down before its goal
-            assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
-        finally:
-            await ex.close()
+        assert landed.value.status == 409 and "has landed" in landed.value.message
+        await ex.land(mid, vehicles=["lead"])
+        assert _status(store, mid) == "landing"
+        await asyncio.wait_for(ex.wait(mid), 60)
+        assert _status(store, mid) == "landed"
+        assert lead.pos[2] == 0.0 and not lead.armed
+        assert not [x for x in store.reservations(active_at=ex.airspace.now_s())  # type: ignore[union-attr]
+                    if x["mission_id"] == mid]
 
-    asyncio.run(run())
+    fleet.fly(body)
 
 
-def test_the_leader_lands_at_its_goal_while_the_follower_still_returns(store: Store) -> None:
+def test_the_follower_holds_and_the_fleet_abort_holds_everyone(fleet: Fleet) -> None:
+    store, mid = fleet.store, fleet.mid
+
+    async def body(ex: MavlinkExecution, r: MissionRun) -> None:
+        follow, lead = fleet.link("follow"), fleet.link("lead")
+        await ex.abort(mid, vehicles=["follow"])
+        assert r.solo == {"follow": "holding"} and follow.log[-1] == "hold"
+        here = follow.pos.copy()
+        await asyncio.sleep(0.4)
+        assert np.linalg.norm(follow.pos - here) < 0.5 and _status(store, mid) == "executing"
+        with pytest.raises(ServiceError) as again:
+            await ex.abort(mid, vehicles=["follow"])
+        assert again.value.status == 409 and "already holding" in again.value.message
+        rows = [x for x in store.reservations(active_at=ex.airspace.now_s())  # type: ignore[union-attr]
+                if x["vehicle_id"] == "follow"]
+        assert rows and any(x["t_end"] is None for x in rows)  # its hold spot, open
+        x_lead = lead.pos[1]
+        await ex.abort(mid)  # the whole fleet now
+        assert _status(store, mid) == "aborted" and r.done
+        assert abs(lead.pos[1] - x_lead) < 4.0 and lead.armed  # held mid-mission
+
+    fleet.fly(body)
+
+
+def test_the_follower_lands_alone_and_the_mission_waits_for_the_leader(fleet: Fleet) -> None:
+    store, mid = fleet.store, fleet.mid
+
+    async def body(ex: MavlinkExecution, r: MissionRun) -> None:
+        follow, lead = fleet.link("follow"), fleet.link("lead")
+        await ex.land(mid, vehicles=["follow"])
+        assert r.solo == {"follow": "landing"} and _status(store, mid) == "executing"
+        done = await asyncio.wait_for(ex.wait(mid), 90)
+        assert done.abort is None, done.abort and done.abort.message
+        # both landed (the leader at its goal, by the mission's own end): landed
+        assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
+        assert _status(store, mid) == "landed"
+        assert follow.pos[2] == 0.0 and not follow.armed
+        assert follow.pos[1] < 14.0 - 3.0  # (east) it came down before its goal
+        assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
+
+    fleet.fly(body, after="land")
+
+
+def test_the_leader_lands_at_its_goal_while_the_follower_still_returns(fleet: Fleet) -> None:
     """The fleet's part is over (the leader holds at its goal) while the follower flies home
     alone: the mission is still `executing`, and the leader can be landed on its own too."""
-    mid = store.create_mission("follow", MISSION, "d", "test", None)[0].id
-    factory = Factory()
+    store, mid = fleet.store, fleet.mid
 
-    async def run() -> None:
-        ex = MavlinkExecution(ExecutionConfig(time_scale=SCALE, connect_timeout_s=5.0,
-                                              step_timeout_s=20.0), link_factory=factory,
-                              store=store)
-        try:
-            await ex.execute(await flight_clearance(mid, MISSION, PLAN))
-            r = ex.runs[mid]
-            await _in_mission(ex, r, 3.0)
-            await ex.return_home(mid, vehicles=["follow"])
-            while not r.fleet_done:
-                assert not r.done
-                await asyncio.sleep(0.01)
-            assert r.solo["follow"] in ("returning", "landing"), r.solo
-            assert _status(store, mid) == "executing"
-            with pytest.raises(ServiceError) as held:
-                await ex.abort(mid, vehicles=["lead"])
-            assert held.value.status == 409 and "already holding" in held.value.message
-            await ex.land(mid, vehicles=["lead"])
-            assert r.vehicle_states()["lead"] == "landing"
-            done = await asyncio.wait_for(ex.wait(mid), 90)
-            assert done.abort is None, done.abort and done.abort.message
-            assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
-            assert _status(store, mid) == "landed"
-            lead = factory.links["lead"]
-            assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
-        finally:
-            await ex.close()
+    async def body(ex: MavlinkExecution, r: MissionRun) -> None:
+        await ex.return_home(mid, vehicles=["follow"])
+        while not r.fleet_done:
+            assert not r.done
+            await asyncio.sleep(0.01)
+        assert r.solo["follow"] in ("returning", "landing"), r.solo
+        assert _status(store, mid) == "executing"
+        with pytest.raises(ServiceError) as held:
+            await ex.abort(mid, vehicles=["lead"])
+        assert held.value.status == 409 and "already holding" in held.value.message
+        await ex.land(mid, vehicles=["lead"])
+        assert r.vehicle_states()["lead"] == "landing"
+        done = await asyncio.wait_for(ex.wait(mid), 90)
+        assert done.abort is None, done.abort and done.abort.message
+        assert done.vehicle_states() == {"lead": "landed", "follow": "landed"}
+        assert _status(store, mid) == "landed"
+        lead = fleet.link("lead")
+        assert math.dist(lead.pos, (0.0, 20.0, 0.0)) < 0.1 and not lead.armed
 
-    asyncio.run(run())
+    fleet.fly(body)
