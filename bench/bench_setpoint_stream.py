@@ -1,10 +1,11 @@
 """50 vehicles × 20 Hz setpoint streams from one process: send-time jitter and CPU.
 
-The ground-station side is the real one: `MavlinkExecution._stream` (one loop, absolute
-deadlines on the monotonic clock) over 50 `MavlinkLink`s (pymavlink encoder, asyncio UDP), each
-sampling a trajectory. The far ends are 50 plain UDP sockets drained by a child process, so the
-measured process does only the GCS work. Jitter = send time − its deadline (base + k / rate), for
-every message. CPU = process CPU time / wall time of the measured process. JSON on the last line.
+The ground-station side is the real one: `MavlinkExecution.streamer.stream_timeline`
+(`gcs_service.execution.stream`: one loop, absolute deadlines on the monotonic clock) over 50
+`MavlinkLink`s (pymavlink encoder, asyncio UDP), each sampling a trajectory. The far ends are 50
+plain UDP sockets drained by a child process, so the measured process does only the GCS work.
+Jitter = send time − its deadline (base + k / rate), for every message. CPU = process CPU time /
+wall time of the measured process. JSON on the last line.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from gcs_service.execution import ExecutionConfig, MavlinkExecution, MissionRun, VehicleRun
 from gcs_service.links.mavlink import MavlinkLink
 from gcs_service.setpoints import SetpointSampler, VehicleFrame, hold_setpoint
+from planning_core.mission import parse_mission
 from planning_core.trajectory import PiecewisePolynomial
 
 SINK = r"""
@@ -59,20 +61,31 @@ def trajectory(duration_s: float) -> PiecewisePolynomial:
     return PiecewisePolynomial(np.array([duration_s]), c, 0.0)
 
 
+def mission(n: int, seconds: float):
+    """A mission document's worth of `n` vehicles, 2 m apart, for the run's bookkeeping."""
+    return parse_mission({
+        "schema": "corridor-gcs/mission/v1", "name": "bench",
+        "map": {"bounds": {"min": [-1, -1, 0], "max": [seconds + 2, 2 * n + 1, 4]},
+                "resolution_m": 0.5, "obstacles": []},
+        "vehicles": [{"id": f"v{i}", "start": [0, 2 * i, 2], "goal": [seconds, 2 * i, 2],
+                      "radius_m": 0.3, "v_max": 2.0, "a_max": 2.0} for i in range(n)]})
+
+
 async def bench(n: int, rate: float, seconds: float, ports: list[int]) -> dict:
     ex = MavlinkExecution(ExecutionConfig(setpoint_rate_hz=rate, settle_s=0.0))
+    m = mission(n, seconds)
     vehicles = []
     for i, p in enumerate(ports):
         link = TimedLink(f"v{i}", f"udpout:127.0.0.1:{p}", i + 1, "px4", ex.clock)
         await link.open()
         s = SetpointSampler(trajectory(seconds), VehicleFrame((i * 2.0, 0.0, 0.0)))
-        vehicles.append(VehicleRun(f"v{i}", link, s.start_enu_m, frame=s.frame, sampler=s,
+        vehicles.append(VehicleRun(f"v{i}", link, m.vehicles[i], frame=s.frame, sampler=s,
                                    hold_sp=hold_setpoint(s.frame, s.start_enu_m),
                                    streaming=True))
-    run = MissionRun("bench", vehicles, t_end_s=seconds)
+    run = MissionRun("bench", m, vehicles, t_end_s=seconds, timeline_ready=True)
     run.t0_s = ex.clock.now()
     r0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-    await ex._stream(run)
+    await ex.streamer.stream_timeline(run)
     r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
     for v in vehicles:
         await v.link.close()

@@ -93,9 +93,6 @@ class Fleet:
     def link(self, vid: str) -> MemoryLink:
         return self.factory.links[vid]
 
-    def status(self) -> str:
-        return _status(self.store, self.mid)
-
     def fly(self, body: Body, after: str | None = None) -> None:
         """Execute the mission (``after`` as given), wait until the fleet has flown 3 s of
         it, then run `body`; the execution is closed whatever happens."""
