@@ -17,11 +17,12 @@ from gcs_service.errors import ServiceError
 from gcs_service.execution import ExecutionConfig, MavlinkExecution
 from gcs_service.execution.commands import known_vehicles, refusal, stop_and_brake
 from gcs_service.execution.flight import abort_reason, final_status_of
-from gcs_service.execution.stream import heartbeat_lost, too_far
-from gcs_service.links import CommandRefusedError, LinkError
+from gcs_service.execution.stream import Streamer, heartbeat_lost, too_far
+from gcs_service.links import Clock, CommandRefusedError, LinkError
 from gcs_service.pilot import AbortError
+from gcs_service.setpoints import SetpointSampler
 from gcs_service.store import Store
-from tests.gcs_service.test_execution_claims import DOC, make_run, set_position
+from tests.gcs_service.test_execution_claims import DOC, make_run, set_position, timelines
 
 # ------------------------------------------------------------------ MissionRun
 
@@ -218,3 +219,37 @@ def test_commands_refused_before_any_link_is_opened(store: Store) -> None:
             await ex.close()
 
     asyncio.run(run())
+
+
+def test_tracking_records_each_new_sample_by_phase_and_aborts_when_too_far() -> None:
+    run = make_run()
+    a = run.vehicles[0]
+    trajs = timelines(run)
+    assert a.frame is not None
+    a.sampler = SetpointSampler(trajs["a"], a.frame)
+    run.t_end_s, run.mission_offset_s = 6.0, 2.0
+    published: list[str] = []
+    streamer = Streamer(ExecutionConfig(max_tracking_error_m=1.0), Clock(),
+                        lambda key, _obj: published.append(key))
+    tel = a.link.telemetry
+
+    def sample(t_s: float, off_m: float) -> None:  # a position `off_m` north of the reference
+        x, y, z = trajs["a"].evaluate(t_s, 0)[0]
+        tel.position_ned_m = (float(y + off_m), float(x), float(-z))
+        tel.note_position(t_s, 100.0 + t_s)  # vehicle time t_s is clock time 100 + t_s
+
+    sample(1.0, 0.2)
+    streamer.track(run, a, 100.0)
+    streamer.track(run, a, 100.0)  # the same sample again: not counted twice
+    sample(3.0, 0.5)
+    streamer.track(run, a, 100.0)
+    assert a.errors_m["approach"] == [pytest.approx(0.2)]
+    assert a.errors_m["mission"] == [pytest.approx(0.5)] and len(a.track) == 2
+    assert run.abort is None
+    sample(4.0, 1.5)
+    streamer.track(run, a, 100.0)
+    assert run.abort is not None and run.abort.field == "vehicles.a"
+    assert "1.50 m from its setpoint" in run.abort.message
+    sample(7.0, 5.0)  # past the timeline's end: not tracked
+    streamer.track(run, a, 100.0)
+    assert len(a.track) == 3 and published == []
