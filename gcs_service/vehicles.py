@@ -124,10 +124,6 @@ class VehicleRegistry:
         for fn in list(self.listeners):
             fn(state)
 
-    def remove(self, vehicle_id: str) -> None:
-        """Forget a vehicle."""
-        self.vehicles.pop(vehicle_id, None)
-
     def views(self) -> list[dict]:
         """Every vehicle's wire form, sorted by id."""
         now = time.monotonic()

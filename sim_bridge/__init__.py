@@ -16,7 +16,7 @@ MAVLink link by `sim_bridge.observer.FirmwareObserver`; `sim_bridge.tracks` comp
 positions with a plan.
 """
 
-from .autopilot import AutopilotOptions, Geodetic, VehicleState, signing_key
+from .autopilot import AutopilotOptions, AutopilotSnapshot, Geodetic, signing_key
 from .dynamics import FleetDynamics, QuadParams
 from .flavours import (
     COPTER_GUIDED,
@@ -38,12 +38,12 @@ __all__ = [
     "PX4_OFFBOARD",
     "PX4_TAKEOFF",
     "AutopilotOptions",
+    "AutopilotSnapshot",
     "Fleet",
     "FleetDynamics",
     "Geodetic",
     "QuadParams",
     "Vehicle",
-    "VehicleState",
     "px4_custom_mode",
     "signing_key",
 ]

@@ -69,7 +69,7 @@ class AutopilotOptions:
 
 
 @dataclass(frozen=True)
-class VehicleState:
+class AutopilotSnapshot:
     """Snapshot of one simulated vehicle (local NED about its origin; SI units)."""
 
     sysid: int
@@ -238,9 +238,9 @@ class Autopilot(TelemetryMixin, SetpointMixin, ParamsMixin):
         lat, lon = self.geodetic_from_ned(n, e, self.origin.lat_deg, self.origin.lon_deg)
         return Geodetic(lat, lon, self.origin.alt_m - d)
 
-    def snapshot(self) -> VehicleState:
+    def snapshot(self) -> AutopilotSnapshot:
         d = self.dyn
-        return VehicleState(
+        return AutopilotSnapshot(
             sysid=self.sysid, autopilot=self.flavour, mode=self.mode_name(),
             custom_mode=self.custom_mode, armed=self.armed, landed_state=self.landed_state(),
             position_ned_m=_vec3(d.pos_ned_m[self.i]),

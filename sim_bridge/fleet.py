@@ -45,7 +45,7 @@ from typing import IO, Any
 
 from planning_core.geodesy import geodetic_from_ned
 
-from .autopilot import Autopilot, AutopilotOptions, Geodetic, VehicleState
+from .autopilot import Autopilot, AutopilotOptions, AutopilotSnapshot, Geodetic
 from .dynamics import FleetDynamics, QuadParams
 from .flavours import ArduPilotAutopilot, Px4Autopilot
 
@@ -125,7 +125,7 @@ class Vehicle:
         return self.autopilot.origin
 
     @property
-    def state(self) -> VehicleState:
+    def state(self) -> AutopilotSnapshot:
         with self._fleet.lock:
             return self.autopilot.snapshot()
 
@@ -200,10 +200,6 @@ class Fleet:
             self._thread = threading.Thread(target=self.run, name="sim_bridge-fleet", daemon=True)
             self._thread.start()
         return self
-
-    def request_stop(self) -> None:
-        """Ask the loop to end (safe from signal handlers and other threads)."""
-        self._stop.set()
 
     def stop(self) -> None:
         """Stop the loop, close sockets and flush the flight logs."""
