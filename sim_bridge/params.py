@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
 if TYPE_CHECKING:
-    from .autopilot import AutopilotOptions
+    from .options import AutopilotOptions
 
 #: MAV_PARAM_TYPE INT8 / INT32 / REAL32
 PARAM_INT8, PARAM_INT32, PARAM_REAL32 = 2, 6, 9

@@ -22,8 +22,8 @@ from pymavlink.dialects.v20 import common as mav
 if TYPE_CHECKING:
     from planning_core.geodesy import Geodetic
 
-    from .autopilot import AutopilotOptions
     from .dynamics import FleetDynamics
+    from .options import AutopilotOptions
 
 _LOCAL_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
                  mav.MAV_FRAME_BODY_OFFSET_NED)

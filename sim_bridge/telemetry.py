@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import common as mav
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from .autopilot import Geodetic
+    from planning_core.geodesy import Geodetic
+
     from .dynamics import FleetDynamics
 
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
