@@ -127,11 +127,11 @@ def fleet_row(name: str, n: int, rule: str | None) -> dict:
     rep = plan.deconfliction
     bound = rep.delay_bound
     extra, over_straight = added_length(plan)
-    routes = sum(1 for r in rep.rounds if r.get("resolution") == "route")
+    routes = sum(1 for r in rep.rounds if r.resolution == "route")
     row = {"scenario": name, "vehicles": n, "delay_rule": mission.planner.delay_rule,
            "ordering": mission.planner.ordering, "time_s": elapsed, "cpu_s": cpu,
            "deconfliction_s": rep.runtime_s,
-           "rounds": max((r["round"] for r in rep.rounds), default=0),
+           "rounds": max((r.round for r in rep.rounds), default=0),
            "delays": len(rep.rounds) - routes, "routes": routes,
            "conflict_free": rep.conflict_free, "remaining_conflicts": len(rep.conflicts),
            "min_separation_m": rep.min_separation_m,
@@ -173,7 +173,7 @@ def main() -> int:
     narrow_row = {"median_s": statistics.median(times), "rounds": len(plan.deconfliction.rounds),
                   "conflict_free": plan.deconfliction.conflict_free,
                   "min_separation_m": plan.deconfliction.min_separation_m,
-                  "round_table": list(plan.deconfliction.rounds)}
+                  "round_table": [r.to_json() for r in plan.deconfliction.rounds]}
     rows = []
     for name, sizes in (("wall_gap", args.wall_gap), ("swap", args.swap),
                         ("crossing", args.crossing)):

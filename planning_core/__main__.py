@@ -114,10 +114,10 @@ def format_rounds(plan: Plan) -> str:
         lines.append(f"  {'round':>5}  {'pair':<22} {'winner':<10} {'loser':<10} "
                      f"{'window [s]':<17} {'delay s':>8} {'loser end s':>12}")
     for r in rep.rounds:
-        w0, w1 = r["window_s"]
-        lines.append(f"  {r['round']:>5}  {' vs '.join(r['pair']):<22} {r['winner']:<10} "
-                     f"{r['loser']:<10} [{w0:6.2f}, {w1:6.2f}]  {r['delay_s']:8.2f} "
-                     f"{r['loser_final_time_s']:12.2f}")
+        w0, w1 = r.window_s
+        lines.append(f"  {r.round:>5}  {' vs '.join(r.pair):<22} {r.winner:<10} "
+                     f"{r.loser:<10} [{w0:6.2f}, {w1:6.2f}]  {r.delay_s:8.2f} "
+                     f"{r.loser_final_time_s:12.2f}")
     verdict = "conflict-free" if rep.conflict_free else f"{len(rep.conflicts)} conflict(s) LEFT"
     lines.append(f"  exact separation certificate: min {rep.min_separation_m:.3f} m, {verdict}")
     for c in rep.conflicts:

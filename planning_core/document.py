@@ -57,7 +57,7 @@ def plan_document(plan: Plan) -> dict[str, Any]:
         "method": plan.mission.planner.method,
         "vehicles": vehicles,
         "deconfliction": {
-            "rounds": list(rep.rounds),
+            "rounds": [r.to_json() for r in rep.rounds],
             "min_separation_m": _finite_or_none(rep.min_separation_m),
             "conflict_free": bool(rep.conflict_free),
             "conflicts": _conflicts(rep.conflicts),

@@ -21,7 +21,7 @@ free-flight plan. Deterministic: a function of the plans and grids.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -209,6 +209,9 @@ def plan_in_lanes(plans: Sequence[VehiclePlan], grids: dict[float, VoxelGrid],
         key = (r, tuple(sorted(lanes[k].items())))
         if key not in built:
             built[key] = lane_grid(grids[r], passages, lanes[k])
+        if _keeps_lanes(plans[k], [passages[q] for q in lanes[k]], lanes[k].values(),
+                        grids[r]):
+            continue  # its free-flight plan already flies in its lanes
         try:
             laned = replan(plans[k], built[key])
         except PlanningError:
@@ -216,3 +219,24 @@ def plan_in_lanes(plans: Sequence[VehiclePlan], grids: dict[float, VoxelGrid],
         if laned.certificate.feasible:
             out[k] = laned
     return out, passages
+
+
+LANE_CHECK_DT_S = 0.01  # sampling of a free-flight plan inside a passage (a voxel is 0.2 m)
+
+
+def _keeps_lanes(plan: VehiclePlan, passages: Sequence[Passage], directions: Iterable[int],
+                 grid: VoxelGrid) -> bool:
+    """Whether the plan's trajectory, sampled, stays in its direction's lane in each passage
+    (then it needs no new plan; its exact corridor certificate is unchanged)."""
+    tr = plan.trajectory
+    t = np.arange(tr.t0_s, tr.end_time_s + LANE_CHECK_DT_S, LANE_CHECK_DT_S)
+    idx = grid.index_of(tr.evaluate(t))
+    for p, s in zip(passages, directions, strict=True):
+        a, b = _lateral(p.axis)
+        inside = (np.isin(idx[:, p.axis], p.slices) & (idx[:, a] >= p.lo[0])
+                  & (idx[:, a] <= p.hi[0]) & (idx[:, b] >= p.lo[1]) & (idx[:, b] <= p.hi[1]))
+        _, kept = _side_mask(p, grid, s)
+        pts = idx[inside]
+        if not kept[pts[:, a] - p.lo[0], pts[:, b] - p.lo[1]].all():
+            return False
+    return True

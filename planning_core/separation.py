@@ -54,7 +54,7 @@ def window_control_points(traj: PiecewisePolynomial, t_a_s: float, t_b_s: float
     D = local.shape[2] - 1
     scaled = local * lengths[:, None, None] ** np.arange(D + 1)
     ctrl = np.einsum("ij,kaj->kia", power_to_bernstein(D), scaled)  # (K, D+1, 3)
-    return ctrl.reshape(-1, 3)
+    return np.asarray(ctrl.reshape(-1, 3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +127,7 @@ def box_gap_m(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.nda
               ) -> np.ndarray:
     """Euclidean distance between axis-aligned boxes (broadcast over leading axes)."""
     gap = np.maximum(np.maximum(lo_b - hi_a, lo_a - hi_b), 0.0)
-    return np.sqrt(np.sum(gap * gap, axis=-1))
+    return np.asarray(np.sqrt(np.sum(gap * gap, axis=-1)))
 
 
 def separation_lower_bound(a: SweptBoxes, b: SweptBoxes) -> float:
@@ -149,7 +149,7 @@ def min_norm_point(points: np.ndarray) -> np.ndarray:
         if gap <= 1e-12 or dd <= 1e-18:
             break
         x -= min(gap / dd, 1.0) * d
-    return x
+    return np.asarray(x)
 
 
 def separating_plane(seg_a: np.ndarray, seg_b: np.ndarray, ctrl: np.ndarray,

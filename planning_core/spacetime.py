@@ -53,24 +53,26 @@ def sample_others(trajs: list[PiecewisePolynomial], t_base_s: float, step_s: flo
 
 
 @njit(cache=True)
-def _box_free(S, lo0, lo1, lo2, hi0, hi1, hi2):
+def _box_free(S: np.ndarray, lo0: int, lo1: int, lo2: int, hi0: int, hi1: int,
+              hi2: int) -> bool:
     nx, ny, nz = S.shape[0] - 1, S.shape[1] - 1, S.shape[2] - 1
     if lo0 < 0 or lo1 < 0 or lo2 < 0 or hi0 >= nx or hi1 >= ny or hi2 >= nz:
         return False
     b0, b1, b2 = hi0 + 1, hi1 + 1, hi2 + 1
     n = (S[b0, b1, b2] - S[lo0, b1, b2] - S[b0, lo1, b2] - S[b0, b1, lo2]
          + S[lo0, lo1, b2] + S[lo0, b1, lo2] + S[b0, lo1, lo2] - S[lo0, lo1, lo2])
-    return n == 0
+    return bool(n == 0)
 
 
 @njit(cache=True)
-def _voxel(p, origin, res):
+def _voxel(p: np.ndarray, origin: np.ndarray, res: float) -> tuple[int, int, int]:
     return (int(np.floor((p[0] - origin[0]) / res)), int(np.floor((p[1] - origin[1]) / res)),
             int(np.floor((p[2] - origin[2]) / res)))
 
 
 @njit(cache=True)
-def _move_free_static(S, origin, res, p, q):
+def _move_free_static(S: np.ndarray, origin: np.ndarray, res: float, p: np.ndarray,
+                      q: np.ndarray) -> bool:
     a0, a1, a2 = _voxel(p, origin, res)
     b0, b1, b2 = _voxel(q, origin, res)
     return _box_free(S, min(a0, b0), min(a1, b1), min(a2, b2), max(a0, b0), max(a1, b1),
@@ -78,7 +80,8 @@ def _move_free_static(S, origin, res, p, q):
 
 
 @njit(cache=True)
-def segment_distance(p0, p1, q0, q1):
+def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
+                     ) -> float:
     """Euclidean distance between segments [p0, p1] and [q0, q1] (Ericson's closest points)."""
     d1 = p1 - p0
     d2 = q1 - q0
@@ -110,11 +113,12 @@ def segment_distance(p0, p1, q0, q1):
                 t = 1.0
                 s = min(max((b - c) / a, 0.0), 1.0)
     d = (p0 + d1 * s) - (q0 + d2 * t)
-    return np.sqrt(d @ d)
+    return float(np.sqrt(d @ d))
 
 
 @njit(cache=True)
-def _dyn_free(P, req, k, p, q, reach):
+def _dyn_free(P: np.ndarray, req: np.ndarray, k: int, p: np.ndarray, q: np.ndarray,
+              reach: float) -> bool:
     """Segment p→q during step k keeps its required distance from every other's chord."""
     K = P.shape[0]
     k0 = min(k, K - 1)
@@ -131,7 +135,8 @@ def _dyn_free(P, req, k, p, q, reach):
 
 
 @njit(cache=True)
-def _near(P, req, k, p, reach, out):
+def _near(P: np.ndarray, req: np.ndarray, k: int, p: np.ndarray, reach: float,
+          out: np.ndarray) -> int:
     """Others (indices into out[:n], n returned) whose position at step k is within
     req + reach of p — the only ones `_dyn_free` can find too close from p."""
     K = P.shape[0]
@@ -146,7 +151,8 @@ def _near(P, req, k, p, reach, out):
 
 
 @njit(cache=True)
-def _dyn_free_among(P, req, k, p, q, idx, n):
+def _dyn_free_among(P: np.ndarray, req: np.ndarray, k: int, p: np.ndarray, q: np.ndarray,
+                    idx: np.ndarray, n: int) -> bool:
     """`_dyn_free` over the others idx[:n] only (those `_near` kept for p at step k)."""
     K = P.shape[0]
     k0 = min(k, K - 1)
@@ -159,7 +165,8 @@ def _dyn_free_among(P, req, k, p, q, idx, n):
 
 
 @njit(cache=True)
-def _heap_push(keys, vals, size, key, val):
+def _heap_push(keys: np.ndarray, vals: np.ndarray, size: int, key: float, val: int
+               ) -> int:
     i = size
     keys[i] = key
     vals[i] = val
@@ -174,7 +181,7 @@ def _heap_push(keys, vals, size, key, val):
 
 
 @njit(cache=True)
-def _heap_pop(keys, vals, size):
+def _heap_pop(keys: np.ndarray, vals: np.ndarray, size: int) -> tuple[int, int]:
     val = vals[0]
     size -= 1
     keys[0] = keys[size]
@@ -198,17 +205,19 @@ def _heap_pop(keys, vals, size):
 
 
 @njit(cache=True)
-def steps_to(d, cell):
+def steps_to(d: np.ndarray, cell: float) -> float:
     """Lower bound on the steps from offset d (3,) m to the goal: 18-neighbour moves (each
     changes at most two coordinates by one cell), then the last move (≥ 1 step)."""
     a = np.sort(np.abs(d) / cell)
     need = max(np.ceil(a[2] - 1e-9), np.ceil(0.5 * (a[0] + a[1] + a[2]) - 1e-9))
-    return max(1.0, need) + RAMP_STEPS - 1
+    return float(max(1.0, need) + RAMP_STEPS - 1)
 
 
 @njit(cache=True)
-def _search(S, origin, res, start, goal, cell, lo_i, n_lat, P, req, k_depart, k_goal_ok,
-            k_max, max_nodes):
+def _search(S: np.ndarray, origin: np.ndarray, res: float, start: np.ndarray,
+            goal: np.ndarray, cell: float, lo_i: np.ndarray, n_lat: np.ndarray, P: np.ndarray,
+            req: np.ndarray, k_depart: int, k_goal_ok: int, k_max: int, max_nodes: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Returns (node cells (n, 3) int, node steps, parents, path lengths, goal node or -1,
     nodes generated)."""
     nx, ny, nz = n_lat[0], n_lat[1], n_lat[2]
@@ -335,7 +344,7 @@ def goal_clear_step(P: np.ndarray, req: np.ndarray, goal_m: np.ndarray) -> int:
     bad[:-1] = np.any(d < req[None, :], axis=1)
     bad[-1] = bool(np.any(np.linalg.norm(P[-1] - goal_m, axis=1) < req))
     if bad[-1]:
-        return K + 1  # someone ends on the goal: never clear
+        return int(K + 1)  # someone ends on the goal: never clear
     hits = np.flatnonzero(bad)
     return int(hits[-1] + 1) if hits.size else 0
 

@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 SCHEMA = "corridor-gcs/mission/v1"
 
 
 def _vehicle(vid: str, start: list[float], goal: list[float], radius_m: float = 0.3,
-             v_max: float = 2.0, a_max: float = 2.0, **extra: object) -> dict:
+             v_max: float = 2.0, a_max: float = 2.0, **extra: object) -> dict[str, Any]:
     return {"id": vid, "start": start, "goal": goal, "radius_m": radius_m, "v_max": v_max,
             "a_max": a_max, **extra}
 
 
-def forest(trees: int = 90, seed: int = 7) -> dict:
+def forest(trees: int = 90, seed: int = 7) -> dict[str, Any]:
     """The seed's §5.1.1 forest: 50 × 50 × 5 m, vertical trees of radius 0.3-0.6 m.
 
     Start and goal in opposite corners; trees keep 2.5 m from both.
@@ -21,7 +23,7 @@ def forest(trees: int = 90, seed: int = 7) -> dict:
     rng = np.random.default_rng(seed)
     start = np.array([2.0, 2.0, 1.5])
     goal = np.array([48.0, 48.0, 1.5])
-    obstacles: list[dict] = []
+    obstacles: list[dict[str, Any]] = []
     while len(obstacles) < trees:
         c = rng.uniform(1.0, 49.0, size=2)
         r = float(np.round(rng.uniform(0.3, 0.6), 3))
@@ -42,7 +44,7 @@ def forest(trees: int = 90, seed: int = 7) -> dict:
     }
 
 
-def narrow_passage() -> dict:
+def narrow_passage() -> dict[str, Any]:
     """The seed's §5.1.4: three vehicles whose paths meet in one passage between two blocks."""
     return {
         "schema": SCHEMA,
@@ -66,7 +68,7 @@ def narrow_passage() -> dict:
     }
 
 
-def wall_gap(vehicles: int = 8) -> dict:
+def wall_gap(vehicles: int = 8) -> dict[str, Any]:
     """N vehicles on grids either side of a wall with one gap (2 m wide, 2 m high).
 
     Even-numbered vehicles start on the near side (y = 3 m), odd ones on the far side
@@ -111,7 +113,7 @@ def wall_gap(vehicles: int = 8) -> dict:
     }
 
 
-def swap(vehicles: int = 8) -> dict:
+def swap(vehicles: int = 8) -> dict[str, Any]:
     """N vehicles on one line (along x, 2 m apart, 2.5 m high) exchanging places head-on:
     vehicle k flies to the start of vehicle N-1-k, so every goal lies on the others' straight
     paths and every path runs through the others' starts. No departure delay separates them
@@ -138,7 +140,7 @@ def swap(vehicles: int = 8) -> dict:
     }
 
 
-def crossing(vehicles: int = 8) -> dict:
+def crossing(vehicles: int = 8) -> dict[str, Any]:
     """N vehicles evenly spaced on a horizontal circle, each flying to its antipode (the
     classic swarm benchmark): every straight path runs through the centre at the same time.
     The circle's radius keeps neighbours 2.2 m apart along it (at least 6 m)."""

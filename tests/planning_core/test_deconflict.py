@@ -46,11 +46,11 @@ def test_narrow_passage_conflicts_before_and_is_certified_after(narrow):
 def test_round_table_has_the_seed_columns(narrow):
     _, plan = narrow
     for row in plan.deconfliction.rounds:
-        assert set(row) >= {"round", "pair", "winner", "loser", "window_s", "delay_s",
+        assert set(row.to_json()) >= {"round", "pair", "winner", "loser", "window_s", "delay_s",
                             "loser_final_time_s"}
-        assert row["loser"] in row["pair"] and row["winner"] in row["pair"]
-        assert row["window_s"][0] <= row["window_s"][1]
-        assert row["delay_s"] >= 0.5  # Δt_min
+        assert row.loser in row.pair and row.winner in row.pair
+        assert row.window_s[0] <= row.window_s[1]
+        assert row.delay_s >= 0.5  # Δt_min
 
 
 def test_only_the_loser_changes_in_a_round(narrow):
@@ -58,7 +58,7 @@ def test_only_the_loser_changes_in_a_round(narrow):
     initial = plan.initial_vehicles
     params = replace(mission.planner, max_rounds=1)
     after, report, _ = deconflict(initial, params)
-    losers = {row["loser"] for row in report.rounds}
+    losers = {row.loser for row in report.rounds}
     assert losers
     for before, now in zip(initial, after, strict=True):
         same = (before.trajectory.t0_s == now.trajectory.t0_s
@@ -70,8 +70,8 @@ def test_only_the_loser_changes_in_a_round(narrow):
 def test_frozen_segments_keep_the_delay(narrow):
     _, plan = narrow
     row = plan.deconfliction.rounds[0]
-    loser = next(v for v in plan.vehicles if v.vehicle.id == row["loser"])
-    before = next(v for v in plan.initial_vehicles if v.vehicle.id == row["loser"])
+    loser = next(v for v in plan.vehicles if v.vehicle.id == row.loser)
+    before = next(v for v in plan.initial_vehicles if v.vehicle.id == row.loser)
     # the loser arrives later than it did, and still at rest on its goal
     assert loser.trajectory.end_time_s > before.trajectory.end_time_s
     np.testing.assert_allclose(loser.trajectory.end_m, before.trajectory.end_m, atol=1e-6)
@@ -188,3 +188,27 @@ def test_clearing_delay_equals_its_dense_definition():
         m0 = float(rng.uniform(0, 2))
         assert clearing_delay(plans[k].trajectory, others, req, 0.05, m0) == \
             _dense_clearing_delay(plans[k].trajectory, others, req, 0.05, m0)
+
+
+def test_round_rows_serialise_to_the_plan_documents_rows(narrow):
+    """The typed rows write the plan document's `deconfliction.rounds` as before: the seed's
+    columns, JSON types, and the space-time rule's `resolution` only when it set one."""
+    import json
+
+    from planning_core.deconflict import DeconflictionRound
+    from planning_core.document import plan_document
+
+    _, plan = narrow
+    doc = plan_document(plan)
+    rows = doc["deconfliction"]["rounds"]
+    assert rows == [r.to_json() for r in plan.deconfliction.rounds]
+    assert json.loads(json.dumps(rows)) == rows
+    row = DeconflictionRound(2, ("a", "b"), "a", "b", (1.0, 1.5), 0.5, 9.0, True)
+    assert row.to_json() == {"round": 2, "pair": ["a", "b"], "winner": "a", "loser": "b",
+                             "window_s": [1.0, 1.5], "delay_s": 0.5,
+                             "loser_final_time_s": 9.0, "loser_feasible": True}
+    unresolved = DeconflictionRound(1, ("a", "b"), "a", "b", (3.0, 3.0), 0.0, 9.0, False,
+                                    "none", (1.0, 2.0, 3.0), "why")
+    assert list(unresolved.to_json()) == ["round", "pair", "winner", "loser", "window_s",
+                                          "delay_s", "resolution", "spot_m",
+                                          "loser_final_time_s", "loser_feasible", "reason"]

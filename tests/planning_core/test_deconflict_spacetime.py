@@ -50,7 +50,7 @@ def test_swap_needs_routes_not_delays():
     """Goals on each other's line: no delay helps, so the fleet leaves the line."""
     mission = parse_mission(load_scenario("swap", vehicles=4))
     plan = plan_mission(mission)
-    resolutions = [r["resolution"] for r in plan.deconfliction.rounds]
+    resolutions = [r.resolution for r in plan.deconfliction.rounds]
     assert "route" in resolutions
     routed = [v for v in plan.vehicles if any("re-routed" in r for r in v.repairs)]
     assert routed
@@ -96,9 +96,9 @@ def test_unresolvable_pair_is_named_with_the_spot():
     plan = plan_mission(mission)
     rep = plan.deconfliction
     assert not rep.conflict_free and rep.conflicts
-    rows = [r for r in rep.rounds if r.get("resolution") == "none"]
-    assert rows and set(rows[0]["pair"]) == {"uav_0", "uav_1"}
-    assert len(rows[0]["spot_m"]) == 3 and "uav_0" in rows[0]["reason"]
+    rows = [r for r in rep.rounds if r.resolution == "none"]
+    assert rows and set(rows[0].pair) == {"uav_0", "uav_1"}
+    assert len(rows[0].spot_m) == 3 and "uav_0" in rows[0].reason
 
 
 # ---------------------------------------------------------------- mission validation
@@ -242,12 +242,12 @@ def test_a_delay_is_used_where_it_suffices():
     assert plan.deconfliction.initial_conflicts
     _assert_separated_and_certified(mission, plan)
     rows = plan.deconfliction.rounds
-    assert [r["resolution"] for r in rows] == ["delay"]
-    loser = next(v for v in plan.vehicles if v.vehicle.id == rows[0]["loser"])
-    before = next(v for v in plan.initial_vehicles if v.vehicle.id == rows[0]["loser"])
+    assert [r.resolution for r in rows] == ["delay"]
+    loser = next(v for v in plan.vehicles if v.vehicle.id == rows[0].loser)
+    before = next(v for v in plan.initial_vehicles if v.vehicle.id == rows[0].loser)
     assert isinstance(loser.trajectory, PiecewisePolynomial)
     np.testing.assert_array_equal(loser.trajectory.coefficients, before.trajectory.coefficients)
-    assert loser.trajectory.t0_s == pytest.approx(before.trajectory.t0_s + rows[0]["delay_s"])
+    assert loser.trajectory.t0_s == pytest.approx(before.trajectory.t0_s + rows[0].delay_s)
 
 
 def test_the_schedule_clearance_table_equals_clearing_delay():
