@@ -213,7 +213,7 @@ def plan_in_lanes(plans: Sequence[VehiclePlan], grids: dict[float, VoxelGrid],
                         grids[r]):
             continue  # its free-flight plan already flies in its lanes
         try:
-            laned = replan(plans[k], built[key])
+            laned = replan(plans[k], _crop(built[key], plans[k], passages, lanes[k]))
         except PlanningError:
             continue
         if laned.certificate.feasible:
@@ -240,3 +240,30 @@ def _keeps_lanes(plan: VehiclePlan, passages: Sequence[Passage], directions: Ite
         if not kept[pts[:, a] - p.lo[0], pts[:, b] - p.lo[1]].all():
             return False
     return True
+
+
+CROP_MARGIN_M = 2.0  # room kept around the route and its passages in a lane re-plan's grid
+
+
+def _crop(grid: VoxelGrid, plan: VehiclePlan, passages: Sequence[Passage],
+          crossed: Iterable[int]) -> VoxelGrid:
+    """The part of `grid` within CROP_MARGIN_M of the bounding box of the plan's free-flight
+    route and of the passages it crosses (a smaller search for A*; the voxels kept are the
+    same voxels, so whatever is free in the crop is free in `grid`)."""
+    res = grid.resolution_m
+    pts = [np.asarray(plan.pruned_path_m, float)]
+    for q in crossed:
+        p = passages[q]
+        a, b = _lateral(p.axis)
+        for s, (ia, ib) in ((min(p.slices), p.lo), (max(p.slices) + 1, (p.hi[0] + 1,
+                                                                        p.hi[1] + 1))):
+            corner = np.zeros(3)
+            corner[p.axis], corner[a], corner[b] = s, ia, ib
+            pts.append((grid.origin_m + corner * res)[None, :])
+    allpts = np.vstack(pts)
+    lo = np.maximum(np.floor((allpts.min(axis=0) - CROP_MARGIN_M - grid.origin_m) / res), 0)
+    hi = np.minimum(np.ceil((allpts.max(axis=0) + CROP_MARGIN_M - grid.origin_m) / res),
+                    np.array(grid.occupied.shape))
+    lo_i, hi_i = lo.astype(int), hi.astype(int)
+    occ = grid.occupied[lo_i[0]:hi_i[0], lo_i[1]:hi_i[1], lo_i[2]:hi_i[2]]
+    return VoxelGrid(grid.origin_m + lo_i * res, res, np.ascontiguousarray(occ))
