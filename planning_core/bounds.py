@@ -31,6 +31,23 @@ The bound (`bottleneck_delay_bound`), proof sketch:
    Σ_i C_(i) − Σ_k x⁰_k, and the bound is the largest right-hand side over the layerings tried
    (every one is valid), clipped at 0.
 
+5. *Opposite directions* (`one_lane_entry_bound`, only when the diagonal w of S is below D).
+   Each crossing vehicle has a clean traversal [a, b] of the slab (its axial coordinate at the
+   entry face at a, at the exit face at b, inside in between). If two of opposite directions
+   overlapped, the difference of their axial coordinates would change sign over the overlap
+   (at its start one of them is on its entry face, at its end one is on its exit face), so at
+   some instant both would be in the slab at one axial coordinate, laterally ≤ w < D apart:
+   a conflict. So opposite directions traverse one at a time, and a traversal of the other
+   direction starts ≥ L / v after the last one began. Two of one direction inside together
+   are ≥ s = √(D² − w²) apart along the axis and cannot pass each other, so their entries are
+   ≥ min(s, L) / v apart. The entries then satisfy e ≥ release, e_next ≥ e + s / v (same direction)
+   or e + L / v (direction change); the least Σ e over such sequences (in release order within
+   each direction, by exchange: a Pareto dynamic programme over the two queues) bounds
+   Σ C ≥ Σ e + n L / v, and step 4 turns it into a delay bound. When w ≥ D (the 2 m gap of
+   wall_gap: S is 1.4 m square, w = 1.98 m, D = 0.8 m) two vehicles of opposite directions
+   can pass side by side, and no such term is valid: the gap's packing (36 vehicles/s at
+   2 m/s) then exceeds the rate at which the free-flight plans reach it, and the bound is 0.
+
 The lane model (`lane_model_delay`) is *not* a bound on every plan, only on plans that keep
 each vehicle in one lane: M(S, D) lanes side by side (discs of radius D/2 centred in S), each
 passing one vehicle per D / v at the wall's mid-plane; Σ (C_k − a_k) over the mid-plane
@@ -43,7 +60,8 @@ space-time route whenever it flies to and from the gap no faster than the free-f
 (the lattice flies at 0.8 v_max); the tests check the bound against every plan the planner
 makes. Both directions are counted alike: a 2 m gap lets two vehicles pass side by side when
 S holds two points D apart, so no extra headway between opposite directions is valid in
-general. Vehicles that do not cross the wall add ≥ 0 and are left out.
+general (step 5 adds it only where S cannot hold two). Vehicles that do not cross the wall
+add ≥ 0 and are left out.
 """
 
 from __future__ import annotations
@@ -210,6 +228,39 @@ def lane_schedule(crossings_s: np.ndarray, lanes: int, headway_s: float) -> np.n
     return c
 
 
+def one_lane_entry_bound(releases_s: np.ndarray, forward: np.ndarray, same_s: float,
+                         switch_s: float) -> float:
+    """The least Σ e_k over entry times e_k ≥ releases_s[k] (n,) with successive entries
+    ≥ same_s apart in one direction and ≥ switch_s apart where the direction (`forward`,
+    (n,) bool) changes (step 5 of the module docstring): FIFO within each direction, a
+    dynamic programme over (taken forward, taken backward, last direction) keeping the
+    Pareto set of (Σ e, last entry)."""
+    queues = [np.sort(np.asarray(releases_s, float)[np.asarray(forward, bool) == side])
+              for side in (True, False)]
+    n0, n1 = len(queues[0]), len(queues[1])
+    front: dict[tuple[int, int, int], list[tuple[float, float]]] = {(0, 0, -1): [(0.0, -np.inf)]}
+    for total in range(n0 + n1):
+        for i in range(max(0, total - n1), min(n0, total) + 1):
+            states = {last: front.pop((i, total - i, last), []) for last in (-1, 0, 1)}
+            for last, kept_states in states.items():
+                for side, idx in ((0, i), (1, total - i)):
+                    if idx >= len(queues[side]) or not kept_states:
+                        continue
+                    gap = same_s if last in (-1, side) else switch_s
+                    key = (i + (side == 0), total - i + (side == 1), side)
+                    bucket = front.setdefault(key, [])
+                    bucket.extend((cost + e, e) for cost, t_last in kept_states
+                                  for e in (max(float(queues[side][idx]), t_last + gap),))
+                    bucket.sort()
+                    pareto, best_t = [], np.inf
+                    for cost, e in bucket:
+                        if e < best_t:
+                            pareto.append((cost, e))
+                            best_t = e
+                    front[key] = pareto
+    return float(min(c for states in front.values() for c, _ in states))
+
+
 def _slab_times(traj: PiecewisePolynomial, neck: Bottleneck, forward: bool
                 ) -> tuple[float, float]:
     """(first entry, last exit) of the free-flight plan into / out of the slab: the sample just
@@ -273,5 +324,13 @@ def bottleneck_delay_bound(mission: Mission, free_flight: Sequence[PiecewisePoly
                 flow = (cap * speed / sub, cap, sub, layers)
             c = schedule_lower_bound(releases, cap, sub / speed, length / speed)
             bound = max(bound, float(np.sum(c) - np.sum(exits)))
+    diag = float(np.hypot(width, height)) if fits else 0.0
+    if diag < dist and len(cross) > 1:  # one at a time across the gap (step 5)
+        forward = np.array([v.start_m[ax] < lo for v, _ in cross])
+        entries = one_lane_entry_bound(releases, forward,
+                                       min(float(np.sqrt(dist ** 2 - diag ** 2)), length)
+                                       / speed,
+                                       length / speed)
+        bound = max(bound, entries + len(cross) * length / speed - float(np.sum(exits)))
     return DelayBound(bound, lane, len(cross), dist, speed, flow[0], flow[1], flow[2], flow[3],
                       lanes, neck)

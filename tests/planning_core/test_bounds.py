@@ -138,3 +138,44 @@ def test_the_plan_document_carries_the_bound_and_the_delay():
     assert 0.0 <= doc["delay_lower_bound"]["delay_s"] <= doc["total_added_delay_s"] + 1e-9
     swap = plan_mission(parse_mission(load_scenario("swap", vehicles=4)))
     assert plan_document(swap)["deconfliction"]["delay_lower_bound"] is None
+
+
+def test_one_lane_entries_by_brute_force():
+    """The entry programme equals the best of every order (FIFO or not) on small cases."""
+    from planning_core.bounds import one_lane_entry_bound
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        n = int(rng.integers(1, 6))
+        rel = np.round(rng.uniform(0, 2, n), 2)
+        fwd = rng.uniform(size=n) < 0.5
+        best = np.inf
+        for order in itertools.permutations(range(n)):
+            t, last, total = -np.inf, None, 0.0
+            for k in order:
+                gap = 0.2 if last in (None, fwd[k]) else 0.5
+                t = max(rel[k], t + gap)
+                total += t
+                last = fwd[k]
+            best = min(best, total)
+        assert one_lane_entry_bound(rel, fwd, 0.2, 0.5) == pytest.approx(best)
+
+
+def test_opposite_directions_through_one_lane_raise_the_bound(monkeypatch):
+    """In the 1.1 m gap (centres in a 0.5 m square, diagonal 0.71 m < D = 0.8 m) the two
+    directions traverse one at a time: the bound grows beyond the packing one (8 vehicles:
+    1.45 s -> 5.37 s), and the planner's plans still respect it (the test above)."""
+    import planning_core.bounds as b
+    from planning_core.pipeline import plan_vehicle
+
+    mission = parse_mission(_narrow_gap(8, 1.1))
+    free = [plan_vehicle(mission.map, v, mission.planner).trajectory for v in mission.vehicles]
+    with_directions = bottleneck_delay_bound(mission, free)
+    monkeypatch.setattr(b, "one_lane_entry_bound", lambda *args: -np.inf)
+    packing_only = bottleneck_delay_bound(mission, free)
+    assert with_directions is not None and packing_only is not None
+    assert with_directions.delay_s > packing_only.delay_s + 2.0
+    assert b.one_lane_entry_bound.__name__ == "<lambda>"
+    monkeypatch.undo()
+    assert b.one_lane_entry_bound(np.zeros(2), np.array([True, False]), 0.2, 0.5) == 0.5
+    assert b.one_lane_entry_bound(np.zeros(2), np.array([True, True]), 0.2, 0.5) == 0.2
