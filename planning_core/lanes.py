@@ -14,9 +14,12 @@ is then ≥ D from every point of the other's, so two vehicles of opposite direc
 come too close there, whenever they pass: the deconfliction has only to order each lane's
 followers and the approaches. A passage whose halves would hold no free voxel is left alone.
 
-Each crossing vehicle is planned again (A*, corridor, STO, the exact certificate) on its grid
-with the other direction's half blocked; if that fails or is not certified, it keeps its
-free-flight plan. Deterministic: a function of the plans and grids.
+Each crossing vehicle whose free-flight plan leaves its half (sampled) is planned again (A*,
+corridor, STO, the exact certificate) on its grid with the other direction's half blocked,
+cropped to CROP_MARGIN_M around its route and passages; if that fails or is not certified, it
+keeps its free-flight plan. Passages are found per vehicle radius (D from that radius). The
+lanes only shape the plans: the separation of the fleet is still the schedule's and the exact
+certificate's. Deterministic: a function of the plans and grids.
 """
 
 from __future__ import annotations
@@ -175,18 +178,16 @@ def lane_grid(grid: VoxelGrid, passages: Sequence[Passage], direction_of: dict[i
     """`grid` with, in each passage, the voxels outside the lane of the direction given by
     direction_of[passage index] blocked."""
     occ = grid.occupied.copy()
-    a_b = None
     for q, p in enumerate(passages):
         if q not in direction_of:
             continue
         blocked, _ = _side_mask(p, grid, direction_of[q])
         a, b = _lateral(p.axis)
-        a_b = (a, b)
         for s in p.slices:
             sl: list[slice | int] = [slice(None)] * 3
             sl[p.axis] = s
-            sl[a_b[0]] = slice(p.lo[0], p.hi[0] + 1)
-            sl[a_b[1]] = slice(p.lo[1], p.hi[1] + 1)
+            sl[a] = slice(p.lo[0], p.hi[0] + 1)
+            sl[b] = slice(p.lo[1], p.hi[1] + 1)
             occ[tuple(sl)] |= blocked
     return VoxelGrid(grid.origin_m, grid.resolution_m, occ)
 
