@@ -177,18 +177,18 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
         # the method's trajectories have their own pieces: delay them by departure, not by
         # STO re-runs
         params = replace(params, delay_rule="clearing")
-    laned = plans
-    if params.delay_rule == "spacetime" and params.max_rounds > 0:
-        # opposite directions through a narrow passage in different lanes (`lanes.py`)
-        from planning_core.lanes import plan_in_lanes
+    def replan(plan: VehiclePlan, grid: VoxelGrid) -> VehiclePlan:
+        vp = plan_vehicle(mission.map, plan.vehicle, mission.planner, sto_params, grid)
+        after = planner_method(mission.planner).after
+        return vp if after is None else after(vp, mission.planner)
 
-        def replan(plan: VehiclePlan, grid: VoxelGrid) -> VehiclePlan:
-            vp = plan_vehicle(mission.map, plan.vehicle, mission.planner, sto_params, grid)
-            after = planner_method(mission.planner).after
-            return vp if after is None else after(vp, mission.planner)
-
-        laned, _ = plan_in_lanes(plans, grids, params.safety_margin_m, replan)
     try:
+        laned = plans
+        if params.delay_rule == "spacetime" and params.max_rounds > 0:
+            # opposite directions through a narrow passage in different lanes (`lanes.py`)
+            from planning_core.lanes import plan_in_lanes
+
+            laned, _ = plan_in_lanes(plans, grids, params.safety_margin_m, replan)
         final, report, _ = deconflict(laned, params, grids)
     except PlanningError:
         raise
