@@ -132,12 +132,12 @@ def test_an_unexpected_exception_in_planning_names_the_vehicle(monkeypatch):
 
 
 def test_a_failing_deconfliction_reoptimisation_names_the_loser(monkeypatch):
-    import planning_core.deconflict as deconflict
+    import planning_core.seed_rule as seed_rule  # the seed's loop (split out of deconflict)
 
     def broken(*args, **kwargs):
         raise ZeroDivisionError("division by zero")
 
-    monkeypatch.setattr(deconflict, "optimise_and_certify", broken)
+    monkeypatch.setattr(seed_rule, "optimise_and_certify", broken)
     doc = mission_doc([vehicle("uav_0", [2, 10, 2], [18, 10, 2]),
                        vehicle("uav_1", [18, 10.2, 2], [2, 10.2, 2])],
                       planner={"delay_rule": "seed"})
