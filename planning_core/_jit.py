@@ -1,7 +1,7 @@
 """Compiled kernels: ahead of time (built once at install) or numba's JIT.
 
-The numeric kernels of `astar`, `corridor`, `lbfgs`, `minco`, `occupancy` and `sto` are written
-for numba.
+The numeric kernels of `astar`, `corridor`, `lbfgs`, `minco`, `occupancy`, `sto`, `sto_penalty`
+and `time_map` are written for numba.
 `python -m planning_core.warmup` (the Makefile's install step runs it) compiles them ahead of
 time into the extension module `planning_core._kernels_aot`, stamped with a hash of those
 source files. When that module is present and its stamp matches the sources, the kernels run
@@ -22,7 +22,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "occupancy", "sto")
+KERNEL_MODULES = ("astar", "corridor", "lbfgs", "minco", "occupancy", "sto", "sto_penalty",
+                  "time_map")
 AOT_MODULE = "_kernels_aot"
 _BUILDING = os.environ.get("PLANNING_CORE_AOT_BUILD") == "1"
 _DISABLED = os.environ.get("PLANNING_CORE_NO_AOT") == "1"

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -105,6 +106,111 @@ def _sub(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+Evaluate = Callable[[np.ndarray, Any, np.ndarray, np.ndarray], float]
+"""An objective in the kernel's form: fun(x (n,), data, weights, grad (n,) filled) → f."""
+
+LbfgsLoop = Callable[..., tuple[np.ndarray, float, np.ndarray, int, int, int]]
+"""What `lbfgs_loop` returns (its arguments are listed there)."""
+
+# stop codes of `lbfgs_loop`'s loop (indices into these)
+STATUS = ("converged", "converged", "max_iterations", "line_search_failed", "non_finite")
+MESSAGES = ("gradient below gtol", "relative decrease below ftol", "iteration limit reached",
+            "no step met the weak Wolfe conditions",
+            "non-finite objective or gradient at the initial point")
+
+
+def lbfgs_loop(fun: Evaluate, compiled: bool = True) -> LbfgsLoop:
+    """The one L-BFGS loop, on the objective `fun` (see `Evaluate`), as a function
+    loop(x0, data, weights, memory, max_iterations, ftol, gtol, c1, c2, max_line_search,
+    cautious) → (x, f, g, nit, nfev, code), code an index of STATUS / MESSAGES.
+
+    compiled: numba-compiled with `fun` (a compiled function) bound as a constant, so that an
+    iteration never returns to Python (STO); otherwise the plain function, interpreted, for a
+    Python `fun` (`minimize_lbfgs`). The arithmetic is the same either way.
+    """
+
+    def loop(x0: np.ndarray, data: Any, weights: np.ndarray, memory: int, max_iterations: int,
+             ftol: float, gtol: float, c1: float, c2: float, max_line_search: int,
+             cautious: float) -> tuple[np.ndarray, float, np.ndarray, int, int, int]:
+        n = x0.shape[0]
+        x = x0.copy()
+        g = np.empty(n)
+        f = fun(x, data, weights, g)
+        nfev = 1
+        if not (math.isfinite(f) and math.isfinite(_max_abs(g))):
+            return x, f, g, 0, nfev, 4
+        S = np.zeros((memory, n))
+        Y = np.zeros((memory, n))
+        rho = np.zeros(memory)
+        head = 0
+        count = 0
+        code = 2
+        nit = 0
+        if _max_abs(g) <= gtol:
+            return x, f, g, 0, nfev, 0
+        g_new = np.empty(n)
+        while nit < max_iterations:
+            d = _direction(g, S, Y, rho, head, count)
+            dg0 = _dot(d, g)
+            if not dg0 < 0.0:  # not a descent direction (numerical trouble): restart on −g
+                d = -g
+                dg0 = _dot(d, g)
+                count = 0
+            step = 1.0 / math.sqrt(-dg0) if count == 0 else 1.0  # first step: unit length
+            lo = 0.0
+            hi = math.inf
+            accepted = False
+            x_new = x
+            f_new = f
+            for _ in range(max_line_search):
+                x_new = _axpy(x, step, d)
+                f_new = fun(x_new, data, weights, g_new)
+                nfev += 1
+                if not (math.isfinite(f_new) and math.isfinite(_max_abs(g_new))) \
+                        or f_new > f + c1 * step * dg0:
+                    hi = step
+                elif _dot(g_new, d) < c2 * dg0:
+                    lo = step
+                else:
+                    accepted = True
+                    break
+                step = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo
+            if not accepted:
+                code = 3
+                break
+            nit += 1
+            s = _sub(x_new, x)
+            y = _sub(g_new, g)
+            sy = _dot(s, y)
+            if sy > cautious * _max_abs(g) * _dot(s, s):
+                S[head] = s
+                Y[head] = y
+                rho[head] = 1.0 / sy
+                head = (head + 1) % memory
+                count = min(count + 1, memory)
+            decrease = (f - f_new) / max(abs(f), abs(f_new), 1.0)
+            x = x_new
+            f = f_new
+            g[:] = g_new
+            if _max_abs(g) <= gtol:
+                code = 0
+                break
+            if decrease <= ftol:
+                code = 1
+                break
+        return x, f, g, nit, nfev, code
+
+    return njit(cache=True)(loop) if compiled else loop
+
+
+def _python_objective(x: np.ndarray, fun: Objective, weights: np.ndarray,
+                      grad: np.ndarray) -> float:
+    """Adapts a Python objective x → (f, g) to the `Evaluate` form (data = the objective)."""
+    f, g = fun(x)
+    grad[:] = np.asarray(g, dtype=np.float64)
+    return float(f)
+
+
 def minimize_lbfgs(fun: Objective, x0: np.ndarray, *, memory: int = 10,
                    max_iterations: int = 200, ftol: float = 1e-6, gtol: float = 1e-5,
                    c1: float = 1e-4, c2: float = 0.9, max_line_search: int = 60,
@@ -115,63 +221,10 @@ def minimize_lbfgs(fun: Objective, x0: np.ndarray, *, memory: int = 10,
     max_line_search: trial steps per line search; cautious: a pair (s, y) is stored only
     when sᵀy > cautious · ‖g‖ · sᵀs (keeps H positive definite on non-convex problems).
     """
-    x = np.ascontiguousarray(np.asarray(x0, dtype=np.float64)).copy()
-    n = x.shape[0]
-    f, g = fun(x)
-    g = np.ascontiguousarray(np.asarray(g, dtype=np.float64)).copy()
-    nfev = 1
-    if not (math.isfinite(f) and math.isfinite(_max_abs(g))):
-        return LbfgsResult(x, float(f), g, 0, nfev, "non_finite", False,
-                           "non-finite objective or gradient at the initial point")
-    S = np.zeros((memory, n))
-    Y = np.zeros((memory, n))
-    rho = np.zeros(memory)
-    head = count = 0
-    status, message = "max_iterations", "iteration limit reached"
-    nit = 0
-    if _max_abs(g) <= gtol:
-        return LbfgsResult(x, float(f), g, 0, nfev, "converged", True, "gradient below gtol")
-    while nit < max_iterations:
-        d = _direction(g, S, Y, rho, head, count)
-        dg0 = _dot(d, g)
-        if not dg0 < 0.0:  # not a descent direction (numerical trouble): restart on −g
-            d = -g
-            dg0 = _dot(d, g)
-            count = 0
-        step = 1.0 / math.sqrt(-dg0) if count == 0 else 1.0  # first step: unit length
-        lo, hi = 0.0, math.inf
-        accepted = False
-        for _ in range(max_line_search):
-            x_new = _axpy(x, step, d)
-            f_new, g_new = fun(x_new)
-            nfev += 1
-            g_new = np.ascontiguousarray(np.asarray(g_new, dtype=np.float64))
-            if not (math.isfinite(f_new) and math.isfinite(_max_abs(g_new))) \
-                    or f_new > f + c1 * step * dg0:
-                hi = step
-            elif _dot(g_new, d) < c2 * dg0:
-                lo = step
-            else:
-                accepted = True
-                break
-            step = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo
-        if not accepted:
-            status, message = "line_search_failed", "no step met the weak Wolfe conditions"
-            break
-        nit += 1
-        s, y = _sub(x_new, x), _sub(g_new, g)
-        sy = _dot(s, y)
-        if sy > cautious * _max_abs(g) * _dot(s, s):
-            S[head], Y[head], rho[head] = s, y, 1.0 / sy
-            head = (head + 1) % memory
-            count = min(count + 1, memory)
-        decrease = (f - f_new) / max(abs(f), abs(f_new), 1.0)
-        x, f, g = x_new, f_new, g_new.copy()
-        if _max_abs(g) <= gtol:
-            status, message = "converged", "gradient below gtol"
-            break
-        if decrease <= ftol:
-            status, message = "converged", "relative decrease below ftol"
-            break
-    return LbfgsResult(x, float(f), g, nit, nfev, status,
-                       status in ("converged", "max_iterations"), message)
+    x = np.ascontiguousarray(np.asarray(x0, dtype=np.float64))
+    loop = lbfgs_loop(_python_objective, compiled=False)
+    x, f, g, nit, nfev, code = loop(x, fun, np.zeros(0), memory, max_iterations, ftol, gtol, c1,
+                                    c2, max_line_search, cautious)
+    status = STATUS[code]
+    return LbfgsResult(x, float(f), g.copy(), nit, nfev, status,
+                       status in ("converged", "max_iterations"), MESSAGES[code])

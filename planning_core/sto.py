@@ -1,20 +1,15 @@
 """Spatio-temporal optimisation (seed §4.2): waypoints q and times T jointly, by L-BFGS.
 
-Objective (4.5):  L = λ_jerk J + λ_time ΣT + λ_c J_c + λ_v J_v + λ_a J_a.
-Penalties are sampled K+1 times per piece (s = j/K, trapezoidal weights, mean per piece, summed
-over pieces) with exact gradients through the MINCO adjoint. Corridor penalty d = A p − (b − m)
-with unit-norm rows, in one of the seed's three forms: L2 Σ[d]₊², L1 Σ[d]₊, log Σlog(1+[d]₊).
-Speed and acceleration penalties are [‖v‖ − v_lim]₊² and [‖a‖ − a_lim]₊² with limits tightened
-by a small margin, so that the soft optimum lands strictly inside the hard limits.
-
-Time map: instead of the seed's T = exp(τ) we use GCOPTER's rational map
-    T = τ²/2 + τ + 1 (τ > 0),   T = 2 / (τ² − 2τ + 2) (τ ≤ 0),
-which is C² at τ = 0, maps ℝ onto (0, ∞) and grows only quadratically: a long L-BFGS step
-cannot blow a duration up by e^Δτ, which keeps the line search well conditioned.
+Objective (4.5):  L = λ_jerk J + λ_time ΣT + λ_c J_c + λ_v J_v + λ_a J_a, with the penalties
+sampled per piece (`planning_core.sto_penalty`) and exact gradients through the MINCO adjoint;
+durations are optimised through GCOPTER's rational time map (`planning_core.time_map`). Speed
+and acceleration limits are tightened by a small margin, so that the soft optimum lands strictly
+inside the hard limits.
 
 Adaptive weights: λ_c, λ_v, λ_a start small and grow by `weight_growth` per phase until the
-sampled violations fall below tolerance or `max_phases` is reached. Frozen variables (for the
-deconfliction re-optimisation) are masks over waypoints and durations.
+sampled violations fall below tolerance or `max_phases` is reached; each phase is one
+compiled L-BFGS run (`planning_core.lbfgs.lbfgs_kernel` on `_sto_eval`). Frozen variables (for
+the deconfliction re-optimisation) are masks over waypoints and durations.
 """
 
 from __future__ import annotations
@@ -27,11 +22,14 @@ import numpy as np
 
 from planning_core._jit import kernel, njit
 from planning_core.errors import PlanningError
-from planning_core.lbfgs import _axpy, _direction, _dot, _max_abs, _sub
+from planning_core.lbfgs import MESSAGES, STATUS, lbfgs_loop
 from planning_core.minco import jerk_cost_grad, propagate_grad, solve_coefficients, to_public
+from planning_core.sto_penalty import PENALTY_KINDS, penalties
+from planning_core.time_map import MIN_DURATION_S, T_to_tau, dT_dtau, tau_to_T
 
-PENALTY_KINDS = {"l2": 0, "l1": 1, "log": 2}
-MIN_DURATION_S = 1e-3
+__all__ = ["CRUISE_LIMIT_MARGIN", "MIN_DURATION_S", "PENALTY_KINDS", "StoError", "StoParams",
+           "StoProblem", "StoResult", "T_to_tau", "iterate_bounds", "optimise_sto",
+           "sto_objective", "tau_to_T", "with_penalty"]
 # Iterate guards: a piece lasts at most this many times the initial guess's total time (plus
 # MAX_DURATION_PAD_S), and waypoints stay within WAYPOINT_PAD_M of the corridor's (or the
 # initial points') bounding box. Beyond them the objective is evaluated at the projected point
@@ -42,6 +40,11 @@ MAX_DURATION_FACTOR = 10.0
 MAX_DURATION_PAD_S = 10.0
 WAYPOINT_PAD_M = 1.0
 WALL_WEIGHT = 1e3
+# L-BFGS line search and update constants (`planning_core.lbfgs.minimize_lbfgs`'s defaults)
+_C1 = 1e-4
+_C2 = 0.9
+_MAX_LINE_SEARCH = 60
+_CAUTIOUS = 1e-6
 
 
 CRUISE_LIMIT_MARGIN = 0.005
@@ -119,123 +122,6 @@ class StoResult:
 
 
 @njit(cache=True)
-def _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT, viol,
-               integral):
-    """Add sampled penalty gradients to gc (6N, 3), gT (N,); return the penalty sum.
-
-    viol (3,) receives the max sampled violation of velocity, acceleration, corridor.
-    integral = 1 weights each piece's sample mean by its duration (a time integral, as in
-    GCOPTER); 0 keeps the seed's plain mean per piece.
-    """
-    total = 0.0
-    n_pieces = T.shape[0]
-    m_faces = A.shape[1]
-    b0 = np.empty(6)
-    b1 = np.empty(6)
-    b2 = np.empty(6)
-    b3 = np.empty(6)
-    p = np.empty(3)
-    v = np.empty(3)
-    a = np.empty(3)
-    jk = np.empty(3)
-    gp = np.empty(3)
-    gv = np.empty(3)
-    ga = np.empty(3)
-    for i in range(n_pieces):
-        Ti = T[i]
-        poly = sigma[i]
-        base = 6 * i
-        piece_start = total
-        scale = Ti if integral == 1 else 1.0
-        for j in range(K + 1):
-            s = j / K
-            t = s * Ti
-            w = (0.5 if (j == 0 or j == K) else 1.0) / K * scale
-            b0[0] = 1.0
-            for m in range(1, 6):
-                b0[m] = b0[m - 1] * t
-            b1[0] = 0.0
-            b2[0] = 0.0
-            b2[1] = 0.0
-            b3[0] = 0.0
-            b3[1] = 0.0
-            b3[2] = 0.0
-            for m in range(1, 6):
-                b1[m] = m * b0[m - 1]
-            for m in range(2, 6):
-                b2[m] = m * (m - 1) * b0[m - 2]
-            for m in range(3, 6):
-                b3[m] = m * (m - 1) * (m - 2) * b0[m - 3]
-            for ax in range(3):
-                p[ax] = 0.0
-                v[ax] = 0.0
-                a[ax] = 0.0
-                jk[ax] = 0.0
-                gp[ax] = 0.0
-                gv[ax] = 0.0
-                ga[ax] = 0.0
-            for m in range(6):
-                for ax in range(3):
-                    cm = c[base + m, ax]
-                    p[ax] += b0[m] * cm
-                    v[ax] += b1[m] * cm
-                    a[ax] += b2[m] * cm
-                    jk[ax] += b3[m] * cm
-            # corridor
-            for h in range(m_faces):
-                nx = A[poly, h, 0]
-                ny = A[poly, h, 1]
-                nz = A[poly, h, 2]
-                if nx == 0.0 and ny == 0.0 and nz == 0.0:
-                    continue
-                d = nx * p[0] + ny * p[1] + nz * p[2] - (b[poly, h] - margin)
-                if d > 0.0:
-                    if d > viol[2]:
-                        viol[2] = d
-                    if kind == 0:
-                        total += w_c * w * d * d
-                        f = w_c * w * 2.0 * d
-                    elif kind == 1:
-                        total += w_c * w * d
-                        f = w_c * w
-                    else:
-                        total += w_c * w * np.log1p(d)
-                        f = w_c * w / (1.0 + d)
-                    gp[0] += f * nx
-                    gp[1] += f * ny
-                    gp[2] += f * nz
-            # velocity
-            vn = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-            dv = vn - v_lim
-            if dv > 0.0:
-                if dv > viol[0]:
-                    viol[0] = dv
-                total += w_v * w * dv * dv
-                f = w_v * w * 2.0 * dv / vn
-                for ax in range(3):
-                    gv[ax] += f * v[ax]
-            an = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-            da = an - a_lim
-            if da > 0.0:
-                if da > viol[1]:
-                    viol[1] = da
-                total += w_a * w * da * da
-                f = w_a * w * 2.0 * da / an
-                for ax in range(3):
-                    ga[ax] += f * a[ax]
-            dT = 0.0
-            for ax in range(3):
-                dT += gp[ax] * v[ax] + gv[ax] * a[ax] + ga[ax] * jk[ax]
-            gT[i] += s * dT
-            for m in range(6):
-                for ax in range(3):
-                    gc[base + m, ax] += b0[m] * gp[ax] + b1[m] * gv[ax] + b2[m] * ga[ax]
-        if integral == 1:
-            gT[i] += (total - piece_start) / Ti
-    return total
-
-
-@njit(cache=True)
 def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_lim, a_lim,
                   kind, margin, gq, gT, viol, integral=0):
     """Objective L(q, T); fills gq (N-1, 3) and gT (N,) with its exact gradient.
@@ -247,50 +133,14 @@ def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_l
     gT[:] = 0.0
     gq[:] = 0.0
     jerk = jerk_cost_grad(c, T, gc, gT, w_j)
-    pen = _penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT,
-                     viol, integral)
+    pen = penalties(c, T, A, b, sigma, K, w_c, w_v, w_a, v_lim, a_lim, kind, margin, gc, gT,
+                    viol, integral)
     total = w_j * jerk + pen
     for i in range(T.shape[0]):
         total += w_t * T[i]
         gT[i] += w_t
     propagate_grad(lu, c, T, gc, gT, gq)
     return total, jerk
-
-
-@njit(cache=True)
-def tau_to_T(tau: np.ndarray) -> np.ndarray:
-    """GCOPTER's C² rational map ℝ → (0, ∞)."""
-    out = np.empty_like(tau)
-    for i in range(tau.shape[0]):
-        t = tau[i]
-        out[i] = (0.5 * t + 1.0) * t + 1.0 if t > 0 else 1.0 / ((0.5 * t - 1.0) * t + 1.0)
-        # a runaway line-search step must not reach T = 0, where M(T) is singular
-        out[i] = max(out[i], MIN_DURATION_S)
-    return out
-
-
-@njit(cache=True)
-def _dT_dtau(tau: np.ndarray) -> np.ndarray:
-    out = np.empty_like(tau)
-    for i in range(tau.shape[0]):
-        t = tau[i]
-        if t > 0:
-            out[i] = t + 1.0
-        else:
-            den = (0.5 * t - 1.0) * t + 1.0
-            out[i] = (1.0 - t) / (den * den)
-    return out
-
-
-def T_to_tau(T: np.ndarray) -> np.ndarray:
-    """Inverse of `tau_to_T`."""
-    T = np.asarray(T, dtype=float)
-    out = np.empty_like(T)
-    big = T > 1.0
-    out[big] = np.sqrt(2.0 * T[big] - 1.0) - 1.0
-    Ts = T[~big]
-    out[~big] = 1.0 - np.sqrt(2.0 / Ts - 1.0)
-    return out
 
 
 def _axis_box(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -327,13 +177,6 @@ def iterate_bounds(problem: StoProblem, q0: np.ndarray, T0: np.ndarray
     return lo, hi, t_hi
 
 
-# L-BFGS stop codes of `_lbfgs_phase` → LbfgsResult-style status and message
-_STATUS = ("converged", "converged", "max_iterations", "line_search_failed", "non_finite")
-_MESSAGES = ("gradient below gtol", "relative decrease below ftol", "iteration limit reached",
-             "no step met the weak Wolfe conditions",
-             "non-finite objective or gradient at the initial point")
-
-
 @njit(cache=True)
 def _sto_eval(x, data, weights, grad):
     """STO's objective in the optimiser's variables x (n,) (free waypoint coordinates, then
@@ -368,7 +211,7 @@ def _sto_eval(x, data, weights, grad):
                              integral)
     except Exception:  # ZeroDivisionError: a singular MINCO system
         f = np.inf
-    dT = _dT_dtau(tau)
+    dT = dT_dtau(tau)
     gqf = gq.reshape(-1)
     finite = math.isfinite(f)
     for k in range(n_q):
@@ -392,83 +235,7 @@ def _sto_eval(x, data, weights, grad):
     return f
 
 
-@njit(cache=True)
-def _lbfgs_phase(x0, data, weights, memory, max_iterations, ftol, gtol):
-    """`planning_core.lbfgs.minimize_lbfgs` on `_sto_eval`, compiled whole (an iteration
-    never returns to Python); the same weak-Wolfe (Lewis–Overton) line search, cautious
-    update and stopping rules, in the same fixed-order arithmetic.
-    Returns (x, f, nit, nfev, code) with code an index of _STATUS / _MESSAGES."""
-    c1 = 1e-4
-    c2 = 0.9
-    max_line_search = 60
-    cautious = 1e-6
-    n = x0.shape[0]
-    x = x0.copy()
-    g = np.empty(n)
-    f = _sto_eval(x, data, weights, g)
-    nfev = 1
-    if not (math.isfinite(f) and math.isfinite(_max_abs(g))):
-        return x, f, 0, nfev, 4
-    S = np.zeros((memory, n))
-    Y = np.zeros((memory, n))
-    rho = np.zeros(memory)
-    head = 0
-    count = 0
-    code = 2
-    nit = 0
-    if _max_abs(g) <= gtol:
-        return x, f, 0, nfev, 0
-    g_new = np.empty(n)
-    while nit < max_iterations:
-        d = _direction(g, S, Y, rho, head, count)
-        dg0 = _dot(d, g)
-        if not dg0 < 0.0:
-            d = -g
-            dg0 = _dot(d, g)
-            count = 0
-        step = 1.0 / math.sqrt(-dg0) if count == 0 else 1.0
-        lo = 0.0
-        hi = math.inf
-        accepted = False
-        x_new = x
-        f_new = f
-        for _ in range(max_line_search):
-            x_new = _axpy(x, step, d)
-            f_new = _sto_eval(x_new, data, weights, g_new)
-            nfev += 1
-            if not (math.isfinite(f_new) and math.isfinite(_max_abs(g_new))) \
-                    or f_new > f + c1 * step * dg0:
-                hi = step
-            elif _dot(g_new, d) < c2 * dg0:
-                lo = step
-            else:
-                accepted = True
-                break
-            step = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo
-        if not accepted:
-            code = 3
-            break
-        nit += 1
-        s = _sub(x_new, x)
-        y = _sub(g_new, g)
-        sy = _dot(s, y)
-        if sy > cautious * _max_abs(g) * _dot(s, s):
-            S[head] = s
-            Y[head] = y
-            rho[head] = 1.0 / sy
-            head = (head + 1) % memory
-            count = min(count + 1, memory)
-        decrease = (f - f_new) / max(abs(f), abs(f_new), 1.0)
-        x = x_new
-        f = f_new
-        g[:] = g_new
-        if _max_abs(g) <= gtol:
-            code = 0
-            break
-        if decrease <= ftol:
-            code = 1
-            break
-    return x, f, nit, nfev, code
+_lbfgs_phase = lbfgs_loop(_sto_eval)  # one L-BFGS phase on STO's objective, compiled whole
 
 
 @njit(cache=True)
@@ -485,8 +252,9 @@ def _sto_phases(x, data, weights, growth, max_phases, tolerance, memory, max_ite
     grad = np.empty(x.shape[0])
     for phase in range(max_phases):
         phases = phase + 1
-        xr, _, nit, nfev, code = _lbfgs_phase(x, data, weights, memory, max_iterations, ftol,
-                                              gtol)
+        xr, _, _, nit, nfev, code = _lbfgs_phase(x, data, weights, memory, max_iterations,
+                                                 ftol, gtol, _C1, _C2, _MAX_LINE_SEARCH,
+                                                 _CAUTIOUS)
         log[phase, 0] = nit
         log[phase, 1] = nfev
         log[phase, 2] = code
@@ -575,10 +343,10 @@ def optimise_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
         float(params.weight_growth), int(max_phases), float(params.tolerance),
         int(params.memory), int(params.max_iterations_per_phase), float(params.ftol),
         float(params.gtol))
-    phase_log = [(int(nit), int(nfev), _STATUS[int(st)]) for nit, nfev, st in phase_log_arr]
+    phase_log = [(int(nit), int(nfev), STATUS[int(st)]) for nit, nfev, st in phase_log_arr]
     phases = len(phase_log)
     iterations = sum(p[0] for p in phase_log)
-    message = _MESSAGES[int(phase_log_arr[-1][2])] if phases else ""
+    message = MESSAGES[int(phase_log_arr[-1][2])] if phases else ""
     status = "converged"
     if failed:
         status = "failed"
@@ -622,5 +390,4 @@ def with_penalty(params: StoParams, penalty: str) -> StoParams:
 
 # compiled entry points called from Python: ahead of time when built (planning_core._jit)
 sto_objective = kernel("sto__sto_objective", sto_objective)
-tau_to_T = kernel("sto__tau_to_T", tau_to_T)  # noqa: N816
 _sto_phases_flat = kernel("sto___sto_phases_flat", _sto_phases_flat)

@@ -1,7 +1,7 @@
 """Compile the planner's kernels at install time: `python -m planning_core.warmup`.
 
 Writes the package's byte code, then builds `planning_core._kernels_aot` (numba's ahead-of-time
-compiler; a C compiler needed) from the numba kernels of astar, corridor, minco, occupancy and sto,
+compiler; a C compiler needed) from the numba kernels (`planning_core._jit.KERNEL_MODULES`),
 stamped with their source hash (see `planning_core._jit`), then checks it in a fresh process:
 that process must load it, plan the built-in forest without importing numba, and give the same
 trajectory, bit for bit, as the JIT.
@@ -43,7 +43,7 @@ EXPORTS: dict[str, tuple[str, str, str]] = {
     "minco__jerk_cost_grad": ("minco", "jerk_cost_grad", f"f8({_F2}, {_F1}, {_F2}, {_F1}, f8)"),
     "minco__propagate_grad": ("minco", "propagate_grad",
                               f"void({_F2}, {_F2}, {_F1}, {_F2}, {_F1}, {_F2})"),
-    "sto__tau_to_T": ("sto", "tau_to_T", f"{_F1}({_F1})"),
+    "time_map__tau_to_T": ("time_map", "tau_to_T", f"{_F1}({_F1})"),
     "sto__sto_objective": ("sto", "sto_objective",
                            f"UniTuple(f8, 2)({_F2}, {_F1}, {_F2}, {_F2}, {_F3}, {_F2}, {_I1}, "
                            f"i8, f8, f8, f8, f8, f8, f8, f8, i8, f8, {_F2}, {_F1}, {_F1}, i8)"),

@@ -8,11 +8,11 @@ from planning_core.sto import (
     StoParams,
     StoProblem,
     T_to_tau,
-    _dT_dtau,
     optimise_sto,
     sto_objective,
     tau_to_T,
 )
+from planning_core.time_map import dT_dtau as _dT_dtau
 
 
 def _box(lo, hi):
