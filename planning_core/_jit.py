@@ -61,16 +61,21 @@ if AOT is None and not _BUILDING:
         "its cache): run `python -m planning_core.warmup` to build them", AOT_STATE)
 
 
-def njit(**options: Any) -> Callable[[Callable], Callable]:
+Function = Callable[..., Any]  # a kernel: numba's dispatcher, the AOT entry point or plain Python
+
+
+def njit(**options: Any) -> Callable[[Function], Function]:
     """`numba.njit(**options)`; with the AOT kernels loaded, the plain function (numba is not
     imported, and `kernel` supplies the compiled entry points)."""
     if AOT is not None:
         return lambda f: f
     import numba
 
-    return numba.njit(**options)
+    decorate: Callable[[Function], Function] = numba.njit(**options)
+    return decorate
 
 
-def kernel(name: str, jitted: Callable) -> Callable:
+def kernel(name: str, jitted: Function) -> Function:
     """The AOT entry point `name` when the AOT kernels are loaded, else `jitted`."""
-    return getattr(AOT, name) if AOT is not None else jitted
+    entry: Function = getattr(AOT, name) if AOT is not None else jitted
+    return entry

@@ -63,7 +63,8 @@ def _octile(dx: float, dy: float, dz: float) -> float:
 
 
 @njit(cache=True)
-def _astar(occ, start, goal, moves, need):
+def _astar(occ: np.ndarray, start: np.ndarray, goal: np.ndarray, moves: np.ndarray,
+           need: np.ndarray) -> tuple[np.ndarray, int]:
     """A* from voxel `start` to `goal` (3,) on `occ`; moves (26, 3) and need (26,) the bit
     masks of `_NEED`. Returns (path (M, 3), expanded count); an empty path when unreachable.
 
@@ -131,8 +132,10 @@ def _astar(occ, start, goal, moves, need):
 
 
 @njit(cache=True)
-def _search(flat, nx, ny, nz, t, gx, gy, gz, moves, need, off, cost, g, mark, hk, hv, size,
-            expanded):
+def _search(flat: np.ndarray, nx: int, ny: int, nz: int, t: int, gx: int, gy: int, gz: int,
+            moves: np.ndarray, need: np.ndarray, off: np.ndarray, cost: np.ndarray,
+            g: np.ndarray, mark: np.ndarray, hk: np.ndarray, hv: np.ndarray, size: int,
+            expanded: int) -> tuple[int, int, bool]:
     """The A* loop of `_astar` on its state (g, mark, the heap hk/hv of `size` entries).
     Returns (size, expanded, done): done False when the heap may not hold one more
     expansion's pushes (grow it and call again)."""
@@ -222,7 +225,7 @@ def _search(flat, nx, ny, nz, t, gx, gy, gz, moves, need, off, cost, g, mark, hk
 
 
 @njit(cache=True, inline="always")
-def _blocked(occ, x, y, z):
+def _blocked(occ: np.ndarray, x: int, y: int, z: int) -> bool:
     """True when voxel (x, y, z) is outside the grid or occupied (inlined by numba: a call per
     voxel of a sight line cost a reference count of `occ` each, 60 % of the pruning)."""
     nx, ny, nz = occ.shape
@@ -230,7 +233,7 @@ def _blocked(occ, x, y, z):
 
 
 @njit(cache=True)
-def _axis_setup(p, q):
+def _axis_setup(p: float, q: float) -> tuple[int, int, int, float, float]:
     """Voxel walk set-up on one axis: (cell, end cell, step, t_max, t_delta)."""
     cur = int(np.floor(p))
     end = int(np.floor(q))
@@ -243,7 +246,8 @@ def _axis_setup(p, q):
 
 
 @njit(cache=True)
-def supercover(occ, p, q, out):
+def supercover(occ: np.ndarray, p: np.ndarray, q: np.ndarray, out: np.ndarray
+               ) -> tuple[int, bool]:
     """Walk the voxels the closed segment p→q touches (grid units); write them into `out`.
 
     The walk starts in p's voxel and stops in q's voxel (floor): an endpoint lying on a face,
@@ -329,7 +333,8 @@ def astar(grid: VoxelGrid, start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarra
     path, _ = _astar(_occ(grid), s.astype(np.int64), t.astype(np.int64), _MOVES, _NEED)
     if len(path) == 0:
         raise NoPathError("no collision-free path between start and goal")
-    return path
+    out: np.ndarray = path
+    return out
 
 
 def _occ(grid: VoxelGrid) -> np.ndarray:
@@ -338,7 +343,8 @@ def _occ(grid: VoxelGrid) -> np.ndarray:
 
 
 def _to_grid_units(grid: VoxelGrid, points_m: np.ndarray) -> np.ndarray:
-    return (np.asarray(points_m, float) - grid.origin_m) / grid.resolution_m
+    units: np.ndarray = (np.asarray(points_m, float) - grid.origin_m) / grid.resolution_m
+    return units
 
 
 def segment_is_free(grid: VoxelGrid, a_m: np.ndarray, b_m: np.ndarray) -> bool:
@@ -362,11 +368,12 @@ def prune_path(grid: VoxelGrid, path_idx: np.ndarray, start_m: np.ndarray,
     pts[0] = start_m
     pts[-1] = goal_m
     kept = _prune(_occ(grid), np.ascontiguousarray(_to_grid_units(grid, pts)))
-    return pts[kept]
+    polyline: np.ndarray = pts[kept]
+    return polyline
 
 
 @njit(cache=True)
-def _prune(occ, units):
+def _prune(occ: np.ndarray, units: np.ndarray) -> np.ndarray:
     """Indices of the kept points of `units` (M, 3) grid units (numba: the same greedy walk
     in Python cost ~0.2 ms per vehicle per 100 sight tests)."""
     n = units.shape[0]

@@ -78,7 +78,7 @@ def summed_volume(occupied: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _prefix_sum_3d(occ, S):
+def _prefix_sum_3d(occ: np.ndarray, S: np.ndarray) -> None:
     """One pass of inclusion-exclusion over the grid (numba; numpy's three cumsums over the
     forest's 1.6 M voxels took 21 ms, this takes a few)."""
     nx, ny, nz = occ.shape
@@ -92,16 +92,19 @@ def _prefix_sum_3d(occ, S):
 
 
 @njit(cache=True)
-def _box_count(S, lo0, lo1, lo2, hi0, hi1, hi2):
+def _box_count(S: np.ndarray, lo0: int, lo1: int, lo2: int, hi0: int, hi1: int, hi2: int
+               ) -> int:
     """Occupied voxels in the inclusive index box."""
     a0, a1, a2 = lo0, lo1, lo2
     b0, b1, b2 = hi0 + 1, hi1 + 1, hi2 + 1
-    return (S[b0, b1, b2] - S[a0, b1, b2] - S[b0, a1, b2] - S[b0, b1, a2]
-            + S[a0, a1, b2] + S[a0, b1, a2] + S[b0, a1, a2] - S[a0, a1, a2])
+    count: int = (S[b0, b1, b2] - S[a0, b1, b2] - S[b0, a1, b2] - S[b0, b1, a2]
+                  + S[a0, a1, b2] + S[a0, b1, a2] + S[b0, a1, a2] - S[a0, a1, a2])
+    return count
 
 
 @njit(cache=True)
-def grow_box(S, lo, hi, limit_lo, limit_hi):
+def grow_box(S: np.ndarray, lo: np.ndarray, hi: np.ndarray, limit_lo: np.ndarray,
+             limit_hi: np.ndarray) -> None:
     """Grow the free index box [lo, hi] (in place) layer by layer within [limit_lo, limit_hi]:
     each pass tries −x, +x, −y, +y, −z, +z in turn, a one-voxel layer at a time."""
     grown = True
@@ -226,12 +229,14 @@ def _anchor_in_box(lo: np.ndarray, hi: np.ndarray, guide: np.ndarray | None) -> 
     """A point well inside the box [lo, hi]: the guide point nearest to the box, clamped into
     the box shrunk by a quarter of its size (at most 0.1 m) per side; else the box centre."""
     if guide is None:
-        return 0.5 * (lo + hi)
+        centre: np.ndarray = 0.5 * (lo + hi)
+        return centre
     pad = np.minimum(0.25 * (hi - lo), 0.1)
     lo_in, hi_in = lo + pad, hi - pad
     gap = np.linalg.norm(np.maximum(np.maximum(lo_in - guide, guide - hi_in), 0.0), axis=1)
     best = guide[int(np.argmin(gap))]
-    return np.clip(best, lo_in, hi_in)
+    anchor: np.ndarray = np.clip(best, lo_in, hi_in)
+    return anchor
 
 
 def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,

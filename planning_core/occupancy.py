@@ -88,12 +88,14 @@ class VoxelGrid:
         Indices may lie outside the grid; check them with `contains_index`.
         """
         rel = (np.asarray(points, dtype=np.float64) - self.origin_m) / self.resolution_m
-        return np.floor(rel).astype(np.int64)
+        idx: np.ndarray = np.floor(rel).astype(np.int64)
+        return idx
 
     def contains_index(self, idx: np.ndarray) -> np.ndarray:
         """(M, 3) int indices → (M,) bool, True where the index names a voxel of the grid."""
         idx = np.asarray(idx)
-        return np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=-1)
+        inside: np.ndarray = np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=-1)
+        return inside
 
     def is_free_point(self, points: np.ndarray) -> np.ndarray:
         """(M, 3) points, metres → (M,) bool: the voxel holding the point is free.
@@ -185,7 +187,9 @@ class _Grid:
 
     def gaps(self, a: int, sl: slice, lo: float, hi: float) -> np.ndarray:
         """Gap between each cube's extent on axis `a` (over `sl`) and the interval [lo, hi]."""
-        return np.maximum(np.maximum(lo - self.cube_hi[a][sl], self.cube_lo[a][sl] - hi), 0.0)
+        gap: np.ndarray = np.maximum(np.maximum(lo - self.cube_hi[a][sl],
+                                                self.cube_lo[a][sl] - hi), 0.0)
+        return gap
 
 
 def _mark_obstacle(ctx: _Grid, occupied: np.ndarray, ob: Obstacle) -> None:
@@ -244,7 +248,9 @@ def _mark_cylinders(ctx: _Grid, occupied: np.ndarray, cylinders: list[CylinderOb
 
 
 @njit(cache=True)
-def _cylinder_blocks(occupied, lo_x, hi_x, lo_y, hi_y, lo_z, hi_z, params, wins, thr2):
+def _cylinder_blocks(occupied: np.ndarray, lo_x: np.ndarray, hi_x: np.ndarray,
+                     lo_y: np.ndarray, hi_y: np.ndarray, lo_z: np.ndarray, hi_z: np.ndarray,
+                     params: np.ndarray, wins: np.ndarray, thr2: float) -> None:
     """Mark the voxels of each cylinder's window wins[k] (x0, x1, y0, y1, z0, z1; stops
     exclusive) whose cube lies within the clearance of cylinder params[k] (cx, cy, R, z0, z1):
     the distance between disc × [z0, z1] and the cube is hypot(dist(disc, rectangle), z gap);

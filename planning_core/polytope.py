@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,11 +47,13 @@ class Polytope:
     def contains(self, points_m: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         """Membership of points (M, 3) → (M,) bool, with slack `tol` metres."""
         pts = np.atleast_2d(points_m)
-        return np.all(pts @ self.A.T <= self.b + tol, axis=1)
+        inside: np.ndarray = np.all(pts @ self.A.T <= self.b + tol, axis=1)
+        return inside
 
     def signed_violation(self, points_m: np.ndarray) -> np.ndarray:
         """max_h (a_h·x − b_h) per point (M,): ≤ 0 inside, metres outside."""
-        return np.max(np.atleast_2d(points_m) @ self.A.T - self.b, axis=1)
+        worst: np.ndarray = np.max(np.atleast_2d(points_m) @ self.A.T - self.b, axis=1)
+        return worst
 
     def chebyshev(self) -> tuple[np.ndarray, float]:
         """Centre (3,) and radius of the largest inscribed ball; radius ≤ 0 when empty."""
@@ -84,9 +87,10 @@ class Polytope:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         pts = pts[self.contains(pts, tol=1e-6)]
         hull = ConvexHull(pts)
-        return pts[hull.vertices]
+        vertices: np.ndarray = pts[hull.vertices]
+        return vertices
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, list[Any]]:
         """{"A": m×3 list, "b": m list} as in the plan document."""
         return {"A": self.A.tolist(), "b": self.b.tolist()}
 

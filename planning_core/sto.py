@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -122,8 +123,11 @@ class StoResult:
 
 
 @njit(cache=True)
-def sto_objective(q, T, head, tail, A, b, sigma, K, w_j, w_t, w_c, w_v, w_a, v_lim, a_lim,
-                  kind, margin, gq, gT, viol, integral=0):
+def sto_objective(q: np.ndarray, T: np.ndarray, head: np.ndarray, tail: np.ndarray,
+                  A: np.ndarray, b: np.ndarray, sigma: np.ndarray, K: int, w_j: float,
+                  w_t: float, w_c: float, w_v: float, w_a: float, v_lim: float, a_lim: float,
+                  kind: int, margin: float, gq: np.ndarray, gT: np.ndarray, viol: np.ndarray,
+                  integral: int = 0) -> tuple[float, float]:
     """Objective L(q, T); fills gq (N-1, 3) and gT (N,) with its exact gradient.
 
     Returns (L, J) with J the jerk cost.
@@ -178,7 +182,8 @@ def iterate_bounds(problem: StoProblem, q0: np.ndarray, T0: np.ndarray
 
 
 @njit(cache=True)
-def _sto_eval(x, data, weights, grad):
+def _sto_eval(x: np.ndarray, data: tuple[Any, ...], weights: np.ndarray,
+              grad: np.ndarray) -> float:
     """STO's objective in the optimiser's variables x (n,) (free waypoint coordinates, then
     tau_scale · τ of the free pieces); fills grad (n,), returns f. Outside the guard box
     [x_lo, x_hi] it is the value at the projection plus WALL_WEIGHT · distance²; a non-finite
@@ -239,8 +244,9 @@ _lbfgs_phase = lbfgs_loop(_sto_eval)  # one L-BFGS phase on STO's objective, com
 
 
 @njit(cache=True)
-def _sto_phases(x, data, weights, growth, max_phases, tolerance, memory, max_iterations,
-                ftol, gtol):
+def _sto_phases(x: np.ndarray, data: tuple[Any, ...], weights: np.ndarray, growth: float,
+                max_phases: int, tolerance: float, memory: int, max_iterations: int,
+                ftol: float, gtol: float) -> tuple[np.ndarray, float, np.ndarray, bool]:
     """STO's phases: L-BFGS, then grow the penalty weights while sampled violations exceed
     `tolerance`. Returns (x, f at x, phase log (phases, 3) [nit, nfev, code], failed)."""
     x_lo = data[0]
@@ -276,16 +282,22 @@ def _sto_phases(x, data, weights, growth, max_phases, tolerance, memory, max_ite
 
 
 @njit(cache=True)
-def _sto_phases_flat(x, x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K,
-                     w_j, w_t, v_lim, a_lim, kind, margin, gq, gT, viol, integral, nfev,
-                     weights, growth, max_phases, tolerance, memory, max_iterations, ftol,
-                     gtol):
+def _sto_phases_flat(x: np.ndarray, x_lo: np.ndarray, x_hi: np.ndarray, q: np.ndarray,
+                     tau: np.ndarray, q_idx: np.ndarray, T_idx: np.ndarray, tau_scale: float,
+                     head: np.ndarray, tail: np.ndarray, A: np.ndarray, b: np.ndarray,
+                     sigma: np.ndarray, K: int, w_j: float, w_t: float, v_lim: float,
+                     a_lim: float, kind: int, margin: float, gq: np.ndarray, gT: np.ndarray,
+                     viol: np.ndarray, integral: int, nfev: np.ndarray, weights: np.ndarray,
+                     growth: float, max_phases: int, tolerance: float, memory: int,
+                     max_iterations: int, ftol: float, gtol: float
+                     ) -> tuple[np.ndarray, float, np.ndarray, bool]:
     """`_sto_phases` with the problem data as separate arguments (one fixed signature for the
     ahead-of-time build); see `optimise_sto` for their meaning."""
     data = (x_lo, x_hi, q, tau, q_idx, T_idx, tau_scale, head, tail, A, b, sigma, K, w_j, w_t,
             v_lim, a_lim, kind, margin, gq, gT, viol, integral, nfev)
-    return _sto_phases(x, data, weights, growth, max_phases, tolerance, memory,
-                       max_iterations, ftol, gtol)
+    out: tuple[np.ndarray, float, np.ndarray, bool] = _sto_phases(
+        x, data, weights, growth, max_phases, tolerance, memory, max_iterations, ftol, gtol)
+    return out
 
 
 def optimise_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.ndarray,

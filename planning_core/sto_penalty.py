@@ -65,7 +65,7 @@ def _max_norm_diff(P: np.ndarray, order: int, factor: float) -> float:
             s2 += dk * dk
         if not s2 <= best:  # NaN propagates
             best = s2
-    return np.sqrt(best)
+    return float(np.sqrt(best))
 
 
 @njit(cache=True)

@@ -42,7 +42,8 @@ def trapezoid_times(arc_m: np.ndarray, v_max: float, a_max: float) -> np.ndarray
                  t_ramp + (s - ramp) / max(peak, 1e-300))
     braking = s > total - ramp
     t[braking] = t_total - np.sqrt(2.0 * np.maximum(total - s[braking], 0.0) / a_max)
-    return t
+    times: np.ndarray = t
+    return times
 
 
 def initial_durations(points_m: np.ndarray, v_max: float, a_max: float) -> np.ndarray:
@@ -60,7 +61,8 @@ def rest_to_rest_time(length_m: np.ndarray, v_max: float, a_max: float) -> np.nd
     and acceleration ≤ a_max (with 1e-6 relative slack inside), at least MIN_PIECE_TIME_S."""
     L = np.asarray(length_m, float)
     T = np.maximum(PEAK_SPEED * L / v_max, np.sqrt(PEAK_ACCEL * L / a_max)) * (1.0 + 1e-6)
-    return np.maximum(T, MIN_PIECE_TIME_S)
+    durations: np.ndarray = np.maximum(T, MIN_PIECE_TIME_S)
+    return durations
 
 
 def stop_and_go(points_m: np.ndarray, v_max: float, a_max: float, t0_s: float = 0.0,

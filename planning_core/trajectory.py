@@ -181,7 +181,8 @@ class PiecewisePolynomial:
             return self.coefficients
         if k > d:
             return np.zeros((self.num_pieces, 3, 1))
-        return self.coefficients[:, :, k:] * falling_factorial(d, k)
+        out: np.ndarray = self.coefficients[:, :, k:] * falling_factorial(d, k)
+        return out
 
     def bezier_control_points(self, derivative: int = 0) -> np.ndarray:
         """Bernstein control points of each piece's k-th derivative on its own interval.
@@ -194,7 +195,8 @@ class PiecewisePolynomial:
         c = self.derivative_coefficients(derivative)
         n = c.shape[2] - 1
         scaled = c * self.durations_s[:, None, None] ** np.arange(n + 1)
-        return np.einsum("ij,naj->nia", power_to_bernstein(n), scaled)
+        points: np.ndarray = np.einsum("ij,naj->nia", power_to_bernstein(n), scaled)
+        return points
 
     def jerk_cost(self) -> float:
         """Exact ∫ ‖p'''(t)‖² dt over all pieces, m²/s⁵ (closed form, no quadrature)."""

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 # Exported entry points: name → (module, function, signature); every array C-contiguous (the
 # Python wrappers make them so).
@@ -72,14 +73,14 @@ def build_aot(out_dir: Path | None = None) -> Path:
                            "planning_core")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # numba.pycc's deprecation notice
-        from numba.pycc import CC
-
-        cc = CC(_jit.AOT_MODULE)
+        # numba ships no type information: its compiler is used through Any
+        pycc: Any = importlib.import_module("numba.pycc")
+        cc = pycc.CC(_jit.AOT_MODULE)
     cc.output_dir = str(out_dir or Path(_jit.__file__).resolve().parent)
     cc.verbose = False
     stamp = _jit.source_hash()
     # the stamp as a compiled constant: a function returning a literal
-    namespace: dict = {}
+    namespace: dict[str, Any] = {}
     exec(f"def source_hash():\n    return {stamp}\n", namespace)
     cc.export("source_hash", "i8()")(namespace["source_hash"])
     for name, (module, func, sig) in EXPORTS.items():
@@ -108,7 +109,7 @@ print(json.dumps({"aot": _jit.AOT_STATE, "numba": "numba" in sys.modules,
 """
 
 
-def _plan_in_child(no_aot: bool) -> dict:
+def _plan_in_child(no_aot: bool) -> dict[str, Any]:
     import json
 
     env = dict(os.environ)
@@ -121,7 +122,8 @@ def _plan_in_child(no_aot: bool) -> dict:
                          text=True, check=False)
     if out.returncode != 0:
         raise RuntimeError(f"check plan failed: {out.stderr.strip()[-400:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
 
 
 def compile_bytecode() -> bool:
