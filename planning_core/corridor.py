@@ -198,19 +198,24 @@ def _shortcut(lo: np.ndarray, hi: np.ndarray, walk: np.ndarray,
     walk voxel of the boxes between. Consecutive boxes keep an overlap with a non-empty
     interior and the path stays inside the corridor."""
     n = len(lo)
-    bounds = [*starts, len(walk)]
+    bounds = np.array([*starts, len(walk)], dtype=np.int64)
+    # member[k, w]: walk voxel w lies in box k; overlap[i, j]: boxes i and j share a voxel
+    member = np.all((walk[None, :, :] >= lo[:, None, :]) & (walk[None, :, :] <= hi[:, None, :]),
+                    axis=2)
+    overlap = np.all(np.minimum(hi[:, None, :], hi[None, :, :])
+                     >= np.maximum(lo[:, None, :], lo[None, :, :]), axis=2)
     keep = [0]
     i = 0
     while i < n - 1:
-        j = n - 1
-        while j > i + 1:
-            if np.all(np.minimum(hi[i], hi[j]) >= np.maximum(lo[i], lo[j])):
-                between = walk[bounds[i]:bounds[j]]
-                in_i = np.all((between >= lo[i]) & (between <= hi[i]), axis=1)
-                in_j = np.all((between >= lo[j]) & (between <= hi[j]), axis=1)
-                if np.all(in_i | in_j):
-                    break
-            j -= 1
+        # box j may follow box i when they overlap and together hold walk[bounds[i]:bounds[j]]:
+        # the first walk voxel from bounds[i] on that neither holds comes at or after bounds[j]
+        first = int(bounds[i])
+        missed = ~(member[i, first:][None, :] | member[:, first:])
+        first_missed = np.where(missed.any(axis=1), missed.argmax(axis=1), missed.shape[1])
+        ok = overlap[i] & (first + first_missed >= bounds[:n])
+        ok[: i + 2] = False
+        later = np.flatnonzero(ok)
+        j = int(later[-1]) if later.size else i + 1
         keep.append(j)
         i = j
     return lo[keep], hi[keep]
@@ -225,18 +230,21 @@ def _densify(polyline_m: np.ndarray, step_m: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _anchor_in_box(lo: np.ndarray, hi: np.ndarray, guide: np.ndarray | None) -> np.ndarray:
-    """A point well inside the box [lo, hi]: the guide point nearest to the box, clamped into
-    the box shrunk by a quarter of its size (at most 0.1 m) per side; else the box centre."""
+def _anchors_in_boxes(lo: np.ndarray, hi: np.ndarray, guide: np.ndarray | None) -> np.ndarray:
+    """A point well inside each box [lo[k], hi[k]] (K, 3): the guide point (G, 3) nearest to
+    the box, clamped into the box shrunk by a quarter of its size (at most 0.1 m) per side;
+    without a guide, the box centre. Returns (K, 3)."""
     if guide is None:
-        centre: np.ndarray = 0.5 * (lo + hi)
-        return centre
+        centres: np.ndarray = 0.5 * (lo + hi)
+        return centres
     pad = np.minimum(0.25 * (hi - lo), 0.1)
     lo_in, hi_in = lo + pad, hi - pad
-    gap = np.linalg.norm(np.maximum(np.maximum(lo_in - guide, guide - hi_in), 0.0), axis=1)
-    best = guide[int(np.argmin(gap))]
-    anchor: np.ndarray = np.clip(best, lo_in, hi_in)
-    return anchor
+    out = np.maximum(np.maximum(lo_in[:, None, :] - guide[None, :, :],
+                                guide[None, :, :] - hi_in[:, None, :]), 0.0)
+    gap = np.linalg.norm(out, axis=2)  # (K, G)
+    best = guide[np.argmin(gap, axis=1)]
+    anchors: np.ndarray = np.clip(best, lo_in, hi_in)
+    return anchors
 
 
 def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,
@@ -251,11 +259,10 @@ def initial_pieces(corridor: Corridor, start_m: np.ndarray, goal_m: np.ndarray,
     Returns waypoints (N+1, 3) including start and goal, and sigma (N,) int.
     """
     guide = None if guide_path_m is None else _densify(np.asarray(guide_path_m, float), 0.05)
-    anchors = [np.asarray(start_m, float)]
-    for k in range(corridor.num_polytopes - 1):
-        lo, hi = corridor.overlap_m(k)
-        anchors.append(_anchor_in_box(lo, hi, guide))
-    anchors.append(np.asarray(goal_m, float))
+    lo = np.maximum(corridor.lo_m[:-1], corridor.lo_m[1:])  # the overlaps (P-1, 3)
+    hi = np.minimum(corridor.hi_m[:-1], corridor.hi_m[1:])
+    anchors = [np.asarray(start_m, float), *_anchors_in_boxes(lo, hi, guide),
+               np.asarray(goal_m, float)]
     points = [anchors[0]]
     sigma: list[int] = []
     for k in range(len(anchors) - 1):
