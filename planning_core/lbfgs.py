@@ -14,6 +14,10 @@ decrease (f_k − f_{k+1}) / max(|f_k|, |f_{k+1}|, 1) ≤ ftol (``"converged"``,
 ``ftol``); ``max_iterations`` (``"max_iterations"``); no step along the direction satisfies
 the line search (``"line_search_failed"``, the best point is kept); a non-finite value at the
 start (``"non_finite"``). Non-finite trial values inside the line search shrink the step.
+
+One loop (`lbfgs_loop`) serves both uses: compiled by numba with a compiled objective bound as
+a constant (STO's phases, which never return to Python), or interpreted on a Python objective
+(`minimize_lbfgs`), with the same arithmetic.
 """
 
 from __future__ import annotations

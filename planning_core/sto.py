@@ -8,8 +8,8 @@ inside the hard limits.
 
 Adaptive weights: λ_c, λ_v, λ_a start small and grow by `weight_growth` per phase until the
 sampled violations fall below tolerance or `max_phases` is reached; each phase is one
-compiled L-BFGS run (`planning_core.lbfgs.lbfgs_kernel` on `_sto_eval`). Frozen variables (for
-the deconfliction re-optimisation) are masks over waypoints and durations.
+compiled L-BFGS run (`planning_core.lbfgs.lbfgs_loop` with `_sto_eval` bound). Frozen variables
+(for the deconfliction re-optimisation) are masks over waypoints and durations.
 """
 
 from __future__ import annotations
