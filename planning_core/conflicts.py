@@ -4,15 +4,18 @@ separation certificate over the windows the swept boxes leave (`separation.py`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planning_core.certify import min_separation
 from planning_core.deconflict_report import Conflict, ConflictEvent
 from planning_core.mission import PlannerParams
-from planning_core.separation import SweptBoxes, pair_lower_bounds, pairs_min_separation
 from planning_core.trajectory import PiecewisePolynomial
 from planning_core.vehicle_plan import VehiclePlan
+
+if TYPE_CHECKING:  # `separation` (and numba, through `spacetime`) loads with the first fleet
+    from planning_core.separation import SweptBoxes
 
 
 def _required(plans: Sequence[VehiclePlan], i: int, j: int, margin_m: float) -> float:
@@ -60,6 +63,8 @@ def exact_conflicts(plans: Sequence[VehiclePlan], margin_m: float,
     in the order of its lower bound, until that bound reaches the minimum. `known`: pairs
     (i < j) already solved this way, (d, t, bound) from `pair_min_separation` with the required
     distance as threshold (the incremental certificate of the schedule)."""
+
+    from planning_core.separation import SweptBoxes, pair_lower_bounds, pairs_min_separation
 
     swept = [SweptBoxes.of(p.trajectory) for p in plans]
     lower = pair_lower_bounds(swept)
@@ -109,6 +114,8 @@ def pair_min_separation(a: PiecewisePolynomial, b: PiecewisePolynomial, swept_a:
     (or there is no such window) the true minimum is only known to be ≥ min(d, bound),
     bound ≥ threshold_m being the boxes' own lower bound elsewhere."""
 
+    from planning_core.separation import pairs_min_separation
+
     return pairs_min_separation([(a, b, swept_a, swept_b, threshold_m)])[0]
 
 
@@ -118,6 +125,8 @@ def _clear_of(traj: PiecewisePolynomial, others: Sequence[PiecewisePolynomial],
     """Exact: `traj` keeps required_m[j] from every others[j] at every instant (solved only
     where the swept boxes come closer than that, all pairs in one batch); when it does, `out`
     (if given) receives each pair's (d, t, bound)."""
+
+    from planning_core.separation import SweptBoxes, pairs_min_separation
 
     mine = SweptBoxes.of(traj)
     res = pairs_min_separation([(traj, other, mine, sw, req) for other, req, sw
