@@ -50,11 +50,6 @@ class Polytope:
         inside: np.ndarray = np.all(pts @ self.A.T <= self.b + tol, axis=1)
         return inside
 
-    def signed_violation(self, points_m: np.ndarray) -> np.ndarray:
-        """max_h (a_h·x − b_h) per point (M,): ≤ 0 inside, metres outside."""
-        worst: np.ndarray = np.max(np.atleast_2d(points_m) @ self.A.T - self.b, axis=1)
-        return worst
-
     def chebyshev(self) -> tuple[np.ndarray, float]:
         """Centre (3,) and radius of the largest inscribed ball; radius ≤ 0 when empty."""
         from scipy.optimize import linprog  # lazy: scipy.optimize costs ~0.3 s to import

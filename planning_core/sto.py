@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,7 +30,7 @@ from planning_core.time_map import MIN_DURATION_S, T_to_tau, dT_dtau, tau_to_T
 
 __all__ = ["CRUISE_LIMIT_MARGIN", "MIN_DURATION_S", "PENALTY_KINDS", "StoError", "StoParams",
            "StoProblem", "StoResult", "T_to_tau", "iterate_bounds", "optimise_sto",
-           "sto_objective", "tau_to_T", "with_penalty"]
+           "sto_objective", "tau_to_T"]
 # Iterate guards: a piece lasts at most this many times the initial guess's total time (plus
 # MAX_DURATION_PAD_S), and waypoints stay within WAYPOINT_PAD_M of the corridor's (or the
 # initial points') bounding box. Beyond them the objective is evaluated at the projected point
@@ -391,13 +391,6 @@ def optimise_sto(problem: StoProblem, waypoints_m: np.ndarray, durations_s: np.n
         runtime_s=time.perf_counter() - t_start,
         status=status,
     )
-
-
-def with_penalty(params: StoParams, penalty: str) -> StoParams:
-    """Copy of `params` with another corridor penalty kind."""
-    if penalty not in PENALTY_KINDS:
-        raise ValueError(f"unknown corridor penalty {penalty!r}")
-    return replace(params, penalty=penalty)
 
 
 # compiled entry points called from Python: ahead of time when built (planning_core._jit)
