@@ -53,6 +53,7 @@ _VEHICLE = _obj({
     "start": _vec(3), "goal": _vec(3),
     "radius_m": _POS, "v_max": _POS, "a_max": _POS,
     "t0_s": _NONNEG,
+    "tracking_allowance_m": _NONNEG,
     "link": {"anyOf": [_LINK, {"type": "null"}]},
 }, ["id", "start", "goal", "radius_m", "v_max", "a_max"])
 

@@ -8,6 +8,7 @@ from typing import Any
 from planning_core.deconflict import Conflict
 from planning_core.pipeline import Plan
 from planning_core.vehicle_plan import VehiclePlan
+from planning_core.vehicle_spec import VehicleSpec
 
 PLAN_SCHEMA = "corridor-gcs/plan/v1"
 
@@ -39,6 +40,17 @@ def vehicle_document(vp: VehiclePlan) -> dict[str, Any]:
     }
 
 
+def allowance_document(spec: VehicleSpec) -> dict[str, Any]:
+    """The vehicle's tracking allowance as planned (`planning_core.allowance`): empty when it
+    is 0, so that a plan without allowances reads as before. The plan's separations and
+    conflicts are the planned ones (r_i + a_i + r_j + a_j + margin); the flight is judged by
+    r_i + r_j + margin."""
+    if not spec.tracking_allowance_m:
+        return {}
+    return {"radius_m": spec.radius_m, "tracking_allowance_m": spec.tracking_allowance_m,
+            "planned_radius_m": spec.planned_radius_m}
+
+
 def _conflicts(conflicts: tuple[Conflict, ...]) -> list[dict[str, Any]]:
     return [{"pair": [c.vehicle_a, c.vehicle_b], "min_distance_m": c.min_distance_m,
              "required_m": c.required_m, "time_s": c.time_s} for c in conflicts]
@@ -48,6 +60,9 @@ def plan_document(plan: Plan) -> dict[str, Any]:
     """The whole plan document; JSON-serialisable (no NaN or infinity)."""
     rep = plan.deconfliction
     vehicles = [vehicle_document(v) for v in plan.vehicles]
+    specs = {v.id: v for v in plan.mission.vehicles}
+    for doc in vehicles:
+        doc.update(allowance_document(specs[doc["id"]]))
     for doc, before in zip(vehicles, plan.initial_vehicles, strict=False):
         if before.trajectory is not None:
             doc["initial_trajectory"] = before.trajectory.to_json()

@@ -15,19 +15,22 @@ from typing import Any
 
 import numpy as np
 
-from planning_core.errors import PlanningError
+from planning_core.fields import MissionError as MissionError
+from planning_core.fields import (
+    check_object,
+    read_int,
+    read_number,
+    read_str,
+    read_vec,
+    type_name,
+)
 from planning_core.geodesy import Geodetic
+from planning_core.vehicle_spec import LinkSpec as LinkSpec
+from planning_core.vehicle_spec import Vec3 as Vec3
+from planning_core.vehicle_spec import VehicleSpec as VehicleSpec
+from planning_core.vehicle_spec import parse_vehicle
 
 MISSION_SCHEMA = "corridor-gcs/mission/v1"
-
-Vec3 = tuple[float, float, float]
-
-
-class MissionError(PlanningError):
-    """A mission document is malformed or cannot be planned; `field` names the culprit."""
-
-    def __init__(self, field_path: str, message: str) -> None:
-        super().__init__(message, field=field_path)  # "" is the document itself
 
 
 @dataclass(frozen=True)
@@ -84,29 +87,6 @@ class MapSpec:
 
 
 @dataclass(frozen=True)
-class LinkSpec:
-    """How to reach a vehicle's autopilot: a MAVLink connection URL."""
-
-    url: str
-    system_id: int = 1
-    autopilot: str = "px4"
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    """One vehicle: rest-to-rest from `start_m` to `goal_m` within its limits."""
-
-    id: str
-    start_m: Vec3
-    goal_m: Vec3
-    radius_m: float
-    v_max: float
-    a_max: float
-    t0_s: float = 0.0
-    link: LinkSpec | None = None
-
-
-@dataclass(frozen=True)
 class PlannerParams:
     """Planner settings; every field has a documented default.
 
@@ -160,96 +140,43 @@ class Mission:
 # ---------------------------------------------------------------- parsing helpers
 
 
-def _type_name(value: Any) -> str:
-    return "null" if value is None else type(value).__name__
-
-
-def _obj(value: Any, where: str, required: set[str], optional: set[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise MissionError(where, f"expected an object, got {_type_name(value)}")
-    for key in sorted(required):
-        if key not in value:
-            raise MissionError(f"{where}.{key}" if where else key, "missing required field")
-    for key in value:
-        if key not in required and key not in optional:
-            raise MissionError(f"{where}.{key}" if where else key, "unknown field")
-    return value
-
-
-def _num(value: Any, where: str, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise MissionError(where, f"expected a number, got {_type_name(value)}")
-    try:
-        x = float(value)
-    except OverflowError:
-        raise MissionError(where, "must be finite (number too large)") from None
-    if not math.isfinite(x):
-        raise MissionError(where, "must be finite (no NaN or infinity)")
-    if positive and x <= 0:
-        raise MissionError(where, f"must be positive, got {x:g}")
-    if nonneg and x < 0:
-        raise MissionError(where, f"must be non-negative, got {x:g}")
-    return x
-
-
-def _int(value: Any, where: str, minimum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise MissionError(where, f"expected an integer, got {_type_name(value)}")
-    if minimum is not None and value < minimum:
-        raise MissionError(where, f"must be at least {minimum}, got {value}")
-    return int(value)
-
-
-def _str(value: Any, where: str, choices: tuple[str, ...] | None = None) -> str:
-    if not isinstance(value, str):
-        raise MissionError(where, f"expected a string, got {_type_name(value)}")
-    if choices is not None and value not in choices:
-        raise MissionError(where, f"must be one of {', '.join(choices)}; got {value!r}")
-    return value
-
-
-def _vec(value: Any, where: str, n: int = 3) -> tuple[float, ...]:
-    if not isinstance(value, list | tuple) or len(value) != n:
-        raise MissionError(where, f"expected a list of {n} numbers")
-    return tuple(_num(v, f"{where}[{k}]") for k, v in enumerate(value))
-
-
 # ---------------------------------------------------------------- sections
 
 
 def _parse_obstacle(raw: Any, where: str) -> Obstacle:
     if not isinstance(raw, dict):
-        raise MissionError(where, f"expected an object, got {_type_name(raw)}")
+        raise MissionError(where, f"expected an object, got {type_name(raw)}")
     if "type" not in raw:
         raise MissionError(f"{where}.type", "missing required field")
-    kind = _str(raw.get("type"), f"{where}.type", ("box", "cylinder", "sphere"))
+    kind = read_str(raw.get("type"), f"{where}.type", ("box", "cylinder", "sphere"))
     if kind == "box":
-        _obj(raw, where, {"type", "min", "max"}, set())
-        lo, hi = _vec(raw["min"], f"{where}.min"), _vec(raw["max"], f"{where}.max")
+        check_object(raw, where, {"type", "min", "max"}, set())
+        lo, hi = read_vec(raw["min"], f"{where}.min"), read_vec(raw["max"], f"{where}.max")
         for k in range(3):
             if hi[k] <= lo[k]:
                 raise MissionError(f"{where}.max[{k}]", "must exceed min")
         return BoxObstacle(lo, hi)  # type: ignore[arg-type]
     if kind == "cylinder":
-        _obj(raw, where, {"type", "center", "radius", "z_min", "z_max"}, set())
-        center = _vec(raw["center"], f"{where}.center", 2)
-        radius = _num(raw["radius"], f"{where}.radius", positive=True)
-        z0, z1 = _num(raw["z_min"], f"{where}.z_min"), _num(raw["z_max"], f"{where}.z_max")
+        check_object(raw, where, {"type", "center", "radius", "z_min", "z_max"}, set())
+        center = read_vec(raw["center"], f"{where}.center", 2)
+        radius = read_number(raw["radius"], f"{where}.radius", positive=True)
+        z0 = read_number(raw["z_min"], f"{where}.z_min")
+        z1 = read_number(raw["z_max"], f"{where}.z_max")
         if z1 <= z0:
             raise MissionError(f"{where}.z_max", "must exceed z_min")
         return CylinderObstacle(center, radius, z0, z1)  # type: ignore[arg-type]
-    _obj(raw, where, {"type", "center", "radius"}, set())
+    check_object(raw, where, {"type", "center", "radius"}, set())
     return SphereObstacle(
-        _vec(raw["center"], f"{where}.center"),  # type: ignore[arg-type]
-        _num(raw["radius"], f"{where}.radius", positive=True),
+        read_vec(raw["center"], f"{where}.center"),  # type: ignore[arg-type]
+        read_number(raw["radius"], f"{where}.radius", positive=True),
     )
 
 
 def _parse_point_cloud(raw: Any, where: str, base_dir: Path | None
                        ) -> tuple[np.ndarray, float]:
     """(points (M, 3), point_spacing_m) of `map.point_cloud`."""
-    _obj(raw, where, set(), {"path", "points", "point_spacing_m"})
-    spacing = _num(raw.get("point_spacing_m", 0.0), f"{where}.point_spacing_m", nonneg=True)
+    check_object(raw, where, set(), {"path", "points", "point_spacing_m"})
+    spacing = read_number(raw.get("point_spacing_m", 0.0), f"{where}.point_spacing_m", nonneg=True)
     return _point_cloud_points(raw, where, base_dir), spacing
 
 
@@ -262,9 +189,9 @@ def _point_cloud_points(raw: dict[str, Any], where: str, base_dir: Path | None) 
         pts = raw["points"]
         if not isinstance(pts, list):
             raise MissionError(f"{where}.points", "expected a list of [x, y, z]")
-        arr = np.array([_vec(p, f"{where}.points[{k}]") for k, p in enumerate(pts)])
+        arr = np.array([read_vec(p, f"{where}.points[{k}]") for k, p in enumerate(pts)])
         return arr.reshape(-1, 3).astype(np.float64)
-    path = Path(_str(raw["path"], f"{where}.path"))
+    path = Path(read_str(raw["path"], f"{where}.path"))
     if not path.is_absolute() and base_dir is not None:
         path = base_dir / path
     try:
@@ -277,13 +204,13 @@ def _point_cloud_points(raw: dict[str, Any], where: str, base_dir: Path | None) 
 
 
 def _parse_map(raw: Any, base_dir: Path | None) -> MapSpec:
-    _obj(raw, "map", {"bounds", "resolution_m"}, {"obstacles", "point_cloud"})
-    b = _obj(raw["bounds"], "map.bounds", {"min", "max"}, set())
-    lo, hi = _vec(b["min"], "map.bounds.min"), _vec(b["max"], "map.bounds.max")
+    check_object(raw, "map", {"bounds", "resolution_m"}, {"obstacles", "point_cloud"})
+    b = check_object(raw["bounds"], "map.bounds", {"min", "max"}, set())
+    lo, hi = read_vec(b["min"], "map.bounds.min"), read_vec(b["max"], "map.bounds.max")
     for k in range(3):
         if hi[k] <= lo[k]:
             raise MissionError(f"map.bounds.max[{k}]", "must exceed map.bounds.min")
-    res = _num(raw["resolution_m"], "map.resolution_m", positive=True)
+    res = read_number(raw["resolution_m"], "map.resolution_m", positive=True)
     obstacles_raw = raw.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
         raise MissionError("map.obstacles", "expected a list")
@@ -294,38 +221,6 @@ def _parse_map(raw: Any, base_dir: Path | None) -> MapSpec:
     if "point_cloud" in raw and raw["point_cloud"] is not None:
         points, spacing = _parse_point_cloud(raw["point_cloud"], "map.point_cloud", base_dir)
     return MapSpec(Bounds(lo, hi), res, obstacles, points, spacing)  # type: ignore[arg-type]
-
-
-def _parse_link(raw: Any, where: str) -> LinkSpec:
-    _obj(raw, where, {"url"}, {"system_id", "autopilot"})
-    return LinkSpec(
-        url=_str(raw["url"], f"{where}.url"),
-        system_id=_int(raw.get("system_id", 1), f"{where}.system_id", 1),
-        autopilot=_str(raw.get("autopilot", "px4"), f"{where}.autopilot", ("px4", "ardupilot")),
-    )
-
-
-def _parse_vehicle(raw: Any, where: str) -> VehicleSpec:
-    _obj(
-        raw,
-        where,
-        {"id", "start", "goal", "radius_m", "v_max", "a_max"},
-        {"t0_s", "link"},
-    )
-    vid = _str(raw["id"], f"{where}.id")
-    if not vid:
-        raise MissionError(f"{where}.id", "must not be empty")
-    link = _parse_link(raw["link"], f"{where}.link") if raw.get("link") is not None else None
-    return VehicleSpec(
-        id=vid,
-        start_m=_vec(raw["start"], f"{where}.start"),  # type: ignore[arg-type]
-        goal_m=_vec(raw["goal"], f"{where}.goal"),  # type: ignore[arg-type]
-        radius_m=_num(raw["radius_m"], f"{where}.radius_m", positive=True),
-        v_max=_num(raw["v_max"], f"{where}.v_max", positive=True),
-        a_max=_num(raw["a_max"], f"{where}.a_max", positive=True),
-        t0_s=_num(raw.get("t0_s", 0.0), f"{where}.t0_s", nonneg=True),
-        link=link,
-    )
 
 
 def _parse_planner(raw: Any) -> PlannerParams:
@@ -345,47 +240,47 @@ def _parse_planner(raw: Any) -> PlannerParams:
         "miqp_solver",
         "miqp_times",
     }
-    _obj(raw, "planner", set(), fields)
-    alpha = _num(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
+    check_object(raw, "planner", set(), fields)
+    alpha = read_number(raw.get("delay_alpha", d.delay_alpha), "planner.delay_alpha", positive=True)
     if alpha > 1:
         raise MissionError("planner.delay_alpha", "must lie in (0, 1]")
     return PlannerParams(
-        method=_str(raw.get("method", d.method), "planner.method", ("sto", "miqp")),
-        corridor_penalty=_str(
+        method=read_str(raw.get("method", d.method), "planner.method", ("sto", "miqp")),
+        corridor_penalty=read_str(
             raw.get("corridor_penalty", d.corridor_penalty),
             "planner.corridor_penalty",
             ("l2", "l1", "log"),
         ),
-        safety_margin_m=_num(
+        safety_margin_m=read_number(
             raw.get("safety_margin_m", d.safety_margin_m), "planner.safety_margin_m", nonneg=True
         ),
-        max_rounds=_int(raw.get("max_rounds", d.max_rounds), "planner.max_rounds", 0),
-        conflict_dt_s=_num(
+        max_rounds=read_int(raw.get("max_rounds", d.max_rounds), "planner.max_rounds", 0),
+        conflict_dt_s=read_number(
             raw.get("conflict_dt_s", d.conflict_dt_s), "planner.conflict_dt_s", positive=True
         ),
         delay_alpha=alpha,
-        min_delay_s=_num(raw.get("min_delay_s", d.min_delay_s), "planner.min_delay_s",
+        min_delay_s=read_number(raw.get("min_delay_s", d.min_delay_s), "planner.min_delay_s",
                          positive=True),
-        replan_time_weight=_num(
+        replan_time_weight=read_number(
             raw.get("replan_time_weight", d.replan_time_weight),
             "planner.replan_time_weight",
             positive=True,
         ),
-        ordering=_str(
+        ordering=read_str(
             raw.get("ordering", d.ordering), "planner.ordering", ("path_length", "earliest_arrival")
         ),
-        delay_rule=_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
+        delay_rule=read_str(raw.get("delay_rule", d.delay_rule), "planner.delay_rule",
                         ("seed", "clearing", "spacetime")),
-        refine=_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
+        refine=read_str(raw.get("refine", d.refine), "planner.refine", ("qp", "none")),
         miqp_solver=_miqp_solver(raw.get("miqp_solver", d.miqp_solver)),
-        miqp_times=_str(raw.get("miqp_times", d.miqp_times), "planner.miqp_times",
+        miqp_times=read_str(raw.get("miqp_times", d.miqp_times), "planner.miqp_times",
                         ("uniform", "sto")),
     )
 
 
 def _miqp_solver(raw: object) -> str:
     """planner.miqp_solver: "scip" or "gurobi"; gurobi only when gurobipy can be imported."""
-    solver = _str(raw, "planner.miqp_solver", ("scip", "gurobi"))
+    solver = read_str(raw, "planner.miqp_solver", ("scip", "gurobi"))
     if solver == "gurobi":
         import importlib.util
 
@@ -395,30 +290,35 @@ def _miqp_solver(raw: object) -> str:
     return solver
 
 
-def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str) -> None:
-    """Raise when `p` (with clearance `radius_m`) is outside the bounds or inside an obstacle."""
+def _check_point(mission_map: MapSpec, p: Vec3, radius_m: float, where: str,
+                 allowance_m: float = 0.0) -> None:
+    """Raise when `p` (with clearance `radius_m` + `allowance_m`, the vehicle's tracking
+    allowance) is outside the bounds or inside an obstacle."""
+    r = radius_m + allowance_m
+    size = "radius_m + tracking_allowance_m" if allowance_m else "radius_m"
+    label = f"{size} {r:g} m" if allowance_m else f"radius {r:g} m"
     lo, hi = mission_map.bounds.min_m, mission_map.bounds.max_m
     for k in range(3):
-        if not (lo[k] + radius_m <= p[k] <= hi[k] - radius_m):
+        if not (lo[k] + r <= p[k] <= hi[k] - r):
             raise MissionError(
                 where,
                 f"outside map.bounds (axis {'xyz'[k]} = {p[k]:g} must lie in "
-                f"[{lo[k] + radius_m:g}, {hi[k] - radius_m:g}] for radius {radius_m:g} m)",
+                f"[{lo[k] + r:g}, {hi[k] - r:g}] for {label})",
             )
     x = np.asarray(p, dtype=float)
     for k, ob in enumerate(mission_map.obstacles):
-        if _distance_to_obstacle(ob, x) < radius_m:
+        if _distance_to_obstacle(ob, x) < r:
             kind = {BoxObstacle: "box", CylinderObstacle: "cylinder", SphereObstacle: "sphere"}[
                 type(ob)
             ]
-            raise MissionError(where, f"inside obstacle {k} ({kind}) or within radius_m of it")
+            raise MissionError(where, f"inside obstacle {k} ({kind}) or within {size} of it")
     pts = mission_map.points_m
     if len(pts):
         diff = pts - x
         d = float(np.min(np.hypot(np.hypot(diff[:, 0], diff[:, 1]), diff[:, 2])))
         spacing = mission_map.point_spacing_m
-        if d < radius_m + spacing:
-            what = "radius_m + map.point_cloud.point_spacing_m" if spacing else "radius_m"
+        if d < r + spacing:
+            what = f"{size} + map.point_cloud.point_spacing_m" if spacing else size
             raise MissionError(where, f"within {what} of the point cloud ({d:.3f} m)")
 
 
@@ -441,12 +341,15 @@ def distance_to_obstacle(ob: Obstacle, x: np.ndarray) -> float:
 
 
 def _check_endpoint_spacing(vehicles: tuple[VehicleSpec, ...], margin_m: float) -> None:
-    """Raise when two starts (or two goals) are closer than r_i + r_j + safety_margin_m:
+    """Raise when two starts (or two goals) are closer than r_i + a_i + r_j + a_j +
+    safety_margin_m (a: the tracking allowances):
     both vehicles wait at their starts before departure and hover at their goals after
     arrival, so no plan could keep them apart."""
     for end in ("start", "goal"):
         pts = np.array([getattr(v, f"{end}_m") for v in vehicles], dtype=float)
-        radii = np.array([v.radius_m for v in vehicles], dtype=float)
+        radii = np.array([v.planned_radius_m for v in vehicles], dtype=float)
+        size = ("radius_m + tracking_allowance_m of each" if any(
+            v.tracking_allowance_m for v in vehicles) else "radius_m + radius_m")
         for j in range(1, len(vehicles)):
             d = np.linalg.norm(pts[:j] - pts[j], axis=1)
             need = radii[:j] + radii[j] + margin_m
@@ -457,7 +360,7 @@ def _check_endpoint_spacing(vehicles: tuple[VehicleSpec, ...], margin_m: float) 
                     f"vehicles[{j}].{end}",
                     f"{d[i]:.3f} m from the {end} of vehicles[{i}] ({vehicles[i].id!r}); "
                     f"{vehicles[j].id!r} and {vehicles[i].id!r} need {need[i]:.3f} m "
-                    f"(radius_m + radius_m + planner.safety_margin_m): both "
+                    f"({size} + planner.safety_margin_m): both "
                     f"{'wait at their starts' if end == 'start' else 'hover at their goals'}")
 
 
@@ -466,27 +369,27 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
 
     Raises MissionError naming the field at fault. `base_dir` resolves relative point-cloud paths.
     """
-    _obj(doc, "", {"schema", "map", "vehicles"}, {"name", "origin", "planner"})
+    check_object(doc, "", {"schema", "map", "vehicles"}, {"name", "origin", "planner"})
     if doc["schema"] != MISSION_SCHEMA:
         raise MissionError("schema", f"must be {MISSION_SCHEMA!r}, got {doc['schema']!r}")
-    name = _str(doc.get("name", "mission"), "name")
+    name = read_str(doc.get("name", "mission"), "name")
     origin = None
     if doc.get("origin") is not None:
-        o = _obj(doc["origin"], "origin", {"lat_deg", "lon_deg"}, {"alt_m"})
-        lat = _num(o["lat_deg"], "origin.lat_deg")
-        lon = _num(o["lon_deg"], "origin.lon_deg")
+        o = check_object(doc["origin"], "origin", {"lat_deg", "lon_deg"}, {"alt_m"})
+        lat = read_number(o["lat_deg"], "origin.lat_deg")
+        lon = read_number(o["lon_deg"], "origin.lon_deg")
         if not -90 <= lat <= 90:
             raise MissionError("origin.lat_deg", "must lie in [-90, 90]")
         if not -180 <= lon <= 180:
             raise MissionError("origin.lon_deg", "must lie in [-180, 180]")
-        origin = Geodetic(lat, lon, _num(o.get("alt_m", 0.0), "origin.alt_m"))
+        origin = Geodetic(lat, lon, read_number(o.get("alt_m", 0.0), "origin.alt_m"))
     mission_map = _parse_map(doc["map"], base_dir)
     planner_raw = doc.get("planner")
     planner = _parse_planner({} if planner_raw is None else planner_raw)
     raw_vehicles = doc["vehicles"]
     if not isinstance(raw_vehicles, list) or not raw_vehicles:
         raise MissionError("vehicles", "expected a non-empty list")
-    vehicles = tuple(_parse_vehicle(v, f"vehicles[{k}]") for k, v in enumerate(raw_vehicles))
+    vehicles = tuple(parse_vehicle(v, f"vehicles[{k}]") for k, v in enumerate(raw_vehicles))
     seen: dict[str, int] = {}
     for k, v in enumerate(vehicles):
         if v.id in seen:
@@ -494,8 +397,9 @@ def parse_mission(doc: Any, base_dir: Path | None = None) -> Mission:
                 f"vehicles[{k}].id", f"duplicate id {v.id!r} (also vehicles[{seen[v.id]}])"
             )
         seen[v.id] = k
-        _check_point(mission_map, v.start_m, v.radius_m, f"vehicles[{k}].start")
-        _check_point(mission_map, v.goal_m, v.radius_m, f"vehicles[{k}].goal")
+        for end in ("start", "goal"):
+            _check_point(mission_map, getattr(v, f"{end}_m"), v.radius_m,
+                         f"vehicles[{k}].{end}", v.tracking_allowance_m)
     _check_endpoint_spacing(vehicles, planner.safety_margin_m)
     return Mission(name=name, map=mission_map, vehicles=vehicles, planner=planner, origin=origin)
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from planning_core.allowance import planning_mission, planning_vehicle
 from planning_core.astar import astar, prune_path, voxel_walk
 from planning_core.bounds import bottleneck_delay_bound
 from planning_core.corridor import build_corridor, initial_pieces
@@ -62,7 +63,9 @@ def plan_vehicle(mission_map: MapSpec, vehicle: VehicleSpec,
 
     Without `sto_params` and with method "sto", STO cruises near v_max (CRUISE_LIMIT_MARGIN)
     with the time weight and piece length of the route's shape (`timing.route_sto_weights`);
-    otherwise StoParams' defaults (the seed's) or the given ones."""
+    otherwise StoParams' defaults (the seed's) or the given ones. The vehicle is planned with
+    its tracking allowance added to its radius (`planning_core.allowance`)."""
+    vehicle = planning_vehicle(vehicle)
     params = sto_params or StoParams(penalty=planner.corridor_penalty)
     t0 = time.perf_counter()
     if grid is None:
@@ -145,9 +148,11 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
     workers > 1 plans the vehicles in that many forked processes (each plan is deterministic
     and independent, so the result is the same as with one). planner.method "miqp" replaces
     each STO trajectory by the MIQP's (`planning_core.methods`). Raises PlanningError naming the
-    vehicle when one cannot be planned.
+    vehicle when one cannot be planned. Every stage sees each vehicle's radius widened by its
+    tracking allowance (`planning_core.allowance`); the plan keeps the mission as given.
     """
     t0 = time.perf_counter()
+    given, mission = mission, planning_mission(mission)
     grids: dict[float, VoxelGrid] = {}
     for vehicle in mission.vehicles:
         if vehicle.radius_m not in grids:
@@ -169,7 +174,7 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
         plans.append(res)
     warnings = _map_warnings(mission)
     if len(plans) < 2:
-        return Plan(mission, tuple(plans), DeconflictionReport(), time.perf_counter() - t0,
+        return Plan(given, tuple(plans), DeconflictionReport(), time.perf_counter() - t0,
                     warnings=warnings)
     initial_conflicts, initial_min, _ = exact_conflicts(plans, mission.planner.safety_margin_m)
     params = mission.planner
@@ -190,7 +195,7 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
                      initial_conflicts=tuple(initial_conflicts), total_added_delay_s=added,
                      delay_bound=bottleneck_delay_bound(
                          mission, [p.trajectory for p in initial]))
-    return Plan(mission, final, report, time.perf_counter() - t0, initial, warnings)
+    return Plan(given, final, report, time.perf_counter() - t0, initial, warnings)
 
 
 def _map_warnings(mission: Mission) -> tuple[str, ...]:
