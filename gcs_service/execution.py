@@ -55,6 +55,7 @@ from gcs_service.airspace import (
     moved_since_planned,
     segment_claims,
 )
+from gcs_service.allowance import allowance_record, warn_allowances
 from gcs_service.authority import CertifiedPlan, parse_stored_mission, plan_return, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.lease import FencedError
@@ -218,7 +219,8 @@ class MissionRun:
                is not None and math.isfinite(self.min_separation_m) else None,  # one vehicle: inf
                "after": self.after,
                "phase": self.phase, "legs": self.legs, "vehicles": self.vehicle_states(),
-               "aborted": None if self.abort is None else self.abort.message}
+               "aborted": None if self.abort is None else self.abort.message,
+               "tracking_allowance": allowance_record(self.vehicles)}  # fw: gcs_service.allowance
         return out
 
 
@@ -302,6 +304,7 @@ class MavlinkExecution:
         if old is not None and not old.done:
             raise ServiceError(409, f"mission {mission_id} is already executing", "status")
         run = self._new_run(mission_id, mission, set(plan.trajectories), after)
+        warn_allowances(mission_id, run.vehicles)  # fw: gcs_service.allowance
         self.runs[mission_id] = run
         self._ensure_telemetry()
         try:

@@ -122,6 +122,11 @@ class Flavour:
     streams: ClassVar[tuple[StreamRequest, ...]] = STREAMS
     #: integer parameters travel as their bytes in PARAM_VALUE's float (PX4) or cast (ArduPilot)
     param_bytewise: ClassVar[bool] = False
+    #: the tracking allowance (m) a plan for this autopilot should carry
+    #: (``vehicles[k].tracking_allowance_m``): how far its true position strays from the plan
+    #: in flight, as measured on its SITL (README, BENCHMARKS.md); `gcs_service.allowance`
+    #: warns when a plan carries less
+    tracking_allowance_m: ClassVar[float] = 0.0
 
     def param_to_wire(self, value: float, param_type: int) -> float:
         """The ``param_value`` float of PARAM_SET for ``value`` of MAV_PARAM_TYPE ``param_type``
@@ -265,6 +270,9 @@ class Px4Flavour(Flavour):
     streams: ClassVar[tuple[StreamRequest, ...]] = (
         *STREAMS, StreamRequest("ESTIMATOR_STATUS", 230, 1.0))
     earth_radius_m = EARTH_RADIUS_M
+    #: PX4 SIH (issue 17): RMS 0.16-0.24 m against the estimate, the estimate itself 0.2-0.4 m/s
+    #: and 1-2° off the truth; two vehicles 0.926 m apart in the plan came within 0.594 m
+    tracking_allowance_m = 0.2
     setpoint_mode = "offboard"
     needs_prestream = True
     param_bytewise = True
@@ -310,6 +318,8 @@ class ArduPilotFlavour(Flavour):
     streams: ClassVar[tuple[StreamRequest, ...]] = (
         *STREAMS, StreamRequest("EKF_STATUS_REPORT", 193, 1.0, False, DATA_STREAM_EXTRA3))
     earth_radius_m = ARDUPILOT_EARTH_RADIUS_M
+    #: ArduCopter SITL (issue 17): RMS 0.06-0.08 m, in-flight separation never below the plan's
+    tracking_allowance_m = 0.1
     setpoint_mode = "guided"
     setpoint_mode_before_arming = True
     NUMBERS: ClassVar[dict[int, str]] = {
