@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 from corridor_gcs.harness import Server, free_port, wait_status
+from gcs_service.links import flavour_for
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason
@@ -184,10 +185,14 @@ def server(tmp_path: Path) -> Iterator[Server]:
 
 
 def linked(fleet: FirmwareFleet, doc: dict, client: str) -> dict:
-    """The mission with each vehicle linked to its SITL process."""
+    """The mission with each vehicle linked to its SITL process, planned with its firmware's
+    tracking allowance (`Flavour.tracking_allowance_m`); the flight is judged by the required
+    separation without it."""
     out = copy.deepcopy(doc)
+    allowance = flavour_for(fleet.firmware).tracking_allowance_m
     for v, link in zip(out["vehicles"], fleet.links(client), strict=True):
         v["link"] = link
+        v["tracking_allowance_m"] = allowance
     return out
 
 
@@ -297,9 +302,12 @@ def test_fleet_flies_narrow_passage(flight: tuple[FirmwareFleet, dict], server: 
     # separation in flight: the approach, the mission and the hold after it (firmware positions)
     sep = min_separation(tracks, -approach_s, t_done_m + HOLD_S)
     figures = {"service_rms_m": rms_service, "firmware": firmware,
+               "planned_min_separation_m": execution.get("planned_min_separation_m"),
                "stream_paused_s": execution.get("stream_paused_s"), "hold_altitude_m": altitude,
                "min_separation_m": round(sep, 3)}
     print(figures)
+    allowance = execution["tracking_allowance"]  # the plan carries what the firmware needs
+    assert all(a["warning"] is None and a["planned_m"] > 0 for a in allowance.values()), allowance
     assert all(0 < e <= MAX_RMS_M for e in rms_service.values()), figures
     assert all(f["rms_m"] <= MAX_RMS_M for f in firmware.values()), figures
     assert sep >= required_separation(mission), (sep, required_separation(mission), figures)
