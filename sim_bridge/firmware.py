@@ -53,14 +53,6 @@ DEFAULT_PATHS: dict[str, Path] = {
 PX4_API_LOCAL, PX4_API_REMOTE, PX4_GCS_LOCAL = 14580, 14540, 18570
 ARDUPILOT_GCS_BASE, ARDUPILOT_OBSERVER_BASE = 14540, 14640
 STOP_GRACE_S = 5.0
-#: parameters every SITL vehicle of a firmware boots with (before ``params``), for the
-#: simulator's sake, not the ground station's. PX4 SIH: its simulated GNSS altitude jumps by
-#: ±0.7 m between fixes, and with PX4's default height reference (``EKF2_HGT_REF`` 1, GNSS; the
-#: barometer's bias is estimated against it) the estimated altitude left SIH's true one by up to
-#: 0.9 m in flight, and by 1.67 m once (issue 17): the EKF took the barometer's 1.2-m fall for
-#: bias while the vehicle, believing itself level at 1.5 m, flew into the ground. SIH's
-#: barometer follows the true altitude within ≈ 0.1 m: the SITL vehicles take it as reference.
-SITL_PARAMS: dict[str, dict[str, float]] = {"px4": {"EKF2_HGT_REF": 0.0}, "ardupilot": {}}
 _LIVE: set[FirmwareProcess] = set()
 
 
@@ -289,8 +281,7 @@ class FirmwareFleet:
         gcs_base_port: ArduCopter only — vehicle i sends to 127.0.0.1:(base + i). PX4's API link
             is fixed at 14540 + i.
         observer_base_port: ArduCopter only — the observers' ports (base + i).
-        params: parameters applied at boot to every vehicle (NAME → value), after
-            `SITL_PARAMS` of the firmware.
+        params: parameters applied at boot to every vehicle (NAME → value).
     """
 
     def __init__(self, firmware: Firmware, homes: Sequence[Home], *,
@@ -310,7 +301,7 @@ class FirmwareFleet:
                for i in range(len(homes))]
         self.vehicles = [FirmwareProcess(firmware, i, found, h, self.root / f"vehicle_{i + 1}",
                                          gcs[i], _observer_port(firmware, i, observer_base_port),
-                                         {**SITL_PARAMS.get(firmware, {}), **(params or {})})
+                                         dict(params or {}))
                          for i, h in enumerate(homes)]
         self.observers: list[FirmwareObserver] = []
 
