@@ -7,16 +7,17 @@ so tracking, separation and holds are measured from the firmware and not only fr
 service's figures. The vehicles boot with their firmware's default parameters: the service asks
 for its telemetry and sets PX4's tracking gains itself.
 
-One fleet per firmware serves its four tests (ArduCopter takes ~40 s to boot): the vehicles
-power up on the ground under the mission's starts; a flight lands them at the goals, and the
-next flight is narrow_passage the other way (starts and goals swapped), from where they stand.
-Whenever the vehicles are not all on the ground at one end (an abort, a failed test), the next
-test gets a fresh fleet.
+ArduCopter's fleet serves its four tests (it takes ~40 s to boot): the vehicles power up on
+the ground under the mission's starts; a flight lands them at the goals, and the next flight is
+narrow_passage the other way (starts and goals swapped), from where they stand. Whenever the
+vehicles are not all on the ground at one end (an abort, a failed test), the next test gets a
+fresh fleet. PX4 boots a fresh fleet for every test (`flight` says why).
 
 Run in ``make test`` when the binaries are there (``../shared/sitl/`` or
-``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise — the
-PX4 ones only with ``CORRIDOR_SITL_TESTS=1`` (`skip_reason` says why); ``CORRIDOR_SITL_TESTS=0``
-turns them off. Consoles and observed tracks are kept under
+``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise;
+``CORRIDOR_SITL_TESTS=0`` turns them off. Each mission is planned with its firmware's tracking
+allowance (`Flavour.tracking_allowance_m`) and judged by the required separation without it.
+Consoles and observed tracks are kept under
 ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``).
 """
 
@@ -76,14 +77,8 @@ def reversed_mission(doc: dict) -> dict:
 
 def skip_reason(fw: str) -> str | None:
     """Why the real-firmware tests of ``fw`` do not run (None: they do)."""
-    switch = os.environ.get("CORRIDOR_SITL_TESTS", "")
-    if switch == "0":
+    if os.environ.get("CORRIDOR_SITL_TESTS", "") == "0":
         return "real-firmware tests turned off (CORRIDOR_SITL_TESTS=0)"
-    if fw == "px4" and switch != "1":
-        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): PX4 SIH's noisy estimate "
-                "makes its vehicles wander ±0.15-0.2 m, more than narrow_passage's planned "
-                "separation has above the required (0.13 m): three group runs of four had a "
-                "failure (separation 0.594 m, an abort hold ±0.53 m, RMS 0.31 m; issue 17)")
     if find_firmware(fw) is None:
         return missing_reason(fw)
     return None
@@ -159,17 +154,22 @@ def fleets(request: pytest.FixtureRequest) -> Iterator[Fleets]:
 def flight(fleets: Fleets) -> tuple[FirmwareFleet, dict]:
     """A fleet ready to arm and the mission to fly from where it stands: narrow_passage when
     the vehicles are on the ground at its starts, the reversed one when at its goals, and a
-    fresh fleet (at the starts) otherwise."""
+    fresh fleet (at the starts) otherwise.
+
+    PX4 always gets a fresh fleet (it boots in seconds): after a landing, PX4 SIH's estimated
+    altitude on the ground was 0.15-0.48 m above its true one (0.00 on every first flight), and
+    the next flight's in-flight estimate error (up to 0.9 m, as on any flight) then put two
+    vehicles into the ground while they believed themselves at 1.5 m (SIH's ground truth in
+    the ULogs; the service aborted at 3 m from the setpoint)."""
     back = reversed_mission(MISSION)
     fleet = fleets.fleet
-    if fleet is not None:
+    if fleet is not None and fleet.firmware == "ardupilot":
         for doc in (MISSION, back):
             if at_ends(fleet, [v["start"] for v in doc["vehicles"]]):
-                if fleet.firmware == "ardupilot":  # PX4 sits in OFFBOARD after a landing:
-                    try:  # its pre-arm checks pass once the service sets Hold to arm
-                        fleet.wait_pending_checks(time.monotonic() + 30)
-                    except RuntimeError:
-                        break
+                try:
+                    fleet.wait_pending_checks(time.monotonic() + 30)
+                except RuntimeError:
+                    break
                 return fleet, doc
     return fleets.fresh(), MISSION
 
