@@ -156,11 +156,12 @@ def flight(fleets: Fleets) -> tuple[FirmwareFleet, dict]:
     the vehicles are on the ground at its starts, the reversed one when at its goals, and a
     fresh fleet (at the starts) otherwise.
 
-    PX4 always gets a fresh fleet (it boots in seconds): after a landing, PX4 SIH's estimated
-    altitude on the ground was 0.15-0.48 m above its true one (0.00 on every first flight), and
-    the next flight's in-flight estimate error (up to 0.9 m, as on any flight) then put two
-    vehicles into the ground while they believed themselves at 1.5 m (SIH's ground truth in
-    the ULogs; the service aborted at 3 m from the setpoint)."""
+    PX4 always gets a fresh fleet (it boots in 10-20 s): after a landing, PX4 SIH's estimated
+    altitude on the ground sat 0.15-0.48 m off its true one (0.00 before every first flight)
+    and strayed by up to 2.1 m on the next flight, against 1.0 m on first flights; in three
+    group runs of three that reused their fleet, a vehicle on its second flight sank into the
+    ground while it believed itself at 1.5 m (SIH's ground truth in the ULogs; the service
+    aborted at 3 m from the setpoint)."""
     back = reversed_mission(MISSION)
     fleet = fleets.fleet
     if fleet is not None and fleet.firmware == "ardupilot":
