@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gcs_service.airspace import Airspace
+from gcs_service.allowance import warn_allowances
 from gcs_service.authority import CertifiedPlan, plan_timeline
 from gcs_service.errors import ServiceError
 from gcs_service.execution.claims import check_column
@@ -88,6 +89,7 @@ class MavlinkExecution:
         if old is not None and not old.done:
             raise ServiceError(409, f"mission {mission_id} is already executing", "status")
         run = self.fleet_links.new_run(mission_id, mission, set(plan.trajectories), after)
+        warn_allowances(mission_id, run.vehicles)  # a plan with less than its autopilot needs
         self.runs[mission_id] = run
         self.publisher.ensure_telemetry()
         try:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gcs_service.airspace import Reservation
+from gcs_service.allowance import allowance_record
 from gcs_service.errors import ServiceError
 from gcs_service.lease import FencedError
 from gcs_service.links.flavours import ON_GROUND
@@ -117,7 +118,8 @@ class MissionRun:
                is not None and math.isfinite(self.min_separation_m) else None,  # one vehicle: inf
                "after": self.after,
                "phase": self.phase, "legs": self.legs, "vehicles": self.vehicle_states(),
-               "aborted": None if self.abort is None else self.abort.message}
+               "aborted": None if self.abort is None else self.abort.message,
+               "tracking_allowance": allowance_record(self.vehicles)}
         return out
 
 

@@ -7,16 +7,18 @@ so tracking, separation and holds are measured from the firmware and not only fr
 service's figures. The vehicles boot with their firmware's default parameters: the service asks
 for its telemetry and sets PX4's tracking gains itself.
 
-One fleet per firmware serves its four tests (ArduCopter takes ~40 s to boot): the vehicles
-power up on the ground under the mission's starts; a flight lands them at the goals, and the
-next flight is narrow_passage the other way (starts and goals swapped), from where they stand.
-Whenever the vehicles are not all on the ground at one end (an abort, a failed test), the next
-test gets a fresh fleet.
+ArduCopter's fleet serves its four tests (it takes ~40 s to boot): the vehicles power up on
+the ground under the mission's starts; a flight lands them at the goals, and the next flight is
+narrow_passage the other way (starts and goals swapped), from where they stand. Whenever the
+vehicles are not all on the ground at one end (an abort, a failed test), the next test gets a
+fresh fleet. PX4 boots a fresh fleet for every test (`flight` says why).
 
 Run in ``make test`` when the binaries are there (``../shared/sitl/`` or
 ``$CORRIDOR_ARDUPILOT_SITL`` / ``$CORRIDOR_PX4_SITL``), skipped naming the path otherwise — the
 PX4 ones only with ``CORRIDOR_SITL_TESTS=1`` (`skip_reason` says why); ``CORRIDOR_SITL_TESTS=0``
-turns them off. Consoles and observed tracks are kept under
+turns them off. Each mission is planned with its firmware's tracking
+allowance (`Flavour.tracking_allowance_m`) and judged by the required separation without it.
+Consoles and observed tracks are kept under
 ``$CORRIDOR_SITL_LOGS`` (default ``<tmp>/corridor-sitl-logs``).
 """
 
@@ -34,6 +36,7 @@ import numpy as np
 import pytest
 
 from corridor_gcs.harness import Server, free_port, wait_status
+from gcs_service.links import flavour_for
 from gcs_service.settings import Settings
 from planning_core.scenarios import load_scenario
 from sim_bridge.firmware import FirmwareFleet, find_firmware, homes_from_mission, missing_reason
@@ -79,10 +82,10 @@ def skip_reason(fw: str) -> str | None:
     if switch == "0":
         return "real-firmware tests turned off (CORRIDOR_SITL_TESTS=0)"
     if fw == "px4" and switch != "1":
-        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): PX4 SIH's noisy estimate "
-                "makes its vehicles wander ±0.15-0.2 m, more than narrow_passage's planned "
-                "separation has above the required (0.13 m): three group runs of four had a "
-                "failure (separation 0.594 m, an abort hold ±0.53 m, RMS 0.31 m; issue 17)")
+        return ("PX4 SITL flights are opt-in (CORRIDOR_SITL_TESTS=1): with the tracking "
+                "allowance and a fresh fleet per test 15 of 16 passed over four group runs; the "
+                "16th, on a quiet machine, held its altitude ±0.332 m against ±0.3 after the end "
+                "(PX4 SIH's vertical estimate; issue 17, fourth round)")
     if find_firmware(fw) is None:
         return missing_reason(fw)
     return None
@@ -158,17 +161,23 @@ def fleets(request: pytest.FixtureRequest) -> Iterator[Fleets]:
 def flight(fleets: Fleets) -> tuple[FirmwareFleet, dict]:
     """A fleet ready to arm and the mission to fly from where it stands: narrow_passage when
     the vehicles are on the ground at its starts, the reversed one when at its goals, and a
-    fresh fleet (at the starts) otherwise."""
+    fresh fleet (at the starts) otherwise.
+
+    PX4 always gets a fresh fleet (it boots in 10-20 s): after a landing, PX4 SIH's estimated
+    altitude on the ground sat 0.15-0.48 m off its true one (0.00 before every first flight)
+    and strayed by up to 2.1 m on the next flight, against 1.0 m on first flights; in three
+    group runs of three that reused their fleet, a vehicle on its second flight sank into the
+    ground while it believed itself at 1.5 m (SIH's ground truth in the ULogs; the service
+    aborted at 3 m from the setpoint)."""
     back = reversed_mission(MISSION)
     fleet = fleets.fleet
-    if fleet is not None:
+    if fleet is not None and fleet.firmware == "ardupilot":
         for doc in (MISSION, back):
             if at_ends(fleet, [v["start"] for v in doc["vehicles"]]):
-                if fleet.firmware == "ardupilot":  # PX4 sits in OFFBOARD after a landing:
-                    try:  # its pre-arm checks pass once the service sets Hold to arm
-                        fleet.wait_pending_checks(time.monotonic() + 30)
-                    except RuntimeError:
-                        break
+                try:
+                    fleet.wait_pending_checks(time.monotonic() + 30)
+                except RuntimeError:
+                    break
                 return fleet, doc
     return fleets.fresh(), MISSION
 
@@ -184,10 +193,14 @@ def server(tmp_path: Path) -> Iterator[Server]:
 
 
 def linked(fleet: FirmwareFleet, doc: dict, client: str) -> dict:
-    """The mission with each vehicle linked to its SITL process."""
+    """The mission with each vehicle linked to its SITL process, planned with its firmware's
+    tracking allowance (`Flavour.tracking_allowance_m`); the flight is judged by the required
+    separation without it."""
     out = copy.deepcopy(doc)
+    allowance = flavour_for(fleet.firmware).tracking_allowance_m
     for v, link in zip(out["vehicles"], fleet.links(client), strict=True):
         v["link"] = link
+        v["tracking_allowance_m"] = allowance
     return out
 
 
@@ -297,9 +310,12 @@ def test_fleet_flies_narrow_passage(flight: tuple[FirmwareFleet, dict], server: 
     # separation in flight: the approach, the mission and the hold after it (firmware positions)
     sep = min_separation(tracks, -approach_s, t_done_m + HOLD_S)
     figures = {"service_rms_m": rms_service, "firmware": firmware,
+               "planned_min_separation_m": execution.get("planned_min_separation_m"),
                "stream_paused_s": execution.get("stream_paused_s"), "hold_altitude_m": altitude,
                "min_separation_m": round(sep, 3)}
     print(figures)
+    allowance = execution["tracking_allowance"]  # the plan carries what the firmware needs
+    assert all(a["warning"] is None and a["planned_m"] > 0 for a in allowance.values()), allowance
     assert all(0 < e <= MAX_RMS_M for e in rms_service.values()), figures
     assert all(f["rms_m"] <= MAX_RMS_M for f in firmware.values()), figures
     assert sep >= required_separation(mission), (sep, required_separation(mission), figures)
