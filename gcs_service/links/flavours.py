@@ -27,8 +27,10 @@ import logging
 import math
 import struct
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
 
+from gcs_service.links.errors import CommandRefusedError
+from gcs_service.links.telemetry import Telemetry
 from gcs_service.setpoints import Setpoint, VehicleFrame
 from planning_core.geodesy import (
     ARDUPILOT_EARTH_RADIUS_M,
@@ -40,10 +42,19 @@ from planning_core.geodesy import (
     ned_from_geodetic_ap,
 )
 
-if TYPE_CHECKING:
-    from gcs_service.links.base import Telemetry, VehicleLink
-
 log = logging.getLogger("gcs_service.links.flavours")
+
+
+class ModeLink(Protocol):
+    """What a flavour drives on a link to hold, land or return (every `VehicleLink` is one)."""
+
+    @property
+    def vehicle_id(self) -> str: ...
+    @property
+    def telemetry(self) -> Telemetry: ...
+    async def set_mode(self, mode: str) -> None: ...
+    async def send_setpoint(self, sp: Setpoint) -> None: ...
+    def keep_setpoint(self, sp: Setpoint) -> None: ...
 
 # MAV_LANDED_STATE
 LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKEOFF, LANDING = 0, 1, 2, 3, 4
@@ -243,16 +254,16 @@ class Flavour:
         return round(lat * 1e7), round(lon * 1e7), mission_origin.alt_m + u
 
     # ------------------------------------------------------------------ pilot actions
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+    async def hold(self, link: ModeLink, sp: Setpoint | None) -> str:
         """Hold position without a pilot at ``sp`` (None: where it is); returns the mode key
         the vehicle holds in (what its heartbeat will show)."""
         raise NotImplementedError
 
-    async def land(self, link: VehicleLink) -> None:
+    async def land(self, link: ModeLink) -> None:
         """Land where it is (LAND)."""
         await link.set_mode("land")
 
-    async def return_home(self, link: VehicleLink) -> None:
+    async def return_home(self, link: ModeLink) -> None:
         """The autopilot's own return to launch (RTL)."""
         await link.set_mode("rtl")
 
@@ -298,7 +309,7 @@ class Px4Flavour(Flavour):
         """PX4 takes the take-off altitude AMSL."""
         return alt_amsl_m
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+    async def hold(self, link: ModeLink, sp: Setpoint | None) -> str:
         """In OFFBOARD: a target at ``sp`` that the link keeps re-sending (OFFBOARD holds on
         it); otherwise, or without a target, PX4's Hold (AUTO.LOITER)."""
         if sp is not None and self.is_mode(link.telemetry.custom_mode, "offboard"):
@@ -350,11 +361,9 @@ class ArduPilotFlavour(Flavour):
         return geodetic_from_ned_ap(north_m, east_m, ref.lat_deg, ref.lon_deg,
                                     self.earth_radius_m)
 
-    async def hold(self, link: VehicleLink, sp: Setpoint | None) -> str:
+    async def hold(self, link: ModeLink, sp: Setpoint | None) -> str:
         """GUIDED with a position target at ``sp``; BRAKE if GUIDED is refused or there is no
         target to give. Never LOITER (it descends without a pilot's throttle)."""
-        from gcs_service.links.base import CommandRefusedError
-
         tel = link.telemetry
         if sp is None:
             await link.set_mode("brake")

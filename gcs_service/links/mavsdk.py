@@ -43,10 +43,9 @@ from gcs_service.links.base import (
     LinkError,
     ParamError,
     Telemetry,
-    wait_ready,
 )
 from gcs_service.links.flavours import Flavour, flavour_for
-from gcs_service.links.streams import StreamKeeper
+from gcs_service.links.streams import StreamKeeper, wait_ready
 from gcs_service.setpoints import Setpoint
 from planning_core.geodesy import Geodetic
 

@@ -18,9 +18,14 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Awaitable, Callable, Sequence
+from typing import TYPE_CHECKING
 
+from gcs_service.links.errors import LinkError
 from gcs_service.links.flavours import StreamRequest
 from mavlink_edge.heartbeat import HEARTBEAT_LOST_S
+
+if TYPE_CHECKING:
+    from gcs_service.links.base import VehicleLink
 
 log = logging.getLogger("gcs_service.links.streams")
 
@@ -169,3 +174,24 @@ def _result(result: int | None) -> str:
     names = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported",
              4: "failed", 5: "in progress"}
     return "unacknowledged" if result is None else names.get(result, f"result {result}")
+
+
+async def wait_ready(link: VehicleLink, keeper: StreamKeeper, timeout_s: float, url: str
+                     ) -> None:
+    """Wait (clock seconds) for a heartbeat and the keeper's required messages; raise
+    `LinkError` naming each one that never came, e.g. "uav_1: no LOCAL_POSITION_NED within
+    30 s (requested at 30 Hz, SET_MESSAGE_INTERVAL accepted)"."""
+    deadline = link.clock.now() + timeout_s
+    while True:
+        if link.connected() and not keeper.missing(required_only=True):
+            return
+        if link.clock.now() > deadline:
+            break
+        await link.clock.sleep(0.05)
+    if link.telemetry.heartbeat_s is None:
+        raise LinkError(f"{link.vehicle_id}: no HEARTBEAT within {timeout_s:.0f} s on {url}")
+    if not link.connected():
+        raise LinkError(f"{link.vehicle_id}: heartbeat lost on {url}")
+    raise LinkError("; ".join(f"{link.vehicle_id}: no {s.name} within {timeout_s:.0f} s "
+                              f"({keeper.describe(s)})"
+                              for s in keeper.missing_requests(required_only=True)))
