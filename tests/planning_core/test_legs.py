@@ -177,3 +177,21 @@ def test_legs_keep_a_tracking_margin_beyond_the_radius_where_the_map_allows(narr
     fallback = plan_transfer(mission, frm, tight, "return", margin_m=0.1)
     assert fallback.margin_m == 0.0
     assert _clearance(mission, fallback.legs["uav_1"]) >= 0.3 - 1e-6
+
+
+def test_legs_keep_the_tracking_allowance_too(narrow):
+    """A vehicle planned with a tracking allowance flies its approach and return legs with it:
+    clearance r + allowance + the leg's margin (the legs are planned through `plan_mission`,
+    which widens every radius by the allowance)."""
+    from dataclasses import replace
+
+    mission, _ = narrow
+    # 0.35 m: without it the return keeps 0.66 m here, less than r + 0.35 + 0.1
+    mission = replace(mission, vehicles=tuple(replace(v, tracking_allowance_m=0.35)
+                                              for v in mission.vehicles))
+    frm = {v.id: v.goal_m for v in mission.vehicles}
+    to = {v.id: v.start_m for v in mission.vehicles}
+    leg = plan_transfer(mission, frm, to, "return", margin_m=0.1)
+    assert leg.margin_m == 0.1
+    for v in mission.vehicles:
+        assert _clearance(mission, leg.legs[v.id]) >= v.radius_m + 0.35 + 0.1 - 1e-6
