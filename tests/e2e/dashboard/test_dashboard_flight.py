@@ -8,34 +8,24 @@ altitude, lat/lon, link quality), the timeline and the event log, raises the ala
 mission is held after a confirmation, draws the 3-D view, brings one vehicle home alone from
 its row of the vehicles table (asked first, naming it), then the rest of the fleet.
 Screenshots at 1400 × 900 and 1280 × 720 go to `artifacts/dashboard/` under the repository root
-(git-ignored). `/docs` and `/redoc` render with every request outside the service refused
-(offline).
+(git-ignored). The other pages and modes are in `test_dashboard_pages.py`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, Dialog, Page, expect, sync_playwright
+from playwright.sync_api import Dialog, Page, expect
 
-from corridor_gcs.harness import Server, free_port, make_fleet, with_links
-from gcs_service.settings import Settings
+from corridor_gcs.harness import Server, make_fleet, with_links
 from planning_core.scenarios import load_scenario
+from tests.e2e.dashboard.page import ARTIFACTS, SIZES, TIME_SCALE, TOKEN, mission_count, screenshots
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic"]
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "dashboard"
-TIME_SCALE = 2.0
-TOKEN = "dashboard-test-token"
 PYMAVLINK = ("pymavlink", "pymavlink", "pymavlink")
 VEHICLE_COLOURS = ("#1f6feb", "#d81b60", "#2e9d3a")  # PALETTE[:3] in gcs_service/web/app.js
 UAV0_COLOUR = VEHICLE_COLOURS[0]
@@ -53,8 +43,6 @@ COUNT_COLOUR_JS = """([id, hex]) => {
   return k;
 }"""
 
-SIZES = ((1400, 900), (1280, 720))
-
 # The vehicles table's last row is inside the window: visible without scrolling.
 TABLE_IN_VIEW_JS = """() => {
   const rows = document.querySelectorAll('#vehicles tr');
@@ -67,67 +55,6 @@ TABLE_IN_VIEW_JS = """() => {
 POSITIONS_JS = """() => Object.fromEntries([...document.querySelectorAll('#vehicles tr')].map(
   (tr) => [tr.dataset.vehicleId, ['v-x', 'v-y', 'v-z'].map((t) =>
     parseFloat(tr.querySelector(`[data-testid=${t}]`).dataset.value))]))"""
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    tmp = tmp_path_factory.mktemp("dashboard")
-    settings = Settings(port=free_port(), data_dir=tmp / "data", workers=1, zenoh_enabled=False,
-                        time_scale=TIME_SCALE, api_token=TOKEN, instance=f"dash{free_port()}")
-    srv = Server(settings).start()
-    yield srv
-    srv.stop()
-
-
-@pytest.fixture(scope="module")
-def browser(server: Server) -> Iterator[Browser]:
-    """Chromium; torn down before the server (its open event stream would delay the stop)."""
-    if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} is missing: install Debian's chromium (`make browser`)")
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@contextlib.contextmanager
-def open_page(browser: Browser, server: Server, init_script: str | None = None,
-              conn: str = "live") -> Iterator[Page]:
-    """A fresh browser context on the dashboard; fails on any uncaught JavaScript error."""
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    ctx = browser.new_context(viewport={"width": SIZES[0][0], "height": SIZES[0][1]})
-    if init_script:
-        ctx.add_init_script(init_script)
-    pg = ctx.new_page()
-    pg.set_default_timeout(20_000)
-    errors: list[str] = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    pg.goto(server.url + "/")
-    expect(pg.locator("#conn")).to_have_attribute("data-state", conn)
-    try:
-        yield pg
-    finally:
-        ctx.close()
-    assert not errors, f"JavaScript errors on the page: {errors}"
-
-
-@pytest.fixture
-def page(browser: Browser, server: Server) -> Iterator[Page]:
-    with open_page(browser, server) as pg:
-        yield pg
-
-
-def screenshots(page: Page, name: str) -> None:
-    """The window at both sizes (not the full page: what an operator sees without scrolling)."""
-    for w, h in SIZES:
-        page.set_viewport_size({"width": w, "height": h})
-        page.wait_for_timeout(300)  # a resize redraws the maps on the next frame
-        page.screenshot(path=str(ARTIFACTS / f"{name}-{w}x{h}.png"))
-    page.set_viewport_size({"width": SIZES[0][0], "height": SIZES[0][1]})
-
-
-def mission_count(server: Server) -> int:
-    return len(httpx.get(f"{server.url}/v1/missions", timeout=10).json()["missions"])
 
 
 def test_page_and_assets_are_served(server: Server) -> None:
@@ -447,112 +374,3 @@ def test_submit_plan_execute_abort(page: Page, server: Server, tmp_path: Path) -
         expect(events.filter(has_text="disarmed").first).to_be_visible()
         expect(page.locator("#alarm")).to_be_hidden()  # acknowledged: not raised again
         screenshots(page, "05-landed")
-
-
-@pytest.mark.parametrize(("path", "ready"), [
-    ("/docs", ".swagger-ui .info .title"),
-    ("/redoc", "h1"),
-])
-def test_api_docs_render_offline(browser: Browser, server: Server, path: str, ready: str) -> None:
-    """Swagger UI and ReDoc come from the service itself: with every other host refused, the
-    page still renders the API's title and its mission routes."""
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    ctx = browser.new_context(viewport={"width": 1280, "height": 720})
-    outside: list[str] = []
-
-    def only_the_service(route) -> None:
-        if route.request.url.startswith(server.url):
-            route.continue_()
-        else:
-            outside.append(route.request.url)
-            route.abort()
-
-    ctx.route("**/*", only_the_service)
-    pg = ctx.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    try:
-        pg.goto(server.url + path)
-        expect(pg.locator(ready).first).to_contain_text("corridor-gcs", timeout=30_000)
-        expect(pg.get_by_text("/v1/missions/{mission_id}/execute").first).to_be_attached()
-        pg.screenshot(path=str(ARTIFACTS / f"docs{path.replace('/', '-')}.png"))
-    finally:
-        ctx.close()
-    assert not outside, f"{path} asked for outside resources: {outside}"
-    assert not errors, errors
-
-
-def test_falls_back_to_polling_without_the_stream(browser: Browser, server: Server,
-                                                  tmp_path: Path) -> None:
-    """With no EventSource at all the page polls: a submitted mission still reaches planned."""
-    mission = copy.deepcopy(load_scenario("narrow_passage"))
-    mission["name"] = "polled"
-    mission["vehicles"] = mission["vehicles"][:1]
-    path = tmp_path / "polled.json"
-    path.write_text(json.dumps(mission))
-    with open_page(browser, server, "delete window.EventSource;", conn="polling") as page:
-        page.fill("#api-token", TOKEN)
-        page.set_input_files("#mission-file", str(path))
-        page.click("#submit-btn")
-        expect(page.locator("#submit-ok")).to_be_visible()
-        mid = page.locator("#submit-ok").get_attribute("data-mission-id")
-        row = page.locator(f"#missions tr[data-mission-id='{mid}']")
-        expect(row.locator("[data-testid=mission-status]")).to_have_text("planned",
-                                                                          timeout=60_000)
-        expect(page.locator("#map-xy")).to_have_attribute("data-trajectories", "1")
-        expect(page.locator("#execute-btn")).to_be_enabled()
-        page.once("dialog", lambda d: d.accept())  # the launch confirmation
-        page.click("#execute-btn")  # no links in this mission: the service says which field
-        expect(page.locator("#action-error [data-testid=error-field]")).to_have_text(
-            "vehicles[0].link")
-
-
-def test_protected_reads_need_the_token_typed_in(browser: Browser, tmp_path: Path) -> None:
-    settings = Settings(port=free_port(), data_dir=tmp_path / "data", workers=1,
-                        zenoh_enabled=False, api_token=TOKEN, protect_reads=True, warmup=False,
-                        instance=f"guard{free_port()}")
-    srv = Server(settings).start()
-    try:
-        auth = {"Authorization": f"Bearer {TOKEN}"}
-        mid = httpx.post(f"{srv.url}/v1/missions", json=load_scenario("narrow_passage"),
-                         headers=auth, timeout=10).json()["id"]
-        with open_page(browser, srv, conn="polling") as pg:  # no token yet: 401 everywhere
-            expect(pg.locator("#missions tr")).to_have_count(0)
-            pg.fill("#api-token", TOKEN)
-            expect(pg.locator("#conn")).to_have_attribute("data-state", "live")
-            expect(pg.locator(f"#missions tr[data-mission-id='{mid}']")).to_have_count(1)
-            expect(pg.locator("#sel-status")).to_have_attribute("data-status", "planned",
-                                                                timeout=60_000)
-    finally:
-        srv.stop()
-
-
-def test_method_choice_rewrites_only_the_planner_method(page: Page, server: Server,
-                                                        tmp_path: Path) -> None:
-    # last in this module: the page selects the newest mission on load, and the flight test
-    # above checks that nothing is drawn before its own submission
-    mission = {
-        "schema": "corridor-gcs/mission/v1", "name": "choose-miqp",
-        "map": {"bounds": {"min": [0, 0, 0], "max": [8, 6, 3]}, "resolution_m": 0.25,
-                "obstacles": []},
-        "vehicles": [{"id": "solo", "start": [1, 3, 1.5], "goal": [7, 3, 1.5],
-                      "radius_m": 0.3, "v_max": 2.0, "a_max": 2.0}],
-        "planner": {"corridor_penalty": "log"},
-    }
-    path = tmp_path / "choose.json"
-    path.write_text(json.dumps(mission))
-    page.fill("#api-token", TOKEN)
-    page.select_option("#method-select", "miqp")
-    page.set_input_files("#mission-file", str(path))
-    page.click("#submit-btn")
-    expect(page.locator("#submit-ok")).to_be_visible()
-    mid = page.locator("#submit-ok").get_attribute("data-mission-id")
-    expect(page.locator("#sel-status")).to_have_attribute("data-status", "planned",
-                                                          timeout=60_000)
-    expect(page.locator("#sel-plan")).to_contain_text("MIQP")
-    stored = httpx.get(f"{server.url}/v1/missions/{mid}/document", timeout=10).json()
-    assert stored["planner"] == {"corridor_penalty": "log", "method": "miqp"}
-    assert stored["vehicles"] == mission["vehicles"] and stored["map"] == mission["map"]
-    plan = httpx.get(f"{server.url}/v1/missions/{mid}/plan", timeout=10).json()
-    assert plan["method"] == "miqp"
-    assert plan["vehicles"][0]["repairs"][0].startswith("miqp (")
