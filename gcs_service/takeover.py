@@ -90,7 +90,7 @@ class Takeover:
                     await self.missions.adopt_orphans()
             except asyncio.CancelledError:
                 raise
-            except Exception:
+            except Exception:  # broad: one failed sweep must not end the takeover loop
                 log.exception("takeover sweep failed")
 
     async def sweep(self) -> list[str]:

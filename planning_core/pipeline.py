@@ -197,7 +197,7 @@ def plan_mission(mission: Mission, sto_params: StoParams | None = None,
         final, report, _ = deconflict(laned, params, grids)
     except PlanningError:
         raise
-    except Exception as exc:
+    except Exception as exc:  # broad: a defect is an internal error naming the stage
         raise InternalPlanningError(
             f"deconfliction: internal error ({type(exc).__name__}: {exc})") from exc
     initial = tuple(plans)  # the free-flight plans: delays count from them

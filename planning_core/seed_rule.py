@@ -71,7 +71,7 @@ def _delay_loser_named(plan: VehiclePlan, index: int, t_conflict_s: float, delay
     """`_delay_loser`, with any failure reported as a PlanningError naming the vehicle."""
     try:
         return _delay_loser(plan, t_conflict_s, delay_s, params)
-    except Exception as exc:
+    except Exception as exc:  # broad: any defect becomes an error naming the vehicle
         kind = type(exc).__name__ if not isinstance(exc, PlanningError) else "error"
         raise InternalPlanningError(
             f"vehicles[{index}] ({plan.vehicle.id}): deconfliction re-optimisation after a "

@@ -230,7 +230,7 @@ class FirmwareObserver:
         dec.buf, dec.buf_index, dec.expected_length = bytearray(), 0, mav.HEADER_LEN_V1 + 2
         try:
             msgs = dec.parse_buffer(data) or []
-        except Exception:
+        except Exception:  # broad: a datagram pymavlink cannot parse is ignored
             return
         now = time.monotonic()
         for m in msgs:

@@ -434,7 +434,7 @@ class MavlinkLink:
                 self._peer = addr
             try:
                 self._handle(m, mtype)
-            except Exception:
+            except Exception:  # broad: a hostile or odd frame is counted, never fatal
                 self.stats["parse_errors"] += 1
                 log.debug("%s: bad %s", self.vehicle_id, mtype, exc_info=True)
 

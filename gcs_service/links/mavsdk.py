@@ -145,7 +145,7 @@ class MavsdkLink:
             await self._mavsdk.add_any_connection(self.url)
             system = await self._mavsdk.first_autopilot(
                 timeout_s=self.clock.to_wall(self.discover_timeout_s))
-        except Exception as exc:
+        except Exception as exc:  # broad: MAVSDK's server raises many kinds; one LinkError
             await self.close()
             raise LinkError(f"{self.vehicle_id}: cannot open {self.url}: {exc}") from exc
         if system is None:
@@ -292,7 +292,7 @@ class MavsdkLink:
                     self.stats["errors"] += 1
         except asyncio.CancelledError:
             raise
-        except Exception:
+        except Exception:  # broad: a dead subscription is logged, the link lives on
             log.exception("%s: MAVSDK subscription %s ended", self.vehicle_id, name)
 
     def _handle(self, name: str, comp: int, f: dict) -> None:
@@ -491,5 +491,5 @@ class _SetpointSender:
                     PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw),
                     AccelerationNed(an, ae, ad))
                 self._stats["sent"] += 1
-            except Exception:
+            except Exception:  # broad: a failed send is counted; the stream goes on
                 self._stats["errors"] += 1
