@@ -25,6 +25,7 @@ from corridor_gcs.harness import free_port
 from gcs_service.bus import make_config
 from gcs_service.embedded import EmbeddedServer
 from gcs_service.settings import Settings
+from gcs_service.store import Store
 from planning_core.scenarios import load_scenario
 
 TOKEN = "test-token-123"
@@ -66,6 +67,14 @@ def make_settings(tmp: Path, **kw: object) -> Settings:
     }
     base.update(kw)
     return Settings(**base)
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[Store]:
+    """A real SQLite store in the test's folder (test_store.py has its own, per back-end)."""
+    s = Store.open(tmp_path / "data")
+    yield s
+    s.close()
 
 
 @pytest.fixture(scope="session")

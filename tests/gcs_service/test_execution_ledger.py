@@ -5,7 +5,6 @@ once or delayed to its earliest separated start; a vehicle's hold spot, and its 
 from __future__ import annotations
 
 import asyncio
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,13 +21,6 @@ CROSSING = {**DOC, "name": "crossing",  # one vehicle across the first mission's
             "vehicles": [{"id": "c", "start": [5, -3, 2], "goal": [5, 2.5, 2], "radius_m": 0.3,
                           "v_max": 3.0, "a_max": 3.0,
                           "link": {"url": "memory:c", "system_id": 3, "autopilot": "px4"}}]}
-
-
-@pytest.fixture
-def store(tmp_path: Path):
-    s = Store.open(tmp_path / "data")
-    yield s
-    s.close()
 
 
 def test_a_crossing_mission_is_refused_or_delayed_until_separated(store: Store) -> None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,13 +175,6 @@ def test_how_a_flight_ends() -> None:
 
 
 # ------------------------------------------------------------------ the entry points' refusals
-
-
-@pytest.fixture
-def store(tmp_path: Path):
-    s = Store.open(tmp_path / "data")
-    yield s
-    s.close()
 
 
 def test_commands_refused_before_any_link_is_opened(store: Store) -> None:

@@ -13,7 +13,6 @@ import asyncio
 import math
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -70,13 +69,6 @@ def _status(store: Store, mid: str) -> str:
     rec = store.get(mid)
     assert rec is not None
     return rec.status
-
-
-@pytest.fixture
-def store(tmp_path: Path):
-    s = Store.open(tmp_path / "data")
-    yield s
-    s.close()
 
 
 Body = Callable[[MavlinkExecution, MissionRun], Awaitable[None]]
